@@ -1,0 +1,43 @@
+# Two commands: `make run` (the main job) and `make test` (the whole suite).
+# Each bootstraps .venv from a fresh clone with only Python 3.11 and make.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test lint bench sysdeps clean
+
+$(STAMP): pyproject.toml
+	@command -v $(PY) >/dev/null || { echo "python3.11 is required"; exit 2; }
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+# Debian packages the browser and rendering tests need; installed only when absent.
+sysdeps:
+	@need=""; \
+	command -v chromium >/dev/null || need="$$need chromium"; \
+	[ -e /usr/lib/x86_64-linux-gnu/libOSMesa.so.8 ] || [ -e /usr/lib/aarch64-linux-gnu/libOSMesa.so.8 ] || need="$$need libosmesa6"; \
+	[ -e /usr/lib/x86_64-linux-gnu/libEGL.so.1 ] || [ -e /usr/lib/aarch64-linux-gnu/libEGL.so.1 ] || need="$$need libegl1 libgl1"; \
+	command -v ffmpeg >/dev/null || need="$$need ffmpeg"; \
+	if [ -n "$$need" ]; then \
+	  echo "installing Debian packages:$$need"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$need >/dev/null; \
+	fi
+
+run: $(STAMP)
+	$(BIN)/quadmj fly helix-a --viewer viser
+
+test: $(STAMP) sysdeps
+	$(BIN)/ruff check quadmj viz tests
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:cacheprovider
+
+bench: $(STAMP)
+	$(BIN)/quadmj bench
+
+lint: $(STAMP)
+	$(BIN)/ruff check quadmj viz tests
+
+clean:
+	rm -rf $(VENV) build *.egg-info
