@@ -1,0 +1,304 @@
+"""Linearize the MuJoCo plant by finite differences, in the tangent space of :mod:`quadmj.plant`.
+
+Two linearizations, at any state and input (not only hover):
+
+- :func:`continuous` — ``A_c = df/dx``, ``B_c = df/du`` of the tangent-state derivative
+  ``f = [qvel, qacc, act_dot]`` by central differences of :func:`mujoco.mj_forward`, the rotor drag
+  re-applied at every perturbed state. This replaces the seed's Simulink "Linear Analysis" step
+  (its Sec. II.B.1), which it could do only about hover.
+- :class:`Linearizer` — discrete ``x_{k+1} = A x_k + B u_k`` (seed eq. 1) and sensor Jacobians ``C``
+  from :func:`mujoco.mjd_transitionFD`, plus the analytic rotor-drag term that ``mjd_transitionFD``
+  cannot see (it holds ``xfrc_applied`` fixed). Preallocated; this is the per-step hot path.
+
+:func:`controllability_report` refuses airframes that cannot be stabilized and names the lost
+directions in words.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from quadmj.errors import UncontrollableError
+from quadmj.plant import Plant, _skew
+
+__all__ = ["continuous", "Linearizer", "controllability_report", "check_controllable", "drag_jacobian"]
+
+
+def _tangent_derivative(plant: Plant, d: mujoco.MjData) -> np.ndarray:
+    """``[qvel, qacc, act_dot]`` (nx,) after ``mj_forward``."""
+    return np.concatenate([d.qvel, d.qacc, d.act_dot])
+
+
+def continuous(
+    plant: Plant, state: np.ndarray, ctrl: np.ndarray, eps: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time Jacobians of the tangent dynamics by central differences of ``mj_forward``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The vehicle.
+    state : numpy.ndarray
+        (ns,) full state ``[qpos, qvel, act]`` about which to linearize.
+    ctrl : numpy.ndarray
+        (nu,) rotor thrust commands [N].
+    eps : float
+        Perturbation size in tangent coordinates.
+
+    Returns
+    -------
+    A : numpy.ndarray
+        (nx, nx) ``d(dx_dot)/d(dx)``.
+    B : numpy.ndarray
+        (nx, nu) ``d(dx_dot)/du``.
+
+    Notes
+    -----
+    The attitude error is body-frame, ``R = R_0 exp([dtheta]x)``, so its kinematics are
+    ``dtheta_dot = domega - omega_0 x dtheta``; the ``-[omega_0]x`` block is added analytically because
+    differencing ``qvel`` alone cannot show it.
+    """
+    m = plant.model
+    d = mujoco.MjData(m)
+    nx, nu = plant.nx, plant.nu
+
+    def f(s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        plant.set_state(d, s)
+        d.ctrl[:] = u
+        d.xfrc_applied[:] = 0.0
+        plant.apply_drag(d)
+        mujoco.mj_forward(m, d)
+        return _tangent_derivative(plant, d)
+
+    A = np.zeros((nx, nx))
+    B = np.zeros((nx, nu))
+    e = np.zeros(nx)
+    for i in range(nx):
+        e[:] = 0.0
+        e[i] = eps
+        fp = f(plant.add(state, e), ctrl)
+        e[i] = -eps
+        fm = f(plant.add(state, e), ctrl)
+        A[:, i] = (fp - fm) / (2 * eps)
+    for j in range(nu):
+        du = np.zeros(nu)
+        du[j] = eps
+        B[:, j] = (f(state, ctrl + du) - f(state, ctrl - du)) / (2 * eps)
+    omega = state[m.nq + 3 : m.nq + 6]
+    A[3:6, 3:6] -= _skew(omega)
+    return A, B
+
+
+def drag_jacobian(
+    plant: Plant, d: mujoco.MjData, out: np.ndarray | None = None, frozen_seen: bool = False
+) -> np.ndarray:
+    """Jacobian of the rotor-drag acceleration ``qacc_drag`` w.r.t. the tangent state, (nv, nx).
+
+    Parameters
+    ----------
+    plant : Plant
+        The vehicle (its ``drag_matrix``).
+    d : mujoco.MjData
+        Data at the linearization point, with ``qM`` current (after a forward pass).
+    out : numpy.ndarray, optional
+        (6, nx) array to write into.
+    frozen_seen : bool
+        Return only the part a finite difference with ``xfrc_applied`` held fixed in the world cannot see.
+        Holding the world wrench fixed while the attitude is perturbed makes its body-frame components turn
+        the wrong way (``R^T tau_W`` changes by ``[tau_B]x dtheta``); that spurious term is subtracted.
+
+    Notes
+    -----
+    The drag wrench at the CoM is ``[f_B; tau_B] = D [R^T v; omega]`` (world force ``R f_B``). In free-joint
+    generalized coordinates ``qfrc = [R f_B; tau_B + c x f_B]`` (``c`` the CoM in the body frame), and
+    ``qacc = M^-1 qfrc``. Rotation enters through ``R`` and through ``v_B = R^T v``.
+    """
+    nx = plant.nx
+    if out is None:
+        out = np.zeros((6, nx))
+    else:
+        out[:] = 0.0
+    if not plant.has_drag:
+        return out
+    D = plant.drag_matrix
+    q = d.qpos[plant.qpos_adr + 3 : plant.qpos_adr + 7]
+    R = plant._rot(q)
+    v_b = R.T @ d.qvel[plant.dof_adr : plant.dof_adr + 3]
+    w = d.qvel[plant.dof_adr + 3 : plant.dof_adr + 6]
+    wrench = D @ np.concatenate([v_b, w])
+    f_b = wrench[:3]
+    C = _skew(plant.com_offset)
+    Dv = D[:, :3]
+    Dw = D[:, 3:]
+    G = np.zeros((6, nx))
+    # d/d(dtheta)
+    Svb = _skew(v_b)
+    G[:3, 3:6] = R @ (-_skew(f_b) + Dv[:3] @ Svb)
+    G[3:, 3:6] = (Dv[3:] + C @ Dv[:3]) @ Svb
+    # d/d(v_W)
+    G[:3, 6:9] = R @ Dv[:3] @ R.T
+    G[3:, 6:9] = (Dv[3:] + C @ Dv[:3]) @ R.T
+    # d/d(omega_B)
+    G[:3, 9:12] = R @ Dw[:3]
+    G[3:, 9:12] = Dw[3:] + C @ Dw[:3]
+    if frozen_seen:
+        # What mjd_transitionFD already saw: a world-fixed wrench re-expressed in the perturbed body frame.
+        tau_b = wrench[3:]
+        G[3:, 3:6] -= _skew(tau_b) + C @ _skew(f_b)
+    # qacc = M^-1 qfrc
+    Minv_G = np.empty((nx, 6))
+    mujoco.mj_solveM(plant.model, d, Minv_G, np.ascontiguousarray(G.T))
+    out[:] = Minv_G.T
+    return out
+
+
+class Linearizer:
+    """Discrete-time FD linearization through :func:`mujoco.mjd_transitionFD`, preallocated.
+
+    Parameters
+    ----------
+    plant : Plant
+        The vehicle.
+    eps : float
+        Finite-difference step in tangent coordinates (MuJoCo's recommendation is ~1e-6).
+    centered : bool
+        Central differences (twice the cost, more accurate).
+    with_drag : bool
+        Add the analytic rotor-drag Jacobian that ``mjd_transitionFD`` misses.
+
+    Notes
+    -----
+    The integrator must be one ``mjd_transitionFD`` accepts (Euler or implicitfast; not RK4).
+    The scratch data is owned here, so calling :meth:`at` never touches a caller's MjData.
+    """
+
+    def __init__(self, plant: Plant, eps: float = 1e-6, centered: bool = False, with_drag: bool = True):
+        self.plant = plant
+        m = plant.model
+        if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+            from quadmj.errors import ModelError
+
+            raise ModelError(f"{plant.source}: mjd_transitionFD does not support the RK4 integrator")
+        self.eps = eps
+        self.centered = centered
+        self.with_drag = with_drag and plant.has_drag
+        nx, nu, ns = plant.nx, plant.nu, m.nsensordata
+        self.A = np.zeros((nx, nx))
+        self.B = np.zeros((nx, nu))
+        self.C = np.zeros((ns, nx))
+        self.D = np.zeros((ns, nu))
+        self._J = np.zeros((6, nx))
+        self.data = mujoco.MjData(m)
+        self._h = m.opt.timestep
+
+    def _drag_correction(self, d: mujoco.MjData, A: np.ndarray) -> None:
+        """Semi-implicit Euler: ``v+ = v + h a``, ``q+ = q (+) h v+``; drag enters both rows."""
+        J = drag_jacobian(self.plant, d, self._J, frozen_seen=True)
+        h = self._h
+        nv = self.plant.model.nv
+        A[nv : 2 * nv] += h * J
+        A[:nv] += (h * h) * J
+
+    def at_data(self, d: mujoco.MjData, with_B: bool = True, with_C: bool = False) -> None:
+        """Linearize at the state and ctrl held in ``d`` (whose xfrc must hold the nominal drag).
+
+        Fills ``self.A`` and, on request, ``self.B`` and ``self.C``. ``d`` is left unchanged.
+        """
+        m = self.plant.model
+        mujoco.mjd_transitionFD(
+            m, d, self.eps, self.centered, self.A, self.B if with_B else None, self.C if with_C else None, None
+        )
+        if self.with_drag:
+            self._drag_correction(d, self.A)
+
+    def at(
+        self, state: np.ndarray, ctrl: np.ndarray, with_B: bool = True, with_C: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Linearize at a full state and ctrl; returns views ``(A, B)`` (copy them to keep)."""
+        d = self.data
+        self.plant.set_state(d, state)
+        d.ctrl[:] = ctrl
+        mujoco.mj_forward(self.plant.model, d)
+        self.plant.apply_drag(d)
+        self.at_data(d, with_B=with_B, with_C=with_C)
+        return self.A, self.B
+
+
+# ---------------------------------------------------------------------- controllability
+_AXES = ("thrust", "roll", "pitch", "yaw")
+_MOMENTS = {"thrust": "thrust", "roll": "roll moments", "pitch": "pitch moments", "yaw": "yaw moments"}
+
+
+def _mixer_deficiency(plant: Plant) -> str | None:
+    """Words for the wrench combination the rotors cannot produce, or None if the mixer has rank 4."""
+    M = plant.mixer.copy()
+    scale = np.linalg.norm(M, axis=1)
+    dead = [ax for ax, s in zip(_AXES, scale, strict=True) if s < 1e-12]
+    if dead:
+        ax = dead[-1]
+        return f"{ax} cannot be controlled: no rotor produces any {_MOMENTS[ax]}"
+    Mn = M / scale[:, None]
+    _, s, Vt = np.linalg.svd(Mn.T)
+    if s[-1] > 1e-8 * s[0]:
+        return None
+    n = Vt[-1]
+    involved = [i for i in range(4) if abs(n[i]) > 1e-6]
+    if len(involved) == 2:
+        a, b = involved
+        return (
+            f"{_AXES[b]} cannot be controlled: the rotors' {_MOMENTS[_AXES[b]]} are parallel to their "
+            f"{_MOMENTS[_AXES[a]]}"
+        )
+    words = " + ".join(f"{n[i]:+.2f} {_AXES[i]}" for i in involved)
+    return f"the rotors cannot produce the wrench direction ({words}): their moments are linearly dependent"
+
+
+_STATE_WORDS = (
+    "x position", "y position", "z position", "roll", "pitch", "yaw",
+    "x velocity", "y velocity", "z velocity", "roll rate", "pitch rate", "yaw rate",
+)  # fmt: skip
+
+
+def controllability_report(plant: Plant) -> dict:
+    """Stabilizability of the hover linearization, with the lost directions in words.
+
+    Uses the PBH test ``rank [lambda I - A, B] = nx`` for every eigenvalue with ``Re(lambda) >= 0`` of
+    the continuous hover linearization, and the mixer's rank to phrase the cause.
+
+    Returns
+    -------
+    dict
+        ``controllable`` (bool), ``message`` (str), ``uncontrollable_modes`` (list of str).
+    """
+    words = _mixer_deficiency(plant)
+    A, B = continuous(plant, plant.hover_state(), plant.hover_thrust)
+    nx = plant.nx
+    lost = []
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -1e-9:
+            continue
+        pbh = np.hstack([lam * np.eye(nx) - A, B.astype(complex)])
+        sv = np.linalg.svd(pbh, compute_uv=False)
+        if sv[-1] < 1e-8 * max(sv[0], 1.0):
+            # Left null vector of [lam I - A, B] names the mode the inputs cannot reach.
+            U, _, _ = np.linalg.svd(pbh)
+            w = np.abs(U[:, -1])
+            k = int(np.argmax(w[:12]))
+            lost.append(_STATE_WORDS[k])
+    lost = sorted(set(lost))
+    ok = not lost and words is None
+    if ok:
+        msg = "stabilizable at hover: every mode is reachable from the rotors"
+    elif words is not None:
+        msg = words
+    else:
+        msg = f"not stabilizable at hover: {', '.join(lost)} cannot be controlled"
+    return {"controllable": ok, "message": msg, "uncontrollable_modes": lost}
+
+
+def check_controllable(plant: Plant) -> None:
+    """Raise :class:`UncontrollableError` with the report's words if the airframe cannot be stabilized."""
+    rep = controllability_report(plant)
+    if not rep["controllable"]:
+        raise UncontrollableError(f"{plant.source}: {rep['message']}")
