@@ -83,8 +83,8 @@ def test_discrete_matches_expm_of_continuous(os4: Plant) -> None:
     # Rows driven by rotor drag: the analytic correction must make them agree far better than without it.
     nodrag = Linearizer(os4, with_drag=False)
     Ad_nd, _ = nodrag.at(s, u)
-    rows = slice(6, 12)
-    assert np.abs(Ad[rows] - Ad_exact[rows]).max() < 0.2 * np.abs(Ad_nd[rows] - Ad_exact[rows]).max()
+    blk_drag = (slice(6, 12), slice(3, 12))  # velocity and rate rows, attitude/velocity/rate columns
+    assert np.abs(Ad[blk_drag] - Ad_exact[blk_drag]).max() < 0.1 * np.abs(Ad_nd[blk_drag] - Ad_exact[blk_drag]).max()
 
 
 def test_transition_fd_leaves_mjdata_unchanged(os4: Plant) -> None:
