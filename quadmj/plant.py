@@ -371,6 +371,15 @@ class Plant:
                 f"[{self.thrust_min.min():.4g}, {self.thrust_max.max():.4g}] N"
             )
 
+    def copy(self) -> Plant:
+        """An independent plant on a copy of the model (the truth's, so faults never reach the estimator)."""
+        import copy
+
+        new = Plant.__new__(Plant)
+        new.__dict__.update(self.__dict__)
+        new.model = copy.deepcopy(self.model)
+        return new
+
     # ------------------------------------------------------------------ data and state
     def make_data(self, state: np.ndarray | None = None) -> mujoco.MjData:
         """New MjData at ``state`` (full), else at the hover keyframe or the trim at the model's qpos0."""
@@ -452,17 +461,19 @@ class Plant:
         return s[self.model.nq + self.model.nv :]
 
     # ------------------------------------------------------------------ forces
-    def apply_drag(self, d: mujoco.MjData) -> None:
+    def apply_drag(self, d: mujoco.MjData, wind: np.ndarray | None = None) -> None:
         """Write this state's rotor-drag wrench into ``d.xfrc_applied`` (call before each physics step).
 
         Uses ``qpos``/``qvel`` of ``d`` directly, so it is valid right after ``set_state`` or a step.
+        ``wind`` (3,) is the world air velocity [m/s]; drag acts on the velocity relative to the air.
         """
         if not self.has_drag:
             return
         q = d.qpos[self.qpos_adr + 3 : self.qpos_adr + 7]
         R = self._rot(q)
         tw = np.empty(6)
-        tw[:3] = R.T @ d.qvel[self.dof_adr : self.dof_adr + 3]
+        v = d.qvel[self.dof_adr : self.dof_adr + 3]
+        tw[:3] = R.T @ (v if wind is None else v - wind)
         tw[3:] = d.qvel[self.dof_adr + 3 : self.dof_adr + 6]
         w = self.drag_matrix @ tw
         xf = d.xfrc_applied[self.body_id]

@@ -1,0 +1,266 @@
+"""Extended Kalman filter whose prediction is MuJoCo itself.
+
+The seed's EKF (its eqs. 17-22) propagated the state with the nonlinear model but its covariance with
+the hover linearization only. Here:
+
+- prediction ``x_{k+1|k} = f(x_{k|k}, u_k)`` is ``mj_step`` of the estimator's own MjData, started
+  from the estimate with the commanded input and the model's rotor drag (seed eq. 17);
+- the covariance ``Sigma_{k+1|k} = A_k Sigma_{k|k} A_k' + G Sigma_w G'`` (seed eq. 18) uses a fresh
+  finite-difference Jacobian ``A_k`` from ``mjd_transitionFD`` at the estimate, every step by default;
+- the error state lives in the tangent space (body-frame rotation vector for attitude), so the update
+  ``x_{k|k} = x_{k|k-1} (+) Gamma_k nu_k`` (seed eqs. 20-22) never leaves the unit quaternions;
+- measurement Jacobians come from the same ``mjd_transitionFD`` call (its sensor outputs), except the
+  attitude residual, which is a rotation vector with an exact identity Jacobian;
+- each measurement group (IMU, motion capture, full state) passes an innovation (NIS) gate first.
+
+The estimator sees measurements and commands only — never the true MjData (see the signatures).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.stats import chi2
+
+from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
+from quadmj.linearize import Linearizer
+from quadmj.plant import Plant
+from quadmj.sensors import Measurement, SensorModel
+
+__all__ = ["EKF", "UpdateStats", "process_noise", "quat_log"]
+
+
+def quat_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a unit quaternion (w, x, y, z), on the short arc."""
+    w = q[0]
+    v = q[1:]
+    if w < 0:
+        w, v = -w, -v
+    s = np.sqrt(v @ v)
+    if s < 1e-12:
+        return 2.0 * v
+    return (2.0 * np.arctan2(s, w) / s) * v
+
+
+def _quat_conj_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``conj(a) * b`` for (w, x, y, z) quaternions: the rotation from a to b in a's frame."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw + ax * bx + ay * by + az * bz,
+            aw * bx - ax * bw - ay * bz + az * by,
+            aw * by + ax * bz - ay * bw - az * bx,
+            aw * bz - ax * by + ay * bx - az * bw,
+        ]
+    )
+
+
+def process_noise(plant: Plant, noise: NoiseConfig, dt: float, scale: float = 1.0, floor: float = 0.0) -> np.ndarray:
+    """Discrete process-noise covariance ``G Sigma_w G'`` (nx, nx) of the injected disturbances.
+
+    White force (world), torque (body) and rotor-command noise held over one control step ``dt``; with
+    semi-implicit Euler a velocity kick ``dv`` also moves the position by ``dt dv`` in the same step.
+    """
+    nx = plant.nx
+    G = np.zeros((nx, 9))
+    m = plant.mass
+    Iinv = np.linalg.inv(plant.inertia)
+    G[6:9, 0:3] = np.eye(3) * dt / m
+    G[0:3, 0:3] = np.eye(3) * dt * dt / m
+    G[9:12, 3:6] = Iinv * dt
+    G[3:6, 3:6] = Iinv * dt * dt
+    S = np.diag(np.r_[np.full(3, noise.force_sigma**2), np.full(3, noise.torque_sigma**2), np.zeros(3)])
+    Q = G @ S @ G.T
+    tau = plant.motor_tau
+    keep = np.where(tau > 0, 1.0 - np.exp(-dt / np.where(tau > 0, tau, 1.0)), 1.0)
+    Q[12:, 12:] += np.diag((noise.rotor_sigma * keep) ** 2)
+    Q *= scale
+    Q[np.diag_indices(nx)] += floor
+    return Q
+
+
+@dataclass
+class UpdateStats:
+    """Outcome of one measurement update.
+
+    Attributes
+    ----------
+    nis : float
+        Normalized innovation squared of the accepted measurements (NaN if none).
+    dof : int
+        Its degrees of freedom (number of accepted scalar measurements).
+    rejected : int
+        Measurement groups the gate rejected this step.
+    """
+
+    nis: float
+    dof: int
+    rejected: int
+
+
+class EKF:
+    """Error-state EKF on the MuJoCo model.
+
+    Parameters
+    ----------
+    plant : Plant
+        The model the filter believes (the same MJCF as the truth; different MjData).
+    x0 : numpy.ndarray
+        (ns,) initial estimate, full state.
+    sensors : SensorConfig
+        Suite and noise levels (the filter's measurement noise R).
+    noise : NoiseConfig
+        Injected process noise (the filter's Sigma_w).
+    cfg : EKFConfig
+        Filter options (P0 = sigma0 I, gate, Jacobian refresh period).
+    dt : float
+        Control step [s].
+    nsub : int
+        Physics steps per control step.
+    """
+
+    def __init__(
+        self, plant: Plant, x0: np.ndarray, sensors: SensorConfig, noise: NoiseConfig, cfg: EKFConfig,
+        dt: float, nsub: int = 1,
+    ) -> None:  # fmt: skip
+        self.plant = plant
+        m = plant.model
+        self.m = m
+        self.nsub = nsub
+        self.suite = sensors.suite
+        self.x = np.array(x0, dtype=float)
+        nx = plant.nx
+        self.P = cfg.sigma0 * np.eye(nx)
+        self.Q = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
+        self.d = plant.make_data(self.x)
+        self.lin = Linearizer(plant)
+        self.every = cfg.jacobian_every
+        self._k = 0
+        self.A = np.eye(nx)
+        self.h_pred = np.zeros(m.nsensordata)
+        self._dx = np.zeros(nx)
+        self.gate_prob = cfg.nis_gate
+        self.rejected_total = 0
+        self._prior_sensors()
+        if self.suite == SensorSuite.IMU_MOCAP:
+            sl = plant.sensor_slices
+            self.rows_imu = np.r_[np.arange(sl["gyro"].start, sl["gyro"].stop), np.arange(sl["accel"].start, sl["accel"].stop)]
+            self.rows_mp = np.arange(sl["mocap_pos"].start, sl["mocap_pos"].stop)
+            self.sl_mq = sl["mocap_quat"]
+            self.R_imu = np.diag(np.r_[np.full(3, sensors.gyro_sigma**2), np.full(3, sensors.accel_sigma**2)])
+            att = np.radians(sensors.mocap_att_sigma_deg)
+            self.R_mocap = np.diag(np.r_[np.full(3, sensors.mocap_pos_sigma**2), np.full(3, att**2)])
+            # The attitude residual is a rotation vector in the sensor site's frame: d(res)/d(dtheta_B) = R_SB'.
+            site = m.sensor_objid[plant.model.sensor_adr.tolist().index(self.sl_mq.start)]
+            Rsb = np.zeros(9)
+            mujoco.mju_quat2Mat(Rsb, m.site_quat[site])
+            self.H_att = np.zeros((3, nx))
+            self.H_att[:, 3:6] = Rsb.reshape(3, 3).T
+            self.gate_imu = chi2.ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
+            self.gate_mocap = chi2.ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
+        else:
+            sig = SensorModel.full_sigmas(plant, sensors)
+            self.R_full = np.diag(sig**2)
+            self.gate_full = chi2.ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
+        self._need_C = self.suite == SensorSuite.IMU_MOCAP
+
+    def _prior_sensors(self) -> None:
+        """Sensor prediction at the prior (read before any FD call: FD leaves derived fields perturbed)."""
+        mujoco.mj_forward(self.m, self.d)
+        self.h_pred[:] = self.d.sensordata
+
+    # ------------------------------------------------------------------ update
+    def _linearize(self) -> None:
+        if self._k % self.every == 0:
+            self.lin.at_data(self.d, with_B=False, with_C=self._need_C)
+            A = self.lin.A
+            if self.nsub > 1:
+                A = np.linalg.matrix_power(A, self.nsub)
+            self.A = A.copy()
+        self._k += 1
+
+    def update(self, meas: Measurement) -> UpdateStats:
+        """Correct the prior with this step's measurements; returns NIS statistics.
+
+        Also linearizes at the prior (``A`` for the next prediction and the sensor Jacobian ``C``).
+        """
+        self._linearize()
+        groups = []  # (H, nu, R, gate)
+        if self.suite == SensorSuite.IMU_MOCAP:
+            C = self.lin.C
+            if meas.has_imu:
+                groups.append((C[self.rows_imu], meas.imu - self.h_pred[self.rows_imu], self.R_imu, self.gate_imu))
+            if meas.has_mocap:
+                H = np.vstack([C[self.rows_mp], self.H_att])
+                nu = np.empty(6)
+                nu[:3] = meas.mocap_pos - self.h_pred[self.rows_mp]
+                nu[3:] = quat_log(_quat_conj_mul(self.h_pred[self.sl_mq], meas.mocap_quat))
+                groups.append((H, nu, self.R_mocap, self.gate_mocap))
+        elif meas.has_full:
+            nu = self.plant.diff(meas.full, self.x)
+            groups.append((np.eye(self.plant.nx), nu, self.R_full, self.gate_full))
+        if not groups:
+            return UpdateStats(np.nan, 0, 0)
+        P = self.P
+        accepted = []
+        rejected = 0
+        for H, nu, R, gate in groups:
+            if np.isfinite(gate):
+                S = H @ P @ H.T + R
+                nis = float(nu @ np.linalg.solve(S, nu))
+                if not np.isfinite(nis) or nis > gate:
+                    rejected += 1
+                    continue
+            accepted.append((H, nu, R))
+        self.rejected_total += rejected
+        if not accepted:
+            return UpdateStats(np.nan, 0, rejected)
+        if len(accepted) == 1:
+            H, nu, R = accepted[0]
+        else:
+            H = np.vstack([a[0] for a in accepted])
+            nu = np.concatenate([a[1] for a in accepted])
+            R = _blockdiag([a[2] for a in accepted])
+        PHt = P @ H.T
+        S = H @ PHt + R
+        X = np.linalg.solve(S, np.column_stack([PHt.T, nu]))
+        Sinv_nu = X[:, -1]
+        nis = float(nu @ Sinv_nu)
+        dx = PHt @ Sinv_nu
+        P -= PHt @ X[:, :-1]
+        self.P = 0.5 * (P + P.T)
+        self.plant.add(self.x, dx, out=self.x)
+        return UpdateStats(nis, len(nu), rejected)
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, u: np.ndarray) -> None:
+        """Propagate the estimate through ``mj_step`` with command ``u`` [N] and the covariance with A."""
+        d = self.d
+        self.plant.set_state(d, self.x)
+        d.ctrl[:] = u
+        for _ in range(self.nsub):
+            self.plant.apply_drag(d)
+            mujoco.mj_step(self.m, d)
+        self.plant.get_state(d, self.x)
+        A = self.A
+        self.P = A @ self.P @ A.T + self.Q
+        self._prior_sensors()
+
+    @property
+    def position_cov(self) -> np.ndarray:
+        """(3, 3) position block of the covariance [m^2]."""
+        return self.P[:3, :3]
+
+
+def _blockdiag(blocks: list[np.ndarray]) -> np.ndarray:
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        k = b.shape[0]
+        out[i : i + k, i : i + k] = b
+        i += k
+    return out

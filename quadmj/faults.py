@@ -1,0 +1,91 @@
+"""Scheduled faults: rotor loss, motion-capture dropout / stuck reading / glitch, gusts and wind.
+
+Faults act on the truth only (its own MjModel copy and its sensor stream); the estimator is never told.
+The schedule is part of the scenario config and so is recorded in meta.json.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+from quadmj.config import FaultConfig
+from quadmj.errors import ConfigError
+from quadmj.plant import Plant
+
+__all__ = ["MocapMode", "FaultSchedule"]
+
+
+class MocapMode(IntEnum):
+    """What the motion-capture system delivers at a step."""
+
+    OK = 0
+    DROPOUT = 1
+    STUCK = 2
+    GLITCH = 3
+
+
+class FaultSchedule:
+    """Per-step fault state of a flight.
+
+    Parameters
+    ----------
+    cfg : FaultConfig
+        The schedule.
+    truth : Plant
+        The true vehicle (its model is modified for rotor faults and wind; never the estimator's).
+    dt : float
+        Control step [s].
+    """
+
+    def __init__(self, cfg: FaultConfig, truth: Plant, dt: float) -> None:
+        self.cfg = cfg
+        self.truth = truth
+        self.dt = dt
+        if cfg.rotor_start >= 0:
+            if not 0 <= cfg.rotor_index < truth.n_rotors:
+                raise ConfigError(f"faults.rotor_index must be in 0..{truth.n_rotors - 1}, got {cfg.rotor_index}")
+            if not 0 <= cfg.rotor_scale <= 1:
+                raise ConfigError(f"faults.rotor_scale must be in [0, 1], got {cfg.rotor_scale}")
+        self._rotor_k = int(round(cfg.rotor_start / dt)) if cfg.rotor_start >= 0 else -1
+        self._gear0 = truth.model.actuator_gear.copy()
+        self.steady_wind = np.array(cfg.wind, dtype=float)
+        self.gust = np.array(cfg.gust_speed, dtype=float)
+        self.active = (
+            cfg.rotor_start >= 0 or cfg.mocap_dropout_start >= 0 or cfg.mocap_stuck_start >= 0
+            or cfg.mocap_glitch_time >= 0 or cfg.gust_start >= 0 or bool(np.any(self.steady_wind))
+        )  # fmt: skip
+        self.has_wind = cfg.gust_start >= 0 or bool(np.any(self.steady_wind))
+        self._glitch_done = False
+
+    def at_step(self, k: int) -> None:
+        """Apply model changes due at step ``k`` (rotor degradation)."""
+        if k == self._rotor_k:
+            i = self.truth.rotors[self.cfg.rotor_index].actuator_id
+            self.truth.model.actuator_gear[i] = self._gear0[i] * self.cfg.rotor_scale
+
+    def wind(self, t: float) -> np.ndarray | None:
+        """World air velocity [m/s] at time ``t`` (steady wind plus a 1 - cos gust), or None when calm."""
+        if not self.has_wind:
+            return None
+        w = self.steady_wind.copy()
+        c = self.cfg
+        if c.gust_start >= 0 and c.gust_start <= t <= c.gust_start + c.gust_duration:
+            w += self.gust * 0.5 * (1 - np.cos(2 * np.pi * (t - c.gust_start) / c.gust_duration))
+        return w
+
+    def mocap(self, t: float) -> MocapMode:
+        """Motion-capture mode at time ``t``."""
+        c = self.cfg
+        if c.mocap_dropout_start >= 0 and c.mocap_dropout_start <= t < c.mocap_dropout_start + c.mocap_dropout_duration:
+            return MocapMode.DROPOUT
+        if c.mocap_stuck_start >= 0 and c.mocap_stuck_start <= t < c.mocap_stuck_start + c.mocap_stuck_duration:
+            return MocapMode.STUCK
+        if c.mocap_glitch_time >= 0 and not self._glitch_done and t >= c.mocap_glitch_time:
+            return MocapMode.GLITCH
+        return MocapMode.OK
+
+    def glitch_used(self) -> None:
+        """Mark the one-shot position glitch as delivered."""
+        self._glitch_done = True

@@ -1,0 +1,187 @@
+"""Free final time: golden-section search over ``t_f`` on a planner built once (the seed's Problem 1 has
+``max over t_f``).
+
+Each evaluation re-solves the same DPP problem with new Δt parameters (see :mod:`quadmj.guidance.lcvx`),
+so the search costs one solve per point and no canonicalization. The bracket comes from the limits:
+
+- lower: :func:`~quadmj.guidance.limits.min_time_bound` (bang-bang along the move, a relaxation);
+- upper: with ``Σ_k w_k Δt T_z,k = m (v_N,z - v_0,z + g t_f)`` (exact for both holds) and ``T_z >= 0``,
+  Jensen's inequality gives ``cost(t_f) >= φ(t_f)``: ``φ = m^1.5 t_f^-0.5 (g t_f + Δv_z)^1.5`` for the
+  energy objective and ``φ = m (g t_f + Δv_z)`` for fuel. The optimum cannot lie where ``φ`` exceeds the
+  cost of a feasible probe, so ``t_hi`` solves ``φ(t_hi) = cost(t_probe)``.
+
+Infeasible evaluations count as ``+inf``; ties move the bracket right, which is where feasibility lies.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from quadmj.errors import GuidanceError, GuidanceInfeasible
+from quadmj.guidance.limits import Limits, as_vec3, min_time_bound
+from quadmj.guidance.plan import Plan
+
+__all__ = ["FreeTfResult", "plan_free_tf", "cost_lower_bound", "curve_array", "GOLDEN"]
+
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # 0.618...
+
+
+@dataclass(frozen=True)
+class FreeTfResult:
+    """Outcome of the free-final-time search.
+
+    Attributes
+    ----------
+    plan : Plan
+        The best plan found.
+    curve : tuple of (float, float)
+        Every evaluated ``(t_f [s], cost)``, sorted by ``t_f``; ``inf`` marks an infeasible ``t_f``.
+    bounds : tuple of float
+        The bracket ``(t_lo, t_hi)`` [s] the search started from.
+    solve_ms : float
+        Total wall time of all evaluations, infeasible ones included [ms].
+    """
+
+    plan: Plan
+    curve: tuple[tuple[float, float], ...]
+    bounds: tuple[float, float]
+    solve_ms: float
+
+    @property
+    def tf(self) -> float:
+        """Best final time [s]."""
+        return self.plan.tf
+
+
+def cost_lower_bound(objective: str, limits: Limits, dvz: float, tf: float) -> float:
+    """``φ(t_f)``: a lower bound on the cost of any feasible plan in ``tf`` seconds (module docstring).
+
+    Parameters
+    ----------
+    objective : str
+        ``energy`` [N^1.5 s], or ``fuel`` / ``seed-fuel`` [N s].
+    dvz : float
+        ``v_N,z - v_0,z`` [m/s].
+    """
+    impulse = limits.mass * (limits.g0 * tf + dvz)  # Σ w Δt T_z [N s]
+    if impulse <= 0:
+        return 0.0
+    if objective == "energy":
+        return tf * (impulse / tf) ** 1.5
+    return impulse
+
+
+def _upper_bound(objective: str, limits: Limits, dvz: float, t_probe: float, cost_probe: float) -> float:
+    """Largest ``t`` with ``φ(t) <= cost_probe`` (φ increases beyond ``max(0, Δv_z/2g)``)."""
+    lo, hi = t_probe, 2.0 * t_probe
+    while cost_lower_bound(objective, limits, dvz, hi) <= cost_probe:
+        lo, hi = hi, 2.0 * hi
+        if hi > 1e6:
+            raise GuidanceError("free t_f: the cost does not grow with t_f; give t_f explicitly")
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if cost_lower_bound(objective, limits, dvz, mid) <= cost_probe:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def plan_free_tf(
+    planner: Any,
+    start: Sequence[float],
+    goal: Sequence[float],
+    v0: Sequence[float] = (0.0, 0.0, 0.0),
+    vf: Sequence[float] = (0.0, 0.0, 0.0),
+    rtol: float = 0.02,
+    max_evals: int = 30,
+) -> FreeTfResult:
+    """Minimize the planner's cost over ``t_f`` by golden-section search.
+
+    Parameters
+    ----------
+    planner : ConvexPlanner, SeedFuelPlanner or ScvxPlanner
+        Any planner with ``limits``, ``objective`` and ``solve(start, goal, tf, v0, vf, explain) -> Plan``.
+        Objectives: ``energy``, ``fuel``, ``seed-fuel`` (``accel2`` decreases forever with ``t_f``).
+    start, goal, v0, vf : sequence of float
+        (3,) boundary conditions, world frame [m, m/s].
+    rtol : float
+        Stop when the bracket is narrower than ``rtol`` times its midpoint. Near the optimum the cost
+        is flat (quadratic in ``t_f``), so 2 % in ``t_f`` is ~0.1 % in cost.
+    max_evals : int
+        Cap on the number of solves.
+
+    Returns
+    -------
+    FreeTfResult
+    """
+    objective = str(getattr(planner.objective, "value", planner.objective))
+    if objective not in ("energy", "fuel", "seed-fuel"):
+        raise GuidanceError(f"free t_f needs an objective that grows with t_f (energy, fuel, seed-fuel), not {objective}")
+    if not (0 < rtol < 1):
+        raise GuidanceError(f"rtol must be in (0, 1), got {rtol}")
+    lim: Limits = planner.limits
+    a, b, va, vb = as_vec3("start", start), as_vec3("goal", goal), as_vec3("v0", v0), as_vec3("vf", vf)
+    t_lo = min_time_bound(lim, a, b, va, vb)
+    if t_lo <= 0:
+        raise GuidanceError("free t_f: start and goal coincide with equal velocities; the optimum is t_f -> 0")
+    plans: dict[float, Plan] = {}
+    costs: dict[float, float] = {}
+    total_ms = 0.0
+
+    def cost(tf: float) -> float:
+        nonlocal total_ms
+        if tf in costs:
+            return costs[tf]
+        t0 = time.perf_counter()
+        try:
+            p = planner.solve(a, b, tf, va, vb, explain=False)
+        except GuidanceInfeasible:
+            costs[tf] = math.inf
+            return math.inf
+        finally:
+            total_ms += (time.perf_counter() - t0) * 1e3
+        plans[tf], costs[tf] = p, p.cost
+        return p.cost
+
+    # A feasible probe: the cheapest t_f grows from the bound by 1.5x until the solver agrees.
+    t_probe = 1.5 * t_lo
+    for _ in range(8):
+        if math.isfinite(cost(t_probe)):
+            break
+        t_probe *= 1.6
+    else:
+        raise GuidanceInfeasible(
+            f"free t_f: no feasible t_f up to {t_probe:.3g} s (lower bound {t_lo:.3g} s) with {lim.describe()}"
+        )
+    dvz = float(vb[2] - va[2])
+    t_hi = max(_upper_bound(objective, lim, dvz, t_probe, costs[t_probe]), t_probe)
+    lo, hi = t_lo, t_hi
+    c = hi - GOLDEN * (hi - lo)
+    d = lo + GOLDEN * (hi - lo)
+    fc, fd = cost(c), cost(d)
+    while hi - lo > rtol * 0.5 * (hi + lo) and len(costs) < max_evals:
+        if fc < fd:
+            hi, d, fd = d, c, fc
+            c = hi - GOLDEN * (hi - lo)
+            fc = cost(c)
+        else:
+            # Ties (both infeasible) move right, towards feasibility.
+            lo, c, fc = c, d, fd
+            d = lo + GOLDEN * (hi - lo)
+            fd = cost(d)
+    best = min(plans, key=lambda t: costs[t])
+    curve = tuple(sorted(costs.items()))
+    plan = plans[best]
+    return FreeTfResult(plan=plan, curve=curve, bounds=(t_lo, t_hi), solve_ms=total_ms)
+
+
+def curve_array(result: FreeTfResult) -> np.ndarray:
+    """(n, 2) array of the evaluated ``(t_f, cost)`` pairs."""
+    return np.array(result.curve, dtype=float)

@@ -1,0 +1,320 @@
+"""Finite-horizon, time-varying LQR along a reference ("neighboring optimal" control).
+
+The deviation ``dx_k = x_k (-) xref_k`` (tangent, :mod:`quadmj.plant`) obeys the linearization
+``dx_{k+1} = A_k dx_k + B_k du_k`` with ``A_k, B_k`` from MuJoCo at the reference points. With cost
+``sum dx' Q dx + du' R du`` and terminal ``dx_N' Q_T dx_N`` (seed eq. 3), the backward recursion of the
+seed's eqs. 13-15 gives the gains:
+
+    K_N = Q_T,   L_k = -(B_k' K_{k+1} B_k + R)^-1 B_k' K_{k+1} A_k,
+    K_k = Q + A_k' (K_{k+1} - K_{k+1} B_k (B_k' K_{k+1} B_k + R)^-1 B_k' K_{k+1}) A_k.
+
+(The seed's eq. 15 omits the ``Q_t`` term of the stage cost; it is restored here — without it the
+recursion is not the cost-to-go of eq. 3.) The seed's continuous Riccati differential equation
+``-P' = A'P + PA - P B R^-1 B' P + Q`` (its Sec. II.B.2) is available too, integrated backward with
+``scipy.integrate.solve_ivp``, and the infinite-horizon DARE is the long-horizon check.
+
+Integral action: the state is augmented with ``xi_{k+1} = xi_k + dt (p_k - pref_k)``, so a constant
+force disturbance (rotor drag the feed-forward missed, a mass error, wind) leaves no steady position
+error — the seed's steady-state z error of its Figs. 9-11 is removed this way. Integral action was
+chosen over an EKF disturbance state because it needs no model of the disturbance and keeps the
+estimator's state the seed's 16.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from scipy.integrate import solve_ivp
+
+from quadmj.config import LQRConfig, Riccati
+from quadmj.errors import ConfigError
+from quadmj.linearize import Linearizer
+from quadmj.plant import Plant
+from quadmj.reference import Reference
+
+__all__ = [
+    "bryson_weights",
+    "riccati_recursion",
+    "riccati_ode",
+    "dare_gain",
+    "augment_integral",
+    "GainSchedule",
+    "schedule_gains",
+    "TrackingController",
+]
+
+
+def bryson_weights(plant: Plant, cfg: LQRConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step Q (nz, nz) and R (nu, nu) by Bryson's rule, scaled by the airframe's own limits.
+
+    ``Q_ii = dt / x_max,i^2``, ``R_jj = dt / u_max,j^2`` with ``u_max`` a fraction of each rotor's thrust
+    range, so a new airframe needs no hand tuning. ``nz = nx + 3`` with integral action.
+    """
+    span = plant.thrust_max - plant.thrust_min
+    xmax = np.concatenate(
+        [
+            np.full(3, cfg.pos_max),
+            np.full(3, cfg.att_max),
+            np.full(3, cfg.vel_max),
+            np.full(3, cfg.rate_max),
+            cfg.rotor_max_frac * span,
+        ]
+    )
+    if cfg.integral:
+        xmax = np.concatenate([xmax, np.full(3, cfg.int_max)])
+    if np.any(xmax <= 0):
+        raise ConfigError("LQR Bryson scales must all be > 0")
+    Q = np.diag(dt / xmax**2)
+    R = np.diag(dt / (cfg.input_max_frac * span) ** 2)
+    return Q, R
+
+
+def augment_integral(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Append the position integral ``xi+ = xi + dt dp`` to a tangent (A, B) pair."""
+    nx, nu = B.shape
+    Az = np.zeros((nx + 3, nx + 3))
+    Az[:nx, :nx] = A
+    Az[nx:, :3] = dt * np.eye(3)
+    Az[nx:, nx:] = np.eye(3)
+    Bz = np.zeros((nx + 3, nu))
+    Bz[:nx] = B
+    return Az, Bz
+
+
+def riccati_recursion(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, QT: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Backward Riccati recursion (seed eqs. 13-15) for a time-varying system.
+
+    Parameters
+    ----------
+    A : numpy.ndarray
+        (N, n, n) state matrices (a single (n, n) matrix means time-invariant, with N given by ``B``).
+    B : numpy.ndarray
+        (N, n, m) input matrices.
+    Q, R, QT : numpy.ndarray
+        Stage and terminal weights.
+
+    Returns
+    -------
+    L : numpy.ndarray
+        (N, m, n) feedback gains, ``du_k = L_k dx_k``.
+    P : numpy.ndarray
+        (N + 1, n, n) cost-to-go matrices ``K_k``, ``P[N] = QT``.
+    """
+    N = B.shape[0]
+    n, m = B.shape[1], B.shape[2]
+    tv = A.ndim == 3
+    L = np.empty((N, m, n))
+    P = np.empty((N + 1, n, n))
+    K = QT.copy()
+    P[N] = K
+    for k in range(N - 1, -1, -1):
+        Ak = A[k] if tv else A
+        Bk = B[k]
+        KB = K @ Bk
+        S = R + Bk.T @ KB
+        G = np.linalg.solve(S, KB.T @ Ak)  # (m, n) = S^-1 B' K A
+        L[k] = -G
+        K = Q + Ak.T @ (K @ Ak) - (Ak.T @ KB) @ G
+        K = 0.5 * (K + K.T)
+        P[k] = K
+    return L, P
+
+
+def riccati_ode(
+    Ac: np.ndarray, Bc: np.ndarray, Qc: np.ndarray, Rc: np.ndarray, PT: np.ndarray, t: np.ndarray,
+    rtol: float = 1e-8, atol: float = 1e-10,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The seed's continuous Riccati differential equation, integrated backward from ``P(t_N) = PT``.
+
+    ``-P' = A'P + PA - P B R^-1 B' P + Q`` (seed Sec. II.B.2 with N = 0), with ``A, B`` piecewise constant on
+    the grid ``t`` (arrays (N, n, n) and (N, n, m)) or constant ((n, n), (n, m)).
+
+    Returns
+    -------
+    L : numpy.ndarray
+        (N, m, n) gains ``du = -R^-1 B' P(t_k) dx`` sampled at the grid points.
+    P : numpy.ndarray
+        (N + 1, n, n) solution at ``t`` and the final time.
+    """
+    n = PT.shape[0]
+    tv = Ac.ndim == 3
+    N = len(t) - 1
+    Rinv = np.linalg.inv(Rc)
+
+    def idx(tau: float) -> int:
+        return int(np.clip(np.searchsorted(t, tau, side="right") - 1, 0, N - 1))
+
+    def rhs(tau: float, y: np.ndarray) -> np.ndarray:
+        P = y.reshape(n, n)
+        k = idx(tau)
+        A = Ac[k] if tv else Ac
+        B = Bc[k] if tv else Bc
+        PB = P @ B
+        dP = -(A.T @ P + P @ A - PB @ Rinv @ PB.T + Qc)
+        return dP.ravel()
+
+    sol = solve_ivp(rhs, (t[-1], t[0]), PT.ravel(), t_eval=t[::-1], rtol=rtol, atol=atol, method="RK45")
+    if not sol.success:
+        raise ConfigError(f"Riccati ODE integration failed: {sol.message}")
+    Ps = sol.y.T[::-1].reshape(len(t), n, n)
+    Ps = 0.5 * (Ps + np.transpose(Ps, (0, 2, 1)))
+    m = Bc.shape[-1]
+    L = np.empty((N, m, n))
+    for k in range(N):
+        B = Bc[k] if tv else Bc
+        L[k] = -Rinv @ B.T @ Ps[k]
+    return L, Ps
+
+
+def dare_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Infinite-horizon discrete LQR: ``(L, P)`` with ``du = L dx`` from the DARE."""
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    L = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return L, P
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """Time-varying gains along a reference.
+
+    Attributes
+    ----------
+    L : numpy.ndarray
+        (N, nu, nz) feedback gains, ``du_k = L_k z_k`` with ``z = [dx; xi]``.
+    P0 : numpy.ndarray
+        (nz, nz) cost-to-go at the first step.
+    Q, R, QT : numpy.ndarray
+        The weights used.
+    integral : bool
+        Whether ``z`` carries the position integral.
+    method : str
+        "discrete" or "ode".
+    spectral_radius : numpy.ndarray
+        (N,) spectral radius of the closed loop ``A_k + B_k L_k`` at each step.
+    """
+
+    L: np.ndarray
+    P0: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    QT: np.ndarray
+    integral: bool
+    method: str
+    spectral_radius: np.ndarray
+
+
+def linearize_along(
+    plant: Plant, ref: Reference, nsub: int = 1, progress=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete (A_k, B_k) of one control step at every reference point (``nsub`` physics steps)."""
+    lin = Linearizer(plant)
+    N, nx, nu = ref.n, plant.nx, plant.nu
+    A = np.empty((N, nx, nx))
+    B = np.empty((N, nx, nu))
+    for k in range(N):
+        Ak, Bk = lin.at(ref.state[k], ref.u[k])
+        if nsub == 1:
+            A[k], B[k] = Ak, Bk
+        else:
+            # Hold the input over nsub identical physics steps (linearized at the same point).
+            Ap = np.linalg.matrix_power(Ak, nsub)
+            acc = np.zeros_like(Bk)
+            Ai = np.eye(nx)
+            for _ in range(nsub):
+                acc += Ai @ Bk
+                Ai = Ai @ Ak
+            A[k], B[k] = Ap, acc
+        if progress is not None and k % 2000 == 0:
+            progress(k, N)
+    return A, B
+
+
+def schedule_gains(
+    plant: Plant, ref: Reference, cfg: LQRConfig, nsub: int = 1, progress=None,
+    AB: tuple[np.ndarray, np.ndarray] | None = None,
+) -> GainSchedule:  # fmt: skip
+    """Finite-horizon TVLQR gains along ``ref`` from MuJoCo's linearization at every reference point."""
+    dt = ref.dt
+    A, B = AB if AB is not None else linearize_along(plant, ref, nsub, progress)
+    if cfg.integral:
+        nz = plant.nx + 3
+        Az = np.empty((ref.n, nz, nz))
+        Bz = np.empty((ref.n, nz, plant.nu))
+        for k in range(ref.n):
+            Az[k], Bz[k] = augment_integral(A[k], B[k], dt)
+    else:
+        Az, Bz = A, B
+    Q, R = bryson_weights(plant, cfg, dt)
+    if cfg.terminal == "dare":
+        try:
+            _, QT = dare_gain(Az[-1], Bz[-1], Q, R)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise ConfigError(f"no stabilizing terminal cost at the end of the reference: {exc}") from None
+    elif cfg.terminal == "q":
+        QT = Q.copy()
+    else:
+        raise ConfigError(f"lqr.terminal must be 'dare' or 'q', got {cfg.terminal!r}")
+    if cfg.riccati == Riccati.DISCRETE:
+        L, P = riccati_recursion(Az, Bz, Q, R, QT)
+    else:
+        nz = Az.shape[1]
+        Ac = (Az - np.eye(nz)) / dt
+        Bc = Bz / dt
+        grid = dt * np.arange(ref.n + 1)
+        L, P = riccati_ode(Ac, Bc, Q / dt, R / dt, QT, grid)
+    rho = np.abs(np.linalg.eigvals(Az + Bz @ L)).max(axis=1)
+    return GainSchedule(
+        L=L, P0=P[0], Q=Q, R=R, QT=QT, integral=cfg.integral, method=cfg.riccati.value, spectral_radius=rho
+    )
+
+
+class TrackingController:
+    """``u_k = u_ref,k + L_k [x_hat (-) x_ref,k ; xi_k]``, clipped to the thrust range. Acts on the estimate only.
+
+    Parameters
+    ----------
+    plant : Plant
+        The vehicle (tangent differences and limits).
+    ref : Reference
+        Reference on the control grid.
+    gains : GainSchedule
+        Gains from :func:`schedule_gains`.
+    int_clip : float
+        Anti-windup bound on each integral component [m s].
+    """
+
+    def __init__(self, plant: Plant, ref: Reference, gains: GainSchedule, int_clip: float = 0.5) -> None:
+        self.plant = plant
+        self.ref = ref
+        self.gains = gains
+        self.int_clip = int_clip
+        nx = plant.nx
+        self.z = np.zeros(nx + (3 if gains.integral else 0))
+        self._dx = self.z[:nx]
+        self._xi = self.z[nx:]
+        self._lo = plant.thrust_min
+        self._hi = plant.thrust_max
+        self.dt = ref.dt
+        self.u = np.empty(plant.nu)
+
+    def reset(self) -> None:
+        """Zero the integral."""
+        self.z[:] = 0.0
+
+    def __call__(self, k: int, x_hat: np.ndarray) -> np.ndarray:
+        """Rotor commands [N] at step ``k`` from the estimate ``x_hat`` (full state)."""
+        k = min(k, self.ref.n - 1)
+        self.plant.diff(x_hat, self.ref.state[k], out=self._dx)
+        u = self.u
+        np.dot(self.gains.L[k], self.z, out=u)
+        u += self.ref.u[k]
+        np.clip(u, self._lo, self._hi, out=u)
+        if self.gains.integral:
+            xi = self._xi
+            xi += self.dt * self._dx[:3]
+            np.clip(xi, -self.int_clip, self.int_clip, out=xi)
+        return u

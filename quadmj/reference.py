@@ -1,0 +1,366 @@
+"""Reference trajectories: time -> full reference state and feed-forward rotor commands.
+
+A :class:`Reference` is sampled exactly on the controller's grid. Its feed-forward comes from
+differential flatness (position and yaw are flat outputs of a multirotor), closed with MuJoCo's own
+inverse dynamics so that every force the model knows about — rotor drag, the fluid model, an offset
+centre of mass — is compensated, not only the seed's drag-free equations:
+
+1. flat outputs ``p, v, a`` and heading ``psi`` on the grid (helix, point-to-point, hover, a convex plan);
+2. the thrust direction ``z_B`` is the required force ``m a - m g - F_aero``; with the heading it fixes
+   the attitude ``R = [x_B, y_B, z_B]`` (x_B in the vertical plane of the heading);
+3. body rates and angular accelerations by central differences of ``R`` along the grid (second order);
+4. ``mj_inverse`` at ``(q, v, a)`` gives the generalized force the rotors must supply; steps 2-4 are
+   iterated because aerodynamic forces depend on the attitude;
+5. rotor thrusts from the wrench by the airframe's mixer (least squares for more than four rotors), and
+   the rotor commands by inverting the exact discrete motor lag.
+
+A reference the airframe cannot fly is refused before flight, naming the limit and the time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
+from quadmj.errors import ConfigError, InfeasibleReference
+from quadmj.plant import Plant, _skew
+
+__all__ = ["Reference", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point", "hover"]
+
+# A flat-output source maps times (N,) to position, velocity, acceleration (N, 3) [m, m/s, m/s^2, world].
+FlatFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class FlatOutputs:
+    """A flat-output trajectory and its description.
+
+    Attributes
+    ----------
+    fn : callable
+        ``fn(t) -> (p, v, a)``, each (len(t), 3), world frame.
+    kind : str
+        Family name (hover, point, helix, plan, minsnap).
+    params : dict
+        Parameters, for meta.json.
+    yaw_policy : YawPolicy
+        How the heading is chosen.
+    yaw : float
+        Fixed heading [rad].
+    """
+
+    fn: FlatFn
+    kind: str
+    params: dict = field(default_factory=dict)
+    yaw_policy: YawPolicy = YawPolicy.FIXED
+    yaw: float = 0.0
+
+
+def hover(position: np.ndarray) -> FlatFn:
+    """Hold ``position`` [m, world]."""
+    p0 = np.asarray(position, float)
+
+    def fn(t: np.ndarray):
+        n = len(t)
+        return np.tile(p0, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
+
+    return fn
+
+
+def point_to_point(start: np.ndarray, goal: np.ndarray, move_time: float) -> FlatFn:
+    """Rest-to-rest minimum-jerk move (quintic in time) from ``start`` to ``goal`` in ``move_time`` seconds."""
+    p0, p1 = np.asarray(start, float), np.asarray(goal, float)
+    if not move_time > 0:
+        raise ConfigError(f"reference.move_time must be > 0 s, got {move_time}")
+
+    def fn(t: np.ndarray):
+        s = np.clip(t / move_time, 0.0, 1.0)[:, None]
+        inside = ((t >= 0) & (t <= move_time))[:, None]
+        pos = p0 + (p1 - p0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        vel = (p1 - p0) * (30 * s**2 - 60 * s**3 + 30 * s**4) / move_time * inside
+        acc = (p1 - p0) * (60 * s - 180 * s**2 + 120 * s**3) / move_time**2 * inside
+        return pos, vel, acc
+
+    return fn
+
+
+def helix(center: tuple[float, float], radius: float, period: float, climb_rate: float, height: float) -> FlatFn:
+    """Helix about a vertical axis, starting on the path at ``(cx + r, cy, height)`` and turning counter-clockwise.
+
+    Parameters
+    ----------
+    center : (float, float)
+        Axis position (x, y) [m].
+    radius : float
+        [m].
+    period : float
+        Time of one turn [s].
+    climb_rate : float
+        Vertical speed [m/s].
+    height : float
+        Start height [m].
+    """
+    cx, cy = center
+    w = 2 * np.pi / period
+
+    def fn(t: np.ndarray):
+        c, s = np.cos(w * t), np.sin(w * t)
+        pos = np.stack([cx + radius * c, cy + radius * s, height + climb_rate * t], axis=1)
+        vel = np.stack([-radius * w * s, radius * w * c, np.full_like(t, climb_rate)], axis=1)
+        acc = np.stack([-radius * w * w * c, -radius * w * w * s, np.zeros_like(t)], axis=1)
+        return pos, vel, acc
+
+    return fn
+
+
+def flat_outputs(cfg: ReferenceConfig, plan: object | None = None) -> FlatOutputs:
+    """The flat-output source described by a ``[reference]`` config (``plan`` for kind plan/minsnap)."""
+    kind = cfg.kind
+    if kind == ReferenceKind.HOVER:
+        fn = hover(np.array(cfg.position))
+        params = {"position": list(cfg.position)}
+    elif kind == ReferenceKind.POINT:
+        fn = point_to_point(np.array(cfg.position), np.array(cfg.goal), cfg.move_time)
+        params = {"start": list(cfg.position), "goal": list(cfg.goal), "move_time": cfg.move_time}
+    elif kind == ReferenceKind.HELIX:
+        fn = helix(cfg.center, cfg.radius, cfg.period, cfg.climb_rate, cfg.height)
+        params = {
+            "center": list(cfg.center),
+            "radius": cfg.radius,
+            "period": cfg.period,
+            "climb_rate": cfg.climb_rate,
+            "height": cfg.height,
+        }
+    elif kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP):
+        if plan is None or not hasattr(plan, "sample"):
+            raise ConfigError(f"reference kind {kind.value!r} needs a plan with sample(t)")
+
+        def fn(t: np.ndarray, _plan=plan):
+            out = _plan.sample(t)
+            return out[0], out[1], out[2]
+
+        params = {"plan": getattr(plan, "objective", kind.value), "tf": float(getattr(plan, "tf", 0.0))}
+    else:  # pragma: no cover - enum exhausted
+        raise ConfigError(f"unknown reference kind {kind}")
+    return FlatOutputs(fn=fn, kind=kind.value, params=params, yaw_policy=cfg.yaw_policy, yaw=cfg.yaw)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference sampled on the control grid.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        (N,) times [s], ``t[k] = k dt``.
+    dt : float
+        Control step [s].
+    state : numpy.ndarray
+        (N, ns) full reference state ``[qpos, qvel, act]`` (act = rotor thrust states [N]).
+    u : numpy.ndarray
+        (N, nu) feed-forward rotor commands [N].
+    acc : numpy.ndarray
+        (N, 3) reference acceleration [m/s^2, world].
+    tilt : numpy.ndarray
+        (N,) angle between body z and world z [rad].
+    kind : str
+        Source family.
+    params : dict
+        Source parameters.
+    residual : float
+        Largest wrench the rotors could not produce in the least-squares mix [N or N m] (0 when flat).
+    """
+
+    t: np.ndarray
+    dt: float
+    state: np.ndarray
+    u: np.ndarray
+    acc: np.ndarray
+    tilt: np.ndarray
+    kind: str
+    params: dict
+    residual: float
+
+    @property
+    def n(self) -> int:
+        """Number of control steps."""
+        return len(self.t)
+
+    def positions(self, plant: Plant) -> np.ndarray:
+        """(N, 3) reference positions [m, world]."""
+        a = plant.qpos_adr
+        return self.state[:, a : a + 3]
+
+    def describe(self) -> dict:
+        """JSON-ready description for meta.json."""
+        return {"kind": self.kind, **self.params, "n": self.n, "dt": self.dt, "residual": self.residual}
+
+
+def _attitude(force: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) with z_B along ``force`` and x_B in the vertical plane of heading ``yaw``."""
+    z = force / np.linalg.norm(force, axis=1, keepdims=True)
+    xc = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
+    y = np.cross(z, xc)
+    ny = np.linalg.norm(y, axis=1, keepdims=True)
+    if np.any(ny < 1e-9):
+        raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
+    y = y / ny
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=2)
+
+
+def _rates(Rm: np.ndarray, h: float) -> np.ndarray:
+    """Body rates (N, 3) by central differences of the rotations on a grid of step h (ends one-sided)."""
+    rot = Rotation.from_matrix(Rm)
+    w = np.empty((len(Rm), 3))
+    rel = rot[:-2].inv() * rot[2:]
+    w[1:-1] = rel.as_rotvec() / (2 * h)
+    w[0] = (rot[0].inv() * rot[1]).as_rotvec() / h
+    w[-1] = (rot[-2].inv() * rot[-1]).as_rotvec() / h
+    return w
+
+
+def build_reference(
+    plant: Plant,
+    flat: FlatOutputs,
+    duration: float,
+    dt: float,
+    tilt_max_deg: float = 60.0,
+    iterations: int = 3,
+    margin: float = 0.0,
+) -> Reference:
+    """Sample a flat-output trajectory on the control grid and compute its flatness feed-forward.
+
+    Parameters
+    ----------
+    plant : Plant
+        The vehicle (mass, inertia, mixer, limits and aerodynamics all come from its model).
+    flat : FlatOutputs
+        Position trajectory and heading policy.
+    duration : float
+        Flight length [s]; the grid is ``k dt`` for ``k = 0 .. round(duration/dt) - 1``.
+    dt : float
+        Control step [s] (an integer multiple of the model's timestep).
+    tilt_max_deg : float
+        Largest acceptable tilt [deg].
+    iterations : int
+        Fixed-point iterations between attitude and aerodynamic force.
+    margin : float
+        Fraction of the thrust range kept free for feedback at both ends.
+
+    Raises
+    ------
+    InfeasibleReference
+        When any rotor command leaves the thrust range, or the tilt exceeds ``tilt_max_deg``, naming
+        the rotor or limit and the first time it happens.
+    """
+    m = plant.model
+    n = int(round(duration / dt))
+    if n < 3:
+        raise ConfigError(f"run.duration = {duration} s is shorter than three control steps")
+    # Two extra samples at each end make every central difference on the grid two-sided.
+    tt = dt * np.arange(-2, n + 2)
+    p, v, a = flat.fn(tt)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
+        raise InfeasibleReference("the reference has NaN or infinite positions, velocities or accelerations")
+    if flat.yaw_policy == YawPolicy.TANGENT:
+        sp = np.hypot(v[:, 0], v[:, 1])
+        raw = np.arctan2(v[:, 1], v[:, 0])
+        raw = np.where(sp > 1e-6, raw, flat.yaw)
+        yaw = np.unwrap(raw)
+    else:
+        yaw = np.full(len(tt), flat.yaw)
+
+    mass, g = plant.mass, plant.gravity
+    d = mujoco.MjData(m)
+    nv = m.nv
+    qa, da = plant.qpos_adr, plant.dof_adr
+    F = mass * (a - g)  # first guess: the seed's drag-free balance
+    qfrc = np.zeros((len(tt), nv))
+    Dm = plant.drag_matrix
+    for _ in range(max(iterations, 1)):
+        Rm = _attitude(F, yaw)
+        w = _rates(Rm, dt)
+        alpha = np.gradient(w, dt, axis=0)
+        quat = Rotation.from_matrix(Rm).as_quat(scalar_first=True)
+        # Rotor drag at this attitude: body wrench D [R^T v; omega], world force R f_B.
+        vb = np.einsum("nji,nj->ni", Rm, v)
+        wrench_b = np.concatenate([vb, w], axis=1) @ Dm.T
+        f_drag_w = np.einsum("nij,nj->ni", Rm, wrench_b[:, :3])
+        tau_drag_o = wrench_b[:, 3:] + np.cross(plant.com_offset, wrench_b[:, :3])
+        for k in range(len(tt)):
+            d.qpos[qa : qa + 3] = p[k]
+            d.qpos[qa + 3 : qa + 7] = quat[k]
+            d.qvel[da : da + 3] = v[k]
+            d.qvel[da + 3 : da + 6] = w[k]
+            d.qacc[da : da + 3] = a[k]
+            d.qacc[da + 3 : da + 6] = alpha[k]
+            mujoco.mj_inverse(m, d)
+            qfrc[k] = d.qfrc_inverse
+        # What the rotors must supply = inverse-dynamics force minus the rotor drag (MuJoCo's passive
+        # fluid forces are already inside qfrc_inverse).
+        F = qfrc[:, da : da + 3] - f_drag_w
+    tau_o = qfrc[:, da + 3 : da + 6] - tau_drag_o  # body frame, about the body origin
+
+    # Rotor thrusts from the body wrench [F_B; tau_B about origin] = W_o T (least squares beyond 4 rotors).
+    W_o = plant.wrench_map.copy()
+    W_o[3:] += _skew(plant.com_offset) @ W_o[:3]
+    Fb = np.einsum("nji,nj->ni", Rm, F)
+    wrench = np.concatenate([Fb, tau_o], axis=1)
+    T, *_ = np.linalg.lstsq(W_o, wrench.T, rcond=None)
+    T = T.T
+    resid = np.abs(wrench - T @ W_o.T)
+    residual = float(resid[2:-2].max())
+
+    # Rotor commands: invert the exact discrete lag T_{k+1} = T_k e^{-dt/tau} + u_k (1 - e^{-dt/tau}).
+    tau = plant.motor_tau
+    with np.errstate(divide="ignore"):
+        decay = np.where(tau > 0, np.exp(-dt / np.where(tau > 0, tau, 1.0)), 0.0)
+    U = (T[1:] - T[:-1] * decay) / (1 - decay)
+    U = U[1 : n + 1]
+    T = T[2 : n + 2]
+
+    sl = slice(2, n + 2)
+    state = np.zeros((n, plant.ns))
+    state[:, qa : qa + 3] = p[sl]
+    state[:, qa + 3 : qa + 7] = quat[sl]
+    state[:, m.nq + da : m.nq + da + 3] = v[sl]
+    state[:, m.nq + da + 3 : m.nq + da + 6] = w[sl]
+    state[:, m.nq + nv :] = T
+    tilt = np.arccos(np.clip(Rm[sl, 2, 2], -1.0, 1.0))
+    t = tt[sl]
+
+    _check_limits(plant, t, U, T, tilt, tilt_max_deg, margin)
+    return Reference(
+        t=t, dt=dt, state=state, u=U, acc=a[sl].copy(), tilt=tilt, kind=flat.kind, params=flat.params,
+        residual=residual,
+    )  # fmt: skip
+
+
+def _check_limits(
+    plant: Plant, t: np.ndarray, U: np.ndarray, T: np.ndarray, tilt: np.ndarray, tilt_max_deg: float, margin: float
+) -> None:
+    """Raise :class:`InfeasibleReference` at the first violated limit."""
+    span = plant.thrust_max - plant.thrust_min
+    lo = plant.thrust_min + margin * span
+    hi = plant.thrust_max - margin * span
+    for arr, what in ((U, "command"), (T, "thrust")):
+        over = arr > hi + 1e-9
+        under = arr < lo - 1e-9
+        for bad, word, lim in ((over, "above", hi), (under, "below", lo)):
+            if bad.any():
+                k, i = np.argwhere(bad)[0]
+                raise InfeasibleReference(
+                    f"the reference needs rotor {plant.rotors[i].name} {what} {arr[k, i]:.3f} N, {word} its limit "
+                    f"{lim[i]:.3f} N, at t = {t[k]:.3f} s"
+                )
+    if np.any(np.degrees(tilt) > tilt_max_deg):
+        k = int(np.argmax(np.degrees(tilt) > tilt_max_deg))
+        raise InfeasibleReference(
+            f"the reference tilts {np.degrees(tilt[k]):.1f} deg, beyond the {tilt_max_deg:g} deg limit, at t = {t[k]:.3f} s"
+        )

@@ -1,0 +1,229 @@
+"""Sensor suites: what the estimator may see of the truth.
+
+Two suites, both read from the MJCF's own sensors (``<gyro>``, ``<accelerometer>``, ``<framepos>``,
+``<framequat>``) after a forward pass of the true state:
+
+``full``
+    the seed's full-state measurement (its Fig. 6b): every tangent entry with additive white noise.
+``imu-mocap``
+    gyro and accelerometer every control step, motion-capture position and attitude at a lower rate,
+    with white noise and optional constant biases.
+
+Noise is drawn up front, one seeded stream per source (:class:`NoiseStreams`), so the hot loop draws
+nothing and two runs with the same seed are bit-identical.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadmj.config import SensorConfig, SensorSuite
+from quadmj.errors import ConfigError, ModelError
+from quadmj.plant import Plant
+
+__all__ = ["NoiseStreams", "Measurement", "SensorModel", "STREAMS"]
+
+# One independent stream per source, in this order (a new source is appended, never inserted).
+STREAMS = (
+    "process_force",
+    "process_torque",
+    "rotor_command",
+    "gyro",
+    "accel",
+    "mocap_pos",
+    "mocap_att",
+    "full_state",
+    "initial_estimate",
+    "faults",
+)
+
+
+class NoiseStreams:
+    """Independent generators spawned from one seed: ``streams["gyro"]`` and so on."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = int(seed)
+        children = np.random.SeedSequence(self.seed).spawn(len(STREAMS))
+        self._gens = {name: np.random.default_rng(ss) for name, ss in zip(STREAMS, children, strict=True)}
+
+    def __getitem__(self, name: str) -> np.random.Generator:
+        return self._gens[name]
+
+
+@dataclass
+class Measurement:
+    """One control step's measurements (arrays reused between steps; flags say what is fresh).
+
+    Attributes
+    ----------
+    has_imu, has_mocap, has_full : bool
+        Which groups were sampled this step.
+    imu : numpy.ndarray
+        (6,) ``[gyro (rad/s, body), accel (m/s^2 specific force, body)]``.
+    mocap_pos : numpy.ndarray
+        (3,) position [m, world].
+    mocap_quat : numpy.ndarray
+        (4,) attitude (w, x, y, z).
+    full : numpy.ndarray
+        (ns,) noisy full state (the seed's suite).
+    """
+
+    has_imu: bool
+    has_mocap: bool
+    has_full: bool
+    imu: np.ndarray
+    mocap_pos: np.ndarray
+    mocap_quat: np.ndarray
+    full: np.ndarray
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (w, x, y, z) quaternions (batched over leading axes)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def _rotvec_quat(r: np.ndarray) -> np.ndarray:
+    """Quaternions (w, x, y, z) of rotation vectors (batched)."""
+    ang = np.linalg.norm(r, axis=-1, keepdims=True)
+    half = 0.5 * ang
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(ang > 1e-12, np.sin(half) / ang, 0.5)
+    return np.concatenate([np.cos(half), r * k], axis=-1)
+
+
+class SensorModel:
+    """Turns the truth's sensordata into noisy measurements.
+
+    Parameters
+    ----------
+    plant : Plant
+        The vehicle; its MJCF must declare the sensors the suite needs.
+    cfg : SensorConfig
+        Suite, rates, noise and biases.
+    dt : float
+        Control step [s].
+    n_steps : int
+        Flight length in control steps (noise is drawn for all of them).
+    streams : NoiseStreams
+        Seeded generators.
+    """
+
+    def __init__(self, plant: Plant, cfg: SensorConfig, dt: float, n_steps: int, streams: NoiseStreams) -> None:
+        self.plant = plant
+        self.cfg = cfg
+        self.suite = cfg.suite
+        self.dt = dt
+        if cfg.suite == SensorSuite.IMU_MOCAP:
+            missing = [k for k in ("gyro", "accel", "mocap_pos", "mocap_quat") if k not in plant.sensor_slices]
+            if missing:
+                raise ModelError(
+                    f"{plant.source}: the imu-mocap suite needs sensors {missing} (gyro, accelerometer, framepos, "
+                    "framequat) in the MJCF"
+                )
+            ratio = 1.0 / (cfg.mocap_rate * dt)
+            self.mocap_every = int(round(ratio))
+            if self.mocap_every < 1 or abs(ratio - self.mocap_every) > 1e-6:
+                raise ConfigError(
+                    f"sensors.mocap_rate = {cfg.mocap_rate} Hz is not an integer divisor of the control rate "
+                    f"{1 / dt:g} Hz"
+                )
+            sl = plant.sensor_slices
+            self._sl_gyro, self._sl_acc = sl["gyro"], sl["accel"]
+            self._sl_mp, self._sl_mq = sl["mocap_pos"], sl["mocap_quat"]
+            self.n_gyro = streams["gyro"].standard_normal((n_steps, 3)) * cfg.gyro_sigma
+            self.n_acc = streams["accel"].standard_normal((n_steps, 3)) * cfg.accel_sigma
+            self.n_mp = streams["mocap_pos"].standard_normal((n_steps, 3)) * cfg.mocap_pos_sigma
+            att = streams["mocap_att"].standard_normal((n_steps, 3)) * np.radians(cfg.mocap_att_sigma_deg)
+            self.n_mq = _rotvec_quat(att)
+            self.gyro_bias = np.array(cfg.gyro_bias)
+            self.accel_bias = np.array(cfg.accel_bias)
+        else:
+            self.mocap_every = 1
+            self.sigma_full = self.full_sigmas(plant, cfg)
+            self.n_full = streams["full_state"].standard_normal((n_steps, plant.nx)) * self.sigma_full
+        ns = plant.ns
+        self.meas = Measurement(
+            False, False, False, np.zeros(6), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(ns)
+        )
+        self._state = np.zeros(ns)
+
+    @staticmethod
+    def full_sigmas(plant: Plant, cfg: SensorConfig) -> np.ndarray:
+        """(nx,) noise 1-sigma of the full-state suite, tangent layout."""
+        return np.concatenate(
+            [
+                np.full(3, cfg.full_pos_sigma),
+                np.full(3, cfg.full_att_sigma),
+                np.full(3, cfg.full_vel_sigma),
+                np.full(3, cfg.full_rate_sigma),
+                np.full(plant.na, cfg.full_rotor_sigma),
+            ]
+        )
+
+    def measure(self, k: int, d, mocap_ok: bool = True) -> Measurement:
+        """Measurements of step ``k`` from the truth's MjData ``d`` (after a forward pass).
+
+        ``mocap_ok`` False models a motion-capture dropout (no sample this step).
+        """
+        meas = self.meas
+        if self.suite == SensorSuite.IMU_MOCAP:
+            sd = d.sensordata
+            imu = meas.imu
+            imu[:3] = sd[self._sl_gyro]
+            imu[:3] += self.gyro_bias
+            imu[:3] += self.n_gyro[k]
+            imu[3:] = sd[self._sl_acc]
+            imu[3:] += self.accel_bias
+            imu[3:] += self.n_acc[k]
+            meas.has_imu = True
+            meas.has_mocap = mocap_ok and (k % self.mocap_every == 0)
+            if meas.has_mocap:
+                meas.mocap_pos[:] = sd[self._sl_mp]
+                meas.mocap_pos += self.n_mp[k]
+                meas.mocap_quat[:] = _quat_mul(sd[self._sl_mq], self.n_mq[k])
+        else:
+            s = self.plant.get_state(d, self._state)
+            self.plant.add(s, self.n_full[k], out=meas.full)
+            meas.has_full = True
+        return meas
+
+    def layout(self) -> dict:
+        """Measurement-vector layout for meta.json."""
+        if self.suite == SensorSuite.IMU_MOCAP:
+            return {
+                "suite": self.suite.value,
+                "columns": ["gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z", "mocap_x", "mocap_y",
+                            "mocap_z", "mocap_qw", "mocap_qx", "mocap_qy", "mocap_qz"],
+                "mocap_every": self.mocap_every,
+            }  # fmt: skip
+        return {"suite": self.suite.value, "columns": [f"s{i}" for i in range(self.plant.ns)]}
+
+    @property
+    def n_columns(self) -> int:
+        """Width of the logged measurement vector."""
+        return 13 if self.suite == SensorSuite.IMU_MOCAP else self.plant.ns
+
+    def write_row(self, row: np.ndarray) -> None:
+        """Copy this step's measurements into a log row (NaN where not sampled)."""
+        meas = self.meas
+        if self.suite == SensorSuite.IMU_MOCAP:
+            row[:6] = meas.imu
+            if meas.has_mocap:
+                row[6:9] = meas.mocap_pos
+                row[9:13] = meas.mocap_quat
+            else:
+                row[6:13] = np.nan
+        else:
+            row[:] = meas.full

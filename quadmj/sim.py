@@ -1,0 +1,376 @@
+"""The closed loop: truth -> sensors -> EKF -> TVLQR -> truth. The only place truth meets estimate.
+
+Each control step ``k`` (seed Fig. 4, with MuJoCo in place of the Simulink plant):
+
+1. the truth is at ``x_k``; its MJCF sensors are read (with noise, bias, dropouts);
+2. the EKF corrects its prior with them (and linearizes MuJoCo at the prior);
+3. the TVLQR computes rotor commands from the *estimate*, clipped to the thrust range;
+4. the truth advances ``nsub`` physics steps with the commands plus rotor-command noise and force /
+   torque disturbances; the EKF predicts with the commands it sent.
+
+Python API::
+
+    from quadmj.config import load_scenario
+    from quadmj.plant import Plant
+    from quadmj.sim import prepare, fly
+
+    cfg = load_scenario("helix-a")
+    plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
+    setup = prepare(plant, cfg)            # reference + gain schedule
+    result = fly(setup)                    # -> FlightResult (log arrays, metrics)
+    print(result.metrics["pos_rmse_m"])
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, to_dict
+from quadmj.ekf import EKF
+from quadmj.errors import ConfigError, DivergenceError
+from quadmj.faults import FaultSchedule, MocapMode
+from quadmj.lqr import GainSchedule, TrackingController, schedule_gains
+from quadmj.metrics import compute_metrics
+from quadmj.plant import Plant
+from quadmj.reference import Reference, build_reference, flat_outputs
+from quadmj.runlog import RunDir, git_commit, versions
+from quadmj.sensors import NoiseStreams, SensorModel
+from quadmj.telemetry import Frame, Observer
+
+__all__ = ["FlightSetup", "FlightResult", "prepare", "fly", "substeps", "Status"]
+
+Progress = Callable[[str, int, int], None]
+
+
+class Status:
+    """Exit status of a flight (``metrics.json`` / ``meta.json`` ``status``)."""
+
+    OK = "ok"
+    DIVERGED = "diverged"
+    CRASHED = "crashed"
+    INTERRUPTED = "interrupted"
+
+
+def substeps(plant: Plant, control_dt: float) -> int:
+    """Physics steps per control step; refuses a control step that is not an integer multiple (dm_control's rule)."""
+    h = plant.timestep
+    ratio = control_dt / h
+    n = int(round(ratio))
+    if n < 1 or abs(ratio - n) > 1e-9 * max(ratio, 1.0):
+        raise ConfigError(
+            f"run.control_dt = {control_dt} s is not an integer multiple of the model's timestep {h} s "
+            f"(ratio {ratio:.6g})"
+        )
+    return n
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    """Everything decided before the first step.
+
+    Attributes
+    ----------
+    plant : Plant
+        The model the controller and estimator use.
+    cfg : ScenarioConfig
+        The scenario.
+    ref : Reference
+        Reference on the control grid.
+    gains : GainSchedule
+        TVLQR gains along it.
+    nsub : int
+        Physics steps per control step.
+    plan : object or None
+        The guidance plan flown, if any (anything with ``to_dict()``).
+    setup_time_s : float
+        Wall time of reference + gains [s].
+    """
+
+    plant: Plant
+    cfg: ScenarioConfig
+    ref: Reference
+    gains: GainSchedule
+    nsub: int
+    plan: object | None = None
+    setup_time_s: float = 0.0
+
+
+@dataclass
+class FlightResult:
+    """Outcome of a flight: log arrays (schema in :mod:`quadmj.telemetry`), metrics and status."""
+
+    log: dict
+    metrics: dict
+    status: str
+    run_dir: RunDir | None = None
+    meta: dict = field(default_factory=dict)
+
+
+def prepare(
+    plant: Plant, cfg: ScenarioConfig, plan: object | None = None, progress: Progress | None = None
+) -> FlightSetup:
+    """Build the reference (refusing one the airframe cannot fly) and the TVLQR gain schedule."""
+    t0 = time.perf_counter()
+    nsub = substeps(plant, cfg.run.control_dt)
+    if cfg.reference.kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP) and plan is None:
+        raise ConfigError(f"reference kind {cfg.reference.kind.value!r} needs a plan (quadmj fly convex builds one)")
+    flat = flat_outputs(cfg.reference, plan)
+    ref = build_reference(plant, flat, cfg.run.duration, cfg.run.control_dt, cfg.reference.tilt_max_deg)
+    cb = None
+    if progress is not None:
+
+        def cb(k: int, n: int) -> None:
+            progress("gains", k, n)
+
+    gains = schedule_gains(plant, ref, cfg.lqr, nsub=nsub, progress=cb)
+    return FlightSetup(plant, cfg, ref, gains, nsub, plan, time.perf_counter() - t0)
+
+
+def _integrator(m: mujoco.MjModel) -> Callable:
+    integ = m.opt.integrator
+    if integ == mujoco.mjtIntegrator.mjINT_EULER:
+        return mujoco.mj_Euler
+    if integ in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
+        return mujoco.mj_implicit
+    raise ConfigError("the truth integrator must be Euler, implicit or implicitfast")
+
+
+def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
+    cfg = setup.cfg
+    ref = setup.ref
+    pts = ref.positions(setup.plant)
+    stride = max(1, len(pts) // 2000)
+    meta = {
+        "scenario": cfg.name,
+        "seed": cfg.run.seed,
+        "config": to_dict(cfg),
+        "model": setup.plant.source,
+        "dt": cfg.run.control_dt,
+        "nsub": setup.nsub,
+        "timestep": setup.plant.timestep,
+        "n_steps": ref.n,
+        "nq": setup.plant.model.nq,
+        "nv": setup.plant.model.nv,
+        "na": setup.plant.model.na,
+        "qpos_adr": setup.plant.qpos_adr,
+        "rotor_names": [r.name for r in setup.plant.rotors],
+        "reference": ref.describe(),
+        "reference_path": pts[::stride].tolist(),
+        "measurements": sensors.layout(),
+        "gains": {"method": setup.gains.method, "integral": setup.gains.integral,
+                  "max_spectral_radius": float(setup.gains.spectral_radius.max())},
+        "setup_time_s": setup.setup_time_s,
+        "versions": versions(),
+        "git_commit": git_commit(),
+    }  # fmt: skip
+    if setup.plan is not None:
+        meta["plan_file"] = "plan.json"
+    return meta
+
+
+def fly(
+    setup: FlightSetup,
+    observers: Sequence[Observer] = (),
+    run_dir: RunDir | None = None,
+    progress: Progress | None = None,
+    raise_on_divergence: bool = True,
+) -> FlightResult:
+    """Fly the scenario: returns the log and metrics; writes the run directory when given.
+
+    A divergence (non-finite state, MuJoCo instability warning, or a tracking error beyond
+    ``run.diverge_distance``) ends the flight with status ``diverged``: the partial log and metrics are
+    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False).
+    Any other exception leaves status ``crashed`` and the partial log, and propagates.
+    """
+    plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
+    N, ns, nx, nu = ref.n, plant.ns, plant.nx, plant.nu
+    streams = NoiseStreams(cfg.run.seed)
+    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, N, streams)
+
+    # --- the truth: its own model copy (faults change it), its own data
+    truth = plant.copy()
+    tm = truth.model
+    tm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET  # divergence must be seen, not reset away
+    faults = FaultSchedule(cfg.faults, truth, cfg.run.control_dt)
+    x0 = ref.state[0].copy()
+    d = truth.make_data(x0)
+    integrate = _integrator(tm)
+
+    # --- the estimator: same MJCF, its own data; starts near (not at) the truth
+    x_hat0 = x0.copy()
+    if cfg.ekf.init_pos_error > 0:
+        dx = np.zeros(nx)
+        dx[:3] = streams["initial_estimate"].standard_normal(3) * cfg.ekf.init_pos_error
+        x_hat0 = plant.add(x0, dx)
+    ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub)
+    ctrl = TrackingController(plant, ref, setup.gains, cfg.lqr.int_clip)
+
+    # --- noise drawn up front, one stream per source
+    nz = cfg.noise
+    f_noise = streams["process_force"].standard_normal((N, 3)) * nz.force_sigma
+    t_noise = streams["process_torque"].standard_normal((N, 3)) * nz.torque_sigma
+    u_noise = streams["rotor_command"].standard_normal((N, nu)) * nz.rotor_sigma
+
+    # --- log buffers
+    L = {
+        "t": ref.t.copy(),
+        "state": np.full((N, ns), np.nan),
+        "est": np.full((N, ns), np.nan),
+        "P_diag": np.full((N, nx), np.nan),
+        "P_pos": np.full((N, 3, 3), np.nan),
+        "ref": ref.state,
+        "u_ref": ref.u,
+        "ctrl": np.full((N, nu), np.nan),
+        "meas": np.full((N, sensors.n_columns), np.nan),
+        "nis": np.full(N, np.nan),
+        "nis_dof": np.zeros(N),
+        "nees": np.full(N, np.nan),
+        "rejected": np.zeros(N),
+        "power": np.full(N, np.nan),
+        "energy": np.full(N, np.nan),
+    }
+    P_hist = np.empty((N, nx, nx))
+    S, E, C, M = L["state"], L["est"], L["ctrl"], L["meas"]
+    meta = _meta(setup, sensors)
+    if run_dir is not None:
+        run_dir.write_meta(meta)
+        if setup.plan is not None and hasattr(setup.plan, "to_dict"):
+            run_dir.write_json("plan.json", setup.plan.to_dict())
+    info = {**meta, "run_dir": str(run_dir.path) if run_dir else None}
+    if setup.plan is not None and hasattr(setup.plan, "to_dict"):
+        info["plan"] = setup.plan.to_dict()
+    for ob in observers:
+        ob.start(info)
+
+    body = truth.body_id
+    qa = truth.qpos_adr
+    a0 = tm.nq + tm.nv
+    pr = ref.state[:, qa : qa + 3]
+    diverge = cfg.run.diverge_distance
+    mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
+    stuck_pos = np.zeros(3)
+    stuck_quat = np.array([1.0, 0, 0, 0])
+    uc = np.empty(nu)
+    lo, hi = truth.thrust_min, truth.thrust_max
+    status, error = Status.OK, None
+    k_done = 0
+    wall0 = time.perf_counter()
+    try:
+        for k in range(N):
+            tk = ref.t[k]
+            if faults.active:
+                faults.at_step(k)
+            wind = faults.wind(tk) if faults.has_wind else None
+            if wind is not None:
+                tm.opt.wind[:] = wind
+            # 1. truth forces at x_k (drag + disturbance), forward pass, sensors
+            truth.apply_drag(d, wind)
+            xf = d.xfrc_applied[body]
+            xf[:3] += f_noise[k]
+            xf[3:] += d.xmat[body].reshape(3, 3) @ t_noise[k]
+            mujoco.mj_forward(tm, d)
+            mode = faults.mocap(tk) if faults.active and mocap_on else MocapMode.OK
+            meas = sensors.measure(k, d, mocap_ok=mode != MocapMode.DROPOUT)
+            if mocap_on and meas.has_mocap:
+                if mode == MocapMode.STUCK:
+                    meas.mocap_pos[:] = stuck_pos
+                    meas.mocap_quat[:] = stuck_quat
+                else:
+                    if mode == MocapMode.GLITCH:
+                        meas.mocap_pos += np.asarray(cfg.faults.mocap_glitch)
+                        faults.glitch_used()
+                    stuck_pos[:] = meas.mocap_pos
+                    stuck_quat[:] = meas.mocap_quat
+            # 2. estimator update (measurements only)
+            st = ekf.update(meas)
+            # 3. control from the estimate
+            u = ctrl(k, ekf.x)
+            # 4. truth advances with noisy commands; the estimator predicts with what was sent
+            np.add(u, u_noise[k], out=uc)
+            np.clip(uc, lo, hi, out=uc)
+            d.ctrl[:] = uc
+            mujoco.mj_forwardSkip(tm, d, mujoco.mjtStage.mjSTAGE_VEL, 1)
+            truth.get_state(d, S[k])
+            integrate(tm, d)
+            for _ in range(nsub - 1):
+                truth.apply_drag(d, wind)
+                d.xfrc_applied[body, :3] += f_noise[k]
+                mujoco.mj_step(tm, d)
+            E[k] = ekf.x
+            P_hist[k] = ekf.P
+            C[k] = u
+            sensors.write_row(M[k])
+            L["nis"][k] = st.nis
+            L["nis_dof"][k] = st.dof
+            L["rejected"][k] = st.rejected
+            ekf.predict(u)
+            k_done = k + 1
+            if observers:
+                fr = Frame(
+                    k=k, t=float(tk), pos=S[k, qa : qa + 3], quat=S[k, qa + 3 : qa + 7], pos_est=E[k, qa : qa + 3],
+                    quat_est=E[k, qa + 3 : qa + 7], P_pos=P_hist[k, :3, :3], pos_ref=pr[k], thrust=S[k, a0:],
+                    ctrl=C[k], energy=float("nan"), nis=float(st.nis), nees=float("nan"),
+                )  # fmt: skip
+                for ob in observers:
+                    ob.update(fr)
+            if k % 25 == 0:
+                if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+                    raise DivergenceError(f"the state became non-finite at t = {tk:.3f} s")
+                if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+                    raise DivergenceError(f"MuJoCo reported unstable accelerations at t = {tk:.3f} s")
+                dist = float(np.linalg.norm(S[k, qa : qa + 3] - pr[k]))
+                if dist > diverge:
+                    raise DivergenceError(
+                        f"tracking error {dist:.2f} m exceeds run.diverge_distance = {diverge} m at t = {tk:.3f} s"
+                    )
+                if progress is not None and k % 1000 == 0:
+                    progress("flight", k, N)
+    except DivergenceError as exc:
+        status, error = Status.DIVERGED, str(exc)
+    except KeyboardInterrupt:
+        status, error = Status.INTERRUPTED, "interrupted by the user"
+    except Exception as exc:  # noqa: BLE001 - recorded, then re-raised below
+        status, error = Status.CRASHED, f"{type(exc).__name__}: {exc}"
+        crash = exc
+    wall = time.perf_counter() - wall0
+
+    # --- finalize: truncate to the steps done, NEES in one batch, energy
+    n = k_done
+    log = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == N else v) for k, v in L.items()}
+    if n > 0:
+        err = np.empty((n, nx))
+        for i in range(n):
+            plant.diff(log["state"][i], log["est"][i], out=err[i])
+        Ph = P_hist[:n]
+        log["nees"] = np.einsum("ni,ni->n", err, np.linalg.solve(Ph, err[..., None])[..., 0])
+        log["P_diag"] = np.diagonal(Ph, axis1=1, axis2=2).copy()
+        log["P_pos"] = Ph[:, :3, :3].copy()
+        log["power"] = plant.power(log["state"][:, a0:]).sum(axis=1)
+        log["energy"] = np.cumsum(log["power"]) * cfg.run.control_dt
+    radius = cfg.reference.radius if cfg.reference.kind == ReferenceKind.HELIX else None
+    metrics = compute_metrics(log, qa, nx, cfg.run.settle_time, wall, status, radius) if n > 1 else {
+        "status": status, "steps": n}  # fmt: skip
+    if error:
+        metrics["error"] = error
+    metrics["nees_dof"] = nx
+    metrics["setup_time_s"] = setup.setup_time_s
+    if run_dir is not None:
+        run_dir.write_log(log)
+        run_dir.write_metrics(metrics)
+        run_dir.set_status(status, error)
+    for ob in observers:
+        ob.finish(status)
+    result = FlightResult(log=log, metrics=metrics, status=status, run_dir=run_dir, meta=meta)
+    if status == Status.DIVERGED and raise_on_divergence:
+        where = f" (partial log in {run_dir.path})" if run_dir is not None else ""
+        raise DivergenceError(f"{error}{where}")
+    if status == Status.CRASHED:
+        raise crash
+    if status == Status.INTERRUPTED:
+        raise KeyboardInterrupt
+    return result
