@@ -29,6 +29,14 @@ from quadmj.linearize import Linearizer
 from quadmj.plant import Plant
 from quadmj.sensors import Measurement, SensorModel
 
+try:  # numpy's gufunc behind linalg.solve, without its per-call Python checks (3x faster on 6x6)
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _umath_linalg.solve(a, b, signature="dd->d")
+except ImportError:  # pragma: no cover - older/newer numpy layouts
+    _solve = np.linalg.solve
+
 __all__ = ["EKF", "UpdateStats", "process_noise", "quat_log"]
 
 
@@ -136,7 +144,9 @@ class EKF:
         self.P = cfg.sigma0 * np.eye(nx)
         self.Q = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
         self.d = plant.make_data(self.x)
-        self.lin = Linearizer(plant)
+        # The H-force derivative (<= 1e-3 per step in A) is left out of the per-step Jacobian: it costs more
+        # than mjd_transitionFD itself and does not change the filter's consistency (see README).
+        self.lin = Linearizer(plant, with_drag=False)
         self.every = cfg.jacobian_every
         self._k = 0
         self.A = np.eye(nx)
@@ -166,6 +176,7 @@ class EKF:
             self.R_full = np.diag(sig**2)
             self.gate_full = chi2.ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
         self._need_C = self.suite == SensorSuite.IMU_MOCAP
+        self._rhs = {m: np.empty((m, nx + 1)) for m in (6, 12, nx)}
 
     def _prior_sensors(self) -> None:
         """Sensor prediction at the prior (read before any FD call: FD leaves derived fields perturbed)."""
@@ -205,35 +216,48 @@ class EKF:
         if not groups:
             return UpdateStats(np.nan, 0, 0)
         P = self.P
-        accepted = []
         rejected = 0
-        for H, nu, R, gate in groups:
-            if np.isfinite(gate):
-                S = H @ P @ H.T + R
-                nis = float(nu @ np.linalg.solve(S, nu))
-                if not np.isfinite(nis) or nis > gate:
-                    rejected += 1
-                    continue
-            accepted.append((H, nu, R))
-        self.rejected_total += rejected
-        if not accepted:
-            return UpdateStats(np.nan, 0, rejected)
-        if len(accepted) == 1:
-            H, nu, R = accepted[0]
+        if len(groups) == 1:
+            H, nu, R, gate = groups[0]
         else:
-            H = np.vstack([a[0] for a in accepted])
-            nu = np.concatenate([a[1] for a in accepted])
-            R = _blockdiag([a[2] for a in accepted])
+            # Gate each group on its own innovation covariance, then fuse the accepted ones in one update.
+            accepted = []
+            for H, nu, R, gate in groups:
+                if np.isfinite(gate):
+                    S = H @ P @ H.T + R
+                    nis = float(nu @ _solve(S, nu[:, None])[:, 0])
+                    if not np.isfinite(nis) or nis > gate:
+                        rejected += 1
+                        continue
+                accepted.append((H, nu, R))
+            self.rejected_total += rejected
+            if not accepted:
+                return UpdateStats(np.nan, 0, rejected)
+            gate = np.inf
+            if len(accepted) == 1:
+                H, nu, R = accepted[0]
+            else:
+                H = np.vstack([a[0] for a in accepted])
+                nu = np.concatenate([a[1] for a in accepted])
+                R = _blockdiag([a[2] for a in accepted])
         PHt = P @ H.T
         S = H @ PHt + R
-        X = np.linalg.solve(S, np.column_stack([PHt.T, nu]))
+        m = len(nu)
+        rhs = self._rhs[m]
+        rhs[:, :-1] = PHt.T
+        rhs[:, -1] = nu
+        X = _solve(S, rhs)
         Sinv_nu = X[:, -1]
         nis = float(nu @ Sinv_nu)
+        if not np.isfinite(nis) or nis > gate:
+            self.rejected_total += 1
+            return UpdateStats(np.nan, 0, rejected + 1)
         dx = PHt @ Sinv_nu
         P -= PHt @ X[:, :-1]
-        self.P = 0.5 * (P + P.T)
+        P += P.T
+        P *= 0.5
         self.plant.add(self.x, dx, out=self.x)
-        return UpdateStats(nis, len(nu), rejected)
+        return UpdateStats(nis, m, rejected)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, u: np.ndarray) -> None:

@@ -30,7 +30,7 @@ from scipy.integrate import solve_ivp
 
 from quadmj.config import LQRConfig, Riccati
 from quadmj.errors import ConfigError
-from quadmj.linearize import Linearizer
+from quadmj.linearize import Linearizer, drag_jacobian_batch
 from quadmj.plant import Plant
 from quadmj.reference import Reference
 
@@ -194,7 +194,7 @@ class GainSchedule:
     method : str
         "discrete" or "ode".
     spectral_radius : numpy.ndarray
-        (N,) spectral radius of the closed loop ``A_k + B_k L_k`` at each step.
+        (ceil(N/10),) spectral radius of the closed loop ``A_k + B_k L_k`` at every tenth step.
     """
 
     L: np.ndarray
@@ -210,13 +210,24 @@ class GainSchedule:
 def linearize_along(
     plant: Plant, ref: Reference, nsub: int = 1, progress=None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete (A_k, B_k) of one control step at every reference point (``nsub`` physics steps)."""
-    lin = Linearizer(plant)
+    """Discrete (A_k, B_k) of one control step at every reference point (``nsub`` physics steps).
+
+    ``mjd_transitionFD`` at each point, plus the rotor-drag Jacobian it cannot see, computed for all
+    points in one batch (:func:`quadmj.linearize.drag_jacobian_batch`).
+    """
+    lin = Linearizer(plant, with_drag=False)
     N, nx, nu = ref.n, plant.nx, plant.nu
     A = np.empty((N, nx, nx))
     B = np.empty((N, nx, nu))
+    if plant.has_drag:
+        J = drag_jacobian_batch(plant, ref.state)
+        h = plant.timestep
+        nv = plant.model.nv
     for k in range(N):
         Ak, Bk = lin.at(ref.state[k], ref.u[k])
+        if plant.has_drag:
+            Ak[nv : 2 * nv] += h * J[k]
+            Ak[:nv] += (h * h) * J[k]
         if nsub == 1:
             A[k], B[k] = Ak, Bk
         else:
@@ -266,7 +277,9 @@ def schedule_gains(
         Bc = Bz / dt
         grid = dt * np.arange(ref.n + 1)
         L, P = riccati_ode(Ac, Bc, Q / dt, R / dt, QT, grid)
-    rho = np.abs(np.linalg.eigvals(Az + Bz @ L)).max(axis=1)
+    # Closed-loop spectral radius, sampled every 10 steps (an eigen-decomposition per step costs seconds).
+    idx = np.arange(0, ref.n, 10)
+    rho = np.abs(np.linalg.eigvals(Az[idx] + Bz[idx] @ L[idx])).max(axis=1)
     return GainSchedule(
         L=L, P0=P[0], Q=Q, R=R, QT=QT, integral=cfg.integral, method=cfg.riccati.value, spectral_radius=rho
     )
@@ -312,9 +325,11 @@ class TrackingController:
         u = self.u
         np.dot(self.gains.L[k], self.z, out=u)
         u += self.ref.u[k]
-        np.clip(u, self._lo, self._hi, out=u)
+        np.minimum(u, self._hi, out=u)
+        np.maximum(u, self._lo, out=u)
         if self.gains.integral:
             xi = self._xi
             xi += self.dt * self._dx[:3]
-            np.clip(xi, -self.int_clip, self.int_clip, out=xi)
+            np.minimum(xi, self.int_clip, out=xi)
+            np.maximum(xi, -self.int_clip, out=xi)
         return u

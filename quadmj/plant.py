@@ -349,6 +349,8 @@ class Plant:
             D[3:] += _skew(r.position_m) @ Fi
         self.drag_matrix = D
         self.has_drag = bool(self.rotor_drag > 0)
+        self._R9 = np.empty(9)
+        self._tw = np.empty(6)
 
         self.hover_key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "hover")
         self.hover_thrust = self._trim()
@@ -378,6 +380,8 @@ class Plant:
         new = Plant.__new__(Plant)
         new.__dict__.update(self.__dict__)
         new.model = copy.deepcopy(self.model)
+        new._R9 = np.empty(9)
+        new._tw = np.empty(6)
         return new
 
     # ------------------------------------------------------------------ data and state
@@ -469,16 +473,17 @@ class Plant:
         """
         if not self.has_drag:
             return
-        q = d.qpos[self.qpos_adr + 3 : self.qpos_adr + 7]
-        R = self._rot(q)
-        tw = np.empty(6)
+        # Hot path (twice per control step): preallocated buffers, C-level quaternion conversion.
+        R9, tw = self._R9, self._tw
+        mujoco.mju_quat2Mat(R9, d.qpos[self.qpos_adr + 3 : self.qpos_adr + 7])
+        R = R9.reshape(3, 3)
         v = d.qvel[self.dof_adr : self.dof_adr + 3]
-        tw[:3] = R.T @ (v if wind is None else v - wind)
+        np.dot(v if wind is None else v - wind, R, out=tw[:3])
         tw[3:] = d.qvel[self.dof_adr + 3 : self.dof_adr + 6]
         w = self.drag_matrix @ tw
         xf = d.xfrc_applied[self.body_id]
-        xf[:3] = R @ w[:3]
-        xf[3:] = R @ w[3:]
+        np.dot(R, w[:3], out=xf[:3])
+        np.dot(R, w[3:], out=xf[3:])
 
     @staticmethod
     def _rot(q: np.ndarray) -> np.ndarray:
