@@ -1,6 +1,6 @@
-"""Free final time: golden-section search over ``t_f`` on a planner built once (the seed's Problem 1 has
-``max over t_f``).
+"""Free final time: golden-section search over ``t_f`` on a planner built once.
 
+The seed's Problems 1 and 2 optimize over ``t_f`` too.
 Each evaluation re-solves the same DPP problem with new Δt parameters (see :mod:`quadmj.guidance.lcvx`),
 so the search costs one solve per point and no canonicalization. The bracket comes from the limits:
 
@@ -66,8 +66,12 @@ def cost_lower_bound(objective: str, limits: Limits, dvz: float, tf: float) -> f
     ----------
     objective : str
         ``energy`` [N^1.5 s], or ``fuel`` / ``seed-fuel`` [N s].
+    limits : Limits
+        Mass and gravity are used.
     dvz : float
         ``v_N,z - v_0,z`` [m/s].
+    tf : float
+        Final time [s].
     """
     impulse = limits.mass * (limits.g0 * tf + dvz)  # Σ w Δt T_z [N s]
     if impulse <= 0:
@@ -123,7 +127,9 @@ def plan_free_tf(
     """
     objective = str(getattr(planner.objective, "value", planner.objective))
     if objective not in ("energy", "fuel", "seed-fuel"):
-        raise GuidanceError(f"free t_f needs an objective that grows with t_f (energy, fuel, seed-fuel), not {objective}")
+        raise GuidanceError(
+            f"free t_f needs an objective that grows with t_f (energy, fuel, seed-fuel), not {objective}"
+        )
     if not (0 < rtol < 1):
         raise GuidanceError(f"rtol must be in (0, 1), got {rtol}")
     lim: Limits = planner.limits

@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from enum import Enum
+from enum import StrEnum
 
 import cvxpy as cp
 import numpy as np
@@ -75,7 +75,7 @@ FAST_OPTS: dict = {"solver": cp.CLARABEL, "iterative_refinement_enable": False}
 CAREFUL_OPTS: dict = {"solver": cp.CLARABEL}
 
 
-class Objective(str, Enum):
+class Objective(StrEnum):
     """What the convex planner minimizes (see module docstring)."""
 
     ENERGY = "energy"
@@ -251,6 +251,7 @@ def solve_problem(
     Parameters
     ----------
     problem : cvxpy.Problem
+        A DPP problem with its parameters set.
     on_infeasible : callable
         Returns the likely cause of infeasibility in words (called only when infeasible).
     what : str

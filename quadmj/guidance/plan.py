@@ -18,7 +18,7 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
@@ -30,7 +30,7 @@ from quadmj.guidance.obstacles import Obstacle, obstacle_from_dict
 __all__ = ["Hold", "Plan", "Trajectory", "propagate", "PLAN_KEYS"]
 
 
-class Hold(str, Enum):
+class Hold(StrEnum):
     """How the thrust evolves between knots."""
 
     ZOH = "zoh"

@@ -246,6 +246,7 @@ class SeedFuelPlanner:
         return Plan(
             t=t, r=r, v=v, thrust=thrust, hold=Hold.FOH.value, sigma=lim.mass * s, objective=self.objective,
             tf=tf, mass=lim.mass, thrust_min=0.0, thrust_max=lim.thrust_max,
-            tilt_max_deg=UNCONSTRAINED_TILT_DEG, speed_max=UNCONSTRAINED_SPEED, z_min=0.0, gravity=lim.g, status=str(self.problem.status), solve_ms=ms,
+            tilt_max_deg=UNCONSTRAINED_TILT_DEG, speed_max=UNCONSTRAINED_SPEED, z_min=0.0, gravity=lim.g,
+            status=str(self.problem.status), solve_ms=ms,
             cost=float(tf / N * w @ np.linalg.norm(thrust, axis=1)), lossless_gap=max(gap, 0.0),
         )  # fmt: skip

@@ -1,0 +1,139 @@
+"""``quadmj plan``: convex guidance from the command line, written to a plan JSON (and a figure).
+
+Limits come from the airframe (``--model``, default the shipped one) or, without MuJoCo, from
+``--mass`` and ``--thrust-max``. Negative coordinates need ``=``: ``--start=-1,0,1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from quadmj.errors import ConfigError, GuidanceError
+from quadmj.guidance.free_tf import plan_free_tf
+from quadmj.guidance.lcvx import DEFAULT_NODES, ConvexPlanner
+from quadmj.guidance.limits import DEFAULT_SPEED_MAX, DEFAULT_TILT_MAX_DEG, Limits
+from quadmj.guidance.obstacles import parse_obstacle
+from quadmj.guidance.plan import Plan
+from quadmj.guidance.scvx import ScvxPlanner
+from quadmj.guidance.seed_fuel import DEFAULT_ALPHA, SeedFuelPlanner
+
+__all__ = ["register", "run", "parse_vec3"]
+
+OBJECTIVES = ("energy", "fuel", "seed-fuel")
+
+
+def parse_vec3(name: str, text: str) -> np.ndarray:
+    """Parse ``X,Y,Z`` into a finite (3,) array; :class:`ConfigError` names the option otherwise."""
+    parts = text.split(",")
+    try:
+        vec = np.array([float(p) for p in parts])
+    except ValueError as exc:
+        raise ConfigError(f"--{name} {text!r}: expected X,Y,Z numbers") from exc
+    if vec.shape != (3,) or not np.all(np.isfinite(vec)):
+        raise ConfigError(f"--{name} {text!r}: expected 3 finite numbers X,Y,Z")
+    return vec
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``plan`` subcommand."""
+    p = sub.add_parser(
+        "plan",
+        help="plan a minimum-energy (or fuel) trajectory by convex optimization",
+        description="Plan a trajectory with the convex guidance of the seed's section I.D and write it as JSON.",
+    )
+    p.add_argument("--start", required=True, help="start position X,Y,Z [m] (world, z up)")
+    p.add_argument("--goal", required=True, help="goal position X,Y,Z [m]")
+    p.add_argument("--v0", default="0,0,0", help="initial velocity X,Y,Z [m/s] (default rest)")
+    p.add_argument("--vf", default="0,0,0", help="final velocity X,Y,Z [m/s] (default rest)")
+    when = p.add_mutually_exclusive_group(required=True)
+    when.add_argument("--tf", type=float, help="final time [s]")
+    when.add_argument("--free-tf", action="store_true", help="optimize the final time (golden-section search)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="energy",
+                   help="energy (∫T^1.5, default), fuel (∫|T|) or seed-fuel (the seed's Problem 4)")  # fmt: skip
+    p.add_argument("--obstacle", action="append", default=[], metavar="SPEC",
+                   help="keep-out zone sphere:X,Y,Z,R or cylinder:X,Y,R (repeatable; SCvx)")  # fmt: skip
+    p.add_argument("--nodes", type=int, default=DEFAULT_NODES, help=f"intervals N (default {DEFAULT_NODES})")
+    p.add_argument("--hold", choices=("foh", "zoh"), default="foh", help="thrust hold between knots (default foh)")
+    p.add_argument("--model", default=None, help="MJCF path or shipped airframe name; default the shipped airframe")
+    p.add_argument("--mass", type=float, help="mass [kg], instead of --model (needs --thrust-max)")
+    p.add_argument("--thrust-max", type=float, help="total thrust limit [N], with --mass")
+    p.add_argument("--thrust-min", type=float, default=0.0, help="total thrust lower limit [N], with --mass")
+    p.add_argument("--tilt-max", type=float, default=DEFAULT_TILT_MAX_DEG,
+                   help=f"tilt limit [deg] (default {DEFAULT_TILT_MAX_DEG:g})")  # fmt: skip
+    p.add_argument("--speed-max", type=float, default=DEFAULT_SPEED_MAX,
+                   help=f"speed limit [m/s] (default {DEFAULT_SPEED_MAX:g})")  # fmt: skip
+    p.add_argument("--z-min", type=float, default=0.0, help="altitude floor [m] (default 0)")
+    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
+                   help=f"seed-fuel: fuel rate α [kg/(N s)] (default {DEFAULT_ALPHA:g})")  # fmt: skip
+    p.add_argument("--out", required=True, help="plan JSON to write")
+    p.add_argument("--plot", default=None, metavar="PNG", help="also write a figure of the path and thrust")
+    p.set_defaults(func=run)
+
+
+def _limits(args: argparse.Namespace) -> Limits:
+    """Limits from explicit numbers or from the airframe (the MJCF is the source of truth)."""
+    extra = {"tilt_max_deg": args.tilt_max, "speed_max": args.speed_max, "z_min": args.z_min}
+    if args.mass is not None or args.thrust_max is not None:
+        if args.model is not None:
+            raise ConfigError("give either --model or --mass/--thrust-max, not both")
+        if args.mass is None or args.thrust_max is None:
+            raise ConfigError("--mass and --thrust-max go together")
+        return Limits(mass=args.mass, thrust_min=args.thrust_min, thrust_max=args.thrust_max,
+                      gravity=(0.0, 0.0, -9.81), **extra)  # fmt: skip
+    # Imported here so that guidance itself never needs MuJoCo.
+    from quadmj.plant import Plant, default_model_path
+
+    plant = Plant.from_path(args.model if args.model is not None else default_model_path())
+    return Limits.from_plant(plant, **extra)
+
+
+def _planner(args: argparse.Namespace, lim: Limits, obstacles: list):
+    if args.objective == "seed-fuel":
+        if obstacles:
+            raise ConfigError("--objective seed-fuel is the seed's Problem 4 as written: it has no keep-out zones")
+        if args.hold != "foh":
+            raise ConfigError("--objective seed-fuel uses the seed's first-order hold; drop --hold zoh")
+        return SeedFuelPlanner(lim, nodes=args.nodes, alpha=args.alpha)
+    if obstacles:
+        return ScvxPlanner(lim, obstacles, nodes=args.nodes, objective=args.objective, hold=args.hold)
+    return ConvexPlanner(lim, nodes=args.nodes, objective=args.objective, hold=args.hold)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan, write ``--out`` (and ``--plot``), print one summary line; exit 0."""
+    start, goal = parse_vec3("start", args.start), parse_vec3("goal", args.goal)
+    v0, vf = parse_vec3("v0", args.v0), parse_vec3("vf", args.vf)
+    if args.nodes < 2:
+        raise ConfigError(f"--nodes must be >= 2, got {args.nodes}")
+    if args.tf is not None and not (math.isfinite(args.tf) and args.tf > 0):
+        raise ConfigError(f"--tf must be a finite time > 0 s, got {args.tf}")
+    obstacles = [parse_obstacle(s) for s in args.obstacle]
+    try:
+        lim = _limits(args)
+    except GuidanceError as exc:
+        raise ConfigError(f"limits: {exc}") from exc
+    planner = _planner(args, lim, obstacles)
+    if args.free_tf:
+        res = plan_free_tf(planner, start, goal, v0, vf)
+        plan: Plan = res.plan
+        lo, hi = res.bounds
+        how = f"free t_f in [{lo:.3g}, {hi:.3g}] s, {len(res.curve)} solves, {res.solve_ms:.0f} ms"
+    else:
+        plan = planner.solve(start, goal, args.tf, v0, vf)
+        how = f"{plan.solve_ms:.1f} ms"
+    plan.to_json(args.out)
+    if args.plot:
+        from quadmj.guidance.plot import plot_plan
+
+        plot_plan(plan, args.plot)
+    units = {"energy": "N^1.5 s", "fuel": "N s", "seed-fuel": "N s"}[args.objective]
+    print(
+        f"plan: {plan.objective}, t_f = {plan.tf:.3f} s ({how}), {plan.nodes + 1} knots, cost {plan.cost:.5g} {units}, "
+        f"lossless gap {plan.lossless_gap:.2g} N"
+        + (f", {len(obstacles)} keep-out zone(s) cleared" if obstacles else "")
+        + f" -> {args.out}"
+    )
+    return 0

@@ -1,0 +1,273 @@
+"""Keep-out zones by successive convexification (SCvx; Mao, Szmuk & Açıkmeşe 2016).
+
+The convex problem of :mod:`quadmj.guidance.lcvx` plus non-convex keep-outs ``d_j(r_k) >= R_j`` for
+spheres (``d = ||r - c||``) and vertical cylinders (``d`` = horizontal distance to the axis). Each
+iteration linearizes every keep-out about the previous iterate ``r̄`` -- a half-space per knot,
+``n̂_kᵀ (r_k - c) + ν_k >= R_j + margin_j`` with ``n̂_k = (r̄_k - c)/||r̄_k - c||`` (masked to x, y for a
+cylinder) -- adds a virtual buffer ``ν >= 0`` with the exact L1 penalty ``λ Σν``, and a trust region
+``||r_k - r̄_k|| <= η``. Steps are accepted by the SCvx ratio
+``ρ = (J(x̄) - J(x*)) / (J(x̄) - L(x*))`` of the actual (``J``, penalty on the true keep-out violation)
+to the predicted (``L``, penalty on ``ν``) decrease, and ``η`` shrinks or grows with ``ρ``.
+
+For a ball or a cylinder the tangent half-space lies outside the zone, so the linearization is
+conservative: a knot that meets it with ``ν = 0`` clears the zone, ``J <= L`` and ``ρ >= 1`` once the
+iterate is feasible. Keep-outs are thus met at every knot of an accepted iterate with ``ν = 0``.
+
+Between knots, the exact hold is sampled finely (:meth:`Plan.sample`); if the path grazes a zone
+there, that zone's margin grows by the shortfall (plus 10 %) and the iteration resumes. The first
+margin is the sagitta ``ℓ²/(8R)`` of a chord ``ℓ = 1.5 D/N`` (D the straight-line distance).
+
+The initial guess is the straight line, bent sideways by a half-sine of amplitude ``0.2 R`` when it
+passes within ``0.05 R`` of a centre or axis, where the normals would be undefined or symmetric.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from quadmj.errors import GuidanceError, GuidanceInaccurate, GuidanceInfeasible
+from quadmj.guidance.lcvx import (
+    Objective,
+    _boundary,
+    _Core,
+    check_boundary,
+    explain_infeasible,
+    plan_from_core,
+    solve_problem,
+)
+from quadmj.guidance.limits import Limits, as_positive
+from quadmj.guidance.obstacles import Cylinder, Obstacle, Sphere
+from quadmj.guidance.plan import Hold, Plan
+
+__all__ = ["ScvxPlanner", "ScvxStep", "min_clearance", "SAMPLES_PER_INTERVAL"]
+
+# Fine resampling used for the between-knot check.
+SAMPLES_PER_INTERVAL = 20
+# Clearance shortfall tolerated at the knots and between them [m].
+CLEARANCE_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class ScvxStep:
+    """One SCvx iteration: trust radius [m], actual/predicted decrease ratio, accepted, max buffer [m]."""
+
+    eta: float
+    rho: float
+    accepted: bool
+    max_nu: float
+    cost: float
+
+
+def min_clearance(plan: Plan, obstacles: Sequence[Obstacle], per_interval: int = SAMPLES_PER_INTERVAL) -> np.ndarray:
+    """Smallest clearance [m] to each obstacle along the exactly sampled path (knots included)."""
+    t = np.linspace(0.0, plan.tf, plan.nodes * per_interval + 1)
+    pos = plan.sample(t)[0]
+    return np.array([float(o.clearance(pos).min()) for o in obstacles])
+
+
+def _perpendicular(d: np.ndarray) -> np.ndarray:
+    """A horizontal unit vector perpendicular to ``d`` (x if ``d`` is vertical)."""
+    p = np.cross(d, [0.0, 0.0, 1.0])
+    n = np.linalg.norm(p)
+    return p / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+
+
+class ScvxPlanner:
+    """Plan around keep-out zones by SCvx; one subproblem built once and re-solved per iteration.
+
+    Parameters
+    ----------
+    limits : Limits
+    obstacles : sequence of Sphere or Cylinder
+        Keep-out zones (world frame).
+    nodes : int
+        Number of intervals N.
+    objective : str
+        ``energy`` (default) or ``fuel``.
+    hold : str
+        ``foh`` (default) or ``zoh``.
+    penalty : float
+        Weight λ of the virtual buffer per metre per knot; above the keep-outs' multipliers the penalty
+        is exact (the objective is normalized to ~1, see :mod:`lcvx`).
+    max_iters : int
+        Cap on SCvx iterations (across margin fix-ups).
+    """
+
+    def __init__(
+        self,
+        limits: Limits,
+        obstacles: Sequence[Obstacle],
+        nodes: int = 30,
+        objective: Objective | str = Objective.ENERGY,
+        hold: Hold | str = Hold.FOH,
+        penalty: float = 1e3,
+        max_iters: int = 40,
+    ) -> None:
+        if not isinstance(limits, Limits):
+            raise GuidanceError(f"limits must be a Limits, got {type(limits).__name__}")
+        obstacles = tuple(obstacles)
+        if not obstacles or not all(isinstance(o, Sphere | Cylinder) for o in obstacles):
+            raise GuidanceError("ScvxPlanner needs one or more Sphere/Cylinder obstacles")
+        if not isinstance(nodes, int | np.integer) or nodes < 2:
+            raise GuidanceError(f"nodes must be an integer >= 2, got {nodes!r}")
+        try:
+            self.objective = Objective(objective)
+            self.hold = Hold(hold)
+        except ValueError as exc:
+            raise GuidanceError(str(exc)) from exc
+        if self.objective is Objective.ACCEL2:
+            raise GuidanceError("ScvxPlanner supports the energy and fuel objectives")
+        self.limits, self.obstacles, self.nodes = limits, obstacles, int(nodes)
+        self.penalty = as_positive("penalty", penalty)
+        self.max_iters = int(max_iters)
+        N = self.nodes
+        core = self.core = _Core(limits, N, self.objective, self.hold, False, False)
+        self.p_rbar = cp.Parameter((N + 1, 3), name="rbar")
+        self.p_eta = cp.Parameter(nonneg=True, name="eta")
+        self.p_A = [cp.Parameter((N + 1, 3), name=f"n{j}") for j in range(len(obstacles))]
+        self.p_b = [cp.Parameter(N + 1, name=f"b{j}") for j in range(len(obstacles))]
+        self.nu = [cp.Variable(N + 1, nonneg=True, name=f"nu{j}") for j in range(len(obstacles))]
+        cons = list(core.constraints)
+        for A, b, nu in zip(self.p_A, self.p_b, self.nu, strict=True):
+            cons.append(cp.sum(cp.multiply(A, core.r), axis=1) + nu >= b)
+        cons.append(cp.norm(core.r - self.p_rbar, 2, axis=1) <= self.p_eta)
+        self.buffer = sum(cp.sum(nu) for nu in self.nu)
+        self.problem = cp.Problem(cp.Minimize(core.cost_expr + self.penalty * self.buffer), cons)
+        self.history: list[ScvxStep] = []
+        self.margins = np.zeros(len(obstacles))
+
+    # -- linearization -----------------------------------------------------------------------------
+
+    def _linearize(self, rbar: np.ndarray) -> None:
+        """Set the half-space parameters about the iterate ``rbar`` (N+1, 3)."""
+        for j, o in enumerate(self.obstacles):
+            d = (rbar - o.anchor) * o.axes()
+            n = np.linalg.norm(d, axis=1, keepdims=True)
+            fallback = _perpendicular(rbar[-1] - rbar[0]) * o.axes()
+            nhat = np.where(n > 1e-9, d / np.maximum(n, 1e-300), fallback / np.linalg.norm(fallback))
+            self.p_A[j].value = nhat
+            self.p_b[j].value = o.radius + self.margins[j] + nhat @ o.anchor
+
+    def _violation(self, r: np.ndarray) -> float:
+        """Σ_j Σ_k max(0, R_j + margin_j - d_j(r_k)) [m]: the true keep-out violation at the knots."""
+        return float(sum(np.maximum(0.0, self.margins[j] - o.clearance(r)).sum() for j, o in enumerate(self.obstacles)))
+
+    def initial_guess(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Straight line from start to goal, bent sideways where it passes near a centre or axis."""
+        s = np.linspace(0.0, 1.0, self.nodes + 1)[:, None]
+        line = start + s * (goal - start)
+        bend = _perpendicular(goal - start)
+        for o in self.obstacles:
+            if float(o.clearance(line).min()) + o.radius < 0.05 * o.radius:
+                line = line + 0.2 * o.radius * np.sin(np.pi * s) * bend
+        return line
+
+    # -- solve -------------------------------------------------------------------------------------
+
+    def solve(
+        self,
+        start: Sequence[float],
+        goal: Sequence[float],
+        tf: float,
+        v0: Sequence[float] = (0.0, 0.0, 0.0),
+        vf: Sequence[float] = (0.0, 0.0, 0.0),
+        explain: bool = True,
+    ) -> Plan:
+        """Plan around the obstacles from ``start``/``v0`` to ``goal``/``vf`` in ``tf`` seconds.
+
+        Returns
+        -------
+        Plan
+            A local optimum (SCvx) with ``status = "converged"`` and ``obstacles`` set; every keep-out is
+            met at every knot and on the fine resampling between knots.
+
+        Raises
+        ------
+        GuidanceInfeasible
+            The start or goal is inside a zone, the limits alone are infeasible, or the zones leave no
+            path (the virtual buffer stays positive).
+        GuidanceInaccurate
+            No convergence within ``max_iters``.
+        """
+        bc = _boundary(start, goal, v0, vf, None, None)
+        tf = as_positive("t_f", tf)
+        a, b = bc[0], bc[1]
+        lim, N = self.limits, self.nodes
+        why = check_boundary(lim, *bc)
+        if why:
+            raise GuidanceInfeasible(f"{self.objective.value} plan around obstacles is infeasible: {why}")
+        for o in self.obstacles:
+            for name, p in (("start", a), ("goal", b)):
+                if float(o.clearance(p[None])[0]) <= 0:
+                    raise GuidanceInfeasible(f"the {name} {p.tolist()} lies inside the keep-out {o}")
+        chord = 1.5 * float(np.linalg.norm(b - a)) / N
+        self.margins = np.array([chord**2 / (8 * o.radius) for o in self.obstacles])
+        self.core.set_boundary(*bc)
+        self.core.set_tf(tf)
+        self.history = []
+        rbar = self.initial_guess(a, b)
+        eta = 2.0 * max(o.radius for o in self.obstacles) + 1.0
+        eta_max = 10.0 * (float(np.linalg.norm(b - a)) + eta)
+        j_bar = math.inf  # the straight line is not dynamically feasible: accept the first step
+        t0 = time.perf_counter()
+        what = f"{self.objective.value} SCvx subproblem"
+
+        def cause() -> str:
+            if not explain:
+                return f"no trajectory meets the limits in t_f = {tf:.3g} s"
+            return explain_infeasible(lim, *bc[:4], tf, None, None, None, extra=" and the trust region")
+
+        best: Plan | None = None
+        fixups = 0
+        for _ in range(self.max_iters):
+            self._linearize(rbar)
+            self.p_rbar.value = rbar
+            self.p_eta.value = eta
+            solve_problem(self.problem, cause, what)
+            r = np.asarray(self.core.r.value)
+            cost = float(self.core.cost_expr.value)
+            max_nu = float(max(np.max(nu.value) for nu in self.nu))
+            j_new = cost + self.penalty * self._violation(r)
+            l_new = cost + self.penalty * float(self.buffer.value)
+            predicted = j_bar - l_new
+            rho = (j_bar - j_new) / predicted if math.isfinite(j_bar) and predicted > 0 else 1.0
+            accepted = rho >= 0.0 or not math.isfinite(j_bar)
+            self.history.append(ScvxStep(eta=eta, rho=rho, accepted=accepted, max_nu=max_nu, cost=cost))
+            if not accepted:
+                eta *= 0.5
+                if eta < 1e-6:
+                    break
+                continue
+            step = float(np.linalg.norm(r - rbar, axis=1).max())
+            converged = math.isfinite(j_bar) and (predicted <= 1e-6 * max(1.0, abs(j_bar)) or step <= 1e-4)
+            rbar, j_bar = r, j_new
+            eta = min(eta * 2.0, eta_max) if rho >= 0.7 else (eta * 0.5 if rho < 0.1 else eta)
+            if not converged:
+                continue
+            if max_nu > 1e-6:
+                k = int(np.argmax(np.max([nu.value for nu in self.nu], axis=0)))
+                raise GuidanceInfeasible(
+                    f"the keep-out zones leave no path in t_f = {tf:.3g} s with {lim.describe()}: SCvx converged with "
+                    f"a virtual buffer of {max_nu:.3g} m at knot {k} of {N}; try a longer t_f or move the zones"
+                )
+            plan = plan_from_core(self.core, tf, (time.perf_counter() - t0) * 1e3, "converged", self.obstacles)
+            clear = min_clearance(plan, self.obstacles)
+            if np.all(clear >= -CLEARANCE_TOL):
+                best = plan
+                break
+            # The path grazes a zone between knots: widen that margin by the shortfall and resume.
+            fixups += 1
+            self.margins = self.margins + np.where(clear < 0, 1.1 * -clear, 0.0)
+            j_bar = math.inf
+        if best is None:
+            raise GuidanceInaccurate(
+                f"SCvx did not converge in {self.max_iters} iterations ({fixups} margin fix-ups, trust radius "
+                f"{eta:.3g} m); try more nodes or a longer t_f"
+            )
+        return best
