@@ -425,6 +425,7 @@ class ConvexPlanner:
         self._screen = _Stage(_Core(*self._args, state_limits=False)) if screen else None
         self._full: _Stage | None = None if screen else _Stage(_Core(*self._args))
         self._last: _Stage = self._screen or self._full
+        self._bc: tuple = ()
         self.last_solver_ms = math.nan
 
     @property
@@ -446,6 +447,7 @@ class ConvexPlanner:
 
     def _feasible_at(self, tf: float) -> bool:
         stage = self.full
+        stage.core.set_boundary(*self._bc)
         stage.core.set_tf(tf)
         try:
             stage.problem.solve(**CAREFUL_OPTS)
@@ -498,6 +500,7 @@ class ConvexPlanner:
         if why:
             raise GuidanceInfeasible(f"{self.objective.value} plan is infeasible: {why}")
         what = f"{self.objective.value} plan"
+        self._bc = bc
 
         def cause() -> str:
             if not explain:

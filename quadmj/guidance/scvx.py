@@ -13,9 +13,11 @@ For a ball or a cylinder the tangent half-space lies outside the zone, so the li
 conservative: a knot that meets it with ``ν = 0`` clears the zone, ``J <= L`` and ``ρ >= 1`` once the
 iterate is feasible. Keep-outs are thus met at every knot of an accepted iterate with ``ν = 0``.
 
-Between knots, the exact hold is sampled finely (:meth:`Plan.sample`); if the path grazes a zone
-there, that zone's margin grows by the shortfall (plus 10 %) and the iteration resumes. The first
-margin is the sagitta ``ℓ²/(8R)`` of a chord ``ℓ = 1.5 D/N`` (D the straight-line distance).
+Between knots, the exact hold is sampled finely (:meth:`Plan.sample`); if the path dips into a zone
+there -- it does where several consecutive knots ride the surface, so that the path between them is
+a chord -- that zone's margin grows by the shortfall (plus 10 %) and the iteration resumes. Margins start
+at 0: where a single knot touches a zone the path is outside it between knots and no margin is wasted.
+The radii are taken as given; inflate them for a physical safety distance.
 
 The initial guess is the straight line, bent sideways by a half-sine of amplitude ``0.2 R`` when it
 passes within ``0.05 R`` of a centre or axis, where the normals would be undefined or symmetric.
@@ -140,7 +142,8 @@ class ScvxPlanner:
         self.buffer = sum(cp.sum(nu) for nu in self.nu)
         self.problem = cp.Problem(cp.Minimize(core.cost_expr + self.penalty * self.buffer), cons)
         self.history: list[ScvxStep] = []
-        self.margins = np.zeros(len(obstacles))
+        self.margins = np.zeros(len(obstacles))  # [m], widened by between-knot fix-ups
+        self.fixups = 0
 
     # -- linearization -----------------------------------------------------------------------------
 
@@ -206,8 +209,7 @@ class ScvxPlanner:
             for name, p in (("start", a), ("goal", b)):
                 if float(o.clearance(p[None])[0]) <= 0:
                     raise GuidanceInfeasible(f"the {name} {p.tolist()} lies inside the keep-out {o}")
-        chord = 1.5 * float(np.linalg.norm(b - a)) / N
-        self.margins = np.array([chord**2 / (8 * o.radius) for o in self.obstacles])
+        self.margins = np.zeros(len(self.obstacles))
         self.core.set_boundary(*bc)
         self.core.set_tf(tf)
         self.history = []
@@ -224,7 +226,7 @@ class ScvxPlanner:
             return explain_infeasible(lim, *bc[:4], tf, None, None, None, extra=" and the trust region")
 
         best: Plan | None = None
-        fixups = 0
+        self.fixups = 0
         for _ in range(self.max_iters):
             self._linearize(rbar)
             self.p_rbar.value = rbar
@@ -262,12 +264,12 @@ class ScvxPlanner:
                 best = plan
                 break
             # The path grazes a zone between knots: widen that margin by the shortfall and resume.
-            fixups += 1
+            self.fixups += 1
             self.margins = self.margins + np.where(clear < 0, 1.1 * -clear, 0.0)
             j_bar = math.inf
         if best is None:
             raise GuidanceInaccurate(
-                f"SCvx did not converge in {self.max_iters} iterations ({fixups} margin fix-ups, trust radius "
+                f"SCvx did not converge in {self.max_iters} iterations ({self.fixups} margin fix-ups, trust radius "
                 f"{eta:.3g} m); try more nodes or a longer t_f"
             )
         return best
