@@ -18,6 +18,9 @@ __all__ = ["main", "build_parser"]
 # Modules that contribute subcommands, in the order they are listed in --help.
 COMMAND_MODULES: tuple[str, ...] = (
     "quadmj.commands_info",
+    "quadmj.commands_fly",
+    "quadmj.commands_bench",
+    "quadmj.commands_plan",
 )
 
 

@@ -158,7 +158,7 @@ class EKFConfig:
     init_pos_error: float = 0.0  # initial estimate offset [m] (drawn, 1-sigma per axis)
     nis_gate: float = 0.9999  # chi-square quantile of the innovation gate (1 disables)
     q_scale: float = 1.0  # scale of the filter's process noise relative to the injected noise
-    q_floor: float = 1e-9  # added to every diagonal entry of the discrete process noise
+    q_floor: float = 1e-14  # added to every diagonal entry of the discrete process noise (numerical floor)
     jacobian_every: int = 1  # refresh the FD Jacobian every n steps
 
 

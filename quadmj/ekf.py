@@ -157,7 +157,9 @@ class EKF:
         self._prior_sensors()
         if self.suite == SensorSuite.IMU_MOCAP:
             sl = plant.sensor_slices
-            self.rows_imu = np.r_[np.arange(sl["gyro"].start, sl["gyro"].stop), np.arange(sl["accel"].start, sl["accel"].stop)]
+            self.rows_imu = np.r_[
+                np.arange(sl["gyro"].start, sl["gyro"].stop), np.arange(sl["accel"].start, sl["accel"].stop)
+            ]
             self.rows_mp = np.arange(sl["mocap_pos"].start, sl["mocap_pos"].stop)
             self.sl_mq = sl["mocap_quat"]
             self.R_imu = np.diag(np.r_[np.full(3, sensors.gyro_sigma**2), np.full(3, sensors.accel_sigma**2)])

@@ -472,6 +472,7 @@ class Plant:
         ``wind`` (3,) is the world air velocity [m/s]; drag acts on the velocity relative to the air.
         """
         if not self.has_drag:
+            d.xfrc_applied[self.body_id] = 0.0
             return
         # Hot path (twice per control step): preallocated buffers, C-level quaternion conversion.
         R9, tw = self._R9, self._tw

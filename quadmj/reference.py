@@ -362,5 +362,6 @@ def _check_limits(
     if np.any(np.degrees(tilt) > tilt_max_deg):
         k = int(np.argmax(np.degrees(tilt) > tilt_max_deg))
         raise InfeasibleReference(
-            f"the reference tilts {np.degrees(tilt[k]):.1f} deg, beyond the {tilt_max_deg:g} deg limit, at t = {t[k]:.3f} s"
+            f"the reference tilts {np.degrees(tilt[k]):.1f} deg, beyond the {tilt_max_deg:g} deg limit, "
+            f"at t = {t[k]:.3f} s"
         )

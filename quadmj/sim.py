@@ -179,6 +179,7 @@ def fly(
     run_dir: RunDir | None = None,
     progress: Progress | None = None,
     raise_on_divergence: bool = True,
+    timing: bool = False,
 ) -> FlightResult:
     """Fly the scenario: returns the log and metrics; writes the run directory when given.
 
@@ -186,6 +187,7 @@ def fly(
     ``run.diverge_distance``) ends the flight with status ``diverged``: the partial log and metrics are
     written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False).
     Any other exception leaves status ``crashed`` and the partial log, and propagates.
+    ``timing`` adds ``step_us`` (N,), the wall time of every control step, to the log (for the benchmark).
     """
     plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
     N, ns, nx, nu = ref.n, plant.ns, plant.nx, plant.nu
@@ -235,6 +237,8 @@ def fly(
         "energy": np.full(N, np.nan),
     }
     P_hist = np.empty((N, nx, nx))
+    step_us = np.zeros(N) if timing else None
+    clock = time.perf_counter
     S, E, C, M = L["state"], L["est"], L["ctrl"], L["meas"]
     meta = _meta(setup, sensors)
     if run_dir is not None:
@@ -262,6 +266,8 @@ def fly(
     wall0 = time.perf_counter()
     try:
         for k in range(N):
+            if timing:
+                tic = clock()
             tk = ref.t[k]
             if faults.active:
                 faults.at_step(k)
@@ -310,6 +316,8 @@ def fly(
             L["rejected"][k] = st.rejected
             ekf.predict(u)
             k_done = k + 1
+            if timing:
+                step_us[k] = (clock() - tic) * 1e6
             if observers:
                 fr = Frame(
                     k=k, t=float(tk), pos=S[k, qa : qa + 3], quat=S[k, qa + 3 : qa + 7], pos_est=E[k, qa : qa + 3],
@@ -341,6 +349,8 @@ def fly(
 
     # --- finalize: truncate to the steps done, NEES in one batch, energy
     n = k_done
+    if timing:
+        L["step_us"] = step_us
     log = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == N else v) for k, v in L.items()}
     if n > 0:
         err = np.empty((n, nx))

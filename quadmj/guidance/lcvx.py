@@ -31,6 +31,8 @@ The problem is built once with :class:`cvxpy.Parameter` for the endpoints and fo
 ``Δt``-dependent coefficient (``Δt``, ``Δt/2``, ``Δt²/2``, ``Δt²/3``, ``Δt²/6``, each a separate
 parameter multiplying a variable, which keeps it DPP), so a re-solve with new endpoints or a new ``t_f``
 skips canonicalization. Internally the control is the specific thrust ``u = T/m`` [m/s²] for scaling.
+:class:`ConvexPlanner` screens the speed limit and the floor: it solves without them first (their cones
+are ~half the solve time) and falls back to the full problem only if that optimum violates either.
 
 After every solve the losslessness ``max_k (σ_k - ||T_k||)`` is checked against ``1e-6 ρ2``; a loose
 relaxation raises :class:`~quadmj.errors.GuidanceInaccurate`, never a silent result. Knot states are

@@ -1,0 +1,97 @@
+"""``quadmj bench``: performance ratios measured in one process and one run.
+
+Timed tests are useless on shared, noisy machines; ratios of two measurements taken side by side in
+the same run are not. Keys (``--json``):
+
+- ``loop_us``: median wall time of one control step of the full loop at 500 Hz on helix A — EKF with a
+  fresh FD Jacobian (``mjd_transitionFD``) every step, TVLQR, sensors, noise, logging and ``mj_step``;
+- ``mujoco_us``: median of the bare MuJoCo work of one step in the same run: the same
+  ``mjd_transitionFD`` call the loop makes plus two ``mj_step`` (truth and EKF prediction);
+- ``loop_ratio`` = loop_us / mujoco_us (goal <= 2.0);
+- ``rtf`` / ``rtf_jac10``: real-time factor of the loop with the Jacobian refreshed every step / every
+  10 steps (goal rtf >= 20);
+- guidance and viewer keys when those packages are installed (see their modules).
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from quadmj.config import load_scenario
+from quadmj.linearize import Linearizer
+from quadmj.plant import Plant
+from quadmj.sim import fly, prepare
+
+__all__ = ["bench_loop", "bench_all"]
+
+
+def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 3000) -> float:
+    """Median µs of one ``mjd_transitionFD`` (A and sensor C, as the EKF calls it) plus two ``mj_step``."""
+    m = plant.model
+    lin = Linearizer(plant, with_drag=False)
+    d1 = plant.make_data(state)
+    d2 = plant.make_data(state)
+    d1.ctrl[:] = ctrl
+    d2.ctrl[:] = ctrl
+    times = np.empty(reps)
+    clock = time.perf_counter
+    for i in range(reps):
+        t0 = clock()
+        mujoco.mjd_transitionFD(m, d1, lin.eps, False, lin.A, None, lin.C, None)
+        mujoco.mj_step(m, d1)
+        mujoco.mj_step(m, d2)
+        times[i] = clock() - t0
+        if i % 200 == 199:  # stay near the operating point
+            plant.set_state(d1, state)
+            plant.set_state(d2, state)
+    return float(np.median(times) * 1e6)
+
+
+def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
+    """The control-loop keys, helix A at 500 Hz (first ``duration`` seconds)."""
+    cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}"])
+    plant = Plant.from_path(cfg.run.model)
+    setup = prepare(plant, cfg)
+    res = fly(setup, timing=True)
+    cfg10 = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.jacobian_every=10"])
+    setup10 = prepare(plant, cfg10)
+    res10 = fly(setup10, timing=True)
+    mj = bench_mujoco(plant, setup.ref.state[0], setup.ref.u[0])
+    loop = float(np.median(res.log["step_us"]))
+    return {
+        "scenario": f"helix-a, first {duration:g} s, 500 Hz",
+        "loop_us": loop,
+        "mujoco_us": mj,
+        "loop_ratio": loop / mj,
+        "rtf": res.metrics["rtf"],
+        "rtf_jac10": res10.metrics["rtf"],
+        "loop_us_jac10": float(np.median(res10.log["step_us"])),
+        "setup_s": setup.setup_time_s,
+        "pos_rmse_m": res.metrics["pos_rmse_m"],
+    }
+
+
+def bench_all(duration: float = 20.0, guidance: bool = True, viewers: bool = True) -> dict:
+    """Every benchmark section available in this installation."""
+    out = {"loop": bench_loop(duration)}
+    if guidance:
+        try:
+            from quadmj.guidance.bench import bench_guidance
+        except ImportError:
+            pass
+        else:
+            out["guidance"] = bench_guidance()
+    if viewers:
+        try:
+            from viz.bench import bench_viz
+        except ImportError:
+            pass
+        else:
+            out["viewers"] = bench_viz(duration)
+    flat = {}
+    for sec in out.values():
+        flat.update({k: v for k, v in sec.items()})
+    return {"sections": out, **flat}

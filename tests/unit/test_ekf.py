@@ -1,0 +1,75 @@
+"""The estimator: its Kalman algebra against the textbook filter, and its gate."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
+from quadmj.ekf import EKF, quat_log
+from quadmj.plant import Plant
+from quadmj.sensors import Measurement
+
+
+def _full_meas(plant: Plant, s: np.ndarray) -> Measurement:
+    return Measurement(False, False, True, np.zeros(6), np.zeros(3), np.array([1.0, 0, 0, 0]), s.copy())
+
+
+def test_ekf_on_a_linear_plant_equals_the_kalman_filter(os4_paper: Plant) -> None:
+    """In hover with the seed's full-state measurement, the EKF's covariance and estimate follow the textbook KF.
+
+    Near hover the MuJoCo model is linear to first order. Fed the EKF's own FD Jacobian A_k, the standard
+    Kalman filter (predict P = A P A' + Q, gain K = P H' (H P H' + R)^-1, Joseph-form update) on the same
+    data must reproduce the EKF's covariance to round-off; the estimates agree up to the model's second-order
+    terms (the EKF predicts with MuJoCo, the KF with A x).
+    """
+    plant = os4_paper
+    sensors = SensorConfig(suite=SensorSuite.FULL)
+    noise = NoiseConfig()
+    s0 = plant.hover_state([0, 0, 1.0])
+    ekf = EKF(plant, s0, sensors, noise, EKFConfig(nis_gate=1.0), dt=0.002)
+    rng = np.random.default_rng(0)
+    from quadmj.sensors import SensorModel
+
+    sig = SensorModel.full_sigmas(plant, sensors)
+    Rm = np.diag(sig**2)
+    P = 0.001 * np.eye(plant.nx)
+    x_kf = np.zeros(plant.nx)  # KF state: tangent deviation from hover
+    for _ in range(200):
+        y_dev = rng.normal(size=plant.nx) * sig
+        y = plant.add(s0, y_dev)
+        ekf.update(_full_meas(plant, y))
+        A = ekf.A.copy()
+        S = P + Rm
+        K = P @ np.linalg.inv(S)
+        x_kf = x_kf + K @ (y_dev - x_kf)
+        IKH = np.eye(plant.nx) - K
+        P = IKH @ P @ IKH.T + K @ Rm @ K.T
+        np.testing.assert_allclose(ekf.P, P, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(plant.diff(ekf.x, s0), x_kf, atol=2e-5)  # second order in |x| ~ 2e-3
+        ekf.predict(plant.hover_thrust)
+        x_kf = A @ x_kf
+        P = A @ P @ A.T + ekf.Q
+
+
+def test_nis_gate_rejects_a_one_metre_glitch(os4: Plant) -> None:
+    sensors = SensorConfig()
+    s0 = os4.hover_state([0, 0, 1.0])
+    ekf = EKF(os4, s0, sensors, NoiseConfig(), EKFConfig(), dt=0.002)
+    d = os4.make_data(s0)
+    import mujoco
+
+    mujoco.mj_forward(os4.model, d)
+    sd = d.sensordata
+    sl = os4.sensor_slices
+    meas = Measurement(True, True, False, np.r_[sd[sl["gyro"]], sd[sl["accel"]]], sd[sl["mocap_pos"]] + [1.0, 0, 0],
+                       sd[sl["mocap_quat"]].copy(), np.zeros(os4.ns))  # fmt: skip
+    st = ekf.update(meas)
+    assert st.rejected == 1 and st.dof == 6  # the IMU passes, the motion capture is refused
+    assert np.abs(os4.diff(ekf.x, s0)[:3]).max() < 1e-3
+
+
+def test_quat_log_is_the_rotation_vector() -> None:
+    ang, axis = 0.3, np.array([1.0, 2.0, -2.0]) / 3.0
+    q = np.r_[np.cos(ang / 2), np.sin(ang / 2) * axis]
+    np.testing.assert_allclose(quat_log(q), ang * axis, atol=1e-15)
+    np.testing.assert_allclose(quat_log(-q), ang * axis, atol=1e-15)  # short arc
