@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "quadmj.commands_fly",
     "quadmj.commands_bench",
     "quadmj.commands_plan",
+    "viz.commands",
 )
 
 

@@ -1,0 +1,113 @@
+"""Viewer and recording overhead, as fractions of the headless flight time (for ``quadmj bench``).
+
+Entry points (a contract with :mod:`quadmj.bench`)
+--------------------------------------------------
+``bench_viz(duration=20.0, seed=0, repeats=2) -> dict``
+    Flies the first ``duration`` seconds of helix A (500 Hz) headless and with an unpaced
+    :class:`viz.viser_app.ViserObserver` attached, alternately ``repeats`` times each, then writes
+    the headless run's ``flight.rrd``. Keys:
+
+    - ``viz_headless_s``: wall time of the headless flight (best of ``repeats``) [s];
+    - ``viz_viser_s``: the same flight with the live viewer (best of ``repeats``) [s];
+    - ``viser_overhead_frac`` = (viz_viser_s − viz_headless_s) / viz_headless_s (goal <= 0.2) — it
+      includes the viewer server's thread competing for the interpreter;
+    - ``viser_update_frac``: time spent inside ``ViserObserver.update`` / viz_headless_s;
+    - ``rrd_write_s``, ``rrd_overhead_frac`` = rrd_write_s / viz_headless_s (goal <= 0.2), ``rrd_MB``;
+    - ``viz_steps``: control steps of each flight.
+
+    No browser is connected while timing: the viewer's cost of serialising to a client is not in it.
+``time_write_rrd(run_dir) -> float``
+    Wall time [s] of :func:`viz.rerun_rec.write_rrd` on a run directory.
+``time_observer(observer, frames) -> float``
+    Wall time [s] of feeding ``frames`` to ``observer.update`` (no flight).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+from quadmj.telemetry import Frame, Observer
+
+__all__ = ["bench_viz", "time_write_rrd", "time_observer"]
+
+
+def time_write_rrd(run_dir: str | os.PathLike) -> float:
+    """Seconds to write ``<run_dir>/flight.rrd`` from the run log."""
+    from viz.rerun_rec import write_rrd
+
+    t0 = time.perf_counter()
+    write_rrd(run_dir)
+    return time.perf_counter() - t0
+
+
+def time_observer(observer: Observer, frames: Iterable[Frame]) -> float:
+    """Seconds spent in ``observer.update`` over ``frames`` (already started by the caller)."""
+    total = 0.0
+    clock = time.perf_counter
+    for f in frames:
+        t0 = clock()
+        observer.update(f)
+        total += clock() - t0
+    return total
+
+
+class _Timed:
+    """An observer wrapper that adds up the wall time of the wrapped observer's calls."""
+
+    def __init__(self, inner: Observer) -> None:
+        self.inner = inner
+        self.seconds = 0.0
+
+    def start(self, info: dict) -> None:
+        self.inner.start(info)
+
+    def update(self, frame: Frame) -> None:
+        t0 = time.perf_counter()
+        self.inner.update(frame)
+        self.seconds += time.perf_counter() - t0
+
+    def finish(self, status: str) -> None:
+        self.inner.finish(status)
+
+
+def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
+    """Viewer and ``.rrd`` overhead on helix A (see the module docstring for the keys)."""
+    from quadmj.config import load_scenario
+    from quadmj.plant import Plant
+    from quadmj.runlog import RunDir
+    from quadmj.sim import fly, prepare
+    from viz.viser_app import ViserObserver
+
+    cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}"])
+    plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
+    setup = prepare(plant, cfg)
+    head, live, inside = [], [], []
+    with tempfile.TemporaryDirectory(prefix="quadmj-bench-viz-") as tmp, ViserObserver(port=0, realtime=False) as obs:
+        base = Path(tmp)
+        for i in range(repeats):
+            rd = RunDir.at(base / f"headless{i}")
+            t0 = time.perf_counter()
+            res = fly(setup, run_dir=rd)
+            head.append(time.perf_counter() - t0)
+            timed = _Timed(obs)
+            t0 = time.perf_counter()
+            fly(setup, observers=[timed], run_dir=RunDir.at(base / f"viser{i}"))
+            live.append(time.perf_counter() - t0)
+            inside.append(timed.seconds)
+        rrd_s = time_write_rrd(base / "headless0")
+        rrd_mb = (base / "headless0" / "flight.rrd").stat().st_size / 1e6
+    h = min(head)
+    return {
+        "viz_steps": int(len(res.log["t"])),
+        "viz_headless_s": h,
+        "viz_viser_s": min(live),
+        "viser_overhead_frac": (min(live) - h) / h,
+        "viser_update_frac": min(inside) / h,
+        "rrd_write_s": rrd_s,
+        "rrd_overhead_frac": rrd_s / h,
+        "rrd_MB": rrd_mb,
+    }

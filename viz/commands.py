@@ -1,0 +1,57 @@
+"""``quadmj view`` (replay a run in the browser) and ``quadmj report`` (the seed's figures for a run).
+
+Registered in :data:`quadmj.cli.COMMAND_MODULES` as ``viz.commands``; viser, rerun and matplotlib
+are imported only when a command runs, so ``quadmj --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register", "run_view", "run_report"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``view`` and ``report`` subcommands."""
+    p = sub.add_parser("view", help="replay a run directory in the browser (viser)")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory written by quadmj fly")
+    p.add_argument("--port", type=int, default=8080, help="viewer port (0: any free port; default 8080)")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, this machine only)")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed (x real time)")
+    p.add_argument("--once", action="store_true", help="play the run once, then exit")
+    p.add_argument("--timeout", type=float, default=None, metavar="S", help="exit after S seconds")
+    p.set_defaults(func=run_view)
+
+    p = sub.add_parser("report", help="write the seed paper's figures and a report page for a run directory")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory written by quadmj fly")
+    p.add_argument("--video", action="store_true", help="also render flight.mp4 (MuJoCo offscreen, needs ffmpeg)")
+    p.add_argument("--out", default=None, help="output folder (default RUN_DIR/report)")
+    p.set_defaults(func=run_report)
+
+
+def run_view(args: argparse.Namespace) -> int:
+    """Serve the run until Ctrl-C (or ``--once`` / ``--timeout``); exit 0."""
+    from quadmj.errors import ConfigError
+    from viz.viser_app import replay
+
+    if args.timeout is not None and not args.timeout > 0:
+        raise ConfigError(f"--timeout must be > 0 seconds, got {args.timeout}")
+
+    def ready(url: str) -> None:
+        print(f"viewer: {url}  (Ctrl-C to stop)", flush=True)
+
+    try:
+        replay(args.run_dir, port=args.port, host=args.host, speed=args.speed, once=args.once,
+               timeout=args.timeout, on_ready=ready)  # fmt: skip
+    except KeyboardInterrupt:
+        pass  # Ctrl-C is how a viewer is meant to stop
+    return 0
+
+
+def run_report(args: argparse.Namespace) -> int:
+    """Write the figures (and video); print each file written; exit 0."""
+    from viz.figures import report
+
+    for path in report(args.run_dir, video=args.video, out_dir=args.out):
+        print(path)
+    return 0
