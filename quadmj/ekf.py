@@ -25,17 +25,10 @@ import numpy as np
 from scipy.stats import chi2
 
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
+from quadmj.kernels import cov_predict, imu_mocap_update, kalman_update
 from quadmj.linearize import Linearizer
 from quadmj.plant import Plant
 from quadmj.sensors import Measurement, SensorModel
-
-try:  # numpy's gufunc behind linalg.solve, without its per-call Python checks (3x faster on 6x6)
-    from numpy.linalg import _umath_linalg
-
-    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return _umath_linalg.solve(a, b, signature="dd->d")
-except ImportError:  # pragma: no cover - older/newer numpy layouts
-    _solve = np.linalg.solve
 
 __all__ = ["EKF", "UpdateStats", "process_noise", "quat_log"]
 
@@ -178,7 +171,8 @@ class EKF:
             self.R_full = np.diag(sig**2)
             self.gate_full = chi2.ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
         self._need_C = self.suite == SensorSuite.IMU_MOCAP
-        self._rhs = {m: np.empty((m, nx + 1)) for m in (6, 12, nx)}
+        self._stats = np.zeros(3)
+        self._I = np.eye(nx)
 
     def _prior_sensors(self) -> None:
         """Sensor prediction at the prior (read before any FD call: FD leaves derived fields perturbed)."""
@@ -199,7 +193,37 @@ class EKF:
         """Correct the prior with this step's measurements; returns NIS statistics.
 
         Also linearizes at the prior (``A`` for the next prediction and the sensor Jacobian ``C``).
+        The algebra runs in compiled kernels (:mod:`quadmj.kernels`); :meth:`update_reference` is the same
+        update in plain NumPy, kept as the executable specification the tests compare against.
         """
+        self._linearize()
+        dx = self._dx
+        if self.suite == SensorSuite.IMU_MOCAP:
+            if not meas.has_imu:
+                return UpdateStats(np.nan, 0, 0)
+            st = self._stats
+            imu_mocap_update(
+                self.P, self.lin.C, self.h_pred, self.rows_imu, self.rows_mp, self.sl_mq.start, self.H_att, meas.imu,
+                meas.has_mocap, meas.mocap_pos, meas.mocap_quat, self.R_imu, self.R_mocap, self.gate_imu,
+                self.gate_mocap, dx, st,
+            )  # fmt: skip
+            rejected = int(st[2])
+            self.rejected_total += rejected
+            if st[1] > 0:
+                self.plant.add(self.x, dx, out=self.x)
+            return UpdateStats(float(st[0]), int(st[1]), rejected)
+        if not meas.has_full:
+            return UpdateStats(np.nan, 0, 0)
+        nu = self.plant.diff(meas.full, self.x)
+        nis = kalman_update(self.P, self._I, nu, self.R_full, self.gate_full, dx)
+        if not np.isfinite(nis) or nis > self.gate_full:
+            self.rejected_total += 1
+            return UpdateStats(np.nan, 0, 1)
+        self.plant.add(self.x, dx, out=self.x)
+        return UpdateStats(nis, self.plant.nx, 0)
+
+    def update_reference(self, meas: Measurement) -> UpdateStats:
+        """:meth:`update` in plain NumPy (slow; the specification of the compiled kernels)."""
         self._linearize()
         groups = []  # (H, nu, R, gate)
         if self.suite == SensorSuite.IMU_MOCAP:
@@ -213,53 +237,32 @@ class EKF:
                 nu[3:] = quat_log(_quat_conj_mul(self.h_pred[self.sl_mq], meas.mocap_quat))
                 groups.append((H, nu, self.R_mocap, self.gate_mocap))
         elif meas.has_full:
-            nu = self.plant.diff(meas.full, self.x)
-            groups.append((np.eye(self.plant.nx), nu, self.R_full, self.gate_full))
+            groups.append((np.eye(self.plant.nx), self.plant.diff(meas.full, self.x), self.R_full, self.gate_full))
         if not groups:
             return UpdateStats(np.nan, 0, 0)
         P = self.P
-        rejected = 0
-        if len(groups) == 1:
-            H, nu, R, gate = groups[0]
-        else:
-            # Gate each group on its own innovation covariance, then fuse the accepted ones in one update.
-            accepted = []
-            for H, nu, R, gate in groups:
-                if np.isfinite(gate):
-                    S = H @ P @ H.T + R
-                    nis = float(nu @ _solve(S, nu[:, None])[:, 0])
-                    if not np.isfinite(nis) or nis > gate:
-                        rejected += 1
-                        continue
-                accepted.append((H, nu, R))
-            self.rejected_total += rejected
-            if not accepted:
-                return UpdateStats(np.nan, 0, rejected)
-            gate = np.inf
-            if len(accepted) == 1:
-                H, nu, R = accepted[0]
-            else:
-                H = np.vstack([a[0] for a in accepted])
-                nu = np.concatenate([a[1] for a in accepted])
-                R = _blockdiag([a[2] for a in accepted])
+        accepted, rejected = [], 0
+        for H, nu, R, gate in groups:
+            S = H @ P @ H.T + R
+            nis = float(nu @ np.linalg.solve(S, nu))
+            if not np.isfinite(nis) or nis > gate:
+                rejected += 1
+                continue
+            accepted.append((H, nu, R))
+        self.rejected_total += rejected
+        if not accepted:
+            return UpdateStats(np.nan, 0, rejected)
+        H = np.vstack([a[0] for a in accepted])
+        nu = np.concatenate([a[1] for a in accepted])
+        R = _blockdiag([a[2] for a in accepted])
         PHt = P @ H.T
         S = H @ PHt + R
-        m = len(nu)
-        rhs = self._rhs[m]
-        rhs[:, :-1] = PHt.T
-        rhs[:, -1] = nu
-        X = _solve(S, rhs)
-        Sinv_nu = X[:, -1]
-        nis = float(nu @ Sinv_nu)
-        if not np.isfinite(nis) or nis > gate:
-            self.rejected_total += 1
-            return UpdateStats(np.nan, 0, rejected + 1)
-        dx = PHt @ Sinv_nu
-        P -= PHt @ X[:, :-1]
-        P += P.T
-        P *= 0.5
-        self.plant.add(self.x, dx, out=self.x)
-        return UpdateStats(nis, m, rejected)
+        K = np.linalg.solve(S, PHt.T).T
+        nis = float(nu @ np.linalg.solve(S, nu))
+        self.P = P - K @ S @ K.T
+        self.P = 0.5 * (self.P + self.P.T)
+        self.plant.add(self.x, K @ nu, out=self.x)
+        return UpdateStats(nis, len(nu), rejected)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, u: np.ndarray) -> None:
@@ -271,8 +274,7 @@ class EKF:
             self.plant.apply_drag(d)
             mujoco.mj_step(self.m, d)
         self.plant.get_state(d, self.x)
-        A = self.A
-        self.P = A @ self.P @ A.T + self.Q
+        cov_predict(self.P, self.A, self.Q)
         self._prior_sensors()
 
     @property

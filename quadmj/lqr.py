@@ -30,6 +30,7 @@ from scipy.integrate import solve_ivp
 
 from quadmj.config import LQRConfig, Riccati
 from quadmj.errors import ConfigError
+from quadmj.kernels import lqr_control
 from quadmj.linearize import Linearizer, drag_jacobian_batch
 from quadmj.plant import Plant
 from quadmj.reference import Reference
@@ -322,14 +323,8 @@ class TrackingController:
         """Rotor commands [N] at step ``k`` from the estimate ``x_hat`` (full state)."""
         k = min(k, self.ref.n - 1)
         self.plant.diff(x_hat, self.ref.state[k], out=self._dx)
-        u = self.u
-        np.dot(self.gains.L[k], self.z, out=u)
-        u += self.ref.u[k]
-        np.minimum(u, self._hi, out=u)
-        np.maximum(u, self._lo, out=u)
-        if self.gains.integral:
-            xi = self._xi
-            xi += self.dt * self._dx[:3]
-            np.minimum(xi, self.int_clip, out=xi)
-            np.maximum(xi, -self.int_clip, out=xi)
-        return u
+        lqr_control(
+            self.gains.L[k], self.z, self.ref.u[k], self._lo, self._hi, self.plant.nx, self.dt, self.int_clip,
+            self.gains.integral, self.u,
+        )  # fmt: skip
+        return self.u

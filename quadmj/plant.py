@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from quadmj.errors import ModelError
+from quadmj.kernels import drag_wrench
 
 __all__ = [
     "Rotor",
@@ -349,8 +350,7 @@ class Plant:
             D[3:] += _skew(r.position_m) @ Fi
         self.drag_matrix = D
         self.has_drag = bool(self.rotor_drag > 0)
-        self._R9 = np.empty(9)
-        self._tw = np.empty(6)
+        self._zero3 = np.zeros(3)
 
         self.hover_key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "hover")
         self.hover_thrust = self._trim()
@@ -380,8 +380,6 @@ class Plant:
         new = Plant.__new__(Plant)
         new.__dict__.update(self.__dict__)
         new.model = copy.deepcopy(self.model)
-        new._R9 = np.empty(9)
-        new._tw = np.empty(6)
         return new
 
     # ------------------------------------------------------------------ data and state
@@ -474,17 +472,12 @@ class Plant:
         if not self.has_drag:
             d.xfrc_applied[self.body_id] = 0.0
             return
-        # Hot path (twice per control step): preallocated buffers, C-level quaternion conversion.
-        R9, tw = self._R9, self._tw
-        mujoco.mju_quat2Mat(R9, d.qpos[self.qpos_adr + 3 : self.qpos_adr + 7])
-        R = R9.reshape(3, 3)
-        v = d.qvel[self.dof_adr : self.dof_adr + 3]
-        np.dot(v if wind is None else v - wind, R, out=tw[:3])
-        tw[3:] = d.qvel[self.dof_adr + 3 : self.dof_adr + 6]
-        w = self.drag_matrix @ tw
-        xf = d.xfrc_applied[self.body_id]
-        np.dot(R, w[:3], out=xf[:3])
-        np.dot(R, w[3:], out=xf[3:])
+        # Hot path (twice per control step): one compiled kernel instead of a dozen NumPy calls.
+        a, v = self.qpos_adr, self.dof_adr
+        drag_wrench(
+            d.qpos[a + 3 : a + 7], d.qvel[v : v + 3], d.qvel[v + 3 : v + 6], self._zero3 if wind is None else wind,
+            self.drag_matrix, d.xfrc_applied[self.body_id],
+        )  # fmt: skip
 
     @staticmethod
     def _rot(q: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ import numpy as np
 
 from quadmj.config import SensorConfig, SensorSuite
 from quadmj.errors import ConfigError, ModelError
+from quadmj.kernels import imu_mocap_measure
 from quadmj.plant import Plant
 
 __all__ = ["NoiseStreams", "Measurement", "SensorModel", "STREAMS"]
@@ -77,21 +78,6 @@ class Measurement:
     mocap_pos: np.ndarray
     mocap_quat: np.ndarray
     full: np.ndarray
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (w, x, y, z) quaternions (batched over leading axes)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
 
 
 def _rotvec_quat(r: np.ndarray) -> np.ndarray:
@@ -179,20 +165,13 @@ class SensorModel:
         """
         meas = self.meas
         if self.suite == SensorSuite.IMU_MOCAP:
-            sd = d.sensordata
-            imu = meas.imu
-            imu[:3] = sd[self._sl_gyro]
-            imu[:3] += self.gyro_bias
-            imu[:3] += self.n_gyro[k]
-            imu[3:] = sd[self._sl_acc]
-            imu[3:] += self.accel_bias
-            imu[3:] += self.n_acc[k]
             meas.has_imu = True
             meas.has_mocap = mocap_ok and (k % self.mocap_every == 0)
-            if meas.has_mocap:
-                meas.mocap_pos[:] = sd[self._sl_mp]
-                meas.mocap_pos += self.n_mp[k]
-                meas.mocap_quat[:] = _quat_mul(sd[self._sl_mq], self.n_mq[k])
+            imu_mocap_measure(
+                d.sensordata, self._sl_gyro.start, self._sl_acc.start, self._sl_mp.start, self._sl_mq.start,
+                self.gyro_bias, self.accel_bias, self.n_gyro[k], self.n_acc[k], self.n_mp[k], self.n_mq[k],
+                meas.has_mocap, meas.imu, meas.mocap_pos, meas.mocap_quat,
+            )  # fmt: skip
         else:
             s = self.plant.get_state(d, self._state)
             self.plant.add(s, self.n_full[k], out=meas.full)

@@ -214,8 +214,11 @@ def fly(
 
     # --- noise drawn up front, one stream per source
     nz = cfg.noise
-    f_noise = streams["process_force"].standard_normal((N, 3)) * nz.force_sigma
-    t_noise = streams["process_torque"].standard_normal((N, 3)) * nz.torque_sigma
+    # Force and torque disturbances as one world-frame wrench per step (the torque noise is isotropic, so
+    # its world-frame draw has the body-frame distribution the EKF assumes).
+    w_noise = np.empty((N, 6))
+    w_noise[:, :3] = streams["process_force"].standard_normal((N, 3)) * nz.force_sigma
+    w_noise[:, 3:] = streams["process_torque"].standard_normal((N, 3)) * nz.torque_sigma
     u_noise = streams["rotor_command"].standard_normal((N, nu)) * nz.rotor_sigma
 
     # --- log buffers
@@ -240,6 +243,7 @@ def fly(
     step_us = np.zeros(N) if timing else None
     clock = time.perf_counter
     S, E, C, M = L["state"], L["est"], L["ctrl"], L["meas"]
+    nis_a, dof_a, rej_a = L["nis"], L["nis_dof"], L["rejected"]
     meta = _meta(setup, sensors)
     if run_dir is not None:
         run_dir.write_meta(meta)
@@ -252,6 +256,7 @@ def fly(
         ob.start(info)
 
     body = truth.body_id
+    xf = d.xfrc_applied[body]
     qa = truth.qpos_adr
     a0 = tm.nq + tm.nv
     pr = ref.state[:, qa : qa + 3]
@@ -276,9 +281,7 @@ def fly(
                 tm.opt.wind[:] = wind
             # 1. truth forces at x_k (drag + disturbance), forward pass, sensors
             truth.apply_drag(d, wind)
-            xf = d.xfrc_applied[body]
-            xf[:3] += f_noise[k]
-            xf[3:] += d.xmat[body].reshape(3, 3) @ t_noise[k]
+            xf += w_noise[k]
             mujoco.mj_forward(tm, d)
             mode = faults.mocap(tk) if faults.active and mocap_on else MocapMode.OK
             meas = sensors.measure(k, d, mocap_ok=mode != MocapMode.DROPOUT)
@@ -305,15 +308,15 @@ def fly(
             integrate(tm, d)
             for _ in range(nsub - 1):
                 truth.apply_drag(d, wind)
-                d.xfrc_applied[body, :3] += f_noise[k]
+                xf += w_noise[k]
                 mujoco.mj_step(tm, d)
             E[k] = ekf.x
             P_hist[k] = ekf.P
             C[k] = u
             sensors.write_row(M[k])
-            L["nis"][k] = st.nis
-            L["nis_dof"][k] = st.dof
-            L["rejected"][k] = st.rejected
+            nis_a[k] = st.nis
+            dof_a[k] = st.dof
+            rej_a[k] = st.rejected
             ekf.predict(u)
             k_done = k + 1
             if timing:
