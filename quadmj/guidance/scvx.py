@@ -9,14 +9,18 @@ cylinder) -- adds a virtual buffer ``ν >= 0`` with the exact L1 penalty ``λ Σ
 ``ρ = (J(x̄) - J(x*)) / (J(x̄) - L(x*))`` of the actual (``J``, penalty on the true keep-out violation)
 to the predicted (``L``, penalty on ``ν``) decrease, and ``η`` shrinks or grows with ``ρ``.
 
+The keep-outs are imposed at the knots and at the midpoints of the intervals (an affine function of
+the knot variables under the exact hold), which halves the chords the path can cut between checks.
 For a ball or a cylinder the tangent half-space lies outside the zone, so the linearization is
-conservative: a knot that meets it with ``ν = 0`` clears the zone, ``J <= L`` and ``ρ >= 1`` once the
-iterate is feasible. Keep-outs are thus met at every knot of an accepted iterate with ``ν = 0``.
+conservative: a checkpoint that meets it with ``ν = 0`` clears the zone, ``J <= L`` and ``ρ >= 1`` once
+the iterate is feasible. Keep-outs are thus met at every checkpoint of an accepted iterate with ``ν = 0``.
 
-Between knots, the exact hold is sampled finely (:meth:`Plan.sample`); if the path dips into a zone
-there -- it does where several consecutive knots ride the surface, so that the path between them is
-a chord -- that zone's margin grows by the shortfall (plus 10 %) and the iteration resumes. Margins start
-at 0: where a single knot touches a zone the path is outside it between knots and no margin is wasted.
+Between checkpoints, the exact hold is sampled (:func:`min_clearance`: 20 samples per interval, each
+local minimum refined by golden-section search); if the path dips into a zone there -- it does where
+several consecutive checkpoints ride the surface, so that the path between them is a chord -- that
+zone's margin grows by 1.5x the shortfall (+10 µm) and the iteration resumes from the current iterate,
+its merit re-evaluated under the new margin. Margins start at 0: where a single checkpoint touches a
+zone the path stays outside it nearby and no clearance is wasted.
 The radii are taken as given; inflate them for a physical safety distance.
 
 The initial guess is the straight line, bent sideways by a half-sine of amplitude ``0.2 R`` when it
@@ -34,6 +38,7 @@ import cvxpy as cp
 import numpy as np
 
 from quadmj.errors import GuidanceError, GuidanceInaccurate, GuidanceInfeasible
+from quadmj.guidance.free_tf import GOLDEN
 from quadmj.guidance.lcvx import (
     Objective,
     _boundary,
@@ -53,6 +58,11 @@ __all__ = ["ScvxPlanner", "ScvxStep", "min_clearance", "SAMPLES_PER_INTERVAL"]
 SAMPLES_PER_INTERVAL = 20
 # Clearance shortfall tolerated at the knots and between them [m].
 CLEARANCE_TOL = 1e-6
+# A fix-up widens a margin by 1.5x the shortfall plus this floor, so it does not chase micro-metres.
+FIXUP_FLOOR_M = 1e-5
+# Convergence: predicted decrease below this fraction of the (normalized) cost, or a step below this size.
+CONVERGED_RTOL = 1e-4
+CONVERGED_STEP_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -67,10 +77,27 @@ class ScvxStep:
 
 
 def min_clearance(plan: Plan, obstacles: Sequence[Obstacle], per_interval: int = SAMPLES_PER_INTERVAL) -> np.ndarray:
-    """Smallest clearance [m] to each obstacle along the exactly sampled path (knots included)."""
+    """Smallest clearance [m] to each obstacle along the exact path (:meth:`Plan.sample`), knots included.
+
+    The path is sampled ``per_interval`` times per knot interval; every local minimum of the samples is
+    then refined by a golden-section search on its two neighbouring sub-intervals, so a dip between
+    samples is measured, not missed.
+    """
     t = np.linspace(0.0, plan.tf, plan.nodes * per_interval + 1)
     pos = plan.sample(t)[0]
-    return np.array([float(o.clearance(pos).min()) for o in obstacles])
+    out = []
+    for o in obstacles:
+        c = o.clearance(pos)
+        i = np.flatnonzero((c[1:-1] <= c[:-2]) & (c[1:-1] <= c[2:])) + 1
+        lo, hi = t[np.maximum(i - 1, 0)], t[np.minimum(i + 1, t.size - 1)]
+        for _ in range(40):  # golden-section, all candidates at once: the bracket shrinks 0.618^40
+            a = hi - GOLDEN * (hi - lo)
+            b = lo + GOLDEN * (hi - lo)
+            left = o.clearance(plan.sample(a)[0]) < o.clearance(plan.sample(b)[0])
+            hi, lo = np.where(left, b, hi), np.where(left, lo, a)
+        refined = o.clearance(plan.sample(0.5 * (lo + hi))[0]) if i.size else np.array([np.inf])
+        out.append(float(min(c.min(), refined.min())))
+    return np.array(out)
 
 
 def _perpendicular(d: np.ndarray) -> np.ndarray:
@@ -132,12 +159,27 @@ class ScvxPlanner:
         core = self.core = _Core(limits, N, self.objective, self.hold, False, False)
         self.p_rbar = cp.Parameter((N + 1, 3), name="rbar")
         self.p_eta = cp.Parameter(nonneg=True, name="eta")
-        self.p_A = [cp.Parameter((N + 1, 3), name=f"n{j}") for j in range(len(obstacles))]
-        self.p_b = [cp.Parameter(N + 1, name=f"b{j}") for j in range(len(obstacles))]
-        self.nu = [cp.Variable(N + 1, nonneg=True, name=f"nu{j}") for j in range(len(obstacles))]
-        cons = list(core.constraints)
+        # Keep-outs are imposed at the knots and at the interval midpoints, whose position under the
+        # hold is affine in the knot variables: r(t_k + Δt/2) = r_k + Δt/2 v_k + Δt² (5 a_k + a_k+1)/48 (FOH)
+        # or + Δt²/8 a_k (ZOH); Δt-dependent coefficients are parameters (DPP).
+        self.p_m5 = cp.Parameter(nonneg=True, name="5dt^2/48")
+        self.p_m1 = cp.Parameter(nonneg=True, name="dt^2/48")
+        self.p_m8 = cp.Parameter(nonneg=True, name="dt^2/8")
+        r, v, u, G = core.r, core.v, core.u, np.tile(limits.g, (N, 1))
+        if self.hold is Hold.FOH:
+            mid_expr = r[:-1] + core.p_h2 * v[:-1] + self.p_m5 * u[:-1] + self.p_m1 * u[1:] + self.p_m8 * G
+        else:
+            mid_expr = r[:-1] + core.p_h2 * v[:-1] + self.p_m8 * u[:-1] + self.p_m8 * G
+        # A variable for the midpoints: the half-space normals (parameters) then multiply a variable only.
+        mid = cp.Variable((N, 3), name="r_mid")
+        self.checkpoints = cp.vstack([r, mid])  # (2N+1, 3): knots, then midpoints
+        M = 2 * N + 1
+        self.p_A = [cp.Parameter((M, 3), name=f"n{j}") for j in range(len(obstacles))]
+        self.p_b = [cp.Parameter(M, name=f"b{j}") for j in range(len(obstacles))]
+        self.nu = [cp.Variable(M, nonneg=True, name=f"nu{j}") for j in range(len(obstacles))]
+        cons = [*core.constraints, mid == mid_expr]
         for A, b, nu in zip(self.p_A, self.p_b, self.nu, strict=True):
-            cons.append(cp.sum(cp.multiply(A, core.r), axis=1) + nu >= b)
+            cons.append(cp.sum(cp.multiply(A, self.checkpoints), axis=1) + nu >= b)
         cons.append(cp.norm(core.r - self.p_rbar, 2, axis=1) <= self.p_eta)
         self.buffer = sum(cp.sum(nu) for nu in self.nu)
         self.problem = cp.Problem(cp.Minimize(core.cost_expr + self.penalty * self.buffer), cons)
@@ -147,18 +189,18 @@ class ScvxPlanner:
 
     # -- linearization -----------------------------------------------------------------------------
 
-    def _linearize(self, rbar: np.ndarray) -> None:
-        """Set the half-space parameters about the iterate ``rbar`` (N+1, 3)."""
+    def _linearize(self, pts: np.ndarray) -> None:
+        """Set the half-space parameters about the iterate's checkpoints ``pts`` (2N+1, 3)."""
         for j, o in enumerate(self.obstacles):
-            d = (rbar - o.anchor) * o.axes()
+            d = (pts - o.anchor) * o.axes()
             n = np.linalg.norm(d, axis=1, keepdims=True)
-            fallback = _perpendicular(rbar[-1] - rbar[0]) * o.axes()
+            fallback = _perpendicular(pts[self.nodes] - pts[0]) * o.axes()
             nhat = np.where(n > 1e-9, d / np.maximum(n, 1e-300), fallback / np.linalg.norm(fallback))
             self.p_A[j].value = nhat
             self.p_b[j].value = o.radius + self.margins[j] + nhat @ o.anchor
 
     def _violation(self, r: np.ndarray) -> float:
-        """Σ_j Σ_k max(0, R_j + margin_j - d_j(r_k)) [m]: the true keep-out violation at the knots."""
+        """Σ_j Σ_k max(0, R_j + margin_j - d_j(r_k)) [m]: the true keep-out violation at the checkpoints."""
         return float(sum(np.maximum(0.0, self.margins[j] - o.clearance(r)).sum() for j, o in enumerate(self.obstacles)))
 
     def initial_guess(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -214,9 +256,12 @@ class ScvxPlanner:
         self.core.set_tf(tf)
         self.history = []
         rbar = self.initial_guess(a, b)
-        eta = 2.0 * max(o.radius for o in self.obstacles) + 1.0
+        pts = np.vstack([rbar, 0.5 * (rbar[:-1] + rbar[1:])])
+        dt = tf / N
+        self.p_m5.value, self.p_m1.value, self.p_m8.value = 5 * dt * dt / 48, dt * dt / 48, dt * dt / 8
+        eta = max(2.0 * max(o.radius for o in self.obstacles) + 1.0, float(np.linalg.norm(b - a)))
         eta_max = 10.0 * (float(np.linalg.norm(b - a)) + eta)
-        j_bar = math.inf  # the straight line is not dynamically feasible: accept the first step
+        j_bar = cost_bar = math.inf  # the straight line is not dynamically feasible: accept the first step
         t0 = time.perf_counter()
         what = f"{self.objective.value} SCvx subproblem"
 
@@ -228,14 +273,15 @@ class ScvxPlanner:
         best: Plan | None = None
         self.fixups = 0
         for _ in range(self.max_iters):
-            self._linearize(rbar)
+            self._linearize(pts)
             self.p_rbar.value = rbar
             self.p_eta.value = eta
             solve_problem(self.problem, cause, what)
             r = np.asarray(self.core.r.value)
+            new_pts = np.asarray(self.checkpoints.value)
             cost = float(self.core.cost_expr.value)
             max_nu = float(max(np.max(nu.value) for nu in self.nu))
-            j_new = cost + self.penalty * self._violation(r)
+            j_new = cost + self.penalty * self._violation(new_pts)
             l_new = cost + self.penalty * float(self.buffer.value)
             predicted = j_bar - l_new
             rho = (j_bar - j_new) / predicted if math.isfinite(j_bar) and predicted > 0 else 1.0
@@ -247,16 +293,18 @@ class ScvxPlanner:
                     break
                 continue
             step = float(np.linalg.norm(r - rbar, axis=1).max())
-            converged = math.isfinite(j_bar) and (predicted <= 1e-6 * max(1.0, abs(j_bar)) or step <= 1e-4)
-            rbar, j_bar = r, j_new
+            small = predicted <= CONVERGED_RTOL * max(1.0, abs(j_bar)) or step <= CONVERGED_STEP_M
+            converged = math.isfinite(j_bar) and small
+            rbar, pts, j_bar, cost_bar = r, new_pts, j_new, cost
             eta = min(eta * 2.0, eta_max) if rho >= 0.7 else (eta * 0.5 if rho < 0.1 else eta)
             if not converged:
                 continue
             if max_nu > 1e-6:
                 k = int(np.argmax(np.max([nu.value for nu in self.nu], axis=0)))
+                where = f"knot {k}" if k <= N else f"the midpoint after knot {k - N - 1}"
                 raise GuidanceInfeasible(
                     f"the keep-out zones leave no path in t_f = {tf:.3g} s with {lim.describe()}: SCvx converged with "
-                    f"a virtual buffer of {max_nu:.3g} m at knot {k} of {N}; try a longer t_f or move the zones"
+                    f"a virtual buffer of {max_nu:.3g} m at {where} of {N}; try a longer t_f or move the zones"
                 )
             plan = plan_from_core(self.core, tf, (time.perf_counter() - t0) * 1e3, "converged", self.obstacles)
             clear = min_clearance(plan, self.obstacles)
@@ -265,8 +313,8 @@ class ScvxPlanner:
                 break
             # The path grazes a zone between knots: widen that margin by the shortfall and resume.
             self.fixups += 1
-            self.margins = self.margins + np.where(clear < 0, 1.1 * -clear, 0.0)
-            j_bar = math.inf
+            self.margins = self.margins + np.where(clear < 0, 1.5 * -clear + FIXUP_FLOOR_M, 0.0)
+            j_bar = cost_bar + self.penalty * self._violation(pts)  # the merit of x̄ under the new margins
         if best is None:
             raise GuidanceInaccurate(
                 f"SCvx did not converge in {self.max_iters} iterations ({self.fixups} margin fix-ups, trust radius "
