@@ -283,10 +283,18 @@ def build_reference(
     F = mass * (a - g)  # first guess: the seed's drag-free balance
     qfrc = np.zeros((len(tt), nv))
     Dm = plant.drag_matrix
+    # A first-order-hold plan has piecewise-constant jerk, so its body rates jump at the knots and the
+    # exact angular acceleration is a train of impulses. The feed-forward averages it over one motor time
+    # constant, which is all the rotors could deliver anyway; smooth references are not changed by it.
+    win = max(1, int(round(float(plant.motor_tau.max()) / dt)) | 1)
     for _ in range(max(iterations, 1)):
         Rm = _attitude(F, yaw)
         w = _rates(Rm, dt)
         alpha = np.gradient(w, dt, axis=0)
+        if win > 1:
+            kern = np.ones(win) / win
+            pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
+            alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
         quat = Rotation.from_matrix(Rm).as_quat(scalar_first=True)
         # Rotor drag at this attitude: body wrench D [R^T v; omega], world force R f_B.
         vb = np.einsum("nji,nj->ni", Rm, v)
