@@ -34,6 +34,7 @@ from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, to_dict
 from quadmj.ekf import EKF
 from quadmj.errors import ConfigError, DivergenceError
 from quadmj.faults import FaultSchedule, MocapMode
+from quadmj.linearize import check_controllable
 from quadmj.lqr import GainSchedule, TrackingController, schedule_gains
 from quadmj.metrics import compute_metrics
 from quadmj.plant import Plant
@@ -116,6 +117,7 @@ def prepare(
 ) -> FlightSetup:
     """Build the reference (refusing one the airframe cannot fly) and the TVLQR gain schedule."""
     t0 = time.perf_counter()
+    check_controllable(plant)
     nsub = substeps(plant, cfg.run.control_dt)
     if cfg.reference.kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP) and plan is None:
         raise ConfigError(f"reference kind {cfg.reference.kind.value!r} needs a plan (quadmj fly convex builds one)")
