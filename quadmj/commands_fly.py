@@ -92,6 +92,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="viewer bind address (default 127.0.0.1)")
     p.add_argument("--speed", type=float, default=1.0, help="live playback speed (x real time)")
     p.add_argument("--no-rrd", action="store_true", help="skip the headless Rerun recording")
+    p.add_argument(
+        "--no-linger", action="store_true", help="viser: exit after the flight (default: replay it)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--show-config", action="store_true", help="print the resolved config as TOML-like lines and exit")
     # Convex guidance options (quadmj fly convex); see quadmj plan --help.
@@ -204,4 +207,15 @@ def run(args: argparse.Namespace) -> int:
           f"{cfg.run.duration:g} s at {1 / cfg.run.control_dt:g} Hz, sensors {cfg.sensors.suite.value}")  # fmt: skip
     print(summary_table(result))
     print(f"run directory: {result.run_dir.path}")
+    if args.viewer == "viser" and not args.no_linger:
+        from viz.viser_app import replay
+
+        ob = observers[0]
+        port = ob.port
+        ob.close()
+        print(f"flight done; replaying it at http://{args.host}:{port} (Ctrl-C to quit)", flush=True)
+        try:
+            replay(result.run_dir.path, port=port, host=args.host)
+        except KeyboardInterrupt:
+            pass
     return 0

@@ -270,6 +270,7 @@ def fly(
     lo, hi = truth.thrust_min, truth.thrust_max
     status, error = Status.OK, None
     k_done = 0
+    energy_live = 0.0
     wall0 = time.perf_counter()
     try:
         for k in range(N):
@@ -324,10 +325,11 @@ def fly(
             if timing:
                 step_us[k] = (clock() - tic) * 1e6
             if observers:
+                energy_live += float(plant.power(S[k, a0:]).sum()) * cfg.run.control_dt
                 fr = Frame(
                     k=k, t=float(tk), pos=S[k, qa : qa + 3], quat=S[k, qa + 3 : qa + 7], pos_est=E[k, qa : qa + 3],
                     quat_est=E[k, qa + 3 : qa + 7], P_pos=P_hist[k, :3, :3], pos_ref=pr[k], thrust=S[k, a0:],
-                    ctrl=C[k], energy=float("nan"), nis=float(st.nis), nees=float("nan"),
+                    ctrl=C[k], energy=energy_live, nis=float(st.nis), nees=float("nan"),
                 )  # fmt: skip
                 for ob in observers:
                     ob.update(fr)
