@@ -74,24 +74,30 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     }
 
 
-def bench_all(duration: float = 20.0, guidance: bool = True, viewers: bool = True) -> dict:
-    """Every benchmark section available in this installation."""
-    out = {"loop": bench_loop(duration)}
-    if guidance:
+def bench_all(duration: float = 20.0, sections: tuple[str, ...] = ("loop", "guidance", "viewers", "sweep")) -> dict:
+    """Every requested benchmark section available in this installation: ``{"sections": {name: {key: value}}}``."""
+    out: dict = {}
+    if "loop" in sections:
+        out["loop"] = bench_loop(duration)
+    if "guidance" in sections:
         try:
             from quadmj.guidance.bench import bench_guidance
         except ImportError:
             pass
         else:
             out["guidance"] = bench_guidance()
-    if viewers:
+    if "viewers" in sections:
         try:
             from viz.bench import bench_viz
         except ImportError:
             pass
         else:
             out["viewers"] = bench_viz(duration)
-    flat = {}
-    for sec in out.values():
-        flat.update({k: v for k, v in sec.items()})
-    return {"sections": out, **flat}
+    if "sweep" in sections:
+        try:
+            from quadmj.sweep import bench_sweep
+        except ImportError:
+            pass
+        else:
+            out["sweep"] = bench_sweep()
+    return {"sections": out}

@@ -8,29 +8,23 @@ import json
 __all__ = ["register", "run"]
 
 
+SECTIONS = ("loop", "guidance", "viewers", "sweep")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``bench`` subcommand."""
     p = sub.add_parser("bench", help="measure loop cost, MuJoCo cost and their ratio in one run (+ guidance, viewers)")
-    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--json", action="store_true", help="print JSON (one flat object of every key)")
     p.add_argument("--duration", type=float, default=20.0, help="seconds of helix A to fly per measurement")
-    p.add_argument("--only", choices=["loop", "guidance", "viewers"], default=None, help="one section only")
+    p.add_argument("--only", choices=SECTIONS, action="append", default=None, help="run only these sections")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmarks and print them."""
-    from quadmj.bench import bench_all, bench_loop
+    from quadmj.bench import bench_all
 
-    if args.only == "loop":
-        res = {"sections": {"loop": bench_loop(args.duration)}}
-    else:
-        res = bench_all(
-            args.duration,
-            guidance=args.only in (None, "guidance"),
-            viewers=args.only in (None, "viewers"),
-        )
-        if args.only == "guidance":
-            res["sections"].pop("loop", None)
+    res = bench_all(args.duration, tuple(args.only) if args.only else SECTIONS)
     if args.json:
         flat = {k: v for sec in res["sections"].values() for k, v in sec.items()}
         print(json.dumps(flat, indent=2))
@@ -38,5 +32,5 @@ def run(args: argparse.Namespace) -> int:
     for name, sec in res["sections"].items():
         print(f"[{name}]")
         for k, v in sec.items():
-            print(f"  {k:<20} {v:.4g}" if isinstance(v, float) else f"  {k:<20} {v}")
+            print(f"  {k:<22} {v:.4g}" if isinstance(v, float) else f"  {k:<22} {v}")
     return 0
