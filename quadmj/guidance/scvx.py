@@ -43,6 +43,7 @@ from quadmj.guidance.lcvx import (
     Objective,
     _boundary,
     _Core,
+    _meets_state_limits,
     check_boundary,
     explain_infeasible,
     plan_from_core,
@@ -107,6 +108,49 @@ def _perpendicular(d: np.ndarray) -> np.ndarray:
     return p / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
+class _Subproblem:
+    """The convex SCvx subproblem: the LCvx core, linearized keep-outs with buffers, a trust region.
+
+    Keep-outs are imposed at the knots and at the interval midpoints, whose position under the hold is
+    affine in the knot variables: ``r(t_k + Δt/2) = r_k + Δt/2 v_k + Δt² (5 a_k + a_k+1)/48`` (FOH) or
+    ``+ Δt²/8 a_k`` (ZOH); the Δt-dependent coefficients are parameters (DPP).
+    """
+
+    def __init__(self, planner: ScvxPlanner, state_limits: bool) -> None:
+        lim, N, n_obs = planner.limits, planner.nodes, len(planner.obstacles)
+        core = self.core = _Core(lim, N, planner.objective, planner.hold, False, False, state_limits)
+        self.p_rbar = cp.Parameter((N + 1, 3), name="rbar")
+        self.p_eta = cp.Parameter(nonneg=True, name="eta")
+        self.p_m5 = cp.Parameter(nonneg=True, name="5dt^2/48")
+        self.p_m1 = cp.Parameter(nonneg=True, name="dt^2/48")
+        self.p_m8 = cp.Parameter(nonneg=True, name="dt^2/8")
+        r, v, u, G = core.r, core.v, core.u, np.tile(lim.g, (N, 1))
+        if planner.hold is Hold.FOH:
+            mid_expr = r[:-1] + core.p_h2 * v[:-1] + self.p_m5 * u[:-1] + self.p_m1 * u[1:] + self.p_m8 * G
+        else:
+            mid_expr = r[:-1] + core.p_h2 * v[:-1] + self.p_m8 * u[:-1] + self.p_m8 * G
+        # A variable for the midpoints: the half-space normals (parameters) then multiply a variable only.
+        mid = cp.Variable((N, 3), name="r_mid")
+        self.checkpoints = cp.vstack([r, mid])  # (2N+1, 3): knots, then midpoints
+        M = 2 * N + 1
+        self.p_A = [cp.Parameter((M, 3), name=f"n{j}") for j in range(n_obs)]
+        self.p_b = [cp.Parameter(M, name=f"b{j}") for j in range(n_obs)]
+        self.nu = [cp.Variable(M, nonneg=True, name=f"nu{j}") for j in range(n_obs)]
+        cons = [*core.constraints, mid == mid_expr]
+        for A, b, nu in zip(self.p_A, self.p_b, self.nu, strict=True):
+            cons.append(cp.sum(cp.multiply(A, self.checkpoints), axis=1) + nu >= b)
+        cons.append(cp.norm(core.r - self.p_rbar, 2, axis=1) <= self.p_eta)
+        self.buffer = sum(cp.sum(nu) for nu in self.nu)
+        self.problem = cp.Problem(cp.Minimize(core.cost_expr + planner.penalty * self.buffer), cons)
+
+    def set_flight(self, bc: tuple, tf: float) -> None:
+        """Boundary conditions and every Δt-dependent parameter."""
+        self.core.set_boundary(*bc)
+        self.core.set_tf(tf)
+        dt = tf / self.core.nodes
+        self.p_m5.value, self.p_m1.value, self.p_m8.value = 5 * dt * dt / 48, dt * dt / 48, dt * dt / 8
+
+
 class ScvxPlanner:
     """Plan around keep-out zones by SCvx; one subproblem built once and re-solved per iteration.
 
@@ -155,34 +199,11 @@ class ScvxPlanner:
         self.limits, self.obstacles, self.nodes = limits, obstacles, int(nodes)
         self.penalty = as_positive("penalty", penalty)
         self.max_iters = int(max_iters)
-        N = self.nodes
-        core = self.core = _Core(limits, N, self.objective, self.hold, False, False)
-        self.p_rbar = cp.Parameter((N + 1, 3), name="rbar")
-        self.p_eta = cp.Parameter(nonneg=True, name="eta")
-        # Keep-outs are imposed at the knots and at the interval midpoints, whose position under the
-        # hold is affine in the knot variables: r(t_k + Δt/2) = r_k + Δt/2 v_k + Δt² (5 a_k + a_k+1)/48 (FOH)
-        # or + Δt²/8 a_k (ZOH); Δt-dependent coefficients are parameters (DPP).
-        self.p_m5 = cp.Parameter(nonneg=True, name="5dt^2/48")
-        self.p_m1 = cp.Parameter(nonneg=True, name="dt^2/48")
-        self.p_m8 = cp.Parameter(nonneg=True, name="dt^2/8")
-        r, v, u, G = core.r, core.v, core.u, np.tile(limits.g, (N, 1))
-        if self.hold is Hold.FOH:
-            mid_expr = r[:-1] + core.p_h2 * v[:-1] + self.p_m5 * u[:-1] + self.p_m1 * u[1:] + self.p_m8 * G
-        else:
-            mid_expr = r[:-1] + core.p_h2 * v[:-1] + self.p_m8 * u[:-1] + self.p_m8 * G
-        # A variable for the midpoints: the half-space normals (parameters) then multiply a variable only.
-        mid = cp.Variable((N, 3), name="r_mid")
-        self.checkpoints = cp.vstack([r, mid])  # (2N+1, 3): knots, then midpoints
-        M = 2 * N + 1
-        self.p_A = [cp.Parameter((M, 3), name=f"n{j}") for j in range(len(obstacles))]
-        self.p_b = [cp.Parameter(M, name=f"b{j}") for j in range(len(obstacles))]
-        self.nu = [cp.Variable(M, nonneg=True, name=f"nu{j}") for j in range(len(obstacles))]
-        cons = [*core.constraints, mid == mid_expr]
-        for A, b, nu in zip(self.p_A, self.p_b, self.nu, strict=True):
-            cons.append(cp.sum(cp.multiply(A, self.checkpoints), axis=1) + nu >= b)
-        cons.append(cp.norm(core.r - self.p_rbar, 2, axis=1) <= self.p_eta)
-        self.buffer = sum(cp.sum(nu) for nu in self.nu)
-        self.problem = cp.Problem(cp.Minimize(core.cost_expr + self.penalty * self.buffer), cons)
+        # Screening as in ConvexPlanner: the speed limit and the floor are left out until the converged
+        # path violates one of them; then the full subproblem (built on first need) takes over.
+        self._screen = _Subproblem(self, state_limits=False)
+        self._full: _Subproblem | None = None
+        self.sub = self._screen
         self.history: list[ScvxStep] = []
         self.margins = np.zeros(len(obstacles))  # [m], widened by between-knot fix-ups
         self.fixups = 0
@@ -196,8 +217,8 @@ class ScvxPlanner:
             n = np.linalg.norm(d, axis=1, keepdims=True)
             fallback = _perpendicular(pts[self.nodes] - pts[0]) * o.axes()
             nhat = np.where(n > 1e-9, d / np.maximum(n, 1e-300), fallback / np.linalg.norm(fallback))
-            self.p_A[j].value = nhat
-            self.p_b[j].value = o.radius + self.margins[j] + nhat @ o.anchor
+            self.sub.p_A[j].value = nhat
+            self.sub.p_b[j].value = o.radius + self.margins[j] + nhat @ o.anchor
 
     def _violation(self, r: np.ndarray) -> float:
         """Σ_j Σ_k max(0, R_j + margin_j - d_j(r_k)) [m]: the true keep-out violation at the checkpoints."""
@@ -252,13 +273,11 @@ class ScvxPlanner:
                 if float(o.clearance(p[None])[0]) <= 0:
                     raise GuidanceInfeasible(f"the {name} {p.tolist()} lies inside the keep-out {o}")
         self.margins = np.zeros(len(self.obstacles))
-        self.core.set_boundary(*bc)
-        self.core.set_tf(tf)
+        self.sub = self._screen
+        self.sub.set_flight(bc, tf)
         self.history = []
         rbar = self.initial_guess(a, b)
         pts = np.vstack([rbar, 0.5 * (rbar[:-1] + rbar[1:])])
-        dt = tf / N
-        self.p_m5.value, self.p_m1.value, self.p_m8.value = 5 * dt * dt / 48, dt * dt / 48, dt * dt / 8
         eta = max(2.0 * max(o.radius for o in self.obstacles) + 1.0, float(np.linalg.norm(b - a)))
         eta_max = 10.0 * (float(np.linalg.norm(b - a)) + eta)
         j_bar = cost_bar = math.inf  # the straight line is not dynamically feasible: accept the first step
@@ -273,16 +292,17 @@ class ScvxPlanner:
         best: Plan | None = None
         self.fixups = 0
         for _ in range(self.max_iters):
+            sub = self.sub
             self._linearize(pts)
-            self.p_rbar.value = rbar
-            self.p_eta.value = eta
-            solve_problem(self.problem, cause, what)
-            r = np.asarray(self.core.r.value)
-            new_pts = np.asarray(self.checkpoints.value)
-            cost = float(self.core.cost_expr.value)
-            max_nu = float(max(np.max(nu.value) for nu in self.nu))
+            sub.p_rbar.value = rbar
+            sub.p_eta.value = eta
+            solve_problem(sub.problem, cause, what)
+            r = np.asarray(sub.core.r.value)
+            new_pts = np.asarray(sub.checkpoints.value)
+            cost = float(sub.core.cost_expr.value)
+            max_nu = float(max(np.max(nu.value) for nu in sub.nu))
             j_new = cost + self.penalty * self._violation(new_pts)
-            l_new = cost + self.penalty * float(self.buffer.value)
+            l_new = cost + self.penalty * float(sub.buffer.value)
             predicted = j_bar - l_new
             rho = (j_bar - j_new) / predicted if math.isfinite(j_bar) and predicted > 0 else 1.0
             accepted = rho >= 0.0 or not math.isfinite(j_bar)
@@ -300,13 +320,21 @@ class ScvxPlanner:
             if not converged:
                 continue
             if max_nu > 1e-6:
-                k = int(np.argmax(np.max([nu.value for nu in self.nu], axis=0)))
+                k = int(np.argmax(np.max([nu.value for nu in sub.nu], axis=0)))
                 where = f"knot {k}" if k <= N else f"the midpoint after knot {k - N - 1}"
                 raise GuidanceInfeasible(
                     f"the keep-out zones leave no path in t_f = {tf:.3g} s with {lim.describe()}: SCvx converged with "
                     f"a virtual buffer of {max_nu:.3g} m at {where} of {N}; try a longer t_f or move the zones"
                 )
-            plan = plan_from_core(self.core, tf, (time.perf_counter() - t0) * 1e3, "converged", self.obstacles)
+            plan = plan_from_core(sub.core, tf, (time.perf_counter() - t0) * 1e3, "converged", self.obstacles)
+            if not sub.core.state_limits and not _meets_state_limits(plan, lim):
+                # Screening missed an active speed limit or floor: continue on the full subproblem.
+                if self._full is None:
+                    self._full = _Subproblem(self, state_limits=True)
+                self.sub = self._full
+                self.sub.set_flight(bc, tf)
+                j_bar = math.inf
+                continue
             clear = min_clearance(plan, self.obstacles)
             if np.all(clear >= -CLEARANCE_TOL):
                 best = plan

@@ -117,3 +117,12 @@ def test_plan_refuses_nan(plan):
         Plan.from_dict(d)
     with pytest.raises(GuidanceError, match="finite"):
         plan.sample(np.array([0.0, np.nan]))
+
+
+def test_guidance_needs_no_mujoco():
+    # Layering: guidance takes numbers from the plant, never MuJoCo itself (a fresh interpreter checks it).
+    import subprocess
+    import sys
+
+    code = "import sys, quadmj.guidance, quadmj.guidance.bench; assert 'mujoco' not in sys.modules"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

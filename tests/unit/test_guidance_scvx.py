@@ -51,3 +51,14 @@ def test_a_path_wrapping_a_zone_triggers_the_between_knot_fix_up():
 def test_start_inside_a_zone_is_infeasible():
     with pytest.raises(GuidanceInfeasible, match="start .* lies inside the keep-out sphere"):
         ScvxPlanner(LIM, (Sphere((0.0, 0.0, 1.2), 0.5),), nodes=10).solve(START, GOAL, 4.0)
+
+
+def test_a_binding_speed_limit_moves_scvx_onto_the_full_subproblem():
+    # Mean speed 2.3 m/s over a 9.2 m detour in 4 s: a 3 m/s limit binds, which the screened subproblem omits.
+    lim = Limits(mass=0.65, thrust_min=0.0, thrust_max=14.0, speed_max=3.0)
+    obstacles = (Sphere((3.0, 3.0, 1.0), 1.0),)
+    planner = ScvxPlanner(lim, obstacles, nodes=20)
+    plan = planner.solve(START, GOAL, 4.0)
+    assert planner.sub.core.state_limits
+    assert np.linalg.norm(plan.v, axis=1).max() <= 3.0 + 1e-6
+    assert np.all(min_clearance(plan, obstacles, per_interval=100) >= -1e-6)
