@@ -37,8 +37,8 @@ def run_view(args: argparse.Namespace) -> int:
     if args.timeout is not None and not args.timeout > 0:
         raise ConfigError(f"--timeout must be > 0 seconds, got {args.timeout}")
 
-    def ready(url: str) -> None:
-        print(f"viewer: {url}  (Ctrl-C to stop)", flush=True)
+    def ready(obs) -> None:
+        print(f"viewer: {obs.url}  (Ctrl-C to stop)", flush=True)
 
     try:
         replay(args.run_dir, port=args.port, host=args.host, speed=args.speed, once=args.once,

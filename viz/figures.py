@@ -54,6 +54,7 @@ FIGURES = {
 }
 FIG_PX = {name: (int(FIG_IN[k][0] * DPI), int(FIG_IN[k][1] * DPI)) for name, k in FIGURES.items()}  # (w, h)
 
+MAX_PLOT_ROWS = 10_000  # steps drawn per curve; longer logs are strided (see _thin)
 C_CMD, C_ACT = "tab:orange", "tab:blue"  # the seed's colours: command orange, flight blue
 C_EST, C_OBS = "tab:orange", "tab:blue"  # the seed's Fig. 9b/10b: filtered orange, observed blue
 AXES = ("x", "y", "z")
@@ -393,6 +394,20 @@ def _write_md(run: Run, figs: list[Path], out: Path, video: Path | None) -> Path
     return p
 
 
+def _thin(run: Run, max_rows: int = MAX_PLOT_ROWS) -> Run:
+    """The run with its log strided to at most ``max_rows`` steps (the last one kept), for plotting.
+
+    A 100 s flight at 500 Hz has 50 000 steps, more than a figure has pixels; the metrics table
+    comes from ``metrics.json``, which was computed on every step.
+    """
+    n = run.n
+    if n <= max_rows:
+        return run
+    idx = np.unique(np.r_[np.arange(0, n, int(np.ceil(n / max_rows))), n - 1])
+    log = {k: (v[idx] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == n else v) for k, v in run.log.items()}
+    return Run(path=run.path, meta=run.meta, log=log, metrics=run.metrics, plan=run.plan)
+
+
 def report(run_dir: str | os.PathLike, video: bool = False, out_dir: str | os.PathLike | None = None) -> list[Path]:
     """Write the seed's figures, a report page and optionally a video for a run directory.
 
@@ -427,9 +442,10 @@ def report(run_dir: str | os.PathLike, video: bool = False, out_dir: str | os.Pa
     if run.plan is not None:
         makers.append(_fig_plan)
     makers += [_fig_inputs, _fig_consistency]
-    figs = [mk(run, out) for mk in makers]
+    plot_run = _thin(run)
+    figs = [mk(plot_run, out) for mk in makers]
     mp4 = render_video(run.path, out / "flight.mp4") if video else None
-    md = _write_md(run, figs, out, mp4)
+    md = _write_md(run, figs, out, mp4)  # the full run: its step count, not the plotted one
     return figs + [md] + ([mp4] if mp4 is not None else [])
 
 

@@ -102,23 +102,28 @@ class _Trail:
             self.points.append(np.array(p, dtype=float))
 
     def draw(self) -> None:
-        """Send the live chunk if it changed; freeze it once it holds :data:`TRAIL_CHUNK` points."""
+        """Send the live chunk if it changed; a chunk that reaches :data:`TRAIL_CHUNK` points is frozen."""
         n = len(self.points)
-        if n == self.drawn or n - self.chunk_start < 2:
+        if n == self.drawn:
             return
-        seg = _segments(np.array(self.points[self.chunk_start : n]))
-        if self.handle is None:
-            self.handle = self.scene.add_line_segments(
-                f"{self.group}/c{self.chunk_id}", seg, self.color, thickness=self.thickness, thickness_units="screen"
-            )
-        else:
-            self.handle.points = seg
-        self.drawn = n
-        if n - self.chunk_start >= TRAIL_CHUNK:
-            # Freeze: the next chunk starts at this chunk's last point so the line stays continuous.
-            self.chunk_start = n - 1
+        while True:
+            end = min(n, self.chunk_start + TRAIL_CHUNK)
+            if end - self.chunk_start >= 2:
+                seg = _segments(np.array(self.points[self.chunk_start : end]))
+                if self.handle is None:
+                    self.handle = self.scene.add_line_segments(
+                        f"{self.group}/c{self.chunk_id}", seg, self.color, thickness=self.thickness,
+                        thickness_units="screen",
+                    )  # fmt: skip
+                else:
+                    self.handle.points = seg
+            if end - self.chunk_start < TRAIL_CHUNK:
+                break
+            # Freeze: the next chunk starts at this one's last point, so the line stays continuous.
+            self.chunk_start = end - 1
             self.chunk_id += 1
             self.handle = None
+        self.drawn = n
 
 
 class ViserObserver:
@@ -550,7 +555,7 @@ def replay(
     once: bool = False,
     timeout: float | None = None,
     realtime: bool = True,
-    on_ready: Callable[[str], None] | None = None,
+    on_ready: Callable[[ViserObserver], None] | None = None,
     hold_s: float = 3.0,
 ) -> ViserObserver:
     """Serve a finished run in the browser until ``timeout`` [s] or Ctrl-C.
@@ -572,7 +577,7 @@ def replay(
     realtime : bool
         Pace playback to real time × speed (False: as fast as the viewer draws).
     on_ready : callable or None
-        Called with the URL once the server listens (the CLI prints it).
+        Called with the observer once its server listens (the CLI prints its ``url``).
     hold_s : float
         Seconds the last frame stays on screen before a loop starts over.
 
@@ -591,7 +596,7 @@ def replay(
     run = load_run(run_dir)  # fail before starting a server
     obs = ViserObserver(port=port, host=host, realtime=realtime, speed=speed, mode="replay")
     if on_ready is not None:
-        on_ready(obs.url)
+        on_ready(obs)
     done = threading.Event()
     error: list[BaseException] = []
 

@@ -141,3 +141,33 @@ def write_synthetic_run(
     }
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return run_dir
+
+
+def listening_addresses(port: int) -> set[str]:
+    """Local IP addresses with a TCP socket in LISTEN state on ``port``, from /proc/net/tcp{,6}.
+
+    IPv4 entries are little-endian hex (``0100007F`` is 127.0.0.1); IPv6 ones are four
+    little-endian 32-bit words (``::1`` and ``::ffff:127.0.0.1`` count as loopback).
+    """
+    import ipaddress
+
+    found = set()
+    for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            parts = line.split()
+            local, state = parts[1], parts[3]
+            ip_hex, port_hex = local.split(":")
+            if state != "0A" or int(port_hex, 16) != port:
+                continue
+            raw = bytes.fromhex(ip_hex)
+            if v6:
+                raw = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
+                addr = ipaddress.IPv6Address(raw)
+                found.add(str(addr.ipv4_mapped) if addr.ipv4_mapped else str(addr))
+            else:
+                found.add(str(ipaddress.IPv4Address(raw[::-1])))
+    return found

@@ -1,0 +1,156 @@
+"""viz.rerun_rec: the headless .rrd read back holds every entity with one sample per logged step; the live
+stream's servers listen on loopback only, or it refuses."""
+
+from __future__ import annotations
+
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+from quadmj.errors import ConfigError, RunLogError
+from quadmj.telemetry import frames_from_log
+from viz import rerun_rec
+from viz.rerun_rec import ENTITIES, RerunLiveObserver, to_xyzw, write_rrd
+from viz.rundir import load_run
+from viz.scene import airframe
+
+from .conftest_viz import listening_addresses, write_synthetic_run
+
+
+def _read(path, with_cols=True):
+    """entity -> {"rows": temporal rows, "static": static rows, "cols": {column: list of row values}} of an .rrd.
+
+    Time columns (durations) are read as integer nanoseconds.
+    """
+    import pyarrow as pa
+    import rerun.chunk as rc
+
+    out: dict[str, dict] = {}
+    for ch in rc.RrdReader(path).stream():
+        e = out.setdefault(ch.entity_path.lstrip("/"), {"rows": 0, "static": 0, "cols": {}})
+        if ch.is_static:
+            e["static"] += ch.num_rows
+        else:
+            e["rows"] += ch.num_rows
+        if not with_cols:
+            continue
+        rb = ch.to_record_batch()
+        for name in rb.schema.names:
+            col = rb.column(name)
+            if pa.types.is_duration(col.type):
+                col = col.cast(pa.int64())
+            e["cols"].setdefault(name, []).extend(col.to_pylist())
+    return out
+
+
+@pytest.fixture(scope="module")
+def plan_run(tmp_path_factory):
+    return write_synthetic_run(tmp_path_factory.mktemp("rrd") / "run", n=1500, plan=True)
+
+
+def test_quaternion_order_converted_once():
+    q_wxyz = np.array([[0.9, 0.1, 0.2, 0.3]])
+    assert np.allclose(to_xyzw(q_wxyz), [[0.1, 0.2, 0.3, 0.9]])
+
+
+def test_rrd_holds_every_entity_with_one_sample_per_step(plan_run):
+    run = load_run(plan_run)
+    path = write_rrd(plan_run)
+    assert path == plan_run / "flight.rrd" and not (plan_run / "flight.rrd.part").exists()
+    rec = _read(path)
+    for ent in ENTITIES:
+        assert rec[ent]["rows"] == run.n, ent
+    # NEES everywhere, NIS only where the filter updated (NaN elsewhere is not logged).
+    assert rec["plots/nees"]["rows"] == run.n
+    assert rec["plots/nis"]["rows"] == int(np.isfinite(run.log["nis"]).sum())
+    # Static scene: every airframe geom under the moving frame, reference, whole trail, plan and quivers.
+    af = airframe(run.model_path)
+    meshes = [e for e in rec if e.startswith("world/quad/geom/")]
+    assert len(meshes) == len(af.meshes)
+    for ent in ("world/reference", "world/trail", "world/plan/path", "world/plan/thrust"):
+        assert rec[ent]["static"] == 1 and rec[ent]["rows"] == 0, ent
+    assert rec["world/trail"]["rows"] == 0  # logged once, not per step (that would be O(N^2))
+
+
+def test_rrd_values_match_the_log(plan_run):
+    run = load_run(plan_run)
+    rec = _read(write_rrd(plan_run))
+    quad = rec["world/quad"]["cols"]
+    trans = np.array([r[0] for r in quad["Transform3D:translation"]])
+    quat = np.array([r[0] for r in quad["Transform3D:quaternion"]])
+    t_ns = np.array(rec["world/quad"]["cols"]["sim_time"])
+    order = np.argsort(t_ns)
+    assert np.allclose(t_ns[order] * 1e-9, run.t, atol=1e-9)
+    assert np.allclose(trans[order], run.pos, atol=1e-6)
+    assert np.allclose(quat[order], to_xyzw(run.quat), atol=1e-6)  # Rerun's (x, y, z, w)
+    # One arrow per rotor per step, along the rotor axis with length proportional to its thrust.
+    vec = rec["world/thrust"]["cols"]["Arrows3D:vectors"]
+    assert all(len(v) == 4 for v in vec)
+    lengths = np.array([[np.linalg.norm(a) for a in v] for v in vec])
+    m_per_N = 2.0 * airframe(run.model_path).size / 3.5126
+    assert np.allclose(np.sort(lengths.ravel()), np.sort((run.thrust * m_per_N).ravel()), rtol=1e-5)
+    # Tracking error in millimetres, three series per row.
+    err = np.array(rec["plots/pos_err_mm"]["cols"]["Scalars:scalars"])
+    assert err.shape == (run.n, 3)
+    assert np.allclose(np.sort(err[:, 0]), np.sort(1e3 * (run.pos - run.pos_ref)[:, 0]), atol=1e-6)
+    # The 3-sigma ellipsoid of an isotropic covariance is a sphere of radius 3 sigma.
+    half = np.array([r[0] for r in rec["world/estimate/cov"]["cols"]["Ellipsoids3D:half_sizes"]])
+    sig = np.sqrt(run.log["P_pos"][:, 0, 0])
+    assert np.allclose(np.sort(half[:, 0]), np.sort(3 * sig), rtol=1e-5)
+
+
+def test_rrd_blueprint_is_stored(plan_run):
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(write_rrd(plan_run))
+    assert [s.kind for s in reader.blueprints()] == ["blueprint"]
+
+
+def test_50000_steps_record_in_seconds(tmp_path):
+    # A 100 s flight at 500 Hz. Logging step by step (rr.log per entity per step) takes tens of seconds
+    # here; column batches take well under one. The bound leaves a 10x margin for a loaded machine.
+    rd = write_synthetic_run(tmp_path / "long", n=50_000)
+    t0 = time.perf_counter()
+    path = write_rrd(rd)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 10.0
+    assert _read(path, with_cols=False)["world/quad"]["rows"] == 50_000
+
+
+def test_corrupt_log_is_a_run_log_error(tmp_path):
+    rd = write_synthetic_run(tmp_path / "bad", n=200)
+    data = (rd / "log.npz").read_bytes()
+    (rd / "log.npz").write_bytes(data[: len(data) // 3])
+    with pytest.raises(RunLogError, match="log.npz: truncated or corrupt"):
+        write_rrd(rd)
+    assert not (rd / "flight.rrd").exists()
+
+
+def test_live_stream_binds_loopback_only_and_serves_the_viewer(tmp_path):
+    run = load_run(write_synthetic_run(tmp_path / "live", n=600))
+    with RerunLiveObserver(flush_hz=50.0) as obs:
+        for port in (obs.grpc_port, obs.web_port):
+            assert listening_addresses(port) == {"127.0.0.1"}, port
+        assert obs.url.startswith(f"http://127.0.0.1:{obs.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1")
+        with urllib.request.urlopen(f"http://127.0.0.1:{obs.web_port}/", timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read(4096).lower()
+        info = dict(run.meta, model=run.model_path, reference_path=run.pos_ref.tolist())
+        obs.start(info)
+        for f in frames_from_log(run.log):
+            obs.update(f)
+        obs.finish("ok")
+        assert obs._buf == []  # everything sent
+        pid = obs.pid
+    assert obs._proc.poll() is not None, f"viewer process {pid} still running"
+    for port in (obs.grpc_port, obs.web_port):
+        assert listening_addresses(port) == set()
+
+
+def test_live_stream_refuses_without_the_bundled_viewer(monkeypatch, tmp_path):
+    import rerun_cli
+
+    monkeypatch.setattr(rerun_cli, "__file__", str(tmp_path / "rerun_cli" / "__init__.py"))
+    with pytest.raises(ConfigError, match=r"0\.0\.0\.0.*--viewer viser"):
+        rerun_rec.rerun_executable()

@@ -1,0 +1,185 @@
+"""viz.viser_app: the live observer is cheap unpaced, paces to real time x speed, pauses, binds loopback,
+keeps the trail in frozen chunks; replay loops, restarts and switches runs."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from quadmj.errors import ConfigError, RunLogError
+from quadmj.telemetry import frames_from_log
+from viz.rundir import load_run
+from viz.viser_app import TRAIL_CHUNK, ViserObserver, _replay_info, replay, sample_path
+
+from .conftest_viz import listening_addresses, write_synthetic_run
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return load_run(write_synthetic_run(tmp_path_factory.mktemp("viser") / "run", n=5000, plan=True))
+
+
+@pytest.fixture
+def obs():
+    o = ViserObserver(port=0, realtime=False)
+    yield o
+    o.close()
+
+
+def test_binds_loopback_only_and_stops(obs):
+    port = obs.port
+    assert obs.url == f"http://127.0.0.1:{port}"
+    assert listening_addresses(port) == {"127.0.0.1"}
+    obs.close()
+    time.sleep(0.2)
+    assert listening_addresses(port) == set()
+
+
+def test_unpaced_update_is_cheap_and_redraws_at_the_capped_rate(obs, run):
+    obs.start(_replay_info(run))
+    frames = list(frames_from_log(run.log))
+    t0 = time.perf_counter()
+    for f in frames:
+        obs.update(f)
+    wall = time.perf_counter() - t0
+    assert obs.n_updates == run.n
+    # Redraws are capped at draw_hz (30 Hz) of wall time, whatever the step rate (+1 for the first).
+    assert obs.n_draws <= wall * 30.0 + 2
+    # O(1) per step: 5000 steps take far less than the 10 s they simulate (a generous bound for CI).
+    assert wall < 2.0
+    obs.finish("ok")
+    assert obs._frame_drawn is frames[-1]  # finish always shows the last state
+
+
+def test_trail_is_sent_in_frozen_chunks(obs, run):
+    obs.start(_replay_info(run))
+    for f in frames_from_log(run.log):
+        obs.update(f)
+    obs.finish("ok")
+    tr = obs._trail
+    # 10 s of flight sampled every 10 ms of flight time, only where the drone moved.
+    n = len(tr.points)
+    assert 500 <= n <= 1001
+    # Chunks share their end points; each frozen one holds exactly TRAIL_CHUNK points and is never re-sent.
+    assert tr.chunk_id == (n - 1) // (TRAIL_CHUNK - 1)
+    for i in range(tr.chunk_id):
+        h = obs.server.scene.get_handle_by_name(f"/trail/c{i}")
+        assert h.points.shape == (TRAIL_CHUNK - 1, 2, 3)
+        assert np.allclose(h.points[0, 0], tr.points[i * (TRAIL_CHUNK - 1)])
+    live = obs.server.scene.get_handle_by_name(f"/trail/c{tr.chunk_id}")
+    if n - 1 > tr.chunk_id * (TRAIL_CHUNK - 1):
+        assert np.allclose(live.points[-1, 1], tr.points[-1])
+
+
+def test_realtime_pacing_follows_speed(run):
+    with ViserObserver(port=0, realtime=True, speed=4.0) as o:
+        o.start(_replay_info(run))
+        frames = list(frames_from_log(run.log))[:1001]  # 2 s of flight
+        t0 = time.perf_counter()
+        for f in frames:
+            o.update(f)
+        wall = time.perf_counter() - t0
+    # 2 s of simulated time at 4x real time: 0.5 s of wall time (never less; a loaded machine may add some).
+    assert 0.47 <= wall <= 1.0
+
+
+def test_pause_blocks_update_until_resumed(obs, run):
+    obs.start(_replay_info(run))
+    frames = list(frames_from_log(run.log))
+    obs.update(frames[0])
+    obs.set_paused(True)
+    done = threading.Event()
+    th = threading.Thread(target=lambda: (obs.update(frames[1]), done.set()), daemon=True)
+    th.start()
+    assert not done.wait(0.4), "a paused viewer must hold the flight"
+    obs.set_paused(False)
+    assert done.wait(2.0)
+    assert obs.n_updates == 2
+
+
+def test_close_releases_a_paused_update(obs, run):
+    obs.start(_replay_info(run))
+    frames = list(frames_from_log(run.log))
+    obs.set_paused(True)
+    done = threading.Event()
+    threading.Thread(target=lambda: (obs.update(frames[0]), done.set()), daemon=True).start()
+    time.sleep(0.1)
+    obs.close()
+    assert done.wait(2.0)
+
+
+def test_live_scenario_picker_only_records_the_choice(obs, run):
+    obs.start(dict(_replay_info(run), scenario="helix-a"))
+    assert obs._dd_scenario.options[0] == "helix-a"
+    obs._on_pick("helix-b")
+    assert obs.requested_scenario == "helix-b"
+    assert "quadmj fly helix-b" in obs._note.content
+    assert obs.take_request() is None  # nothing changes in the running flight
+
+
+def test_readout_shows_errors_and_status(obs, run):
+    obs.start(_replay_info(run))
+    frames = list(frames_from_log(run.log))
+    for f in frames[:10]:
+        obs.update(f)
+    obs.finish("ok")
+    text = obs._readout.content
+    f = frames[9]
+    assert f"t = {f.t:.2f} s" in text and "ok" in text
+    assert f"position error | {f.pos_err * 1e3:.1f} mm" in text
+    assert f"estimate error | {f.est_err * 1e3:.2f} mm" in text
+
+
+def test_sample_path_keeps_the_ends():
+    p = np.column_stack([np.arange(10_000.0), np.zeros(10_000), np.zeros(10_000)])
+    s = sample_path(p, 100)
+    assert len(s) <= 101 and s[0, 0] == 0 and s[-1, 0] == 9999
+
+
+def test_replay_once_plays_every_frame_and_closes(run):
+    obs = replay(run.path, port=0, once=True, realtime=False, timeout=30)
+    assert obs.n_updates == run.n
+    assert obs._status == "ok"
+    assert listening_addresses(obs.port) == set()
+
+
+def test_replay_restart_and_switch(tmp_path):
+    a = write_synthetic_run(tmp_path / "runs" / "a", n=3000)
+    b = write_synthetic_run(tmp_path / "runs" / "b", n=400, seed=1)
+    seen: list[ViserObserver] = []
+    th = threading.Thread(
+        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=6, on_ready=seen.append),
+        daemon=True,
+    )
+    th.start()
+    t_end = time.monotonic() + 5
+    while not seen and time.monotonic() < t_end:
+        time.sleep(0.02)
+    obs = seen[0]
+    time.sleep(0.8)
+    # Both runs of the runs/ folder are offered; a is playing.
+    assert sorted(obs._run_options) == ["a", "b"] and obs._current_option == "a"
+    n_before = obs.n_updates
+    obs._post("restart")
+    time.sleep(0.3)
+    assert obs.n_updates > n_before  # still playing
+    assert obs._frame.t < 0.5  # back near the start of run a
+    obs._on_pick(b.name)
+    time.sleep(1.0)
+    assert obs._current_option == b.name
+    assert obs._frame.t == pytest.approx(load_run(b).t[-1])  # b (0.8 s) played to its end and holds
+    th.join(10)
+    assert not th.is_alive()
+
+
+def test_replay_of_a_missing_run_is_a_run_log_error(tmp_path):
+    with pytest.raises(RunLogError, match="not a run directory"):
+        replay(tmp_path / "nope", port=0, once=True)
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ConfigError, match="speed"):
+        ViserObserver(port=0, speed=0.0)
