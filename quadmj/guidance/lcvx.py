@@ -332,12 +332,14 @@ def explain_infeasible(
     af: np.ndarray | None,
     feasible_at: Callable[[float], bool] | None,
     extra: str = "",
+    words: str | None = None,
 ) -> str:
     """The likely cause of an infeasible plan, in words, from cheap physical checks.
 
     ``feasible_at(tf)`` (optional) re-solves at another final time; it tells a too-short ``t_f`` from
-    an impossible set of constraints.
+    an impossible set of constraints. ``words`` replaces ``limits.describe()`` in the message.
     """
+    described = words or limits.describe()
     why = check_boundary(limits, start, goal, v0, vf, a0, af)
     if why:
         return why
@@ -346,22 +348,22 @@ def explain_infeasible(
     move = f"this {dist:.3g} m move"
     if tf < t_lo:
         return (
-            f"t_f = {tf:.3g} s is too short to reach the goal with {limits.describe()}: "
+            f"t_f = {tf:.3g} s is too short to reach the goal with {described}: "
             f"{move} needs at least {t_lo:.3g} s"
         )
     if feasible_at is not None:
         t_long = max(3.0 * tf, 3.0 * t_lo, tf + 2.0)
         if feasible_at(t_long):
             return (
-                f"t_f = {tf:.3g} s is too short to reach the goal with {limits.describe()}; {move} is feasible "
+                f"t_f = {tf:.3g} s is too short to reach the goal with {described}; {move} is feasible "
                 f"with t_f = {t_long:.3g} s (acceleration bound: >= {t_lo:.3g} s); try --free-tf"
             )
         return (
-            f"no trajectory meets the limits ({limits.describe()}, z >= {limits.z_min:.3g} m){extra} "
+            f"no trajectory meets the limits ({described}, z >= {limits.z_min:.3g} m){extra} "
             f"even with t_f = {t_long:.3g} s; check the boundary velocities and accelerations against the floor "
             "and the tilt limit"
         )
-    return f"the limits ({limits.describe()}){extra} admit no trajectory in t_f = {tf:.3g} s"
+    return f"the limits ({described}){extra} admit no trajectory in t_f = {tf:.3g} s"
 
 
 class _Stage:

@@ -218,7 +218,8 @@ class SeedFuelPlanner:
             if not explain:
                 return f"no trajectory meets Problem 4's constraints in t_f = {tf:.3g} s"
             return explain_infeasible(plim, *bc[:4], tf, None, None, self._feasible_at,
-                                      extra=" (Problem 4: r_z >= 0, no tilt or speed limit)")  # fmt: skip
+                                      words=f"thrust <= {plim.thrust_max:.3g} N (mass {plim.mass:.3g} kg; Problem 4 "
+                                      "has no tilt or speed limit)")  # fmt: skip
 
         ms = solve_problem(self.problem, cause, "seed-fuel plan (Problem 4)", careful=True)
         return self._package(tf, ms)
