@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "quadmj.commands_bench",
     "quadmj.commands_plan",
     "viz.commands",
+    "quadmj.commands_sweep",
 )
 
 

@@ -1,0 +1,99 @@
+r"""``quadmj sweep``: Monte Carlo flights over seeds and faults, in parallel on Dask.
+
+Examples::
+
+    quadmj sweep helix-a --seeds 0..99                               # baseline, local cluster, all cores
+    quadmj sweep helix-b --seeds 0..49 --duration 10 \\
+        --fault none --fault rotor:0@5x0.8 --fault gust@5+1:3,0,0    # a fault campaign
+    quadmj sweep hover --seeds 0..999 --scheduler tcp://10.0.0.5:8786 # an existing Dask cluster
+
+Every configuration is validated (and the reference checked against the airframe's limits) before a
+cluster starts; a bad option is one line on stderr and exit code 2. Flights that diverge or fail are rows
+of the results with their status and error; the sweep itself still succeeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from quadmj.commands_fly import add_flight_options, scenario_from_args
+from quadmj.config import scenario_names
+from quadmj.errors import ConfigError
+from quadmj.sweep import (
+    FAULT_SYNTAX,
+    build_tasks,
+    format_campaign,
+    open_sweep_dir,
+    parse_fault,
+    parse_seeds,
+    preflight,
+    run_sweep,
+    stderr_progress,
+    sweep_meta,
+    write_sweep,
+)
+
+__all__ = ["register", "run"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``sweep`` subcommand."""
+    p = sub.add_parser(
+        "sweep",
+        help="Monte Carlo flights over seeds and faults on Dask (results table, consistency and survival plots)",
+        description="Fly a scenario for many seeds and faults in parallel on Dask distributed.",
+    )
+    p.add_argument("scenario", help=f"shipped scenario ({', '.join(scenario_names())}) or a TOML path")
+    p.add_argument("--seeds", default="0..9", help="seeds: A..B (inclusive), A,B,C or a mix (default 0..9)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help=f"campaign arm, repeatable (default none): {FAULT_SYNTAX}")  # fmt: skip
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler address (default: a local cluster on 127.0.0.1); 'inline': no Dask, "
+                        "one flight after the other in this process")  # fmt: skip
+    p.add_argument("--workers", type=int, default=None, help="local cluster processes (default: the usable cores)")
+    p.add_argument("--out", default=None, help="sweep directory (default runs/<time>_sweep_<scenario>)")
+    p.add_argument("--points", type=int, default=1000, help="samples per flight of the NEES/NIS series (default 1000)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_flight_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate, fly, write the sweep directory and print the campaign table."""
+    if args.seed is not None:
+        raise ConfigError("quadmj sweep takes --seeds A..B, not --seed")
+    if args.points < 1:
+        raise ConfigError(f"--points must be >= 1, got {args.points}")
+    seeds = parse_seeds(args.seeds)
+    faults = [parse_fault(s) for s in (args.fault or ["none"])]
+    # The flight options resolve to one base config; each arm's overrides and each seed go on top.
+    base = scenario_from_args(args.scenario, args)
+    tasks = build_tasks(base, seeds, faults, max_points=args.points)
+    preflight(tasks)
+    inline = args.scheduler == "inline"
+    if inline and args.workers is not None:
+        raise ConfigError("--workers applies to the local cluster, not to --scheduler inline")
+    rd = open_sweep_dir(args.out, tasks)
+    rd.write_meta(sweep_meta(tasks, {"argv": sys.argv[1:], "scheduler": args.scheduler, "workers": args.workers}))
+    prog = stderr_progress(args.quiet)
+    try:
+        result = run_sweep(tasks, scheduler=None if inline else args.scheduler, workers=args.workers,
+                           progress=prog, inline=inline)  # fmt: skip
+    except BaseException as exc:
+        rd.set_status("crashed" if not isinstance(exc, KeyboardInterrupt) else "interrupted", str(exc) or None)
+        raise
+    write_sweep(None, result, run_dir=rd)
+    print(f"{tasks[0].cfg.name}: {len(result.summaries)}/{len(tasks)} flights in {result.wall_s:.1f} s on "
+          f"{result.cluster['workers']} worker(s) ({result.cluster['scheduler']})")  # fmt: skip
+    print(format_campaign(_campaign(rd)))
+    print(f"sweep directory: {rd.path}")
+    if result.interrupted:
+        raise KeyboardInterrupt
+    return 0
+
+
+def _campaign(rd) -> list[dict]:
+    import json
+
+    return json.loads((rd.path / "campaign.json").read_text())["rows"]
