@@ -211,6 +211,12 @@ class ScenarioConfig:
         for name in ("force_sigma", "torque_sigma", "rotor_sigma"):
             if getattr(self.noise, name) < 0:
                 raise ConfigError(f"noise.{name} must be >= 0, got {getattr(self.noise, name)}")
+        # A finite sigma whose variance overflows (1e200) would crash the EKF's covariance instead.
+        for sec in ("sensors", "noise"):
+            for f in dataclasses.fields(getattr(self, sec)):
+                v = getattr(getattr(self, sec), f.name)
+                if "sigma" in f.name and isinstance(v, float) and not math.isfinite(v * v):
+                    raise ConfigError(f"{sec}.{f.name} = {v:g} is too large: its variance overflows")
         if not self.ekf.sigma0 > 0:
             raise ConfigError(f"ekf.sigma0 must be > 0, got {self.ekf.sigma0}")
         if self.ekf.jacobian_every < 1:

@@ -41,7 +41,18 @@ def compute_metrics(
         How the run ended.
     helix_radius : float, optional
         To express the error relative to the helix radius.
+
+    A diverged flight's log may hold huge or non-finite values: its metrics come out inf / NaN (null in
+    JSON) without floating-point warnings, so the CLI's one-line error stays one line.
     """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _metrics(log, qpos_adr, nx, settle_time, wall_time, status, helix_radius)
+
+
+def _metrics(
+    log: dict, qpos_adr: int, nx: int, settle_time: float, wall_time: float, status: str,
+    helix_radius: float | None,
+) -> dict:  # fmt: skip
     t = log["t"]
     n = len(t)
     a = qpos_adr
