@@ -25,7 +25,7 @@ from quadmj.sweep import (
     build_tasks,
     format_campaign,
     open_sweep_dir,
-    parse_fault,
+    parse_faults,
     parse_seeds,
     preflight,
     run_sweep,
@@ -47,7 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", help=f"shipped scenario ({', '.join(scenario_names())}) or a TOML path")
     p.add_argument("--seeds", default="0..9", help="seeds: A..B (inclusive), A,B,C or a mix (default 0..9)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help=f"campaign arm, repeatable (default none): {FAULT_SYNTAX}")  # fmt: skip
+                   help="campaign arm, repeatable (default none; 'campaign': the standard set): "
+                        f"{FAULT_SYNTAX}")  # fmt: skip
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (default: a local cluster on 127.0.0.1); 'inline': no Dask, "
                         "one flight after the other in this process")  # fmt: skip
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if args.points < 1:
         raise ConfigError(f"--points must be >= 1, got {args.points}")
     seeds = parse_seeds(args.seeds)
-    faults = [parse_fault(s) for s in (args.fault or ["none"])]
+    faults = parse_faults(args.fault)
     # The flight options resolve to one base config; each arm's overrides and each seed go on top.
     base = scenario_from_args(args.scenario, args)
     tasks = build_tasks(base, seeds, faults, max_points=args.points)

@@ -24,7 +24,8 @@ Python API::
     result = run_sweep(tasks, workers=2)
     write_sweep("runs/my-sweep", result)
 
-Fault specs (``--fault``; join several with ``&``, e.g. ``rotor:0@5x0.8&wind:2,0,0``):
+Fault specs (``--fault``; join several with ``&``, e.g. ``rotor:0@5x0.8&wind:2,0,0``; ``campaign`` stands for
+:data:`CAMPAIGN`, every kind below once):
 
 ======================  =====================================================================
 ``none``                the baseline
@@ -71,6 +72,8 @@ from quadmj.sim import FlightResult, FlightSetup, Status, fly, prepare, substeps
 __all__ = [
     "FaultSpec",
     "parse_fault",
+    "parse_faults",
+    "CAMPAIGN",
     "parse_seeds",
     "FlightTask",
     "FlightSummary",
@@ -200,6 +203,21 @@ def _parse_one(part: str, spec: str) -> tuple[list[str], float]:
             raise ConfigError(f"--fault {spec!r}: rotor noise sigma must be >= 0 N, got {s}")
         return [f"noise.rotor_sigma={s!r}"], 0.0
     raise ConfigError(f"--fault {spec!r}: cannot parse {part!r}; expected {FAULT_SYNTAX}")
+
+
+# The standard campaign (``--fault campaign``): every fault kind once, timed faults at 5 s.
+CAMPAIGN = (
+    "none", "rotor:0@5x0.8", "rotor:0@5x0.65", "dropout@5+0.5", "stuck@5+0.5", "glitch@5:1,0,0",
+    "accel-bias:0.7,0,0", "gyro-bias:0.01,0,0", "gust@5+1:3,0,0", "wind:2,0,0", "rotor-noise:0.05",
+)  # fmt: skip
+
+
+def parse_faults(specs: Sequence[str]) -> list[FaultSpec]:
+    """Parse ``--fault`` options (``campaign`` expands to :data:`CAMPAIGN`; none given: the baseline only)."""
+    out: list[str] = []
+    for s in specs or ["none"]:
+        out += CAMPAIGN if s.strip() == "campaign" else [s]
+    return [parse_fault(s) for s in out]
 
 
 def parse_fault(spec: str) -> FaultSpec:
@@ -862,6 +880,7 @@ def format_campaign(rows: list[dict]) -> str:
         return "-" if v is None else f"{v:.2f}"
 
     head = ("fault", "survived", "peak err mm (med/max)", "back <5 cm s (med/max)", "recovered", "RMSE mm")
+    # Error and recovery statistics are over the survivors (a diverged run has left by definition).
     body = [
         (r["fault"], f"{r['survived']}/{r['runs']}", f"{mm(r['peak_err_median_m'])} / {mm(r['peak_err_max_m'])}",
          f"{sec(r['recovery_median_s'])} / {sec(r['recovery_max_s'])}", f"{r['recovered']}/{r['survived']}",

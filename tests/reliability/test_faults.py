@@ -1,0 +1,256 @@
+"""Fault tests: each fault must first visibly change the flight (same seed without it), then stay within its bound.
+
+All flights: helix B (r = 1 m, 5 s period, 1.26 m/s along the path, 0.2 m/s climb), 6 s, metrics after 1 s,
+seed 0, faults at t = 2 s, flown in-process through the sweep's worker path (:func:`quadmj.sweep.fly_config`).
+Bounds are on the true position error against the reference from the fault onset on: survival (no divergence),
+its peak, and the time until it is back within 5 cm for good.
+
+The shipped EKF tuning (``ekf.q_scale = 1``: the filter's process noise is exactly the injected white noise)
+has no disturbance, bias or actuator-effectiveness states. Under a sustained unmodeled force (a degraded rotor,
+a gust, a steady wind) its IMU innovations leave the NIS gate at once, the motion-capture innovations follow
+within ~0.1 s, and the covariance — grown only by that small process noise — never reopens the gate: the
+estimate, and the vehicle that follows it, drift away (``divergence`` after ~1 s). Those tests are strict
+``xfail`` (they turn into failures once the EKF recovers, so the marker must then go); the same faults are
+asserted survivable under the robust tuning ``ekf.q_scale = 1e4``, which widens the filter's process noise
+enough to keep the motion capture inside the gate (at the price of a conservative NEES, half its dof).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from quadmj.sim import Status
+from quadmj.sweep import FlightTask, build_tasks, fault_response, fly_config, parse_fault, position_error
+
+BASE = ("run.duration=6.0", "run.settle_time=1.0")
+ROBUST = ("ekf.q_scale=1e4",)
+ONSET = 2.0
+TOL = 0.05  # "back on track" [m]
+LOCKOUT = (
+    "EKF NIS-gate lock-out under a sustained unmodeled force: IMU then mocap rejected for good, the estimate drifts "
+    "(no disturbance/bias states, covariance grows only by the injected-noise Q); see the module docstring"
+)
+
+
+@dataclass
+class Flight:
+    task: FlightTask
+    log: dict
+    metrics: dict
+    status: str
+    err: np.ndarray  # (N,) true position error norm [m]
+    qa: int
+
+    def response(self, onset: float = ONSET) -> dict:
+        return fault_response(self.log["t"], self.err, onset, TOL)
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self.log["state"][:, self.qa : self.qa + 3]
+
+    @property
+    def est_err(self) -> np.ndarray:
+        return np.linalg.norm(self.log["est"][:, self.qa : self.qa + 3] - self.pos, axis=1)
+
+
+def fly_fault(spec: str, *extra: str, seed: int = 0) -> Flight:
+    task = build_tasks("helix-b", [seed], [parse_fault(spec)], overrides=[*BASE, *extra])[0]
+    setup, res = fly_config(task.cfg)
+    qa = setup.plant.qpos_adr
+    return Flight(task, res.log, res.metrics, res.status, position_error(res.log, qa), qa)
+
+
+@pytest.fixture(scope="module")
+def base() -> Flight:
+    return fly_fault("none")
+
+
+@pytest.fixture(scope="module")
+def base_robust() -> Flight:
+    return fly_fault("none", *ROBUST)
+
+
+def k_at(f: Flight, t: float) -> int:
+    return int(np.searchsorted(f.log["t"], t - 1e-9))
+
+
+def assert_changed_from(f: Flight, b: Flight, onset: float = ONSET, min_shift: float = 1e-4) -> None:
+    """The fault acted: truth identical to the baseline before the onset, and moved by > min_shift [m] after."""
+    k = k_at(f, onset)
+    n = min(len(f.pos), len(b.pos))
+    assert np.array_equal(f.pos[:k], b.pos[:k]), "a fault must not act before its onset"
+    assert np.max(np.linalg.norm(f.pos[k:n] - b.pos[k:n], axis=1)) > min_shift, "the fault left no trace"
+
+
+def assert_survives(f: Flight, peak_max: float, recovery_max: float) -> dict:
+    r = f.response()
+    assert f.status == Status.OK, f.metrics.get("error")
+    assert r["fault_peak_err_m"] <= peak_max, r
+    assert np.isfinite(r["recovery_time_s"]) and r["recovery_time_s"] <= recovery_max, r
+    return r
+
+
+# ---------------------------------------------------------------------------------------------- rotor degradation
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=LOCKOUT)
+def test_rotor_at_80_percent_shipped_tuning(base) -> None:
+    """Rotor 1 keeps 80 % of its thrust from 2 s: the others have the margin (hover needs 45 % of their maximum)."""
+    f = fly_fault("rotor:0@2.0x0.8")
+    assert_changed_from(f, base)
+    assert_survives(f, peak_max=0.05, recovery_max=1.0)
+
+
+def test_rotor_at_80_percent_robust_tuning(base_robust) -> None:
+    """With the robust filter tuning the 20 % thrust loss costs < 3 cm and the error never leaves 5 cm.
+
+    Scale: 20 % of the 1.59 N hover thrust is a 0.32 N loss at a 0.23 m arm, a 0.073 N m pitch torque that the
+    TVLQR's integral action must take over; measured peak 9.9 mm (seed 0).
+    """
+    f = fly_fault("rotor:0@2.0x0.8", *ROBUST)
+    assert_changed_from(f, base_robust, min_shift=2e-3)
+    assert_survives(f, peak_max=0.03, recovery_max=0.5)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=LOCKOUT)
+def test_rotor_at_65_percent_stretch(base) -> None:
+    """Stretch goal: 35 % thrust loss (the rotor then needs 2.45 N of its 3.51 N)."""
+    f = fly_fault("rotor:0@2.0x0.65")
+    assert_changed_from(f, base)
+    assert_survives(f, peak_max=0.1, recovery_max=2.0)
+
+
+# ---------------------------------------------------------------------------------------------- motion capture
+def test_mocap_dropout_half_a_second(base) -> None:
+    """0.5 s without motion capture: the EKF dead-reckons on IMU and model; error stays within 10 mm.
+
+    The dropout is visible in the log (no mocap samples in [2, 2.5) s) and in the covariance (position sigma
+    at the end of the gap > 2x the baseline's). Dead-reckoning scale: a 2 mm/s velocity uncertainty over 0.5 s is
+    1 mm; accelerometer noise 0.05 m/s^2 at 500 Hz integrates to ~1 mm more.
+    """
+    f = fly_fault("dropout@2.0+0.5")
+    k0, k1 = k_at(f, 2.0), k_at(f, 2.5)
+    assert np.isnan(f.log["meas"][k0:k1, 6:9]).all()  # no motion-capture sample in the gap
+    assert np.isfinite(base.log["meas"][k0:k1:5, 6:9]).all()
+    assert np.sqrt(f.log["P_diag"][k1 - 1, 0]) > 2 * np.sqrt(base.log["P_diag"][k1 - 1, 0])
+    assert_changed_from(f, base)
+    assert_survives(f, peak_max=0.01, recovery_max=0.0)
+    assert f.est_err[k1 - 1] <= 0.005  # estimate within 5 mm at the end of the gap (measured 1.9 mm)
+
+
+def test_mocap_stuck_reading_is_gated(base) -> None:
+    """The mocap repeats its last sample for 0.5 s while the vehicle moves 1.26 m/s along the helix.
+
+    A frozen reading falls 12.6 mm further behind every 10 ms sample; beyond ~3 samples its innovation leaves the
+    99.99 % gate (~21 mm at a 4 mm innovation sigma), so at least 40 of the 50 stuck samples must be rejected and
+    the flight stays within 10 mm (measured: 49 rejected, 3.9 mm).
+    """
+    f = fly_fault("stuck@2.0+0.5")
+    k0, k1 = k_at(f, 2.0), k_at(f, 2.5)
+    stuck = f.log["meas"][k0:k1:5, 6:9]
+    assert (stuck == stuck[0]).all()  # the reading really froze
+    assert f.log["rejected"][k0:k1].sum() >= 40
+    assert_changed_from(f, base)
+    assert_survives(f, peak_max=0.01, recovery_max=0.0)
+
+
+def test_one_metre_glitch_is_rejected_and_harmless(base) -> None:
+    """A single mocap position sample 1 m off: the NIS gate rejects exactly that sample, the flight is unharmed.
+
+    Unharmed: the peak error after the glitch within 1 mm of the baseline's, the estimate error within 10 %.
+    """
+    f = fly_fault("glitch@2.0:1,0,0")
+    k = k_at(f, 2.0)
+    assert f.log["meas"][k, 6] - base.log["meas"][k, 6] == pytest.approx(1.0)  # the glitch was delivered
+    assert f.log["rejected"][k] >= 1 and base.log["rejected"][k] == 0
+    assert f.metrics["nis_rejected"] >= 1 and f.metrics["nis_rejected"] > base.metrics["nis_rejected"]
+    r, rb = f.response(), base.response()
+    assert abs(r["fault_peak_err_m"] - rb["fault_peak_err_m"]) <= 1e-3
+    assert f.metrics["est_pos_rmse_m"] <= 1.1 * base.metrics["est_pos_rmse_m"]
+    assert_survives(f, peak_max=0.01, recovery_max=0.0)
+
+
+# ---------------------------------------------------------------------------------------------- IMU bias
+def test_accelerometer_bias(base) -> None:
+    """A 0.7 m/s^2 accelerometer bias (x). The EKF has no bias states, so it cannot learn it.
+
+    How it hurts: the biased specific force is 14 sigma off (0.7 / 0.05), so the IMU group fails the NIS gate at
+    every step (gyro included) and the filter flies on its MuJoCo model and the motion capture alone; tracking
+    stays within 10 mm and the estimate error grows by < 50 %. (Without the gate, ``ekf.nis_gate = 1``, the bias is
+    fused: 28 mm peak error and a 7 mm estimate error.)
+    """
+    f = fly_fault("accel-bias:0.7,0,0")
+    assert_changed_from(f, base, onset=0.0, min_shift=1e-4)
+    assert f.metrics["nis_rejected"] >= 0.99 * len(f.log["t"])  # the IMU is gated out at (nearly) every step
+    assert_survives(f, peak_max=0.01, recovery_max=0.0)
+    assert f.metrics["est_pos_rmse_m"] <= 1.5 * base.metrics["est_pos_rmse_m"]
+
+
+def test_gyro_bias(base) -> None:
+    """A 0.01 rad/s gyro bias (x), 1 sigma of the gyro noise: it passes the gate and biases the attitude estimate.
+
+    No bias state: the filter believes a 0.57 deg/s roll rate that the motion-capture attitude (0.5 deg) keeps
+    pulling back, a standing roll-estimate error the controller turns into a real tilt and a lateral error the
+    integral action removes. Bound: half the 5 cm recovery tolerance (measured 12 mm), and NEES far above its dof
+    (the filter is overconfident about an error it cannot model).
+    """
+    f = fly_fault("gyro-bias:0.01,0,0")
+    assert_changed_from(f, base, onset=0.0, min_shift=1e-3)
+    assert f.metrics["nees_mean"] > 5 * base.metrics["nees_mean"]
+    assert_survives(f, peak_max=0.025, recovery_max=0.0)
+
+
+# ---------------------------------------------------------------------------------------------- wind
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=LOCKOUT)
+def test_gust_shipped_tuning(base) -> None:
+    """1 - cos gust, 3 m/s peak along x over 1 s from 2 s."""
+    f = fly_fault("gust@2.0+1.0:3,0,0")
+    assert_changed_from(f, base)
+    assert_survives(f, peak_max=0.15, recovery_max=2.0)
+
+
+def test_gust_robust_tuning(base_robust) -> None:
+    """The gust pushes the vehicle < 15 cm off and it is back within 5 cm < 1 s after the gust ends.
+
+    Open-loop scale: rotor H-force drag 4 x 0.065 N/(m/s) at 3 m/s averaged over the 1 - cos (x 0.5) for 1 s is an
+    impulse of 0.39 N s, 0.6 m/s on 0.65 kg, i.e. ~0.3-0.6 m of drift unopposed; the loop must cancel >= 2/3 of it.
+    """
+    f = fly_fault("gust@2.0+1.0:3,0,0", *ROBUST)
+    assert_changed_from(f, base_robust, min_shift=0.05)
+    assert_survives(f, peak_max=0.15, recovery_max=2.0)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=LOCKOUT)
+def test_steady_wind_shipped_tuning(base) -> None:
+    """A steady 2 m/s wind along x from the start."""
+    f = fly_fault("wind:2,0,0")
+    assert_changed_from(f, base, onset=0.0)
+    r = f.response(onset=0.0)
+    assert f.status == Status.OK, f.metrics.get("error")
+    assert r["fault_peak_err_m"] <= 0.12 and r["recovery_time_s"] <= 3.0
+
+
+def test_steady_wind_robust_tuning(base_robust) -> None:
+    """2 m/s steady wind from t = 0: a 0.52 N drag step (8 % of the weight, a 4.6 deg trim tilt) that the integral
+    action has to learn; peak < 12 cm, back within 5 cm in < 3 s (measured 71 mm, 1.3 s).
+    """
+    f = fly_fault("wind:2,0,0", *ROBUST)
+    assert_changed_from(f, base_robust, onset=0.0, min_shift=0.02)
+    r = f.response(onset=0.0)
+    assert f.status == Status.OK, f.metrics.get("error")
+    assert r["fault_peak_err_m"] <= 0.12, r
+    assert np.isfinite(r["recovery_time_s"]) and r["recovery_time_s"] <= 3.0, r
+
+
+# ---------------------------------------------------------------------------------------------- actuator noise
+def test_rotor_command_noise(base) -> None:
+    """Rotor command noise 0.05 N (10x nominal, 3 % of hover thrust) per 2 ms step.
+
+    The 30 ms motor lag averages it over ~15 steps (thrust noise ~0.013 N), a 0.02 m/s^2 disturbance: the error
+    must stay within 10 mm and the EKF (told the new sigma through its Q) within 2 mm.
+    """
+    f = fly_fault("rotor-noise:0.05")
+    assert_changed_from(f, base, onset=0.0)
+    assert_survives(f, peak_max=0.01, recovery_max=0.0)
+    assert f.metrics["est_pos_rmse_m"] <= 0.002
