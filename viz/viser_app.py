@@ -145,6 +145,10 @@ class ViserObserver:
         Names for the scenario picker in live mode (default: the shipped scenarios).
     mode : {"live", "replay"}
         ``replay`` enables restart and makes the picker switch runs (set by :func:`replay`).
+    env_map : str or None
+        A viser HDRI preset (``"warehouse"``, ``"city"``, …) for image-based lighting. Default None:
+        a hemisphere light instead, because building the HDRI's lighting takes ~25 s in a software
+        WebGL (a browser without a GPU, as on CI machines and many VMs) before the first frame.
     """
 
     def __init__(
@@ -158,6 +162,7 @@ class ViserObserver:
         gui_hz: float = 10.0,
         scenarios: list[str] | None = None,
         mode: str = "live",
+        env_map: str | None = None,
     ) -> None:
         import viser
 
@@ -175,6 +180,7 @@ class ViserObserver:
         self.realtime = bool(realtime)
         self.speed = float(speed)
         self.mode = mode
+        self._env_map = env_map
         self._draw_dt = 1.0 / draw_hz
         self._gui_dt = 1.0 / gui_hz
         self._play = threading.Event()
@@ -328,6 +334,9 @@ class ViserObserver:
         """Draw the static scene of a flight: airframe, grid, axes, reference, plan; reset the readouts."""
         scene = self._server.scene
         scene.reset()
+        scene.configure_environment_map(hdri=self._env_map)
+        if self._env_map is None:
+            scene.add_light_hemisphere("/light", sky_color=(255, 255, 255), ground_color=(120, 120, 130), intensity=1.5)
         self._scene_ready = False
         self._anchor = None
         self._next_trail_t = -np.inf
@@ -400,7 +409,7 @@ class ViserObserver:
                              head_length=0.03)  # fmt: skip
 
         # Camera: look at the path from a raised three-quarter view.
-        eye = center + np.array([1.1, -1.3, 0.9]) * extent
+        eye = center + np.array([0.7, -0.95, 0.6]) * extent
         for cam in [self._server.initial_camera] + [c.camera for c in self._server.get_clients().values()]:
             cam.position = tuple(eye)
             cam.look_at = tuple(center)

@@ -1,0 +1,224 @@
+"""The live viewer in a real browser: a real LQG flight streamed to a ViserObserver, rendered by headless
+Chromium (software WebGL). Checks, from the pixels, that the airframe and the paths are drawn where their
+layers are on and gone when they are off, and that the page shows the live readout.
+
+Chromium is driven over the DevTools protocol (its debugging port bound to 127.0.0.1, found through the
+profile's ``DevToolsActivePort`` file): one page load, then screenshots taken only once the render has
+settled — viser fades the scene in, so a fixed time budget catches it half-transparent.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import itertools
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from quadmj.config import load_scenario
+from quadmj.plant import Plant
+from quadmj.runlog import RunDir
+from quadmj.sim import fly, prepare
+from viz.viser_app import COLOR_REFERENCE, COLOR_TRAIL, ViserObserver
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+DOCS_SHOT = Path(__file__).resolve().parents[2] / "docs" / "viewer.png"
+W, H = 1280, 720
+PANEL_X = 860  # viser's control panel occupies the right of the page; the 3-D view is left of it
+TOAST = (330, 170)  # (width, height) [px] of the page's top-left corner that viser's notices cover
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(CHROMIUM is None, reason="needs Chromium (Debian package chromium; make sysdeps installs it)"),
+]
+
+
+class Browser:
+    """Headless Chromium with one page, driven over the DevTools protocol."""
+
+    def __init__(self, profile: Path, timeout: float = 30.0) -> None:
+        from websockets.sync.client import connect
+
+        cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--no-first-run", "--mute-audio",
+               "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0",
+               f"--user-data-dir={profile}", f"--window-size={W},{H}", "about:blank"]  # fmt: skip
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        self._ids = itertools.count(1)
+        try:
+            port_file = profile / "DevToolsActivePort"
+            t_end = time.monotonic() + timeout
+            while not (port_file.is_file() and port_file.read_text().strip()):
+                if time.monotonic() > t_end or self.proc.poll() is not None:
+                    raise RuntimeError("chromium did not open its debugging port")
+                time.sleep(0.05)
+            port = int(port_file.read_text().split()[0])
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
+                page = next(t for t in json.load(r) if t["type"] == "page")
+            self.ws = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+        except BaseException:
+            self.close()
+            raise
+        self.call("Emulation.setDeviceMetricsOverride", width=W, height=H, deviceScaleFactor=1, mobile=False)
+
+    def call(self, method: str, **params) -> dict:
+        """Send one command and return its result (events in between are skipped)."""
+        i = next(self._ids)
+        self.ws.send(json.dumps({"id": i, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self.ws.recv(timeout=60))
+            if msg.get("id") == i:
+                if "error" in msg:
+                    raise RuntimeError(f"{method}: {msg['error']}")
+                return msg["result"]
+
+    def text(self) -> str:
+        """The page's visible text."""
+        return self.js("document.body.innerText") or ""
+
+    def wait_text(self, needle: str, timeout: float = 30.0) -> str:
+        t_end = time.monotonic() + timeout
+        while True:
+            txt = self.text()
+            if needle in txt or time.monotonic() > t_end:
+                return txt
+            time.sleep(0.2)
+
+    def js(self, expression: str):
+        """Evaluate JavaScript in the page; returns its (JSON) value."""
+        return self.call("Runtime.evaluate", expression=expression, returnByValue=True)["result"].get("value")
+
+    def click_checkbox(self, label: str) -> bool:
+        """Click the checkbox of the GUI row labelled ``label``, as a user would."""
+        return bool(self.js(_CLICK_CHECKBOX % json.dumps(label)))
+
+    def screenshot(self) -> np.ndarray:
+        data = self.call("Page.captureScreenshot", format="png")["data"]
+        return np.asarray(Image.open(io.BytesIO(base64.b64decode(data))).convert("RGB"), dtype=int)
+
+    def settled_screenshot(self, timeout: float = 25.0, interval: float = 0.6) -> np.ndarray:
+        """A screenshot once two in a row agree (fades and late websocket updates finished)."""
+        prev = self.screenshot()
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            time.sleep(interval)
+            cur = self.screenshot()
+            if np.count_nonzero(np.any(np.abs(cur - prev) > 8, axis=2)) < 50:
+                return cur
+            prev = cur
+        return prev
+
+    def close(self) -> None:
+        ws = getattr(self, "ws", None)
+        if ws is not None:
+            ws.close()
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+
+
+# Find the GUI row whose label is exactly the text, then the checkbox input within its nearest ancestors.
+_CLICK_CHECKBOX = """(() => {
+  const label = %s;
+  const el = [...document.querySelectorAll("*")].find(e => e.children.length === 0 && e.textContent.trim() === label);
+  for (let n = el, i = 0; n && i < 6; n = n.parentElement, i++) {
+    const box = n.querySelector('input[type="checkbox"]');
+    if (box) { box.click(); return true; }
+  }
+  return false;
+})()"""
+
+
+def _near(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 45) -> np.ndarray:
+    """Pixels of the 3-D view within ``tol`` of ``rgb`` in every channel (the renderer's colour management
+    shifts a line's colour by up to ~35 per channel).
+
+    The view is the page left of viser's control panel, less the top-left corner where viser shows its
+    "software WebGL" notice (it has an orange bar).
+    """
+    near = np.all(np.abs(img[:, :PANEL_X] - np.array(rgb)) <= tol, axis=2)
+    near[:TOAST[1], : TOAST[0]] = False
+    return near
+
+
+def _toggle(browser: Browser, obs: ViserObserver, label: str, group: str, visible: bool) -> None:
+    """Click a layer checkbox in the page and wait until the viewer has applied it."""
+    assert browser.click_checkbox(label), label
+    t_end = time.monotonic() + 10
+    while obs._groups[group].visible != visible:
+        assert time.monotonic() < t_end, f"the click on {label!r} did not reach the viewer"
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """A 3 s helix A flight flown with the viewer attached (unpaced), the viewer still serving.
+
+    With QUADMJ_UPDATE_DOCS=1 the flight is 12 s (a longer arc for the README's picture).
+    """
+    duration = 12.0 if os.environ.get("QUADMJ_UPDATE_DOCS") == "1" else 3.0
+    cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}"])
+    plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
+    obs = ViserObserver(port=0, realtime=False)
+    run_dir = RunDir.at(tmp_path_factory.mktemp("browser") / "helix")
+    result = fly(prepare(plant, cfg), observers=[obs], run_dir=run_dir)
+    yield obs, result
+    obs.close()
+
+
+def test_viewer_draws_the_flight_and_its_readout(live, tmp_path):
+    obs, result = live
+    assert obs.n_updates == len(result.log["t"]) and obs._status == "ok"
+    assert obs.url.startswith("http://127.0.0.1:")
+    browser = Browser(tmp_path / "profile")
+    try:
+        browser.call("Page.navigate", url=obs.url)
+        # The live readout, with the last step's time and errors, is on the page.
+        last_t = float(result.log["t"][-1])
+        text = browser.wait_text(f"t = {last_t:.2f} s")
+        assert f"t = {last_t:.2f} s" in text
+        assert "position error" in text and "estimate error" in text
+
+        browser.js("document.querySelector('.mantine-Notification-closeButton')?.click()")  # the WebGL notice
+        on = browser.settled_screenshot()
+
+        # Airframe layer off (clicked in the page): pixels change only around the drone, at the path's end.
+        _toggle(browser, obs, "Airframe", "/quad", False)
+        no_quad = browser.settled_screenshot()
+        changed = np.any(np.abs(on[:, :PANEL_X] - no_quad[:, :PANEL_X]) > 40, axis=2)
+        ys, xs = np.nonzero(changed)
+        assert len(xs) > 200, len(xs)
+        assert np.ptp(xs) < 300 and np.ptp(ys) < 300, (np.ptp(xs), np.ptp(ys))  # one compact object
+        _toggle(browser, obs, "Airframe", "/quad", True)
+
+        # Path layers off: pixels of the path colours vanish (the 3 s helix is a 54 deg arc of 2 m radius, a
+        # visible length of line). Comparing on/off leaves out other things of similar colour (blue props).
+        _toggle(browser, obs, "Flown trail", "/trail", False)
+        _toggle(browser, obs, "Reference", "/reference", False)
+        no_paths = browser.settled_screenshot()
+        for color in (COLOR_TRAIL, COLOR_REFERENCE):
+            was, now = _near(on, color), _near(no_paths, color)
+            assert (was & ~now).sum() > 60, (color, int(was.sum()), int(now.sum()))
+            assert not (now & ~was).any(), color  # nothing of that colour appeared instead
+    finally:
+        browser.close()
+
+    # The README's screenshot is this render; QUADMJ_UPDATE_DOCS=1 refreshes docs/viewer.png.
+    if os.environ.get("QUADMJ_UPDATE_DOCS") == "1":
+        DOCS_SHOT.parent.mkdir(exist_ok=True)
+        Image.fromarray(on.astype(np.uint8)).save(DOCS_SHOT, optimize=True)
+        assert DOCS_SHOT.stat().st_size < 300_000
