@@ -15,7 +15,7 @@ of the results with their status and error; the sweep itself still succeeds.
 from __future__ import annotations
 
 import argparse
-import sys
+import contextlib
 
 from quadmj.commands_fly import add_flight_options, scenario_from_args
 from quadmj.config import scenario_names
@@ -29,6 +29,7 @@ from quadmj.sweep import (
     parse_seeds,
     preflight,
     run_sweep,
+    start_client,
     stderr_progress,
     sweep_meta,
     write_sweep,
@@ -61,30 +62,34 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Validate, fly, write the sweep directory and print the campaign table."""
+    """Validate, start the cluster, fly, write the sweep directory and print the campaign table."""
     if args.seed is not None:
         raise ConfigError("quadmj sweep takes --seeds A..B, not --seed")
     if args.points < 1:
         raise ConfigError(f"--points must be >= 1, got {args.points}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    inline = args.scheduler == "inline"
+    if inline and args.workers is not None:
+        raise ConfigError("--workers applies to the local cluster, not to --scheduler inline")
     seeds = parse_seeds(args.seeds)
     faults = parse_faults(args.fault)
     # The flight options resolve to one base config; each arm's overrides and each seed go on top.
     base = scenario_from_args(args.scenario, args)
     tasks = build_tasks(base, seeds, faults, max_points=args.points)
     preflight(tasks)
-    inline = args.scheduler == "inline"
-    if inline and args.workers is not None:
-        raise ConfigError("--workers applies to the local cluster, not to --scheduler inline")
-    rd = open_sweep_dir(args.out, tasks)
-    rd.write_meta(sweep_meta(tasks, {"argv": sys.argv[1:], "scheduler": args.scheduler, "workers": args.workers}))
-    prog = stderr_progress(args.quiet)
-    try:
-        result = run_sweep(tasks, scheduler=None if inline else args.scheduler, workers=args.workers,
-                           progress=prog, inline=inline)  # fmt: skip
-    except BaseException as exc:
-        rd.set_status("crashed" if not isinstance(exc, KeyboardInterrupt) else "interrupted", str(exc) or None)
-        raise
-    write_sweep(None, result, run_dir=rd)
+    options = {k: v for k, v in vars(args).items() if k != "func"}
+    with contextlib.ExitStack() as stack:
+        # The cluster starts (or the scheduler answers) before a sweep directory exists.
+        client = None if inline else stack.enter_context(start_client(args.scheduler, args.workers))
+        rd = open_sweep_dir(args.out, tasks)
+        rd.write_meta(sweep_meta(tasks, {"options": options}))
+        try:
+            result = run_sweep(tasks, client=client, progress=stderr_progress(args.quiet), inline=inline)
+            write_sweep(None, result, run_dir=rd)
+        except BaseException as exc:
+            rd.set_status("interrupted" if isinstance(exc, KeyboardInterrupt) else "crashed", str(exc) or None)
+            raise
     print(f"{tasks[0].cfg.name}: {len(result.summaries)}/{len(tasks)} flights in {result.wall_s:.1f} s on "
           f"{result.cluster['workers']} worker(s) ({result.cluster['scheduler']})")  # fmt: skip
     print(format_campaign(_campaign(rd)))

@@ -182,7 +182,8 @@ def load_run(path: str | os.PathLike, need_metrics: bool = False) -> tuple[dict,
     if not lp.exists():
         raise RunLogError(f"{lp}: missing (run status: {meta.get('status', 'unknown')})")
     try:
-        with np.load(lp, allow_pickle=False) as z:
+        # Our own file handle: np.load leaves its handle open when the zip directory is unreadable.
+        with open(lp, "rb") as f, np.load(f, allow_pickle=False) as z:
             log = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
         raise RunLogError(f"{lp}: truncated or corrupt ({type(exc).__name__}: {exc})") from None
