@@ -12,7 +12,10 @@ Entry points (a contract with :mod:`quadmj.bench`)
     - ``viser_overhead_frac`` = (viz_viser_s − viz_headless_s) / viz_headless_s (goal <= 0.2) — it
       includes the viewer server's thread competing for the interpreter;
     - ``viser_update_frac``: time spent inside ``ViserObserver.update`` / viz_headless_s;
-    - ``rrd_write_s``, ``rrd_overhead_frac`` = rrd_write_s / viz_headless_s (goal <= 0.2), ``rrd_MB``;
+    - ``rrd_write_s``, ``rrd_overhead_frac`` = rrd_write_s / viz_headless_s (goal <= 0.2), ``rrd_MB``:
+      writing flight.rrd with rerun-sdk already loaded (a second write in the process);
+    - ``rrd_cold_s``, ``rrd_cold_overhead_frac``: the first write in the process, which also imports
+      rerun-sdk and starts its threads (what ``quadmj fly`` pays once at the end of a run);
     - ``viz_steps``: control steps of each flight.
 
     No browser is connected while timing: the viewer's cost of serialising to a client is not in it.
@@ -36,7 +39,7 @@ __all__ = ["bench_viz", "time_write_rrd", "time_observer"]
 
 
 def time_write_rrd(run_dir: str | os.PathLike) -> float:
-    """Seconds to write ``<run_dir>/flight.rrd`` from the run log."""
+    """Seconds to write ``<run_dir>/flight.rrd`` from the run log (the first call also imports rerun-sdk)."""
     from viz.rerun_rec import write_rrd
 
     t0 = time.perf_counter()
@@ -98,6 +101,7 @@ def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
             fly(setup, observers=[timed], run_dir=RunDir.at(base / f"viser{i}"))
             live.append(time.perf_counter() - t0)
             inside.append(timed.seconds)
+        cold_s = time_write_rrd(base / "headless0")
         rrd_s = time_write_rrd(base / "headless0")
         rrd_mb = (base / "headless0" / "flight.rrd").stat().st_size / 1e6
     h = min(head)
@@ -109,5 +113,7 @@ def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
         "viser_update_frac": min(inside) / h,
         "rrd_write_s": rrd_s,
         "rrd_overhead_frac": rrd_s / h,
+        "rrd_cold_s": cold_s,
+        "rrd_cold_overhead_frac": cold_s / h,
         "rrd_MB": rrd_mb,
     }

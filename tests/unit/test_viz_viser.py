@@ -151,7 +151,7 @@ def test_replay_restart_and_switch(tmp_path):
     b = write_synthetic_run(tmp_path / "runs" / "b", n=400, seed=1)
     seen: list[ViserObserver] = []
     th = threading.Thread(
-        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=6, on_ready=seen.append),
+        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=4, on_ready=seen.append),
         daemon=True,
     )
     th.start()
@@ -183,3 +183,15 @@ def test_replay_of_a_missing_run_is_a_run_log_error(tmp_path):
 def test_bad_options_are_refused():
     with pytest.raises(ConfigError, match="speed"):
         ViserObserver(port=0, speed=0.0)
+
+
+def test_view_cli_timeout_prints_the_url_and_exits_0(run, capsys):
+    from quadmj.cli import main
+
+    t0 = time.perf_counter()
+    assert main(["view", str(run.path), "--port", "0", "--timeout", "0.5"]) == 0
+    assert time.perf_counter() - t0 < 5.0
+    out = capsys.readouterr().out
+    assert "viewer: http://127.0.0.1:" in out
+    assert main(["view", str(run.path), "--timeout", "0"]) == 2
+    assert "--timeout must be > 0" in capsys.readouterr().err

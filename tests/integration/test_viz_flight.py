@@ -1,0 +1,105 @@
+"""The viewers and reports on real flights (the lead's simulation): the second airframe through
+``quadmj fly`` (which writes flight.rrd at the end of every run), and a convex plan flown by the LQG."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+from quadmj.cli import main
+from quadmj.config import load_scenario
+from quadmj.guidance.plan import Plan
+from quadmj.plant import Plant
+from quadmj.runlog import RunDir
+from quadmj.sim import fly, prepare
+from viz.figures import FIGURES, report
+from viz.rerun_rec import ENTITIES, write_rrd
+from viz.rundir import load_run
+from viz.scene import airframe
+from viz.viser_app import replay
+
+
+def _rows(path) -> dict[str, int]:
+    """Temporal rows per entity of an .rrd; an entity with only static data maps to "static"."""
+    temporal: dict[str, int] = {}
+    static: set[str] = set()
+    for ch in rc.RrdReader(path).stream():
+        e = ch.entity_path.lstrip("/")
+        if ch.is_static:
+            static.add(e)
+        else:
+            temporal[e] = temporal.get(e, 0) + ch.num_rows
+    return {**{e: "static" for e in static}, **temporal}
+
+
+@pytest.fixture(scope="module")
+def x250_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("x250") / "hover"
+    assert main(["fly", "hover", "--model", "x250", "--duration", "1.5", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def plan_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("plan")
+    assert main(["plan", "--start", "0,0,1", "--goal", "1.5,1,1.3", "--tf", "4", "--out", str(d / "p.json")]) == 0
+    plan = Plan.from_json(d / "p.json")
+    # The last 0.2 s are left out: at t_f the reference's feed-forward steps past the rotor limit
+    # (a known issue of the plan reference's end, not of the viewers).
+    cfg = load_scenario("hover", overrides=['reference.kind="plan"', f"run.duration={plan.tf - 0.2:.3f}"])
+    plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
+    rd = RunDir.at(d / "run")
+    fly(prepare(plant, cfg, plan=plan), run_dir=rd)
+    return rd.path
+
+
+def test_fly_writes_an_rrd_of_the_second_airframe(x250_run):
+    run = load_run(x250_run)
+    rows = _rows(x250_run / "flight.rrd")
+    for ent in ENTITIES:
+        assert rows[ent] == run.n, ent
+    meshes = [e for e in rows if e.startswith("world/quad/geom/")]
+    assert len(meshes) == len(airframe("x250").meshes) == 9
+    assert rows["world/reference"] == "static" and rows["world/trail"] == "static"  # static, logged once
+
+
+def test_report_of_a_real_flight(x250_run):
+    files = report(x250_run)
+    assert [p.name for p in files] == [n for n in FIGURES if n != "fig13a_convex_plan.png"] + ["report.md"]
+    assert all(p.stat().st_size > 10_000 for p in files[:-1])
+    md = files[-1].read_text()
+    assert "x250" in md and "| status | ok | |" in md
+
+
+def test_plan_flight_rrd_report_and_replay(plan_run):
+    run = load_run(plan_run)
+    assert run.plan is not None
+    rows = _rows(write_rrd(plan_run))
+    assert rows["world/plan/path"] == "static" and rows["world/plan/thrust"] == "static"
+    assert rows["world/quad"] == run.n
+    names = [p.name for p in report(plan_run)]
+    assert "fig13a_convex_plan.png" in names
+    obs = replay(plan_run, port=0, once=True, realtime=False, timeout=30)
+    assert obs.n_updates == run.n
+    # The plan's thrust quivers are in the viewer's scene (the seed's Fig. 13a, in 3-D).
+    assert obs.server.scene.get_handle_by_name("/plan/thrust") is not None
+    pts = obs.server.scene.get_handle_by_name("/plan/thrust").points
+    assert np.allclose(pts[0, 0], run.plan["r"][0])
+
+
+def test_view_cli_serves_and_prints_the_url(x250_run, capsys):
+    assert main(["view", str(x250_run), "--port", "0", "--once", "--speed", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "viewer: http://127.0.0.1:" in out
+
+
+def test_bench_viz_keys():
+    from viz.bench import bench_viz
+
+    r = bench_viz(duration=1.0, repeats=1)
+    assert r["viz_steps"] == 500
+    for k in ("viser_overhead_frac", "viser_update_frac", "rrd_overhead_frac", "rrd_cold_overhead_frac"):
+        assert np.isfinite(r[k]), k
+    assert 0 < r["viser_update_frac"] < 1.0  # the viewer's own time is a fraction of the flight's
+    assert r["rrd_MB"] > 0.1
