@@ -52,6 +52,7 @@ import sys
 import tempfile
 import time
 import urllib.parse
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -338,6 +339,18 @@ def _free_port(host: str) -> int:
         return int(s.getsockname()[1])
 
 
+def _stop_process(proc: subprocess.Popen, log_file: Any) -> None:
+    """End the viewer's server process (SIGTERM, then SIGKILL) and close its log."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    log_file.close()
+
+
 def _wait_listening(host: str, port: int, proc: subprocess.Popen, timeout: float) -> bool:
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
@@ -403,6 +416,8 @@ class RerunLiveObserver:
         except OSError as exc:
             self._log_file.close()
             raise ConfigError(f"cannot start the Rerun viewer ({exe}): {exc}") from None
+        # The viewer's server is a child process: end it when this object goes or the interpreter exits.
+        self._finalizer = weakref.finalize(self, _stop_process, self._proc, self._log_file)
         ok = _wait_listening(host, self.grpc_port, self._proc, startup_timeout) and _wait_listening(
             host, self.web_port, self._proc, startup_timeout
         )
@@ -510,14 +525,13 @@ class RerunLiveObserver:
         rec = getattr(self, "_rec", None)
         if rec is not None:
             rec.disconnect()
-        if self._proc.poll() is None:
-            self._proc.terminate()
-            try:
-                self._proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait(5.0)
-        self._log_file.close()
+        self._finalizer()
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Keep the viewer serving (e.g. after the flight) until ``timeout`` [s], :meth:`close` or Ctrl-C."""
+        t_end = None if timeout is None else time.monotonic() + timeout
+        while not self._closed and self._proc.poll() is None and (t_end is None or time.monotonic() < t_end):
+            time.sleep(0.1)
 
     def __enter__(self) -> RerunLiveObserver:
         return self

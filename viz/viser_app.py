@@ -27,6 +27,8 @@ Frames: world z up; quaternions (w, x, y, z) as in MuJoCo and viser, so none is 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import threading
 import time
@@ -173,9 +175,14 @@ class ViserObserver:
         if not speed > 0:
             raise ConfigError(f"viewer speed must be > 0, got {speed}")
         try:
-            self._server = viser.ViserServer(host=host, port=int(port), verbose=False)
+            # viser prints a banner of its own; the CLI prints the URL (and only that).
+            with contextlib.redirect_stdout(io.StringIO()):
+                self._server = viser.ViserServer(host=host, port=int(port), verbose=False)
         except OSError as exc:
             raise ConfigError(f"cannot start the viewer on {host}:{port}: {exc.strerror or exc}") from None
+        # viser can tunnel a session through its public share relay; that would defeat the loopback
+        # bind, so the button is hidden and a request for it is refused.
+        self._server.request_share_url = _refuse_share
         self.host = host
         self.realtime = bool(realtime)
         self.speed = float(speed)
@@ -228,7 +235,7 @@ class ViserObserver:
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
         gui = self._server.gui
-        gui.configure_theme(control_width="large")
+        gui.configure_theme(control_width="large", show_share_button=False)
         self._readout = gui.add_markdown(self._readout_text(None))
         with gui.add_folder("Playback"):
             self._btn_play = gui.add_button("Pause", icon=None, hint="pause or resume the flight or replay")
@@ -485,7 +492,14 @@ class ViserObserver:
             return
         self._closed = True
         self._play.set()
-        self._server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):
+            self._server.stop()
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Keep serving (e.g. after a live flight) until ``timeout`` [s], :meth:`close` or Ctrl-C."""
+        t_end = None if timeout is None else time.monotonic() + timeout
+        while not self._closed and (t_end is None or time.monotonic() < t_end):
+            time.sleep(0.1)
 
     def __enter__(self) -> ViserObserver:
         return self
@@ -541,6 +555,11 @@ class ViserObserver:
             f"| total thrust | {float(np.sum(f.thrust)):.2f} N |\n"
             f"| NIS · NEES | {nis} · {nees} |\n"
         )
+
+
+def _refuse_share(*_args: Any, **_kwargs: Any) -> None:
+    """Stands in for viser's share-URL request: no public tunnel to a viewer bound to loopback."""
+    return None
 
 
 def _replay_info(run: Any) -> dict:

@@ -154,3 +154,30 @@ def test_live_stream_refuses_without_the_bundled_viewer(monkeypatch, tmp_path):
     monkeypatch.setattr(rerun_cli, "__file__", str(tmp_path / "rerun_cli" / "__init__.py"))
     with pytest.raises(ConfigError, match=r"0\.0\.0\.0.*--viewer viser"):
         rerun_rec.rerun_executable()
+
+
+def test_live_viewer_process_ends_with_the_interpreter():
+    # A flight that never calls close() (an exception, a forgotten observer) must not leave the
+    # viewer's server running after quadmj exits.
+    import os
+    import subprocess
+    import sys
+
+    code = "from viz.rerun_rec import RerunLiveObserver; o = RerunLiveObserver(); print(o.pid, flush=True)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    pid = int(r.stdout.split()[0])
+    t_end = time.monotonic() + 5
+    while time.monotonic() < t_end:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        try:  # reaped by init once orphaned; a zombie still counts as ended
+            if open(f"/proc/{pid}/stat").read().split()[2] == "Z":
+                break
+        except OSError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError(f"viewer process {pid} outlived its interpreter")
