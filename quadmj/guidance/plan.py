@@ -134,7 +134,8 @@ class Plan:
         Wall time of the solve(s) [ms].
     cost : float
         Objective value in physical units: ``energy`` ∫||T||^1.5 dt [N^1.5 s], ``fuel`` and ``seed-fuel``
-        ∫||T|| dt [N s], ``accel2`` ∫||a||² dt [m²/s³]; quadrature as in the solver.
+        ∫||T|| dt [N s], ``accel2`` ∫||a||² dt [m²/s³] (quadrature as in the solver); ``minsnap``
+        ∫||snap||² dt [m²/s⁷].
     lossless_gap : float
         ``max_k (σ_k - ||T_k||)`` [N]; the convexification is lossless when this is ~0.
     obstacles : tuple

@@ -19,8 +19,9 @@ Between checkpoints, the exact hold is sampled (:func:`min_clearance`: 20 sample
 local minimum refined by golden-section search); if the path dips into a zone there -- it does where
 several consecutive checkpoints ride the surface, so that the path between them is a chord -- that
 zone's margin grows by 1.5x the shortfall (+10 µm) and the iteration resumes from the current iterate,
-its merit re-evaluated under the new margin. Margins start at 0: where a single checkpoint touches a
-zone the path stays outside it nearby and no clearance is wasted.
+its merit re-evaluated under the new margin. The first margin is the sagitta ``ℓ²/(8R)`` of a chord
+``ℓ = 0.75 D/N`` between checkpoints (half an interval at 1.5x the mean speed along the straight line
+of length D): a few millimetres for a 9 m move at N = 30, which usually spares the fix-up iterations.
 The radii are taken as given; inflate them for a physical safety distance.
 
 The initial guess is the straight line, bent sideways by a half-sine of amplitude ``0.2 R`` when it
@@ -170,6 +171,9 @@ class ScvxPlanner:
         is exact (the objective is normalized to ~1, see :mod:`lcvx`).
     max_iters : int
         Cap on SCvx iterations (across margin fix-ups).
+    margin : float, optional
+        First keep-out margin [m] for every zone; default the half-chord sagitta (module docstring).
+        ``0`` relies on the between-knot fix-ups alone.
     """
 
     def __init__(
@@ -181,6 +185,7 @@ class ScvxPlanner:
         hold: Hold | str = Hold.FOH,
         penalty: float = 1e3,
         max_iters: int = 40,
+        margin: float | None = None,
     ) -> None:
         if not isinstance(limits, Limits):
             raise GuidanceError(f"limits must be a Limits, got {type(limits).__name__}")
@@ -198,6 +203,9 @@ class ScvxPlanner:
             raise GuidanceError("ScvxPlanner supports the energy and fuel objectives")
         self.limits, self.obstacles, self.nodes = limits, obstacles, int(nodes)
         self.penalty = as_positive("penalty", penalty)
+        if margin is not None and not (math.isfinite(margin) and margin >= 0):
+            raise GuidanceError(f"margin must be a finite length >= 0 m, got {margin}")
+        self.margin = margin
         self.max_iters = int(max_iters)
         # Screening as in ConvexPlanner: the speed limit and the floor are left out until the converged
         # path violates one of them; then the full subproblem (built on first need) takes over.
@@ -272,7 +280,10 @@ class ScvxPlanner:
             for name, p in (("start", a), ("goal", b)):
                 if float(o.clearance(p[None])[0]) <= 0:
                     raise GuidanceInfeasible(f"the {name} {p.tolist()} lies inside the keep-out {o}")
-        self.margins = np.zeros(len(self.obstacles))
+        # First margin: the sagitta of a half-interval chord at 1.5x the mean speed along the line.
+        half_chord = 0.75 * float(np.linalg.norm(b - a)) / N
+        first = [half_chord**2 / (8 * o.radius) if self.margin is None else self.margin for o in self.obstacles]
+        self.margins = np.array(first)
         self.sub = self._screen
         self.sub.set_flight(bc, tf)
         self.history = []

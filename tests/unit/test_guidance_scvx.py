@@ -41,7 +41,7 @@ def test_a_path_wrapping_a_zone_triggers_the_between_knot_fix_up():
     # Start and goal behind a 1.5 m cylinder: several knots ride its surface and the exact path between
     # them is a chord that cuts in; the fix-up widens the margin until the fine resampling is clear.
     obstacles = (Cylinder(0.0, 0.0, 1.5),)
-    planner = ScvxPlanner(LIM, obstacles, nodes=8)
+    planner = ScvxPlanner(LIM, obstacles, nodes=8, margin=0.0)  # no head start: the fix-up must do it
     plan = planner.solve([-2.0, 0.1, 1.0], [2.0, 0.1, 1.0], 4.0)
     assert planner.fixups >= 1 and planner.margins[0] > 0
     assert np.all(min_clearance(plan, obstacles, per_interval=200) >= -1e-6)
