@@ -669,6 +669,7 @@ def run_sweep(
     workers: int | None = None,
     progress: ProgressFn | None = None,
     inline: bool = False,
+    on: Sequence[str] | None = None,
 ) -> SweepResult:
     """Fly every task, in parallel on Dask (or ``inline``, one after the other in this process).
 
@@ -686,6 +687,8 @@ def run_sweep(
         ``progress(done, total, counts)`` after each flight; ``counts`` maps status to flights.
     inline : bool
         No Dask at all (debugging, one-flight sweeps).
+    on : sequence of str, optional
+        Worker addresses the flights are restricted to (default: any worker).
 
     Returns
     -------
@@ -719,7 +722,7 @@ def run_sweep(
 
         info = {"scheduler": client.scheduler.address, "workers": len(client.scheduler_info()["workers"])}
         t0 = time.perf_counter()
-        futures = client.map(fly_task, tasks, pure=False)
+        futures = client.map(fly_task, tasks, pure=False, workers=list(on) if on else None)
         owner = {f.key: task for f, task in zip(futures, tasks, strict=True)}
         try:
             for fut in as_completed(futures):
@@ -1076,41 +1079,45 @@ def _warm() -> str:
     return _worker_name()
 
 
-def bench_sweep(n_flights: int = 8, duration: float = 4.0, scenario: str = "hover") -> dict:
-    """Throughput of the same batch of flights on 1 and on 2 local workers.
+def bench_sweep(n_flights: int = 8, duration: float = 4.0, scenario: str = "hover", repeats: int = 2) -> dict:
+    """Throughput of the same batch of flights on 1 and on 2 workers of one local cluster.
 
-    Each cluster is started and warmed (imports, and one flight per worker so every worker holds the gain
-    schedule) before the batch is timed, so the ratio is that of flights, not of start-up.
+    The cluster is started and warmed first (imports, and one flight per worker so each holds the gain
+    schedule), so the ratio is that of flights, not of start-up. The batch then runs pinned to one worker, then
+    spread over both, ``repeats`` times alternately; the best rate of each counts (a shared machine's other load
+    only ever slows a run down).
 
     Returns
     -------
     dict
-        ``sweep_speedup_2w`` (goal >= 1.8 on 2 cores), ``sweep_flights_per_s_1w``, ``sweep_flights_per_s_2w``,
-        ``sweep_cluster_start_s`` (start and warm-up of the 2-worker cluster) and the batch description.
+        ``sweep_speedup_2w`` (goal >= 1.8 on 2 free cores), ``sweep_flights_per_s_1w``, ``sweep_flights_per_s_2w``,
+        ``sweep_cluster_start_s`` (start and warm-up of the cluster) and the batch description.
     """
     over = [f"run.duration={duration}"]
     tasks = build_tasks(scenario, range(n_flights), overrides=over)
     warm = build_tasks(scenario, range(1000, 1002), overrides=over)
-    out: dict = {"sweep_batch": f"{n_flights} x {scenario} {duration:g} s"}
-    rate = {}
-    for n in (1, 2):
-        t0 = time.perf_counter()
-        with start_client(workers=n) as client:
-            client.run(_warm)
-            addrs = list(client.scheduler_info()["workers"])
-            pinned = [client.submit(fly_task, w, workers=[a], pure=False) for w, a in zip(warm, addrs, strict=False)]
-            client.gather(pinned)
-            start = time.perf_counter() - t0
-            res = run_sweep(tasks, client=client)
-        bad = [s for s in res.summaries if s.status != Status.OK]
-        if bad:
-            raise QuadmjError(f"bench_sweep: flight {bad[0].seed} ended {bad[0].status}: {bad[0].error}")
-        rate[n] = n_flights / res.wall_s
-        out[f"sweep_flights_per_s_{n}w"] = rate[n]
-        if n == 2:
-            out["sweep_cluster_start_s"] = start
-    out["sweep_speedup_2w"] = rate[2] / rate[1]
-    return out
+    rate = {1: 0.0, 2: 0.0}
+    t0 = time.perf_counter()
+    with start_client(workers=2) as client:
+        client.run(_warm)
+        addrs = sorted(client.scheduler_info()["workers"])
+        pinned = [client.submit(fly_task, w, workers=[a], pure=False) for w, a in zip(warm, addrs, strict=True)]
+        client.gather(pinned)
+        start = time.perf_counter() - t0
+        for _ in range(max(1, repeats)):
+            for n in (1, 2):
+                res = run_sweep(tasks, client=client, on=addrs[:n])
+                bad = [s for s in res.summaries if s.status != Status.OK]
+                if bad:
+                    raise QuadmjError(f"bench_sweep: flight {bad[0].seed} ended {bad[0].status}: {bad[0].error}")
+                rate[n] = max(rate[n], n_flights / res.wall_s)
+    return {
+        "sweep_batch": f"{n_flights} x {scenario} {duration:g} s, best of {max(1, repeats)}",
+        "sweep_flights_per_s_1w": rate[1],
+        "sweep_flights_per_s_2w": rate[2],
+        "sweep_cluster_start_s": start,
+        "sweep_speedup_2w": rate[2] / rate[1],
+    }
 
 
 def stderr_progress(quiet: bool = False, stream=None) -> ProgressFn:
