@@ -157,6 +157,7 @@ class EKFConfig:
     sigma0: float = 0.001  # initial covariance P0 = sigma0 * I (the seed's choice)
     init_pos_error: float = 0.0  # initial estimate offset [m] (drawn, 1-sigma per axis)
     nis_gate: float = 0.9999  # chi-square quantile of the innovation gate (1 disables)
+    gate_timeout: float = 0.1  # a group rejected this long [s] reopens its gate by inflating P (0: never)
     q_scale: float = 1.0  # scale of the filter's process noise relative to the injected noise
     q_floor: float = 1e-14  # added to every diagonal entry of the discrete process noise (numerical floor)
     jacobian_every: int = 1  # refresh the FD Jacobian every n steps

@@ -171,7 +171,17 @@ class EKF:
             self.R_full = np.diag(sig**2)
             self.gate_full = chi2.ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
         self._need_C = self.suite == SensorSuite.IMU_MOCAP
-        self._stats = np.zeros(3)
+        self._stats = np.zeros(7)
+        # Gate lock-out recovery (PX4's EKF2 resets a state after a timeout of rejections): a measurement group
+        # rejected for gate_timeout seconds means the filter, not the sensor, is wrong — an unmodelled force
+        # (rotor loss, wind) has moved the truth beyond the covariance. P is then inflated so that the group's
+        # NIS falls back to its degrees of freedom, and the next sample is fused.
+        self.timeout_imu = int(round(cfg.gate_timeout / dt)) if cfg.gate_timeout > 0 else 0
+        every = int(round(1.0 / (sensors.mocap_rate * dt))) if sensors.suite == SensorSuite.IMU_MOCAP else 1
+        self.timeout_mocap = int(round(cfg.gate_timeout / (every * dt))) if cfg.gate_timeout > 0 else 0
+        self._rej_imu = 0
+        self._rej_mocap = 0
+        self.gate_resets = 0
         self._I = np.eye(nx)
 
     def _prior_sensors(self) -> None:
@@ -211,6 +221,15 @@ class EKF:
             self.rejected_total += rejected
             if st[1] > 0:
                 self.plant.add(self.x, dx, out=self.x)
+            self._rej_imu = self._rej_imu + 1 if st[5] else 0
+            if meas.has_mocap:
+                self._rej_mocap = self._rej_mocap + 1 if st[6] else 0
+            if self.timeout_imu and self._rej_imu >= self.timeout_imu:
+                self._reopen(st[3], 6)
+                self._rej_imu = 0
+            if self.timeout_mocap and self._rej_mocap >= self.timeout_mocap:
+                self._reopen(st[4], 6)
+                self._rej_mocap = 0
             return UpdateStats(float(st[0]), int(st[1]), rejected)
         if not meas.has_full:
             return UpdateStats(np.nan, 0, 0)
@@ -221,6 +240,12 @@ class EKF:
             return UpdateStats(np.nan, 0, 1)
         self.plant.add(self.x, dx, out=self.x)
         return UpdateStats(nis, self.plant.nx, 0)
+
+    def _reopen(self, nis: float, dof: int) -> None:
+        """Inflate P so that a locked-out group's NIS drops to its degrees of freedom (gate timeout)."""
+        if np.isfinite(nis) and nis > dof:
+            self.P *= nis / dof
+        self.gate_resets += 1
 
     def update_reference(self, meas: Measurement) -> UpdateStats:
         """:meth:`update` in plain NumPy (slow; the specification of the compiled kernels)."""

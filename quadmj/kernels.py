@@ -170,7 +170,8 @@ def imu_mocap_update(
 ) -> None:  # fmt: skip
     """The IMU (+ motion capture) update of :class:`quadmj.ekf.EKF`, gated per group, fused in one solve.
 
-    ``stats`` (3,) receives ``[nis, dof, rejected]`` of the step (nis NaN when nothing was accepted).
+    ``stats`` (7,) receives ``[nis, dof, rejected, nis_imu, nis_mocap, imu_rejected, mocap_rejected]`` of the
+    step (nis NaN when nothing was accepted; per-group NIS against the prior, NaN when not computed).
     """
     n = P.shape[0]
     H = np.zeros((12, n))
@@ -187,6 +188,10 @@ def imu_mocap_update(
             Hi[i, j] = C[r, j]
         nui[i] = imu[i] - h_pred[r]
     ok_imu = True
+    stats[3] = np.nan
+    stats[4] = np.nan
+    stats[5] = 0
+    stats[6] = 0
     if np.isfinite(gate_imu) or has_mocap:
         S = Hi @ P @ Hi.T + R_imu
         X = _chol_solve(S, nui.reshape(6, 1))
@@ -194,6 +199,7 @@ def imu_mocap_update(
         for i in range(6):
             nis_i += nui[i] * X[i, 0]
         ok_imu = np.isfinite(nis_i) and nis_i <= gate_imu
+        stats[3] = nis_i
     if ok_imu:
         H[0:6] = Hi
         nu[0:6] = nui
@@ -201,6 +207,7 @@ def imu_mocap_update(
         m = 6
     else:
         rejected += 1
+        stats[5] = 1
     # group 2: motion-capture position and attitude (rotation-vector residual)
     if has_mocap:
         Hm = np.empty((6, n))
@@ -219,6 +226,7 @@ def imu_mocap_update(
         nis_m = 0.0
         for i in range(6):
             nis_m += num[i] * X[i, 0]
+        stats[4] = nis_m
         if np.isfinite(nis_m) and nis_m <= gate_mocap:
             H[m : m + 6] = Hm
             nu[m : m + 6] = num
@@ -226,6 +234,7 @@ def imu_mocap_update(
             m += 6
         else:
             rejected += 1
+            stats[6] = 1
     stats[2] = rejected
     if m == 0:
         dx[:] = 0.0

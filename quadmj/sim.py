@@ -375,6 +375,7 @@ def fly(
     if error:
         metrics["error"] = error
     metrics["nees_dof"] = nx
+    metrics["gate_resets"] = ekf.gate_resets
     metrics["setup_time_s"] = setup.setup_time_s
     if run_dir is not None:
         run_dir.write_log(log)
