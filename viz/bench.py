@@ -18,7 +18,9 @@ Entry points (a contract with :mod:`quadmj.bench`)
       rerun-sdk and starts its threads (what ``quadmj fly`` pays once at the end of a run);
     - ``viz_steps``: control steps of each flight.
 
-    No browser is connected while timing: the viewer's cost of serialising to a client is not in it.
+    A :class:`NullPage` is connected while timing — the viewer's server then serialises and sends
+    every update, as it does for a browser — but no browser renders (on a shared machine a real
+    browser's rendering would also take CPU from the flight; that is not the viewer's cost).
 ``time_write_rrd(run_dir) -> float``
     Wall time [s] of :func:`viz.rerun_rec.write_rrd` on a run directory.
 ``time_observer(observer, frames) -> float``
@@ -35,7 +37,59 @@ from pathlib import Path
 
 from quadmj.telemetry import Frame, Observer
 
-__all__ = ["bench_viz", "time_write_rrd", "time_observer"]
+__all__ = ["bench_viz", "time_write_rrd", "time_observer", "NullPage"]
+
+
+class NullPage:
+    """A websocket client standing in for a browser page on a viser server.
+
+    It connects with viser's protocol version, reports a camera once (viser counts a page as
+    connected from its first camera message) and discards every message it receives (counting them).
+
+    Parameters
+    ----------
+    port : int
+        The viser server's port on 127.0.0.1.
+    """
+
+    def __init__(self, port: int) -> None:
+        import threading
+
+        import viser
+        from websockets.sync.client import connect
+
+        self.messages = 0
+        self.bytes = 0
+        import msgspec
+
+        self._ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        camera = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [3.0, -3.0, 2.0],
+                  "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 720, "image_width": 1280,
+                  "look_at": [0.0, 0.0, 1.0], "up_direction": [0.0, 0.0, 1.0]}  # fmt: skip
+        self._ws.send(msgspec.msgpack.encode(camera))
+        self._thread = threading.Thread(target=self._drain, name="quadmj-null-page", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            for msg in self._ws:
+                self.messages += 1
+                self.bytes += len(msg)
+        except ConnectionClosed:
+            pass
+
+    def close(self) -> None:
+        """Disconnect."""
+        self._ws.close()
+        self._thread.join(5.0)
+
+    def __enter__(self) -> NullPage:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def time_write_rrd(run_dir: str | os.PathLike) -> float:
@@ -89,7 +143,11 @@ def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     setup = prepare(plant, cfg)
     head, live, inside = [], [], []
-    with tempfile.TemporaryDirectory(prefix="quadmj-bench-viz-") as tmp, ViserObserver(port=0, realtime=False) as obs:
+    with (
+        tempfile.TemporaryDirectory(prefix="quadmj-bench-viz-") as tmp,
+        ViserObserver(port=0, realtime=False) as obs,
+        NullPage(obs.port),
+    ):
         base = Path(tmp)
         for i in range(repeats):
             rd = RunDir.at(base / f"headless{i}")

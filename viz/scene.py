@@ -144,6 +144,11 @@ def mat_to_quat(R: np.ndarray) -> np.ndarray:
     for every rotation (no division by a small number).
     """
     R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3):
+        # One matrix (a viewer's per-frame call): MuJoCo's own conversion, no batching overhead.
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, R.ravel())
+        return q if q[0] >= 0 else -q
     m = R.reshape(-1, 3, 3)
     tr = np.trace(m, axis1=1, axis2=2)
     cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)

@@ -16,8 +16,9 @@ Entry points (names and signatures are a contract with ``quadmj fly`` and ``quad
 Cost and pacing
 ---------------
 ``update`` does O(1) work per step: it keeps the frame, decimates the trail, and redraws only when
-``1/draw_hz`` of wall time has passed (readouts at ``gui_hz``). The trail is drawn in chunks of at
-most :data:`TRAIL_CHUNK` points; a full chunk is frozen and never re-sent, so a long flight costs the
+``1/draw_hz`` of wall time has passed (readouts at ``gui_hz``) and a browser is connected (a page that
+connects later gets the latest state at once). The trail is drawn in chunks of at most
+:data:`TRAIL_CHUNK` points; a full chunk is frozen and never re-sent, so a long flight costs the
 same per redraw as a short one. With ``realtime=True`` it sleeps so that simulated time advances at
 ``speed`` × wall time; with ``realtime=False`` it never sleeps (benchmarks, fast flights). While the
 user has paused, ``update`` blocks — the viewer paces the flight, it never drives the physics.
@@ -141,8 +142,11 @@ class ViserObserver:
         Pace ``update`` so that simulated time runs at ``speed`` × wall-clock time.
     speed : float
         Initial playback speed (also a slider in the UI).
-    draw_hz, gui_hz : float
-        Maximum scene and readout refresh rates [Hz] (wall clock).
+    draw_hz : float or None
+        Maximum scene refresh rate [Hz, wall clock]; default 30 when paced, 15 unpaced (a fast flight
+        then loses less time to the viewer).
+    gui_hz : float
+        Maximum readout refresh rate [Hz, wall clock].
     scenarios : list[str] or None
         Names for the scenario picker in live mode (default: the shipped scenarios).
     mode : {"live", "replay"}
@@ -160,7 +164,7 @@ class ViserObserver:
         realtime: bool = True,
         speed: float = 1.0,
         *,
-        draw_hz: float = 30.0,
+        draw_hz: float | None = None,
         gui_hz: float = 10.0,
         scenarios: list[str] | None = None,
         mode: str = "live",
@@ -188,13 +192,14 @@ class ViserObserver:
         self.speed = float(speed)
         self.mode = mode
         self._env_map = env_map
-        self._draw_dt = 1.0 / draw_hz
+        self._draw_dt = 1.0 / (draw_hz or (30.0 if realtime else 15.0))
         self._gui_dt = 1.0 / gui_hz
         self._play = threading.Event()
         self._play.set()
         self._closed = False
         self._request: Any = None  # "restart" or ("switch", name), consumed by replay()
         self._lock = threading.Lock()
+        self._draw_lock = threading.Lock()
         self.requested_scenario: str | None = None
         self._run_options: dict[str, Path] = {}
         self._scenarios = scenarios
@@ -210,6 +215,7 @@ class ViserObserver:
         self._current_option = ""
         self._server.scene.set_up_direction("+z")
         self._build_gui()
+        self._server.on_client_connect(self._on_connect)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -330,6 +336,10 @@ class ViserObserver:
         self._current_option = current.name
         self._dd_scenario.options = list(self._run_options) or ["(none)"]
         self._dd_scenario.value = current.name if current.name in self._run_options else self._dd_scenario.options[0]
+
+    def _on_connect(self, _client: Any) -> None:
+        # The scene state is replayed to a new page by viser; bring it up to the latest frame.
+        self._draw(force=True)
 
     def _set_visible(self, group: str, visible: bool) -> None:
         h = self._groups.get(group)
@@ -477,7 +487,9 @@ class ViserObserver:
             elif now - target > 0.25:
                 self._anchor = (now, frame.t)  # fell behind (slow sim): resync, don't burst to catch up
         if now - self._last_draw >= self._draw_dt:
-            self._draw(now=now)
+            self._last_draw = now
+            if self._server.get_clients():  # nobody watching: keep the state, send nothing
+                self._draw(now=now)
 
     def finish(self, status: str) -> None:
         """Draw the last state and show the final status."""
@@ -509,6 +521,11 @@ class ViserObserver:
 
     # ------------------------------------------------------------------ drawing
     def _draw(self, now: float | None = None, force: bool = False) -> None:
+        # The flight's thread and viser's (a page connecting) both draw; one at a time.
+        with self._draw_lock:
+            self._draw_locked(now, force)
+
+    def _draw_locked(self, now: float | None, force: bool) -> None:
         f = self._frame
         if f is None or not self._scene_ready or self._closed:
             return

@@ -66,10 +66,14 @@ def test_quaternion_matrix_round_trip_matches_scipy():
     wxyz = np.column_stack([x[:, 3], x[:, :3]]) * np.sign(x[:, 3:4])
     assert np.allclose(mat_to_quat(R.as_matrix()), wxyz, atol=1e-12)
     assert np.allclose(quat_to_mat(wxyz), R.as_matrix(), atol=1e-12)
+    # One matrix at a time (the viewer's per-frame path) agrees with the batch.
+    for i in range(0, 500, 50):
+        assert np.allclose(mat_to_quat(R.as_matrix()[i]), wxyz[i], atol=1e-12)
     # Half turns (w = 0) take the other pivots of Shepperd's method.
     for axis in np.eye(3):
         M = Rotation.from_rotvec(np.pi * axis).as_matrix()
         assert np.allclose(quat_to_mat(mat_to_quat(M)), M, atol=1e-12)
+        assert np.allclose(quat_to_mat(mat_to_quat(M[None]))[0], M, atol=1e-12)
 
 
 def test_os4_geoms_in_body_frame(os4):

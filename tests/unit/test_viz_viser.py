@@ -39,19 +39,48 @@ def test_binds_loopback_only_and_stops(obs):
 
 
 def test_unpaced_update_is_cheap_and_redraws_at_the_capped_rate(obs, run):
+    from viz.bench import NullPage
+
     obs.start(_replay_info(run))
     frames = list(frames_from_log(run.log))
-    t0 = time.perf_counter()
-    for f in frames:
+    with NullPage(obs.port):
+        t_end = time.monotonic() + 5
+        while not obs.server.get_clients() and time.monotonic() < t_end:
+            time.sleep(0.02)
+        n0 = obs.n_draws  # the page's first full draw
+        t0 = time.perf_counter()
+        for f in frames:
+            obs.update(f)
+            time.sleep(2e-5)  # a step of a fast flight: ~0.1 s of wall time in all at least
+        wall = time.perf_counter() - t0
+        assert obs.n_updates == run.n
+        # Redraws are capped at draw_hz (15 Hz unpaced) of wall time, whatever the step rate.
+        assert 1 <= obs.n_draws - n0 <= wall * 15.0 + 1
+        # O(1) per step: 5000 steps take far less than the 10 s they simulate (a generous bound for CI).
+        assert wall < 3.0
+        obs.finish("ok")
+        assert obs._frame_drawn is frames[-1]  # finish always shows the last state
+
+
+def test_draws_only_while_a_page_is_connected(obs, run):
+    from viz.bench import NullPage
+
+    obs.start(_replay_info(run))
+    frames = list(frames_from_log(run.log))
+    for f in frames[:2000]:
         obs.update(f)
-    wall = time.perf_counter() - t0
-    assert obs.n_updates == run.n
-    # Redraws are capped at draw_hz (30 Hz) of wall time, whatever the step rate (+1 for the first).
-    assert obs.n_draws <= wall * 30.0 + 2
-    # O(1) per step: 5000 steps take far less than the 10 s they simulate (a generous bound for CI).
-    assert wall < 2.0
-    obs.finish("ok")
-    assert obs._frame_drawn is frames[-1]  # finish always shows the last state
+    assert obs.n_draws == 0  # nobody watching: nothing sent
+    with NullPage(obs.port) as page:
+        t_end = time.monotonic() + 5
+        while obs.n_draws == 0 and time.monotonic() < t_end:  # a new page gets the latest frame at once
+            time.sleep(0.02)
+        assert obs.n_draws == 1 and obs._frame_drawn is frames[1999]
+        for f in frames[2000:]:
+            obs.update(f)
+            time.sleep(1e-4)  # ~0.5 s of wall time: several redraw periods
+        assert obs.n_draws > 3
+        time.sleep(0.3)
+        assert page.messages > 10  # the updates reached the page
 
 
 def test_trail_is_sent_in_frozen_chunks(obs, run):
@@ -151,7 +180,7 @@ def test_replay_restart_and_switch(tmp_path):
     b = write_synthetic_run(tmp_path / "runs" / "b", n=400, seed=1)
     seen: list[ViserObserver] = []
     th = threading.Thread(
-        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=4, on_ready=seen.append),
+        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=5, on_ready=seen.append),
         daemon=True,
     )
     th.start()
@@ -168,9 +197,11 @@ def test_replay_restart_and_switch(tmp_path):
     assert obs.n_updates > n_before  # still playing
     assert obs._frame.t < 0.5  # back near the start of run a
     obs._on_pick(b.name)
-    time.sleep(1.0)
+    t_end = time.monotonic() + 3.0
+    while obs._status != "ok" and time.monotonic() < t_end:  # b (0.8 s) plays to its end, then holds
+        time.sleep(0.05)
     assert obs._current_option == b.name
-    assert obs._frame.t == pytest.approx(load_run(b).t[-1])  # b (0.8 s) played to its end and holds
+    assert obs._frame.t == pytest.approx(load_run(b).t[-1])
     th.join(10)
     assert not th.is_alive()
 
