@@ -90,10 +90,10 @@ def _add_path(scene, p: np.ndarray, rgba: np.ndarray, width: float) -> None:
 def write_video(
     run_dir: str | os.PathLike,
     out: str | os.PathLike,
-    fps: int = 30,
+    fps: int = 25,
     width: int = 640,
     height: int = 360,
-    max_seconds: float = 20.0,
+    max_seconds: float = 12.0,
 ) -> Path:
     """Render a run to an MP4 file.
 
@@ -176,8 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m viz.video", description="render a run to MP4")
     p.add_argument("run_dir")
     p.add_argument("out")
-    p.add_argument("--fps", type=int, default=30)
-    p.add_argument("--seconds", type=float, default=20.0, help="longest video [s]; longer flights are time-lapsed")
+    p.add_argument("--fps", type=int, default=25)
+    p.add_argument("--seconds", type=float, default=12.0, help="longest video [s]; longer flights are time-lapsed")
     p.add_argument("--size", default="640x360", help="frame size WxH [px]")
     a = p.parse_args(argv)
     try:

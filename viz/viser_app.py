@@ -250,7 +250,9 @@ class ViserObserver:
                 disabled=self.mode != "replay",
                 hint="replay from the start" if self.mode == "replay" else "restart works in replays (quadmj view RUN)",
             )
-            self._sld_speed = gui.add_slider("Speed", min=0.1, max=10.0, step=0.1, initial_value=self.speed)
+            self._sld_speed = gui.add_slider(
+                "Speed", min=0.1, max=max(10.0, self.speed), step=0.1, initial_value=self.speed
+            )
             self._dd_scenario = gui.add_dropdown("Scenario", options=["(none)"], initial_value="(none)")
             self._note = gui.add_markdown(self._picker_note())
         with gui.add_folder("Layers"):

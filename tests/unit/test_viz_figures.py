@@ -117,7 +117,7 @@ def test_console_script_exits_2_without_traceback(tmp_path):
 
 @pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg (Debian package) is not installed")
 def test_video_is_a_playable_mp4_of_the_flight(tmp_path):
-    rd = write_synthetic_run(tmp_path / "short", n=500)  # 1 s of flight -> 1 s of video at 30 fps
+    rd = write_synthetic_run(tmp_path / "short", n=500)  # 1 s of flight -> 1 s of video at 25 fps
     files = report(rd, video=True)
     mp4 = files[-1]
     assert mp4.name == "flight.mp4" and mp4.stat().st_size > 10_000
@@ -128,5 +128,5 @@ def test_video_is_a_playable_mp4_of_the_flight(tmp_path):
     )  # fmt: skip
     s = json.loads(probe.stdout)["streams"][0]
     assert (s["codec_name"], s["width"], s["height"]) == ("h264", 640, 360)
-    assert int(s["nb_read_frames"]) == 30
+    assert int(s["nb_read_frames"]) == 25
     assert "flight.mp4" in files[-2].read_text()  # linked from report.md
