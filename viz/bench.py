@@ -11,7 +11,13 @@ Entry points (a contract with :mod:`quadmj.bench`)
     - ``viz_viser_s``: the same flight with the live viewer (best of ``repeats``) [s];
     - ``viser_overhead_frac`` = (viz_viser_s − viz_headless_s) / viz_headless_s (goal <= 0.2) — it
       includes the viewer server's thread competing for the interpreter;
+    - ``viser_cpu_overhead_frac``: the same ratio on process CPU time (all threads) instead of wall
+      time — robust to other programs on a shared machine, which inflate the wall-time ratio
+      (the viewer's server thread waits for a core);
     - ``viser_update_frac``: time spent inside ``ViserObserver.update`` / viz_headless_s;
+    - ``null_observer_frac``: the wall-time ratio for an observer that does nothing — the cost of
+      the flight loop building a :class:`quadmj.telemetry.Frame` per step, which any viewer pays;
+      ``viser_overhead_frac - null_observer_frac`` is the viewer's own share;
     - ``rrd_write_s``, ``rrd_overhead_frac`` = rrd_write_s / viz_headless_s (goal <= 0.2), ``rrd_MB``:
       writing flight.rrd with rerun-sdk already loaded (a second write in the process);
     - ``rrd_cold_s``, ``rrd_cold_overhead_frac``: the first write in the process, which also imports
@@ -112,6 +118,19 @@ def time_observer(observer: Observer, frames: Iterable[Frame]) -> float:
     return total
 
 
+class _NullObserver:
+    """An observer that does nothing (what a flight costs with any observer attached)."""
+
+    def start(self, info: dict) -> None:
+        """Nothing."""
+
+    def update(self, frame: Frame) -> None:
+        """Nothing."""
+
+    def finish(self, status: str) -> None:
+        """Nothing."""
+
+
 class _Timed:
     """An observer wrapper that adds up the wall time of the wrapped observer's calls."""
 
@@ -142,7 +161,7 @@ def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
     cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}"])
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     setup = prepare(plant, cfg)
-    head, live, inside = [], [], []
+    head, live, inside, cpu_head, cpu_live, null = [], [], [], [], [], []
     with (
         tempfile.TemporaryDirectory(prefix="quadmj-bench-viz-") as tmp,
         ViserObserver(port=0, realtime=False) as obs,
@@ -151,14 +170,19 @@ def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
         base = Path(tmp)
         for i in range(repeats):
             rd = RunDir.at(base / f"headless{i}")
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = fly(setup, run_dir=rd)
             head.append(time.perf_counter() - t0)
+            cpu_head.append(time.process_time() - c0)
             timed = _Timed(obs)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fly(setup, observers=[timed], run_dir=RunDir.at(base / f"viser{i}"))
             live.append(time.perf_counter() - t0)
+            cpu_live.append(time.process_time() - c0)
             inside.append(timed.seconds)
+            t0 = time.perf_counter()
+            fly(setup, observers=[_NullObserver()], run_dir=RunDir.at(base / f"null{i}"))
+            null.append(time.perf_counter() - t0)
         cold_s = time_write_rrd(base / "headless0")
         rrd_s = time_write_rrd(base / "headless0")
         rrd_mb = (base / "headless0" / "flight.rrd").stat().st_size / 1e6
@@ -168,7 +192,9 @@ def bench_viz(duration: float = 20.0, seed: int = 0, repeats: int = 2) -> dict:
         "viz_headless_s": h,
         "viz_viser_s": min(live),
         "viser_overhead_frac": (min(live) - h) / h,
+        "viser_cpu_overhead_frac": (min(cpu_live) - min(cpu_head)) / min(cpu_head),
         "viser_update_frac": min(inside) / h,
+        "null_observer_frac": (min(null) - h) / h,
         "rrd_write_s": rrd_s,
         "rrd_overhead_frac": rrd_s / h,
         "rrd_cold_s": cold_s,

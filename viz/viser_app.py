@@ -88,6 +88,7 @@ class _Trail:
     def __init__(self, scene: Any, group: str, color: tuple[int, int, int], thickness: float, min_step: float):
         self.scene, self.group, self.color, self.thickness = scene, group, color, thickness
         self.min_step = min_step
+        self.pending: list[np.ndarray] = []  # raw samples since the last draw (kept cheap in update)
         self.points: list[np.ndarray] = []
         self.chunk_start = 0
         self.chunk_id = 0
@@ -101,11 +102,19 @@ class _Trail:
 
     def force(self, p: np.ndarray) -> None:
         """Append ``p`` unconditionally (the last point of a flight)."""
+        self.flush()
         if not self.points or not np.array_equal(p, self.points[-1]):
             self.points.append(np.array(p, dtype=float))
 
+    def flush(self) -> None:
+        """Decimate the pending samples into :attr:`points`."""
+        for p in self.pending:
+            self.add(p)
+        self.pending.clear()
+
     def draw(self) -> None:
         """Send the live chunk if it changed; a chunk that reaches :data:`TRAIL_CHUNK` points is frozen."""
+        self.flush()
         n = len(self.points)
         if n == self.drawn:
             return
@@ -475,9 +484,9 @@ class ViserObserver:
         if frame.t >= self._next_trail_t:
             # Trail points at most every _TRAIL_DT of flight time (and only when the drone moved).
             self._next_trail_t = frame.t + _TRAIL_DT
-            self._trail.add(frame.pos)
+            self._trail.pending.append(frame.pos)
             if not self._ref_static:
-                self._ref_trail.add(frame.pos_ref)
+                self._ref_trail.pending.append(frame.pos_ref)
         now = time.perf_counter()
         if self.realtime:
             if self._anchor is None:

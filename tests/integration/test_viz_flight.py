@@ -99,7 +99,9 @@ def test_bench_viz_keys():
 
     r = bench_viz(duration=1.0, repeats=1)
     assert r["viz_steps"] == 500
-    for k in ("viser_overhead_frac", "viser_update_frac", "rrd_overhead_frac", "rrd_cold_overhead_frac"):
+    keys = ("viser_overhead_frac", "viser_cpu_overhead_frac", "viser_update_frac", "null_observer_frac",
+            "rrd_overhead_frac", "rrd_cold_overhead_frac")  # fmt: skip
+    for k in keys:
         assert np.isfinite(r[k]), k
     assert 0 < r["viser_update_frac"] < 1.0  # the viewer's own time is a fraction of the flight's
     assert r["rrd_MB"] > 0.1
