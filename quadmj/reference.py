@@ -284,8 +284,10 @@ def build_reference(
     qfrc = np.zeros((len(tt), nv))
     Dm = plant.drag_matrix
     # A first-order-hold plan has piecewise-constant jerk, so its body rates jump at the knots and the
-    # exact angular acceleration is a train of impulses. The feed-forward averages it over one motor time
-    # constant, which is all the rotors could deliver anyway; smooth references are not changed by it.
+    # exact angular acceleration is a train of impulses. The feed-forward spreads each impulse over two motor
+    # time constants with a triangular window (a box of one time constant, applied twice): the rotor
+    # thrusts then ramp instead of stepping, so inverting the motor lag stays bounded. Smooth references
+    # (helices) are not changed by it.
     win = max(1, int(round(float(plant.motor_tau.max()) / dt)) | 1)
     for _ in range(max(iterations, 1)):
         Rm = _attitude(F, yaw)
@@ -293,8 +295,9 @@ def build_reference(
         alpha = np.gradient(w, dt, axis=0)
         if win > 1:
             kern = np.ones(win) / win
-            pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
-            alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
+            for _pass in range(2):
+                pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
+                alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
         quat = Rotation.from_matrix(Rm).as_quat(scalar_first=True)
         # Rotor drag at this attitude: body wrench D [R^T v; omega], world force R f_B.
         vb = np.einsum("nji,nj->ni", Rm, v)

@@ -175,6 +175,14 @@ class _Core:
             cons += [cp.norm(v, 2, axis=1) <= lim.speed_max, r[:, 2] >= lim.z_min]
         if lim.thrust_min > 0:
             cons.append(s >= lim.thrust_min / m)
+        # Flyability (Limits.for_flight): bounded thrust rate and its change, starting and ending at rest
+        # (the knot before t=0 and after t_f repeat u_0 and u_N). Both are second-order cones, DPP in dt.
+        if math.isfinite(lim.jerk_max):
+            cons.append(cp.norm(u[1:] - u[:-1], 2, axis=1) <= self.p_h * lim.jerk_max)
+        if math.isfinite(lim.snap_max):
+            self.p_hh = cp.Parameter(nonneg=True, name="dt^2")
+            du = cp.vstack([u[1:2] - u[0:1], u[2:] - 2 * u[1:-1] + u[:-2], u[N - 1 : N] - u[N : N + 1]])
+            cons.append(cp.norm(du, 2, axis=1) <= self.p_hh * lim.snap_max)
         if pin_a0:
             cons.append(u[0] == self.p_u0)
         if pin_af:
@@ -206,6 +214,8 @@ class _Core:
         self.p_q2.value = dt * dt / 2
         self.p_q3.value = dt * dt / 3
         self.p_q6.value = dt * dt / 6
+        if math.isfinite(self.limits.snap_max):
+            self.p_hh.value = dt * dt
 
     def set_boundary(
         self,

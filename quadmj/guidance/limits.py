@@ -74,6 +74,12 @@ class Limits:
         Altitude floor for the position ``r_z`` [m], world frame.
     gravity : tuple of float
         (3,) gravitational acceleration in the world frame [m/s^2]; must point along -z.
+    jerk_max : float
+        Largest ``||d(T/m)/dt||`` [m/s^3] (thrust rate; ``inf``: the seed's point mass, no limit).
+    snap_max : float
+        Largest change of that rate ``||d^2(T/m)/dt^2||`` [m/s^4], also from and to rest (``inf``: no limit).
+        A quadrotor turns its thrust by rotating: the thrust rate bounds the body rates and its change the
+        torques, so a plan that is to be *flown* needs both (:meth:`for_flight`).
     """
 
     mass: float
@@ -83,8 +89,15 @@ class Limits:
     speed_max: float = DEFAULT_SPEED_MAX
     z_min: float = 0.0
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    jerk_max: float = math.inf
+    snap_max: float = math.inf
 
     def __post_init__(self) -> None:
+        for name in ("jerk_max", "snap_max"):
+            x = float(getattr(self, name))
+            if math.isnan(x) or x <= 0:
+                raise GuidanceError(f"{name} must be > 0 (inf for no limit), got {x}")
+            object.__setattr__(self, name, x)
         # Validate at the edge: every planner trusts these numbers afterwards.
         for name in ("mass", "thrust_max", "tilt_max_deg", "speed_max"):
             object.__setattr__(self, name, as_positive(name, getattr(self, name)))
@@ -138,6 +151,40 @@ class Limits:
             )
         except AttributeError as exc:
             raise GuidanceError(f"cannot read limits from {type(plant).__name__}: {exc}") from exc
+
+    @classmethod
+    def for_flight(
+        cls,
+        plant: Any,
+        *,
+        thrust_frac: float = 0.9,
+        thrust_min_frac: float = 0.7,
+        tilt_max_deg: float = 45.0,
+        rate_max: float = 3.0,
+        torque_frac: float = 0.15,
+        speed_max: float = DEFAULT_SPEED_MAX,
+        z_min: float = 0.0,
+    ) -> Limits:
+        """Limits for a plan the LQG will fly on ``plant`` (a :class:`quadmj.plant.Plant`), from its own numbers.
+
+        Keeps ``1 - thrust_frac`` of the collective thrust for feedback and at least ``thrust_min_frac`` of
+        the hover thrust (a vanishing thrust vector leaves the attitude undefined); bounds the thrust rate by
+        ``rate_max`` [rad/s] of body rate at hover (``jerk_max = rate_max g``) and its change by
+        ``torque_frac`` of the largest roll/pitch angular acceleration the rotors can give about hover
+        (``snap_max = g alpha``), ``alpha = min over roll, pitch of sum_i |arm_i| (T_max - T_hover)_i / (2 I)``.
+        """
+        base = cls.from_plant(plant, tilt_max_deg=tilt_max_deg, speed_max=speed_max, z_min=z_min)
+        g0 = base.g0
+        head = np.asarray(plant.thrust_max, dtype=float) - np.asarray(plant.hover_thrust, dtype=float)
+        inertia = np.diag(np.asarray(plant.inertia, dtype=float))
+        mixer = np.asarray(plant.mixer, dtype=float)
+        alpha = min(float(np.abs(mixer[1 + i]) @ head) / 2.0 / inertia[i] for i in range(2))
+        return cls(
+            mass=base.mass, thrust_min=max(base.thrust_min, thrust_min_frac * base.hover_thrust),
+            thrust_max=thrust_frac * base.thrust_max,
+            tilt_max_deg=tilt_max_deg, speed_max=speed_max, z_min=z_min, gravity=base.gravity,
+            jerk_max=rate_max * g0, snap_max=torque_frac * alpha * g0,
+        )  # fmt: skip
 
     @property
     def g(self) -> np.ndarray:
