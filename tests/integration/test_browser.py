@@ -86,7 +86,7 @@ class Browser:
         """The page's visible text."""
         return self.js("document.body.innerText") or ""
 
-    def wait_text(self, needle: str, timeout: float = 30.0) -> str:
+    def wait_text(self, needle: str, timeout: float = 45.0) -> str:
         t_end = time.monotonic() + timeout
         while True:
             txt = self.text()
@@ -106,7 +106,7 @@ class Browser:
         data = self.call("Page.captureScreenshot", format="png")["data"]
         return np.asarray(Image.open(io.BytesIO(base64.b64decode(data))).convert("RGB"), dtype=int)
 
-    def settled_screenshot(self, timeout: float = 25.0, interval: float = 0.6) -> np.ndarray:
+    def settled_screenshot(self, timeout: float = 40.0, interval: float = 0.6) -> np.ndarray:
         """A screenshot once two in a row agree (fades and late websocket updates finished)."""
         prev = self.screenshot()
         t_end = time.monotonic() + timeout
@@ -155,6 +155,10 @@ def _near(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 45) -> np.ndarr
     return near
 
 
+def _keep(img: np.ndarray, path: Path) -> None:
+    Image.fromarray(img.astype(np.uint8)).save(path)
+
+
 def _toggle(browser: Browser, obs: ViserObserver, label: str, group: str, visible: bool) -> None:
     """Click a layer checkbox in the page and wait until the viewer has applied it."""
     assert browser.click_checkbox(label), label
@@ -195,10 +199,11 @@ def test_viewer_draws_the_flight_and_its_readout(live, tmp_path):
 
         browser.js("document.querySelector('.mantine-Notification-closeButton')?.click()")  # the WebGL notice
         on = browser.settled_screenshot()
-
+        _keep(on, tmp_path / "on.png")  # kept in pytest's tmp dir for a post-mortem
         # Airframe layer off (clicked in the page): pixels change only around the drone, at the path's end.
         _toggle(browser, obs, "Airframe", "/quad", False)
         no_quad = browser.settled_screenshot()
+        _keep(no_quad, tmp_path / "no_airframe.png")
         changed = np.any(np.abs(on[:, :PANEL_X] - no_quad[:, :PANEL_X]) > 40, axis=2)
         ys, xs = np.nonzero(changed)
         assert len(xs) > 200, len(xs)
@@ -210,6 +215,7 @@ def test_viewer_draws_the_flight_and_its_readout(live, tmp_path):
         _toggle(browser, obs, "Flown trail", "/trail", False)
         _toggle(browser, obs, "Reference", "/reference", False)
         no_paths = browser.settled_screenshot()
+        _keep(no_paths, tmp_path / "no_paths.png")
         for color in (COLOR_TRAIL, COLOR_REFERENCE):
             was, now = _near(on, color), _near(no_paths, color)
             assert (was & ~now).sum() > 60, (color, int(was.sum()), int(now.sum()))

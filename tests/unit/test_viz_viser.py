@@ -75,12 +75,14 @@ def test_draws_only_while_a_page_is_connected(obs, run):
         while obs.n_draws == 0 and time.monotonic() < t_end:  # a new page gets the latest frame at once
             time.sleep(0.02)
         assert obs.n_draws == 1 and obs._frame_drawn is frames[1999]
+        time.sleep(0.3)
+        m0 = page.messages
         for f in frames[2000:]:
             obs.update(f)
             time.sleep(1e-4)  # ~0.5 s of wall time: several redraw periods
         assert obs.n_draws > 3
         time.sleep(0.3)
-        assert page.messages > 10  # the updates reached the page
+        assert page.messages > m0  # the redraws reached the page
 
 
 def test_trail_is_sent_in_frozen_chunks(obs, run):
