@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "quadmj.commands_fly",
     "quadmj.commands_bench",
     "quadmj.commands_plan",
+    "quadmj.commands_convex",
     "viz.commands",
     "quadmj.commands_sweep",
 )

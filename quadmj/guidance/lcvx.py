@@ -180,6 +180,12 @@ class _Core:
         if math.isfinite(lim.jerk_max):
             cons.append(cp.norm(u[1:] - u[:-1], 2, axis=1) <= self.p_h * lim.jerk_max)
         if math.isfinite(lim.snap_max):
+            # A flown plan starts and ends in steady flight (hover thrust) unless the caller pins it.
+            hover = np.asarray(-g, dtype=float)
+            if not pin_a0:
+                cons.append(u[0] == hover)
+            if not pin_af:
+                cons.append(u[N] == hover)
             self.p_hh = cp.Parameter(nonneg=True, name="dt^2")
             du = cp.vstack([u[1:2] - u[0:1], u[2:] - 2 * u[1:-1] + u[:-2], u[N - 1 : N] - u[N : N + 1]])
             cons.append(cp.norm(du, 2, axis=1) <= self.p_hh * lim.snap_max)

@@ -1,0 +1,180 @@
+"""``quadmj fly convex`` and ``quadmj compare``: convex guidance flown end to end by the LQG in MuJoCo.
+
+The seed planned a convex path but "had trouble getting [it] to the time resolution required by the
+model". Here a plan is a :class:`quadmj.guidance.Plan` whose ``sample(t)`` reconstructs position,
+velocity and acceleration exactly from the hold the solver assumed, so the reference is sampled at the
+controller's 500 Hz with no interpolation of states; flatness and ``mj_inverse`` turn its thrust vector
+into attitude and rotor commands (:mod:`quadmj.reference`).
+
+Plans to be flown use :meth:`Limits.for_flight`: 90 % of the thrust (the rest is for feedback), a thrust
+floor, and bounds on the thrust rate and its change derived from the airframe's body-rate and torque
+authority — without them the energy and fuel optima are bang-bang in thrust direction, which a
+quadrotor can only follow by rotating instantly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from quadmj.commands_fly import Progress, add_flight_options, fly_scenario, scenario_from_args, summary_table
+from quadmj.config import ScenarioConfig
+from quadmj.errors import ConfigError, InfeasibleReference
+from quadmj.plant import Plant
+from quadmj.runlog import RunDir, default_runs_dir, dumps
+
+__all__ = ["register", "fly_convex", "make_plan", "run_compare"]
+
+DEFAULT_START = "0,0,1"
+DEFAULT_GOAL = "9.2,0,1"
+DEFAULT_TF = 3.0
+HOLD_AFTER_S = 1.5  # hover at the goal after t_f, so the metrics see the arrival settle
+
+
+def _vec(name: str, text: str | None, default: str) -> np.ndarray:
+    from quadmj.commands_plan import parse_vec3
+
+    return parse_vec3(name, text if text is not None else default)
+
+
+def make_plan(plant: Plant, start, goal, tf: float, objective: str = "energy", obstacles=(), nodes: int = 50):
+    """Solve the guidance problem the LQG will fly (flyable limits of ``plant``), or the min-snap baseline."""
+    from quadmj.guidance import ConvexPlanner, Limits, MinSnap, ScvxPlanner, SeedFuelPlanner, parse_obstacle
+
+    lim = Limits.for_flight(plant)
+    if objective == "minsnap":
+        return MinSnap([start, goal], tf)
+    obs = [parse_obstacle(o) for o in obstacles]
+    if objective == "seed-fuel":
+        if obs:
+            raise ConfigError("keep-out zones are solved for the energy and fuel objectives, not seed-fuel")
+        return SeedFuelPlanner(Limits.from_plant(plant), nodes=nodes).solve(start, goal, tf)
+    if objective not in ("energy", "fuel"):
+        raise ConfigError(f"--objective {objective!r}: choose energy, fuel, seed-fuel or minsnap")
+    if obs:
+        return ScvxPlanner(lim, obs, nodes=min(nodes, 40), objective=objective).solve(start, goal, tf)
+    return ConvexPlanner(lim, nodes=nodes, objective=objective).solve(start, goal, tf)
+
+
+def _cfg(args: argparse.Namespace, tf: float, label: str) -> ScenarioConfig:
+    extra = [
+        'reference.kind="plan"',
+        f"run.duration={tf + HOLD_AFTER_S}",
+        "run.settle_time=0.0",
+    ]
+    args = argparse.Namespace(**{**vars(args), "set": list(args.set) + extra, "duration": None})
+    cfg = scenario_from_args(None, args)
+    from dataclasses import replace
+
+    return replace(cfg, name=label)
+
+
+def _fly_plan(args, plant: Plant, plan, tf: float, label: str, out: str | None, quiet: bool):
+    cfg = _cfg(args, tf, label)
+    try:
+        return fly_scenario(cfg, out, progress=Progress(quiet), plan=plan, rrd=not getattr(args, "no_rrd", False))
+    except InfeasibleReference as exc:
+        hint = ""
+        if label.endswith("seed-fuel"):
+            hint = (" — the seed's Problem 4 has no thrust-rate limit, so its bang-bang thrust cannot be flown "
+                    "by rotating a quadrotor; plan with --objective energy or fuel")  # fmt: skip
+        raise InfeasibleReference(f"{label}: {exc}{hint}") from None
+
+
+def fly_convex(args: argparse.Namespace) -> int:
+    """Plan (energy / fuel / seed-fuel, keep-outs by SCvx) and fly it; print tracking error and energy."""
+    model = args.model
+    plant = Plant.from_path(model if model is not None else "os4")
+    start = _vec("start", args.start, DEFAULT_START)
+    goal = _vec("goal", args.goal, DEFAULT_GOAL)
+    tf = args.tf if args.tf is not None else DEFAULT_TF
+    if not (math.isfinite(tf) and tf > 0):
+        raise ConfigError(f"--tf must be a finite time > 0 s, got {tf}")
+    objective = args.objective or "energy"
+    plan = make_plan(plant, start, goal, tf, objective, args.obstacle)
+    res = _fly_plan(args, plant, plan, tf, f"convex-{objective}", args.out, args.quiet)
+    dist = float(np.linalg.norm(goal - start))
+    print(f"convex {objective} plan: {dist:.2f} m in {tf:g} s, {plan.nodes} knots ({plan.hold}), "
+          f"solved in {plan.solve_ms:.0f} ms, lossless gap {plan.lossless_gap:.2e}")  # fmt: skip
+    print(summary_table(res))
+    print(f"  planned (open-loop) energy      {_open_loop_energy(plant, plan, tf):.1f} J")
+    print(f"  measured energy during the move {_move_energy(res, tf):.1f} J")
+    print(f"run directory: {res.run_dir.path}")
+    return 0
+
+
+def _open_loop_energy(plant: Plant, plan, tf: float) -> float:
+    """Momentum-theory energy of the plan's thrust, split evenly over the rotors [J]."""
+    t = np.linspace(0.0, tf, 4001)
+    _, _, acc, _ = plan.sample(t)
+    thrust = plant.mass * np.linalg.norm(acc - plant.gravity, axis=1)
+    per = np.repeat((thrust / plant.n_rotors)[:, None], plant.n_rotors, axis=1)
+    p = plant.power(per).sum(axis=1)
+    return float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t)))
+
+
+def _move_energy(res, tf: float) -> float:
+    """Measured rotor energy from t = 0 to t_f [J] (the hold after arrival excluded)."""
+    t, e = res.log["t"], res.log["energy"]
+    k = int(np.searchsorted(t, tf))
+    return float(e[min(k, len(e) - 1)])
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    """Fly minimum-energy, minimum-fuel and minimum-snap between the same endpoints with the same LQG."""
+    plant = Plant.from_path(args.model if args.model is not None else "os4")
+    start = _vec("start", args.start, DEFAULT_START)
+    goal = _vec("goal", args.goal, DEFAULT_GOAL)
+    tf = args.tf
+    out = Path(args.out) if args.out else RunDir.create(default_runs_dir(), f"compare_{tf:g}s").path
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for objective in ("energy", "fuel", "minsnap"):
+        plan = make_plan(plant, start, goal, tf, objective)
+        res = _fly_plan(args, plant, plan, tf, f"compare-{objective}", str(out / objective), True)
+        m = res.metrics
+        rows.append({
+            "objective": objective,
+            "planned_energy_J": _open_loop_energy(plant, plan, tf),
+            "measured_energy_J": _move_energy(res, tf),
+            "measured_energy_total_J": m["energy_J"],
+            "pos_rmse_m": m["pos_rmse_m"],
+            "pos_max_err_m": m["pos_max_err_m"],
+            "est_pos_rmse_m": m["est_pos_rmse_m"],
+            "status": m["status"],
+            "run_dir": str(res.run_dir.path),
+        })  # fmt: skip
+    snap = next(r for r in rows if r["objective"] == "minsnap")
+    for r in rows:
+        r["energy_vs_minsnap"] = r["measured_energy_J"] / snap["measured_energy_J"] - 1.0
+        r["planned_vs_minsnap"] = r["planned_energy_J"] / snap["planned_energy_J"] - 1.0
+    summary = {
+        "start": start.tolist(), "goal": goal.tolist(), "tf": tf, "model": plant.source,
+        "distance_m": float(np.linalg.norm(goal - start)), "plans": rows,
+    }  # fmt: skip
+    (out / "compare.json").write_text(dumps(summary))
+    print(f"{summary['distance_m']:.2f} m rest-to-rest in {tf:g} s on {Path(plant.source).name}, same LQG for all:")
+    print(f"  {'plan':<8} {'planned J':>10} {'measured J':>11} {'vs min-snap':>12} {'RMSE mm':>8} {'max mm':>7}")
+    for r in rows:
+        print(f"  {r['objective']:<8} {r['planned_energy_J']:>10.2f} {r['measured_energy_J']:>11.2f} "
+              f"{100 * r['energy_vs_minsnap']:>+11.2f}% {1000 * r['pos_rmse_m']:>8.2f} "
+              f"{1000 * r['pos_max_err_m']:>7.2f}")  # fmt: skip
+    print(f"compare.json: {out / 'compare.json'}")
+    json.loads((out / "compare.json").read_text())
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``compare`` subcommand (``fly convex`` is an option of ``fly``)."""
+    p = sub.add_parser("compare", help="fly min-energy, min-fuel and min-snap plans with the same LQG; compare.json")
+    p.add_argument("--start", default=None, help=f"start X,Y,Z [m] (default {DEFAULT_START})")
+    p.add_argument("--goal", default=None, help=f"goal X,Y,Z [m] (default {DEFAULT_GOAL})")
+    p.add_argument("--tf", type=float, default=DEFAULT_TF, help=f"move time [s] (default {DEFAULT_TF:g})")
+    p.add_argument("--out", default=None, help="output directory (default runs/<time>_compare_<tf>s)")
+    p.add_argument("--no-rrd", action="store_true", help="skip the Rerun recordings")
+    add_flight_options(p)
+    p.set_defaults(func=run_compare)

@@ -1,0 +1,73 @@
+"""Convex guidance flown end to end by the LQG at the controller's rate (the seed's unfinished Sec. III.D)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from quadmj.cli import main
+from quadmj.commands_convex import make_plan
+from quadmj.guidance import Limits
+from quadmj.plant import Plant
+
+
+def test_flyable_limits_come_from_the_airframe(os4: Plant, x250: Plant) -> None:
+    """Thrust rate bound = 3 rad/s x g; its change from 15 % of the roll/pitch authority; stiffer x250, larger snap."""
+    a, b = Limits.for_flight(os4), Limits.for_flight(x250)
+    assert a.jerk_max == pytest.approx(3.0 * 9.81)
+    assert a.thrust_max == pytest.approx(0.9 * os4.thrust_max.sum())
+    assert b.snap_max > a.snap_max  # x250: smaller inertia, more torque per newton of headroom
+
+
+def test_compare_energy_beats_minsnap_and_tracks(tmp_path, capsys) -> None:
+    """9.2 m rest-to-rest in 3 s: the minimum-energy plan uses less *measured* rotor energy than minimum-snap.
+
+    Measured here: about 5 % (open loop without the flyability limits the saving is ~8 %).
+    """
+    out = tmp_path / "cmp"
+    assert main(["compare", "--out", str(out), "--no-rrd"]) == 0
+    summary = json.loads((out / "compare.json").read_text())
+    rows = {r["objective"]: r for r in summary["plans"]}
+    assert set(rows) == {"energy", "fuel", "minsnap"}
+    assert rows["energy"]["measured_energy_J"] < rows["minsnap"]["measured_energy_J"]
+    assert rows["energy"]["energy_vs_minsnap"] < -0.02
+    for r in rows.values():
+        assert r["status"] == "ok"
+        assert r["pos_rmse_m"] < 0.005  # the LQG follows each plan within 5 mm RMSE
+        # The flight spends what the plan said it would, to 3 %.
+        assert r["measured_energy_J"] == pytest.approx(r["planned_energy_J"], rel=0.03)
+    assert "energy" in capsys.readouterr().out
+
+
+def test_fly_convex_with_a_keep_out_sphere(tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    code = main(["fly", "convex", "--start", "0,0,1", "--goal", "4,0,1", "--tf", "3", "--obstacle",
+                 "sphere:2,0,1,0.5", "--out", str(out), "--quiet", "--no-rrd"])  # fmt: skip
+    assert code == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["plan_file"] == "plan.json"
+    plan = json.loads((out / "plan.json").read_text())
+    r = np.array(plan["r"])
+    assert np.min(np.linalg.norm(r - [2, 0, 1], axis=1)) >= 0.5 - 1e-6  # every knot outside the sphere
+    log = np.load(out / "log.npz")
+    flown = log["state"][:, :3]
+    assert np.min(np.linalg.norm(flown - [2, 0, 1], axis=1)) > 0.45  # and the flight stays out too (5 cm slack)
+
+
+def test_seed_fuel_plan_is_refused_with_the_reason(capsys) -> None:
+    """The seed's Problem 4 has no thrust-rate limit: its bang-bang plan cannot be flown, and the error says so."""
+    code = main(["fly", "convex", "--objective", "seed-fuel", "--goal", "4,0,1", "--tf", "3", "--quiet", "--no-rrd"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "thrust-rate limit" in err[0]
+
+
+def test_plans_for_every_objective(os4: Plant) -> None:
+    for obj in ("energy", "fuel", "minsnap"):
+        plan = make_plan(os4, np.array([0, 0, 1.0]), np.array([3, 1, 1.5]), 3.0, obj)
+        p, v, a, _ = plan.sample(np.array([0.0, 3.0]))
+        np.testing.assert_allclose(p[0], [0, 0, 1], atol=1e-6)
+        np.testing.assert_allclose(p[1], [3, 1, 1.5], atol=1e-6)
+        np.testing.assert_allclose(v, 0.0, atol=1e-6)
