@@ -301,3 +301,13 @@ def imu_mocap_measure(
         quat[1] = aw * bx + ax * bw + ay * bz - az * by
         quat[2] = aw * by - ax * bz + ay * bw + az * bx
         quat[3] = aw * bz + ax * by - ay * bx + az * bw
+
+
+@njit(cache=True)
+def rotor_power(thrust: np.ndarray, coef: float) -> float:
+    """Total momentum-theory power ``coef * sum max(T_i, 0)^1.5`` [W] (coef = 1 / sqrt(2 rho A))."""
+    s = 0.0
+    for t in thrust:
+        if t > 0:
+            s += t * np.sqrt(t)
+    return coef * s

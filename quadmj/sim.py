@@ -34,6 +34,7 @@ from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, to_dict
 from quadmj.ekf import EKF
 from quadmj.errors import ConfigError, DivergenceError
 from quadmj.faults import FaultSchedule, MocapMode
+from quadmj.kernels import rotor_power
 from quadmj.linearize import check_controllable
 from quadmj.lqr import GainSchedule, TrackingController, schedule_gains
 from quadmj.metrics import compute_metrics
@@ -271,6 +272,7 @@ def fly(
     status, error = Status.OK, None
     k_done = 0
     energy_live = 0.0
+    p_coef = float(plant.power(np.ones(1))[0])  # 1 / sqrt(2 rho A)
     wall0 = time.perf_counter()
     try:
         for k in range(N):
@@ -325,7 +327,7 @@ def fly(
             if timing:
                 step_us[k] = (clock() - tic) * 1e6
             if observers:
-                energy_live += float(plant.power(S[k, a0:]).sum()) * cfg.run.control_dt
+                energy_live += rotor_power(S[k, a0:], p_coef) * cfg.run.control_dt
                 fr = Frame(
                     k=k, t=float(tk), pos=S[k, qa : qa + 3], quat=S[k, qa + 3 : qa + 7], pos_est=E[k, qa : qa + 3],
                     quat_est=E[k, qa + 3 : qa + 7], P_pos=P_hist[k, :3, :3], pos_ref=pr[k], thrust=S[k, a0:],

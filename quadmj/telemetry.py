@@ -39,9 +39,12 @@ import numpy as np
 __all__ = ["Frame", "Observer", "frames_from_log"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Frame:
-    """The quantities of one control step a viewer may show.
+    """The quantities of one control step a viewer may show (read-only by convention).
+
+    Not frozen: a frozen dataclass pays ``object.__setattr__`` per field, and one Frame is built per
+    control step. The arrays are views into the flight's log buffers.
 
     Attributes
     ----------
