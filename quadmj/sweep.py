@@ -478,8 +478,10 @@ def _setup_for(cfg: ScenarioConfig) -> FlightSetup:
         while len(_SETUPS) >= _SETUP_CACHE_SIZE:
             _SETUPS.pop(next(iter(_SETUPS)))
         _SETUPS[key] = setup
-    # Everything the cached part does not depend on (seed, sensors, noise, EKF, faults) comes from cfg.
-    return dataclasses.replace(setup, cfg=cfg)
+        return setup
+    # Everything the cached part does not depend on (seed, sensors, noise, EKF, faults) comes from cfg; a
+    # reused setup cost this flight nothing. (Faults act on the truth's own model copy, never on this plant.)
+    return dataclasses.replace(setup, cfg=cfg, setup_time_s=0.0)
 
 
 def fly_config(cfg: ScenarioConfig) -> tuple[FlightSetup, FlightResult]:
@@ -993,11 +995,18 @@ def sweep_meta(tasks: Sequence[FlightTask], info: dict | None = None) -> dict:
 
 
 def _plots(p: Path, result: SweepResult, cons: dict[str, Consistency]) -> None:
+    import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     groups = _by_fault(result)
-    colors = [f"C{i % 10}" for i in range(len(groups))]
+    # Eleven arms in the standard campaign: beyond ten, tab20 (its dark shades first, then the light ones).
+    if len(groups) > 10:
+        tab = matplotlib.colormaps["tab20"].colors
+        order = [*range(0, 20, 2), *range(1, 20, 2)]
+        colors = [tab[order[i % 20]] for i in range(len(groups))]
+    else:
+        colors = [f"C{i}" for i in range(len(groups))]
 
     # Distribution of tracking RMSE, per arm (survivors).
     fig = Figure(figsize=(6, 3.6), dpi=100)
