@@ -182,6 +182,9 @@ class EKF:
         self._rej_imu = 0
         self._rej_mocap = 0
         self.gate_resets = 0
+        self.stale_total = 0
+        self._last_mp = np.full(3, np.nan)
+        self._last_mq = np.full(4, np.nan)
         self._I = np.eye(nx)
 
     def _prior_sensors(self) -> None:
@@ -211,18 +214,29 @@ class EKF:
         if self.suite == SensorSuite.IMU_MOCAP:
             if not meas.has_imu:
                 return UpdateStats(np.nan, 0, 0)
+            # A motion-capture sample identical to the bit to the previous one is stale (a frozen tracker:
+            # real samples always carry noise). It is refused outright and never reopens the gate.
+            has_mocap = meas.has_mocap
+            stale = 0
+            if has_mocap:
+                if np.array_equal(meas.mocap_pos, self._last_mp) and np.array_equal(meas.mocap_quat, self._last_mq):
+                    has_mocap, stale = False, 1
+                else:
+                    self._last_mp[:] = meas.mocap_pos
+                    self._last_mq[:] = meas.mocap_quat
             st = self._stats
             imu_mocap_update(
                 self.P, self.lin.C, self.h_pred, self.rows_imu, self.rows_mp, self.sl_mq.start, self.H_att, meas.imu,
-                meas.has_mocap, meas.mocap_pos, meas.mocap_quat, self.R_imu, self.R_mocap, self.gate_imu,
+                has_mocap, meas.mocap_pos, meas.mocap_quat, self.R_imu, self.R_mocap, self.gate_imu,
                 self.gate_mocap, dx, st,
             )  # fmt: skip
-            rejected = int(st[2])
+            self.stale_total += stale
+            rejected = int(st[2]) + stale
             self.rejected_total += rejected
             if st[1] > 0:
                 self.plant.add(self.x, dx, out=self.x)
             self._rej_imu = self._rej_imu + 1 if st[5] else 0
-            if meas.has_mocap:
+            if has_mocap:
                 self._rej_mocap = self._rej_mocap + 1 if st[6] else 0
             if self.timeout_imu and self._rej_imu >= self.timeout_imu:
                 self._reopen(st[3], 6)

@@ -378,6 +378,7 @@ def fly(
         metrics["error"] = error
     metrics["nees_dof"] = nx
     metrics["gate_resets"] = ekf.gate_resets
+    metrics["stale_mocap"] = ekf.stale_total
     metrics["setup_time_s"] = setup.setup_time_s
     if run_dir is not None:
         run_dir.write_log(log)
