@@ -9,8 +9,8 @@ measured value of seeds 0-4 and a physical scale in its docstring; the 50-seed c
 The EKF has no disturbance, bias or actuator-effectiveness states. Under a sustained unmodeled force (a degraded
 rotor, a gust, a steady wind) its IMU innovations leave the NIS gate at once and the motion capture's follow; the
 gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected that long reopens by inflating P) is what brings the
-filter back. The same timeout cannot tell a wrong filter from a frozen sensor: it re-admits a stuck motion-capture
-reading, which then drags the estimate away (strict ``xfail`` below, to be lifted with a frozen-sample check).
+filter back. A frozen motion-capture reading must not reopen it: the EKF refuses bit-identical repeated samples as
+stale (real samples always carry noise), so a stuck tracker is rejected for as long as it stays stuck.
 """
 
 from __future__ import annotations
@@ -26,10 +26,6 @@ from quadmj.sweep import FlightTask, build_tasks, fault_response, fly_config, pa
 BASE = ("run.duration=6.0", "run.settle_time=1.0")
 ONSET = 2.0
 TOL = 0.05  # "back on track" [m]
-STUCK = (
-    "the gate timeout re-admits a frozen motion-capture reading after 0.1 s of rejections (it cannot tell a wrong "
-    "filter from a stuck sensor); needs a frozen-sample check in the EKF"
-)
 
 
 @dataclass
@@ -135,14 +131,13 @@ def test_mocap_dropout_half_a_second(base) -> None:
     assert f.est_err[k1 - 1] <= 0.005  # estimate within 5 mm at the end of the gap (measured 1.9 mm)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=STUCK)
 def test_mocap_stuck_reading_is_gated(base) -> None:
     """The mocap repeats its last sample for 0.5 s while the vehicle moves 1.26 m/s along the helix.
 
     A frozen reading falls 12.6 mm further behind every 10 ms sample; beyond ~3 samples its innovation leaves the
     99.99 % gate (~21 mm at a 4 mm innovation sigma), so at least 40 of the 50 stuck samples must be rejected and
-    the flight stays within 10 mm — as it did before the gate timeout (49 rejected, 3.9 mm; with
-    ``ekf.gate_timeout = 0`` still). Now the timeout readmits the frozen sample after 0.1 s and every seed diverges.
+    the flight stays within 10 mm. (The stale-sample check refuses all 49 repeats; without it the gate timeout
+    would readmit the frozen sample after 0.1 s and drag the estimate away.)
     """
     f = fly_fault("stuck@2.0+0.5")
     k0, k1 = k_at(f, 2.0), k_at(f, 2.5)
