@@ -61,7 +61,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from quadmj.config import ScenarioConfig, SensorSuite, apply_overrides, from_dict, load_scenario, to_dict
-from quadmj.errors import ConfigError, DivergenceError, QuadmjError
+from quadmj.errors import ConfigError, DivergenceError, QuadmjError, RunLogError
 from quadmj.faults import FaultSchedule
 from quadmj.plant import Plant
 from quadmj.reference import build_reference, flat_outputs
@@ -91,6 +91,7 @@ __all__ = [
     "consistency",
     "campaign_table",
     "write_sweep",
+    "replot",
     "bench_sweep",
     "stderr_progress",
     "format_campaign",
@@ -960,7 +961,8 @@ def write_sweep(
         "campaign": camp,
     }  # fmt: skip
     run_dir.write_json("summary.json", summary)
-    _plots(p, result, cons)
+    durations = {t.fault.label: t.cfg.run.duration for t in result.tasks}
+    _plots(p, result.rows(), cons, durations)
     run_dir.set_status("interrupted" if result.interrupted else "ok")
     return run_dir
 
@@ -994,12 +996,43 @@ def sweep_meta(tasks: Sequence[FlightTask], info: dict | None = None) -> dict:
     }
 
 
-def _plots(p: Path, result: SweepResult, cons: dict[str, Consistency]) -> None:
+def replot(path: str | os.PathLike) -> list[Path]:
+    """Redraw a finished sweep directory's figures from its results table and consistency series.
+
+    Returns
+    -------
+    list of Path
+        The figures written.
+    """
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    try:
+        rows = pq.read_table(p / "results.parquet").to_pylist()
+        meta = json.loads((p / "meta.json").read_text())
+        summ = json.loads((p / "summary.json").read_text())["consistency"]
+        z = np.load(p / "consistency.npz")
+    except (OSError, ValueError, KeyError) as exc:
+        raise RunLogError(f"{p}: not a complete sweep directory ({_one_line(exc)})") from None
+    names = ("t", "runs", "anees", "anees_lo", "anees_hi", "anis", "anis_lo", "anis_hi")
+    cons = {}
+    for label, c in summ.items():
+        arrs = [z[f"{label}/{n}"] for n in names]
+        frac = [math.nan if c[k] is None else c[k] for k in ("anees_band_frac", "anis_band_frac")]
+        cons[label] = Consistency(*arrs, c["t_min_s"], *frac)
+    durations = {a["fault"]: a["config"]["run"]["duration"] for a in meta["faults"]}
+    return _plots(p, rows, cons, durations)
+
+
+def _plots(p: Path, rows: list[dict], cons: dict[str, Consistency], durations: dict[str, float]) -> list[Path]:
+    """rmse.png, consistency.png and survival.png from the results rows and the per-arm consistency."""
     import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    groups = _by_fault(result)
+    groups: dict[str, list[dict]] = {k: [] for k in durations}
+    for r in rows:
+        groups.setdefault(r["fault"], []).append(r)
     # Eleven arms in the standard campaign: beyond ten, tab20 (its dark shades first, then the light ones).
     if len(groups) > 10:
         tab = matplotlib.colormaps["tab20"].colors
@@ -1012,8 +1045,8 @@ def _plots(p: Path, result: SweepResult, cons: dict[str, Consistency]) -> None:
     fig = Figure(figsize=(6, 3.6), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    vals = {k: [1000 * s.metrics["pos_rmse_m"] for s in g if s.status == Status.OK
-                and s.metrics.get("pos_rmse_m") is not None] for k, g in groups.items()}  # fmt: skip
+    vals = {k: [1000 * r["pos_rmse_m"] for r in g if r["status"] == Status.OK and r.get("pos_rmse_m") is not None]
+            for k, g in groups.items()}  # fmt: skip
     allv = [v for vs in vals.values() for v in vs if v > 0]
     if allv:
         bins = np.geomspace(min(allv) * 0.9, max(allv) * 1.1, 30) if max(allv) > 1.5 * min(allv) else 20
@@ -1047,10 +1080,11 @@ def _plots(p: Path, result: SweepResult, cons: dict[str, Consistency]) -> None:
     a1.set_title(f"Estimator consistency over {runs} runs (dashed: 95% chi-square band)")
     a2.set_ylabel("ANIS / dof")
     a2.set_xlabel("t [s]")
-    for a in (a1, a2):
+    for a, key in ((a1, "anees"), (a2, "anis")):
         a.legend(fontsize=7, loc="upper right")
-        lo, hi = a.get_ylim()
-        if lo > 0 and hi / lo > 10:  # faults can push ANEES up by orders of magnitude
+        v = np.concatenate([getattr(c, key) for c in cons.values()] or [np.zeros(0)])
+        v = v[np.isfinite(v) & (v > 0)]
+        if len(v) and v.max() / v.min() > 10:  # faults can push ANEES up by orders of magnitude
             a.set_yscale("log")
     t_min = max((c.t_min for c in cons.values()), default=0.0)
     if t_min > 0:
@@ -1066,11 +1100,12 @@ def _plots(p: Path, result: SweepResult, cons: dict[str, Consistency]) -> None:
     for (k, g), col in zip(groups.items(), colors, strict=True):
         if not g:
             continue
-        dur = max(t.cfg.run.duration for t in result.tasks if t.fault.label == k)
-        ends = np.array([dur if s.status == Status.OK else s.metrics.get("end_time_s", 0.0) for s in g])
+        dur = durations[k]
+        ends = np.array([dur if r["status"] == Status.OK else (r.get("end_time_s") or 0.0) for r in g])
         tt = np.linspace(0, dur, 200)
         alive = (ends[None, :] >= tt[:, None] - 1e-9).mean(axis=1)
-        ax.step(tt, alive, where="post", color=col, label=f"{k}: {np.mean([s.status == Status.OK for s in g]):.0%}")
+        ok = np.mean([r["status"] == Status.OK for r in g])
+        ax.step(tt, alive, where="post", color=col, label=f"{k}: {ok:.0%}")
     ax.set_ylim(-0.02, 1.05)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("fraction of runs flying")
@@ -1078,6 +1113,7 @@ def _plots(p: Path, result: SweepResult, cons: dict[str, Consistency]) -> None:
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(p / "survival.png")
+    return [p / "rmse.png", p / "consistency.png", p / "survival.png"]
 
 
 # ====================================================================== benchmark

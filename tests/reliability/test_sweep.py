@@ -27,6 +27,7 @@ from quadmj.sweep import (
     parse_faults,
     parse_seeds,
     preflight,
+    replot,
     run_sweep,
 )
 
@@ -206,6 +207,9 @@ def test_sweep_cli_end_to_end(tmp_path, capsys, dask_client) -> None:
     assert camp["none"]["survived"] == 3 and camp["rotor:0@0.5x0"]["survived"] == 0
     for png in ("rmse.png", "consistency.png", "survival.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    for png in ("rmse.png", "consistency.png", "survival.png"):
+        (out / png).unlink()
+    assert all(f.read_bytes()[:4] == b"\x89PNG" for f in replot(out))  # figures redrawn from the stored results
     cons = np.load(out / "consistency.npz")
     assert cons["none/anees"].shape == cons["none/t"].shape and len(cons["none/t"]) > 10
     # Same flight in this process: identical metrics (determinism across processes and the setup cache).
