@@ -617,9 +617,11 @@ def start_client(scheduler: str | None = None, workers: int | None = None) -> It
     n = _cores() if workers is None else int(workers)
     if n < 1:
         raise ConfigError(f"--workers must be >= 1, got {n}")
+    # No dashboard; the scheduler's plain HTTP endpoint (health, metrics) that distributed always starts goes on a
+    # free 127.0.0.1 port instead of the default 8787, which another cluster on the machine may hold.
     cluster = LocalCluster(
         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-        silence_logs=logging.ERROR,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR,
     )  # fmt: skip
     client = Client(cluster)
     try:

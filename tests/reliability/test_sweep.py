@@ -235,3 +235,16 @@ def test_an_exception_in_a_worker_is_a_row(tmp_path, dask_client) -> None:
     assert ok.status == "ok" and len(ok.t) > 0
     assert crashed.status == "crashed" and "ModelError" in crashed.error and "not found" in crashed.error
     assert crashed.status != LOST  # the worker survived; only the flight failed
+
+
+@pytest.mark.slow
+def test_local_cluster_listens_on_localhost_only(dask_client) -> None:
+    """Scheduler, workers and the scheduler's HTTP endpoint bind 127.0.0.1 (not 0.0.0.0, not the busy 8787)."""
+    info = dask_client.scheduler_info()
+    assert info["address"].startswith("tcp://127.0.0.1:")
+    assert len(info["workers"]) == 2 and all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
+    host, port = dask_client.run_on_scheduler(lambda dask_scheduler: (dask_scheduler.http_server.address,
+                                                                      dask_scheduler.http_server.port))  # fmt: skip
+    assert host == "127.0.0.1" and port != 8787
+    threads = {w["nthreads"] for w in info["workers"].values()}
+    assert threads == {1}  # one thread per worker process: flights do not share an interpreter
