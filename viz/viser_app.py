@@ -542,7 +542,6 @@ class ViserObserver:
             return
         now = time.perf_counter() if now is None else now
         self._last_draw = now
-        self.n_draws += 1
         with self._server.atomic():
             self._quad.position = f.pos
             self._quad.wxyz = f.quat
@@ -565,6 +564,7 @@ class ViserObserver:
             self._last_gui = now
             self._readout.content = self._readout_text(f)
         self._frame_drawn = f
+        self.n_draws += 1  # last: a reader that sees the count also sees the frame it drew
 
     def _readout_text(self, f: Frame | None) -> str:
         if f is None:
