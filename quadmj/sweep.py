@@ -1126,7 +1126,7 @@ def _warm() -> str:
     return _worker_name()
 
 
-def bench_sweep(n_flights: int = 8, duration: float = 4.0, scenario: str = "hover", repeats: int = 2) -> dict:
+def bench_sweep(n_flights: int = 12, duration: float = 4.0, scenario: str = "hover", repeats: int = 3) -> dict:
     """Throughput of the same batch of flights on 1 and on 2 workers of one local cluster.
 
     The cluster is started and warmed first (imports, and one flight per worker so each holds the gain
