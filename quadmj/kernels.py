@@ -311,3 +311,49 @@ def rotor_power(thrust: np.ndarray, coef: float) -> float:
         if t > 0:
             s += t * np.sqrt(t)
     return coef * s
+
+
+@njit(cache=True)
+def _skew(a: np.ndarray) -> np.ndarray:
+    S = np.zeros((3, 3))
+    S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -a[2], a[1], a[2], -a[0], -a[1], a[0]
+    return S
+
+
+@njit(cache=True)
+def drag_force_jacobian(
+    q: np.ndarray, v: np.ndarray, w: np.ndarray, D: np.ndarray, C: np.ndarray, Gt: np.ndarray
+) -> None:
+    """Transpose (nx, 6) of the generalized rotor-drag force's Jacobian that a frozen-``xfrc`` FD misses.
+
+    The compiled twin of :func:`quadmj.linearize.drag_jacobian` with ``frozen_seen=True`` before its
+    ``M^-1``: the caller solves with MuJoCo's mass matrix (``mj_solveM``). ``C`` is ``[c]x`` of the CoM.
+    """
+    R = np.empty((3, 3))
+    quat_to_mat(q, R)
+    vb = R.T @ v
+    tw = np.empty(6)
+    tw[:3] = vb
+    tw[3:] = w
+    wrench = D @ tw
+    f_b = wrench[:3].copy()
+    tau_b = wrench[3:].copy()
+    Dv = D[:, :3].copy()
+    Dw = D[:, 3:].copy()
+    Svb = _skew(vb)
+    Dt = Dv[3:] + C @ Dv[:3]
+    Gt[:] = 0.0
+    G1 = R @ (-_skew(f_b) + Dv[:3] @ Svb)
+    G2 = Dt @ Svb - (_skew(tau_b) + C @ _skew(f_b))
+    G3 = R @ Dv[:3] @ R.T
+    G4 = Dt @ R.T
+    G5 = R @ Dw[:3]
+    G6 = Dw[3:] + C @ Dw[:3]
+    for i in range(3):
+        for j in range(3):
+            Gt[3 + j, i] = G1[i, j]
+            Gt[3 + j, 3 + i] = G2[i, j]
+            Gt[6 + j, i] = G3[i, j]
+            Gt[6 + j, 3 + i] = G4[i, j]
+            Gt[9 + j, i] = G5[i, j]
+            Gt[9 + j, 3 + i] = G6[i, j]

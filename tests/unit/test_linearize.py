@@ -125,3 +125,19 @@ def test_sensor_jacobian_of_mocap_and_gyro_is_structural(os4: Plant) -> None:
     np.testing.assert_allclose(C[sl["gyro"], 9:12], np.eye(3), atol=1e-6)
     # Accelerometer: specific force along body z grows 1/m per newton of each rotor state.
     np.testing.assert_allclose(C[sl["accel"].start + 2, 12:16], 1 / os4.mass, rtol=1e-4)
+
+
+def test_compiled_drag_jacobian_matches_numpy(os4: Plant, x250: Plant) -> None:
+    """The EKF's compiled H-force Jacobian (frozen-xfrc part, before M^-1) equals the NumPy one after M^-1."""
+    from quadmj.kernels import drag_force_jacobian
+    from quadmj.linearize import drag_jacobian
+    from quadmj.plant import _skew
+
+    for plant in (os4, x250):
+        s, u = _moving_state(plant)
+        d = plant.make_data(s)
+        Gt = np.zeros((plant.nx, 6))
+        drag_force_jacobian(d.qpos[3:7], d.qvel[:3], d.qvel[3:6], plant.drag_matrix, _skew(plant.com_offset), Gt)
+        X = np.zeros((plant.nx, 6))
+        mujoco.mj_solveM(plant.model, d, X, Gt)
+        np.testing.assert_allclose(X.T, drag_jacobian(plant, d, frozen_seen=True), atol=1e-12)
