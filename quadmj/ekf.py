@@ -25,9 +25,9 @@ import numpy as np
 from scipy.stats import chi2
 
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
-from quadmj.kernels import cov_predict, drag_force_jacobian, imu_mocap_update, kalman_update
+from quadmj.kernels import cov_predict, imu_mocap_update, kalman_update
 from quadmj.linearize import Linearizer
-from quadmj.plant import Plant, _skew
+from quadmj.plant import Plant
 from quadmj.sensors import Measurement, SensorModel
 
 __all__ = ["EKF", "UpdateStats", "process_noise", "quat_log"]
@@ -137,14 +137,9 @@ class EKF:
         self.P = cfg.sigma0 * np.eye(nx)
         self.Q = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
         self.d = plant.make_data(self.x)
-        # mjd_transitionFD holds xfrc_applied fixed, so the rotor drag's damping is added from a compiled
-        # kernel (without it P is too large on the damped velocity and yaw-rate states).
-        self.lin = Linearizer(plant, with_drag=False)
-        self._drag = plant.has_drag
-        self._Gt = np.zeros((plant.nx, 6))
-        self._X = np.zeros((plant.nx, 6))
-        self._Ccom = _skew(plant.com_offset)
-        self._h = plant.timestep
+        # The Linearizer adds the rotor drag's damping that mjd_transitionFD cannot see (without it P is too
+        # large on the damped velocity and yaw-rate states).
+        self.lin = Linearizer(plant)
         self.every = cfg.jacobian_every
         self._k = 0
         self.A = np.eye(nx)
@@ -204,15 +199,6 @@ class EKF:
         if self._k % self.every == 0:
             self.lin.at_data(self.d, with_B=False, with_C=self._need_C)
             A = self.lin.A
-            if self._drag:
-                d, p = self.d, self.plant
-                a, v = p.qpos_adr, p.dof_adr
-                drag_force_jacobian(d.qpos[a + 3 : a + 7], d.qvel[v : v + 3], d.qvel[v + 3 : v + 6], p.drag_matrix,
-                                    self._Ccom, self._Gt)  # fmt: skip
-                mujoco.mj_solveM(self.m, d, self._X, self._Gt)
-                J = self._X.T
-                A[6:12] += self._h * J
-                A[0:6] += (self._h * self._h) * J
             if self.nsub > 1:
                 A = np.linalg.matrix_power(A, self.nsub)
             self.A = A.copy()

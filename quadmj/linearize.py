@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 from quadmj.errors import UncontrollableError
+from quadmj.kernels import drag_force_jacobian
 from quadmj.plant import Plant, _skew
 
 __all__ = ["continuous", "Linearizer", "controllability_report", "check_controllable", "drag_jacobian"]
@@ -153,58 +154,6 @@ def drag_jacobian(
     return out
 
 
-def drag_jacobian_batch(plant: Plant, states: np.ndarray) -> np.ndarray:
-    """:func:`drag_jacobian` (with ``frozen_seen=True``) at many full states at once, (N, 6, nx).
-
-    The mass matrix of a free body in MuJoCo's coordinates (world linear, body angular velocity) is
-    ``[[m I, -m R [c]x], [m [c]x R', I_O]]`` with ``c`` the CoM in the body frame, so it is assembled
-    and inverted in one batch instead of calling ``mj_solveM`` per point.
-    """
-    m = plant.model
-    N = len(states)
-    nx = plant.nx
-    out = np.zeros((N, 6, nx))
-    if not plant.has_drag:
-        return out
-    qa = plant.qpos_adr
-    from scipy.spatial.transform import Rotation
-
-    quat = states[:, qa + 3 : qa + 7]
-    R = Rotation.from_quat(quat, scalar_first=True).as_matrix()
-    v = states[:, m.nq + plant.dof_adr : m.nq + plant.dof_adr + 3]
-    w = states[:, m.nq + plant.dof_adr + 3 : m.nq + plant.dof_adr + 6]
-    v_b = np.einsum("nji,nj->ni", R, v)
-    D = plant.drag_matrix
-    wrench = np.concatenate([v_b, w], axis=1) @ D.T
-    f_b, tau_b = wrench[:, :3], wrench[:, 3:]
-    C = _skew(plant.com_offset)
-    Dv, Dw = D[:, :3], D[:, 3:]
-
-    def skew_b(a: np.ndarray) -> np.ndarray:
-        z = np.zeros(len(a))
-        return np.stack(
-            [np.stack([z, -a[:, 2], a[:, 1]], 1), np.stack([a[:, 2], z, -a[:, 0]], 1),
-             np.stack([-a[:, 1], a[:, 0], z], 1)], 1)  # fmt: skip
-
-    Svb = skew_b(v_b)
-    G = np.zeros((N, 6, nx))
-    G[:, :3, 3:6] = R @ (-skew_b(f_b) + Dv[:3] @ Svb)
-    G[:, 3:, 3:6] = (Dv[3:] + C @ Dv[:3]) @ Svb - (skew_b(tau_b) + C @ skew_b(f_b))
-    G[:, :3, 6:9] = R @ Dv[:3] @ np.transpose(R, (0, 2, 1))
-    G[:, 3:, 6:9] = (Dv[3:] + C @ Dv[:3]) @ np.transpose(R, (0, 2, 1))
-    G[:, :3, 9:12] = R @ Dw[:3]
-    G[:, 3:, 9:12] = Dw[3:] + C @ Dw[:3]
-    mass = plant.mass
-    c = plant.com_offset
-    I_o = plant.inertia + mass * (c @ c * np.eye(3) - np.outer(c, c))
-    Mm = np.zeros((N, 6, 6))
-    Mm[:, :3, :3] = mass * np.eye(3)
-    Mm[:, :3, 3:] = -mass * R @ C
-    Mm[:, 3:, :3] = mass * C @ np.transpose(R, (0, 2, 1))
-    Mm[:, 3:, 3:] = I_o
-    return np.linalg.solve(Mm, G)
-
-
 class Linearizer:
     """Discrete-time FD linearization through :func:`mujoco.mjd_transitionFD`, preallocated.
 
@@ -240,15 +189,26 @@ class Linearizer:
         self.B = np.zeros((nx, nu))
         self.C = np.zeros((ns, nx))
         self.D = np.zeros((ns, nu))
-        self._J = np.zeros((6, nx))
+        self._Gt = np.zeros((nx, 6))
+        self._X = np.zeros((nx, 6))
+        self._Ccom = _skew(plant.com_offset)
         self.data = mujoco.MjData(m)
         self._h = m.opt.timestep
 
     def _drag_correction(self, d: mujoco.MjData, A: np.ndarray) -> None:
-        """Semi-implicit Euler: ``v+ = v + h a``, ``q+ = q (+) h v+``; drag enters both rows."""
-        J = drag_jacobian(self.plant, d, self._J, frozen_seen=True)
+        """Add the rotor-drag Jacobian ``mjd_transitionFD`` misses (compiled; :func:`drag_jacobian` is its spec).
+
+        Semi-implicit Euler: ``v+ = v + h a``, ``q+ = q (+) h v+``; drag enters both rows.
+        """
+        p = self.plant
+        a, v = p.qpos_adr, p.dof_adr
+        drag_force_jacobian(
+            d.qpos[a + 3 : a + 7], d.qvel[v : v + 3], d.qvel[v + 3 : v + 6], p.drag_matrix, self._Ccom, self._Gt
+        )
+        mujoco.mj_solveM(p.model, d, self._X, self._Gt)
+        J = self._X.T
         h = self._h
-        nv = self.plant.model.nv
+        nv = p.model.nv
         A[nv : 2 * nv] += h * J
         A[:nv] += (h * h) * J
 

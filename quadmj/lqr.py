@@ -31,7 +31,7 @@ from scipy.integrate import solve_ivp
 from quadmj.config import LQRConfig, Riccati
 from quadmj.errors import ConfigError
 from quadmj.kernels import lqr_control
-from quadmj.linearize import Linearizer, drag_jacobian_batch
+from quadmj.linearize import Linearizer
 from quadmj.plant import Plant
 from quadmj.reference import Reference
 
@@ -213,22 +213,15 @@ def linearize_along(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Discrete (A_k, B_k) of one control step at every reference point (``nsub`` physics steps).
 
-    ``mjd_transitionFD`` at each point, plus the rotor-drag Jacobian it cannot see, computed for all
-    points in one batch (:func:`quadmj.linearize.drag_jacobian_batch`).
+    ``mjd_transitionFD`` at each point, plus the rotor-drag Jacobian it cannot see (the same
+    :class:`~quadmj.linearize.Linearizer` the EKF uses).
     """
-    lin = Linearizer(plant, with_drag=False)
+    lin = Linearizer(plant)
     N, nx, nu = ref.n, plant.nx, plant.nu
     A = np.empty((N, nx, nx))
     B = np.empty((N, nx, nu))
-    if plant.has_drag:
-        J = drag_jacobian_batch(plant, ref.state)
-        h = plant.timestep
-        nv = plant.model.nv
     for k in range(N):
         Ak, Bk = lin.at(ref.state[k], ref.u[k])
-        if plant.has_drag:
-            Ak[nv : 2 * nv] += h * J[k]
-            Ak[:nv] += (h * h) * J[k]
         if nsub == 1:
             A[k], B[k] = Ak, Bk
         else:

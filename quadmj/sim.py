@@ -265,8 +265,8 @@ def fly(
     pr = ref.state[:, qa : qa + 3]
     diverge = cfg.run.diverge_distance
     mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
-    stuck_pos = np.zeros(3)
-    stuck_quat = np.array([1.0, 0, 0, 0])
+    stuck_pos = np.full(3, np.nan)  # last delivered sample; NaN until the first one
+    stuck_quat = np.full(4, np.nan)
     uc = np.empty(nu)
     lo, hi = truth.thrust_min, truth.thrust_max
     status, error = Status.OK, None
@@ -291,7 +291,9 @@ def fly(
             mode = faults.mocap(tk) if faults.active and mocap_on else MocapMode.OK
             meas = sensors.measure(k, d, mocap_ok=mode != MocapMode.DROPOUT)
             if mocap_on and meas.has_mocap:
-                if mode == MocapMode.STUCK:
+                if mode == MocapMode.STUCK and np.isnan(stuck_pos[0]):
+                    meas.has_mocap = False  # stuck before any sample: the tracker delivers nothing
+                elif mode == MocapMode.STUCK:
                     meas.mocap_pos[:] = stuck_pos
                     meas.mocap_quat[:] = stuck_quat
                 else:
