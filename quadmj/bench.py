@@ -55,16 +55,22 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}"])
     plant = Plant.from_path(cfg.run.model)
     setup = prepare(plant, cfg)
+    state0, u0 = setup.ref.state[0], setup.ref.u[0]
+    # Machine speed drifts on shared hosts: the bare-MuJoCo reference is taken right before and right after
+    # the timed flight and averaged, so both halves of the ratio see the same machine.
+    mj_before = bench_mujoco(plant, state0, u0)
     res = fly(setup, timing=True)
+    mj_after = bench_mujoco(plant, state0, u0)
     cfg10 = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.jacobian_every=10"])
     setup10 = prepare(plant, cfg10)
     res10 = fly(setup10, timing=True)
-    mj = bench_mujoco(plant, setup.ref.state[0], setup.ref.u[0])
+    mj = 0.5 * (mj_before + mj_after)
     loop = float(np.median(res.log["step_us"]))
     return {
         "scenario": f"helix-a, first {duration:g} s, 500 Hz",
         "loop_us": loop,
         "mujoco_us": mj,
+        "mujoco_us_before_after": [mj_before, mj_after],
         "loop_ratio": loop / mj,
         "rtf": res.metrics["rtf"],
         "rtf_jac10": res10.metrics["rtf"],

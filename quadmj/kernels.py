@@ -321,6 +321,19 @@ def _skew(a: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _mm(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """3x3 product by loops (BLAS call overhead dominates at this size)."""
+    C = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += A[i, k] * B[k, j]
+            C[i, j] = s
+    return C
+
+
+@njit(cache=True)
 def drag_force_jacobian(
     q: np.ndarray, v: np.ndarray, w: np.ndarray, D: np.ndarray, C: np.ndarray, Gt: np.ndarray
 ) -> None:
@@ -331,24 +344,29 @@ def drag_force_jacobian(
     """
     R = np.empty((3, 3))
     quat_to_mat(q, R)
-    vb = R.T @ v
-    tw = np.empty(6)
-    tw[:3] = vb
-    tw[3:] = w
-    wrench = D @ tw
-    f_b = wrench[:3].copy()
-    tau_b = wrench[3:].copy()
-    Dv = D[:, :3].copy()
-    Dw = D[:, 3:].copy()
+    Rt = R.T.copy()
+    vb = np.zeros(3)
+    for i in range(3):
+        vb[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
+    f_b = np.zeros(3)
+    tau_b = np.zeros(3)
+    for i in range(3):
+        for j in range(3):
+            f_b[i] += D[i, j] * vb[j] + D[i, 3 + j] * w[j]
+            tau_b[i] += D[3 + i, j] * vb[j] + D[3 + i, 3 + j] * w[j]
+    Dvf = D[:3, :3].copy()
+    Dvt = D[3:, :3].copy()
+    Dwf = D[:3, 3:].copy()
+    Dwt = D[3:, 3:].copy()
     Svb = _skew(vb)
-    Dt = Dv[3:] + C @ Dv[:3]
+    Dt = Dvt + _mm(C, Dvf)
+    G1 = _mm(R, -_skew(f_b) + _mm(Dvf, Svb))
+    G2 = _mm(Dt, Svb) - (_skew(tau_b) + _mm(C, _skew(f_b)))
+    G3 = _mm(_mm(R, Dvf), Rt)
+    G4 = _mm(Dt, Rt)
+    G5 = _mm(R, Dwf)
+    G6 = Dwt + _mm(C, Dwf)
     Gt[:] = 0.0
-    G1 = R @ (-_skew(f_b) + Dv[:3] @ Svb)
-    G2 = Dt @ Svb - (_skew(tau_b) + C @ _skew(f_b))
-    G3 = R @ Dv[:3] @ R.T
-    G4 = Dt @ R.T
-    G5 = R @ Dw[:3]
-    G6 = Dw[3:] + C @ Dw[:3]
     for i in range(3):
         for j in range(3):
             Gt[3 + j, i] = G1[i, j]
