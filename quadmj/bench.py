@@ -6,7 +6,10 @@ the same run are not. Keys (``--json``):
 - ``loop_us``: median wall time of one control step of the full loop at 500 Hz on helix A — EKF with a
   fresh FD Jacobian (``mjd_transitionFD``) every step, TVLQR, sensors, noise, logging and ``mj_step``;
 - ``mujoco_us``: median of the bare MuJoCo work of one step in the same run: the same
-  ``mjd_transitionFD`` call the loop makes plus two ``mj_step`` (truth and EKF prediction);
+  ``mjd_transitionFD`` call the loop makes plus two ``mj_step`` (truth and EKF prediction), under the
+  loop's conditions (MuJoCo's profiling timer callback off, see :mod:`quadmj.mjc`); taken right before
+  and right after the timed flight and averaged; ``mujoco_us_timers_on`` is the same with the
+  bindings' default timer callback, for scale;
 - ``loop_ratio`` = loop_us / mujoco_us (goal <= 2.0);
 - ``rtf`` / ``rtf_jac10``: real-time factor of the loop with the Jacobian refreshed every step / every
   10 steps (goal rtf >= 20);
@@ -22,14 +25,22 @@ import numpy as np
 
 from quadmj.config import load_scenario
 from quadmj.linearize import Linearizer
+from quadmj.mjc import timers_off
 from quadmj.plant import Plant
 from quadmj.sim import fly, prepare
 
 __all__ = ["bench_loop", "bench_all"]
 
 
-def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 3000) -> float:
-    """Median µs of one ``mjd_transitionFD`` (A and sensor C, as the EKF calls it) plus two ``mj_step``."""
+def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 3000, timers: bool = False) -> float:
+    """Median µs of one ``mjd_transitionFD`` (A and sensor C, as the EKF calls it) plus two ``mj_step``.
+
+    ``timers`` False measures as the loop runs, with MuJoCo's profiling timer callback off
+    (:func:`quadmj.mjc.timers_off`); True measures with the bindings' default callback installed.
+    """
+    if not timers:
+        with timers_off():
+            return bench_mujoco(plant, state, ctrl, reps, timers=True)
     m = plant.model
     lin = Linearizer(plant, with_drag=False)
     d1 = plant.make_data(state)
@@ -61,6 +72,7 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     mj_before = bench_mujoco(plant, state0, u0)
     res = fly(setup, timing=True)
     mj_after = bench_mujoco(plant, state0, u0)
+    mj_timers = bench_mujoco(plant, state0, u0, timers=True)
     cfg10 = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.jacobian_every=10"])
     setup10 = prepare(plant, cfg10)
     res10 = fly(setup10, timing=True)
@@ -71,6 +83,7 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "loop_us": loop,
         "mujoco_us": mj,
         "mujoco_us_before_after": [mj_before, mj_after],
+        "mujoco_us_timers_on": mj_timers,
         "loop_ratio": loop / mj,
         "rtf": res.metrics["rtf"],
         "rtf_jac10": res10.metrics["rtf"],

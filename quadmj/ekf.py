@@ -24,8 +24,8 @@ import mujoco
 import numpy as np
 from scipy.stats import chi2
 
+from quadmj import kernels
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
-from quadmj.kernels import cov_predict, imu_mocap_update, kalman_update
 from quadmj.linearize import Linearizer
 from quadmj.plant import Plant
 from quadmj.sensors import Measurement, SensorModel
@@ -141,13 +141,8 @@ class EKF:
         # large on the damped velocity and yaw-rate states).
         self.lin = Linearizer(plant)
         self.every = cfg.jacobian_every
-        self._k = 0
-        self.A = np.eye(nx)
-        self.h_pred = np.zeros(m.nsensordata)
-        self._dx = np.zeros(nx)
+        self._out = np.zeros(3)
         self.gate_prob = cfg.nis_gate
-        self.rejected_total = 0
-        self._prior_sensors()
         if self.suite == SensorSuite.IMU_MOCAP:
             sl = plant.sensor_slices
             self.rows_imu = np.r_[
@@ -173,7 +168,6 @@ class EKF:
             self.R_full = np.diag(sig**2)
             self.gate_full = chi2.ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
         self._need_C = self.suite == SensorSuite.IMU_MOCAP
-        self._stats = np.zeros(7)
         # Gate lock-out recovery (PX4's EKF2 resets a state after a timeout of rejections): a measurement group
         # rejected for gate_timeout seconds means the filter, not the sensor, is wrong — an unmodelled force
         # (rotor loss, wind) has moved the truth beyond the covariance. P is then inflated so that the group's
@@ -181,91 +175,89 @@ class EKF:
         self.timeout_imu = int(round(cfg.gate_timeout / dt)) if cfg.gate_timeout > 0 else 0
         every = int(round(1.0 / (sensors.mocap_rate * dt))) if sensors.suite == SensorSuite.IMU_MOCAP else 1
         self.timeout_mocap = int(round(cfg.gate_timeout / (every * dt))) if cfg.gate_timeout > 0 else 0
-        self._rej_imu = 0
-        self._rej_mocap = 0
-        self.gate_resets = 0
-        self.stale_total = 0
-        self._last_mp = np.full(3, np.nan)
-        self._last_mq = np.full(4, np.nan)
-        self._I = np.eye(nx)
+        self.pack = self._make_pack()
+        kernels.ekf_prior_sensors(self.pack)
 
-    def _prior_sensors(self) -> None:
-        """Sensor prediction at the prior (read before any FD call: FD leaves derived fields perturbed)."""
-        mujoco.mj_forward(self.m, self.d)
-        self.h_pred[:] = self.d.sensordata
+    def _make_pack(self) -> kernels.EkfPack:
+        """The arrays and parameters the compiled stages (:mod:`quadmj.kernels`) work on, views of this filter."""
+        p, m, d, lin = self.plant, self.m, self.d, self.lin
+        nx = p.nx
+        imu = self.suite == SensorSuite.IMU_MOCAP
+        ip = np.array(
+            [
+                m.nq, m.nv, m.na, p.qpos_adr, p.dof_adr, self.sl_mq.start if imu else 0, self.every, self.nsub,
+                self.timeout_imu, self.timeout_mocap, int(lin.with_drag), int(self._need_C),
+                kernels.SUITE_IMU_MOCAP if imu else kernels.SUITE_FULL, int(p.has_drag), int(lin.centered),
+            ],
+            dtype=np.int64,
+        )  # fmt: skip
+        fp = np.array(
+            [lin.eps, p.timestep, getattr(self, "gate_imu", np.inf), getattr(self, "gate_mocap", np.inf),
+             getattr(self, "gate_full", np.inf)]
+        )  # fmt: skip
+        z66 = np.zeros((6, 6))
+        return kernels.EkfPack(
+            mptr=m._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl,
+            sensordata=d.sensordata, xfrc=d.xfrc_applied[p.body_id], x=self.x, P=self.P, A=np.eye(nx),
+            A_fd=lin.A, C=lin.C, h_pred=np.zeros(m.nsensordata), Q=self.Q, dx=np.zeros(nx), stats=np.zeros(7),
+            Gt=lin._Gt, X=lin._X, Ccom=lin._Ccom, D=p.drag_matrix, zero3=np.zeros(3),
+            R_imu=self.R_imu if imu else z66, R_mocap=self.R_mocap if imu else z66,
+            H_att=self.H_att if imu else np.zeros((3, nx)),
+            rows_imu=self.rows_imu.astype(np.int64) if imu else np.zeros(6, np.int64),
+            rows_mp=self.rows_mp.astype(np.int64) if imu else np.zeros(3, np.int64),
+            last_mp=np.full(3, np.nan), last_mq=np.full(4, np.nan),
+            R_full=np.zeros((nx, nx)) if imu else self.R_full, I=np.eye(nx), nu_full=np.zeros(nx),
+            cnt=np.zeros(6, dtype=np.int64), ip=ip, fp=fp,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ state of the filter
+    @property
+    def A(self) -> np.ndarray:
+        """(nx, nx) the Jacobian of one control step used by the last covariance prediction."""
+        return self.pack.A
+
+    @property
+    def h_pred(self) -> np.ndarray:
+        """(nsensordata,) the sensor outputs predicted at the prior."""
+        return self.pack.h_pred
+
+    @property
+    def rejected_total(self) -> int:
+        """Measurement groups rejected so far (gate or stale)."""
+        return int(self.pack.cnt[kernels.CNT_REJECTED])
+
+    @property
+    def gate_resets(self) -> int:
+        """Gate timeouts so far (P inflated to readmit a locked-out group)."""
+        return int(self.pack.cnt[kernels.CNT_GATE_RESETS])
+
+    @property
+    def stale_total(self) -> int:
+        """Motion-capture samples refused as stale (bit-identical to the previous one)."""
+        return int(self.pack.cnt[kernels.CNT_STALE])
 
     # ------------------------------------------------------------------ update
-    def _linearize(self) -> None:
-        if self._k % self.every == 0:
-            self.lin.at_data(self.d, with_B=False, with_C=self._need_C)
-            A = self.lin.A
-            if self.nsub > 1:
-                A = np.linalg.matrix_power(A, self.nsub)
-            self.A = A.copy()
-        self._k += 1
-
     def update(self, meas: Measurement) -> UpdateStats:
         """Correct the prior with this step's measurements; returns NIS statistics.
 
         Also linearizes at the prior (``A`` for the next prediction and the sensor Jacobian ``C``).
-        The algebra runs in compiled kernels (:mod:`quadmj.kernels`); :meth:`update_reference` is the same
-        update in plain NumPy, kept as the executable specification the tests compare against.
+        Runs the compiled stage :func:`quadmj.kernels.ekf_update` (the one the flight loop runs);
+        :meth:`update_reference` is the same update in plain NumPy, kept as the executable specification
+        the tests compare against.
         """
-        self._linearize()
-        dx = self._dx
-        if self.suite == SensorSuite.IMU_MOCAP:
-            if not meas.has_imu:
-                return UpdateStats(np.nan, 0, 0)
-            # A motion-capture sample identical to the bit to the previous one is stale (a frozen tracker:
-            # real samples always carry noise). It is refused outright and never reopens the gate.
-            has_mocap = meas.has_mocap
-            stale = 0
-            if has_mocap:
-                if np.array_equal(meas.mocap_pos, self._last_mp) and np.array_equal(meas.mocap_quat, self._last_mq):
-                    has_mocap, stale = False, 1
-                else:
-                    self._last_mp[:] = meas.mocap_pos
-                    self._last_mq[:] = meas.mocap_quat
-            st = self._stats
-            imu_mocap_update(
-                self.P, self.lin.C, self.h_pred, self.rows_imu, self.rows_mp, self.sl_mq.start, self.H_att, meas.imu,
-                has_mocap, meas.mocap_pos, meas.mocap_quat, self.R_imu, self.R_mocap, self.gate_imu,
-                self.gate_mocap, dx, st,
-            )  # fmt: skip
-            self.stale_total += stale
-            rejected = int(st[2]) + stale
-            self.rejected_total += rejected
-            if st[1] > 0:
-                self.plant.add(self.x, dx, out=self.x)
-            self._rej_imu = self._rej_imu + 1 if st[5] else 0
-            if has_mocap:
-                self._rej_mocap = self._rej_mocap + 1 if st[6] else 0
-            if self.timeout_imu and self._rej_imu >= self.timeout_imu:
-                self._reopen(st[3], 6)
-                self._rej_imu = 0
-            if self.timeout_mocap and self._rej_mocap >= self.timeout_mocap:
-                self._reopen(st[4], 6)
-                self._rej_mocap = 0
-            return UpdateStats(float(st[0]), int(st[1]), rejected)
-        if not meas.has_full:
-            return UpdateStats(np.nan, 0, 0)
-        nu = self.plant.diff(meas.full, self.x)
-        nis = kalman_update(self.P, self._I, nu, self.R_full, self.gate_full, dx)
-        if not np.isfinite(nis) or nis > self.gate_full:
-            self.rejected_total += 1
-            return UpdateStats(np.nan, 0, 1)
-        self.plant.add(self.x, dx, out=self.x)
-        return UpdateStats(nis, self.plant.nx, 0)
-
-    def _reopen(self, nis: float, dof: int) -> None:
-        """Inflate P so that a locked-out group's NIS drops to its degrees of freedom (gate timeout)."""
-        if np.isfinite(nis) and nis > dof:
-            self.P *= nis / dof
-        self.gate_resets += 1
+        out = self._out
+        kernels.ekf_update(
+            self.pack, meas.has_imu, meas.imu, meas.has_mocap, meas.mocap_pos, meas.mocap_quat, meas.has_full,
+            meas.full, out,
+        )  # fmt: skip
+        return UpdateStats(float(out[0]), int(out[1]), int(out[2]))
 
     def update_reference(self, meas: Measurement) -> UpdateStats:
-        """:meth:`update` in plain NumPy (slow; the specification of the compiled kernels)."""
-        self._linearize()
+        """:meth:`update` in plain NumPy (slow; the specification of the compiled kernels).
+
+        The gates, without the stale-sample refusal and the gate timeout (plain control flow in the stage).
+        """
+        kernels.ekf_linearize(self.pack)
         groups = []  # (H, nu, R, gate)
         if self.suite == SensorSuite.IMU_MOCAP:
             C = self.lin.C
@@ -290,7 +282,7 @@ class EKF:
                 rejected += 1
                 continue
             accepted.append((H, nu, R))
-        self.rejected_total += rejected
+        self.pack.cnt[kernels.CNT_REJECTED] += rejected
         if not accepted:
             return UpdateStats(np.nan, 0, rejected)
         H = np.vstack([a[0] for a in accepted])
@@ -300,23 +292,18 @@ class EKF:
         S = H @ PHt + R
         K = np.linalg.solve(S, PHt.T).T
         nis = float(nu @ np.linalg.solve(S, nu))
-        self.P = P - K @ S @ K.T
-        self.P = 0.5 * (self.P + self.P.T)
+        P_new = P - K @ S @ K.T
+        self.P[:] = 0.5 * (P_new + P_new.T)  # in place: the compiled stages hold this array
         self.plant.add(self.x, K @ nu, out=self.x)
         return UpdateStats(nis, len(nu), rejected)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, u: np.ndarray) -> None:
-        """Propagate the estimate through ``mj_step`` with command ``u`` [N] and the covariance with A."""
-        d = self.d
-        self.plant.set_state(d, self.x)
-        d.ctrl[:] = u
-        for _ in range(self.nsub):
-            self.plant.apply_drag(d)
-            mujoco.mj_step(self.m, d)
-        self.plant.get_state(d, self.x)
-        cov_predict(self.P, self.A, self.Q)
-        self._prior_sensors()
+        """Propagate the estimate through ``mj_step`` with command ``u`` [N] and the covariance with A.
+
+        Runs the compiled stage :func:`quadmj.kernels.ekf_predict`.
+        """
+        kernels.ekf_predict(self.pack, np.ascontiguousarray(u, dtype=float))
 
     @property
     def position_cov(self) -> np.ndarray:

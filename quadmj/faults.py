@@ -89,3 +89,38 @@ class FaultSchedule:
     def glitch_used(self) -> None:
         """Mark the one-shot position glitch as delivered."""
         self._glitch_done = True
+
+    # ------------------------------------------------------------------ whole-flight tables (compiled loop)
+    @property
+    def rotor_step(self) -> int:
+        """Control step at which the rotor fault edits the model (-1: none)."""
+        return self._rotor_k
+
+    def wind_table(self, t: np.ndarray) -> np.ndarray:
+        """(N, 3) world air velocity [m/s] at each control time ``t`` (zeros when calm): :meth:`wind` per step."""
+        out = np.zeros((len(t), 3))
+        if self.has_wind:
+            for k, tk in enumerate(t):
+                out[k] = self.wind(float(tk))
+        return out
+
+    def mocap_table(self, t: np.ndarray, mocap_every: int) -> np.ndarray:
+        """(N,) :class:`MocapMode` of each control step, as :meth:`mocap` and :meth:`glitch_used` play out.
+
+        The one-shot glitch is pending from its time on and lands on the first motion-capture sample that is
+        neither dropped nor stuck; the table marks that step only.
+        """
+        out = np.zeros(len(t), dtype=np.int64)
+        saved = self._glitch_done
+        try:
+            for k, tk in enumerate(t):
+                mode = self.mocap(float(tk))
+                if mode == MocapMode.GLITCH:
+                    if k % mocap_every == 0:
+                        self.glitch_used()
+                    else:
+                        mode = MocapMode.OK
+                out[k] = mode
+        finally:
+            self._glitch_done = saved
+        return out

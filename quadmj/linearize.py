@@ -20,7 +20,8 @@ import mujoco
 import numpy as np
 
 from quadmj.errors import UncontrollableError
-from quadmj.kernels import drag_force_jacobian
+from quadmj.kernels import fd_linearize, linearize_points
+from quadmj.mjc import timers_off
 from quadmj.plant import Plant, _skew
 
 __all__ = ["continuous", "Linearizer", "controllability_report", "check_controllable", "drag_jacobian"]
@@ -195,34 +196,45 @@ class Linearizer:
         self.data = mujoco.MjData(m)
         self._h = m.opt.timestep
 
-    def _drag_correction(self, d: mujoco.MjData, A: np.ndarray) -> None:
-        """Add the rotor-drag Jacobian ``mjd_transitionFD`` misses (compiled; :func:`drag_jacobian` is its spec).
-
-        Semi-implicit Euler: ``v+ = v + h a``, ``q+ = q (+) h v+``; drag enters both rows.
-        """
-        p = self.plant
-        a, v = p.qpos_adr, p.dof_adr
-        drag_force_jacobian(
-            d.qpos[a + 3 : a + 7], d.qvel[v : v + 3], d.qvel[v + 3 : v + 6], p.drag_matrix, self._Ccom, self._Gt
-        )
-        mujoco.mj_solveM(p.model, d, self._X, self._Gt)
-        J = self._X.T
-        h = self._h
-        nv = p.model.nv
-        A[nv : 2 * nv] += h * J
-        A[:nv] += (h * h) * J
-
     def at_data(self, d: mujoco.MjData, with_B: bool = True, with_C: bool = False) -> None:
         """Linearize at the state and ctrl held in ``d`` (whose xfrc must hold the nominal drag).
 
-        Fills ``self.A`` and, on request, ``self.B`` and ``self.C``. ``d`` is left unchanged.
+        Fills ``self.A`` and, on request, ``self.B`` and ``self.C``. ``d``'s state is left unchanged.
+        Runs :func:`quadmj.kernels.fd_linearize` (``mjd_transitionFD`` plus the compiled rotor-drag term),
+        the same call the estimator makes.
         """
-        m = self.plant.model
-        mujoco.mjd_transitionFD(
-            m, d, self.eps, self.centered, self.A, self.B if with_B else None, self.C if with_C else None, None
-        )
-        if self.with_drag:
-            self._drag_correction(d, self.A)
+        p = self.plant
+        fd_linearize(
+            p.model._address, d._address, self.eps, self.centered, self.A, self.B, self.C, with_B, with_C,
+            self.with_drag, d.qpos, d.qvel, p.qpos_adr, p.dof_adr, p.drag_matrix, self._Ccom, self._Gt, self._X,
+            self._h,
+        )  # fmt: skip
+
+    def along(
+        self, states: np.ndarray, ctrls: np.ndarray, nsub: int = 1, progress=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Discrete ``(A_k, B_k)`` of one control step (``nsub`` physics steps) at every row of ``states``.
+
+        Each point as :meth:`at` does it, compiled (:func:`quadmj.kernels.linearize_points`);
+        ``progress(k, N)`` is called every 2000 points.
+        """
+        p, d = self.plant, self.data
+        states = np.ascontiguousarray(states, dtype=float)
+        ctrls = np.ascontiguousarray(ctrls, dtype=float)
+        N, nx, nu = len(states), p.nx, p.nu
+        A = np.empty((N, nx, nx))
+        B = np.empty((N, nx, nu))
+        with timers_off():
+            for k0 in range(0, N, 2000):
+                if progress is not None:
+                    progress(k0, N)
+                linearize_points(
+                    p.model._address, d._address, d.qpos, d.qvel, d.act, d.ctrl, d.xfrc_applied[p.body_id], states,
+                    ctrls, k0, min(N, k0 + 2000), self.eps, self.centered, self.with_drag, p.has_drag, p.qpos_adr,
+                    p.dof_adr, p.drag_matrix, self._Ccom, self._Gt, self._X, self._h, nsub, self.A, self.B, self.C,
+                    A, B,
+                )  # fmt: skip
+        return A, B
 
     def at(
         self, state: np.ndarray, ctrl: np.ndarray, with_B: bool = True, with_C: bool = False

@@ -216,26 +216,7 @@ def linearize_along(
     ``mjd_transitionFD`` at each point, plus the rotor-drag Jacobian it cannot see (the same
     :class:`~quadmj.linearize.Linearizer` the EKF uses).
     """
-    lin = Linearizer(plant)
-    N, nx, nu = ref.n, plant.nx, plant.nu
-    A = np.empty((N, nx, nx))
-    B = np.empty((N, nx, nu))
-    for k in range(N):
-        Ak, Bk = lin.at(ref.state[k], ref.u[k])
-        if nsub == 1:
-            A[k], B[k] = Ak, Bk
-        else:
-            # Hold the input over nsub identical physics steps (linearized at the same point).
-            Ap = np.linalg.matrix_power(Ak, nsub)
-            acc = np.zeros_like(Bk)
-            Ai = np.eye(nx)
-            for _ in range(nsub):
-                acc += Ai @ Bk
-                Ai = Ai @ Ak
-            A[k], B[k] = Ap, acc
-        if progress is not None and k % 2000 == 0:
-            progress(k, N)
-    return A, B
+    return Linearizer(plant).along(ref.state, ref.u, nsub, progress)
 
 
 def schedule_gains(

@@ -30,14 +30,16 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from quadmj import kernels
 from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, to_dict
 from quadmj.ekf import EKF
 from quadmj.errors import ConfigError, DivergenceError
-from quadmj.faults import FaultSchedule, MocapMode
-from quadmj.kernels import rotor_power
+from quadmj.faults import FaultSchedule
+from quadmj.kernels import DIV_BADQACC, DIV_NONFINITE, DIV_OK, fly_chunk, rotor_power
 from quadmj.linearize import check_controllable
 from quadmj.lqr import GainSchedule, TrackingController, schedule_gains
 from quadmj.metrics import compute_metrics
+from quadmj.mjc import timers_off
 from quadmj.plant import Plant
 from quadmj.reference import Reference, build_reference, flat_outputs
 from quadmj.runlog import RunDir, git_commit, versions
@@ -134,13 +136,70 @@ def prepare(
     return FlightSetup(plant, cfg, ref, gains, nsub, plan, time.perf_counter() - t0)
 
 
-def _integrator(m: mujoco.MjModel) -> Callable:
-    integ = m.opt.integrator
-    if integ == mujoco.mjtIntegrator.mjINT_EULER:
-        return mujoco.mj_Euler
-    if integ in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
-        return mujoco.mj_implicit
-    raise ConfigError("the truth integrator must be Euler, implicit or implicitfast")
+_CHUNK = 250  # control steps per compiled stretch (0.5 s at 500 Hz): Ctrl-C and progress stay responsive
+_TIMED_CHUNK = 50  # with timing=True, step_us is the mean over stretches this long
+_CHECK_EVERY = 25  # divergence checks every this many steps (inside the compiled loop)
+
+
+def _packs(
+    truth: Plant, d: mujoco.MjData, ekf: EKF, ctrl: TrackingController, sensors: SensorModel, faults: FaultSchedule,
+    cfg: ScenarioConfig, ref: Reference, nsub: int, w_noise: np.ndarray, u_noise: np.ndarray, L: dict,
+    P_hist: np.ndarray,
+) -> tuple:  # fmt: skip
+    """The compiled loop's view of this flight: (TruthPack, EkfPack, SensorPack, CtrlPack, LogPack)."""
+    tm = truth.model
+    if tm.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
+        implicit = 0
+    elif tm.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
+        implicit = 1
+    else:
+        raise ConfigError("the truth integrator must be Euler, implicit or implicitfast")
+    t_ip = np.array(
+        [tm.nq, tm.nv, tm.na, truth.qpos_adr, truth.dof_adr, nsub, int(truth.has_drag), int(faults.has_wind),
+         implicit], dtype=np.int64,
+    )  # fmt: skip
+    tr = kernels.TruthPack(
+        mptr=tm._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, sensordata=d.sensordata,
+        xfrc=d.xfrc_applied[truth.body_id], warning=d.warning.number, opt_wind=tm.opt.wind, D=truth.drag_matrix,
+        lo=truth.thrust_min, hi=truth.thrust_max, w_noise=w_noise, u_noise=u_noise,
+        winds=faults.wind_table(ref.t) if faults.has_wind else np.zeros((1, 3)), uc=np.empty(truth.nu), ip=t_ip,
+    )  # fmt: skip
+    n = ref.n
+    imu = cfg.sensors.suite == SensorSuite.IMU_MOCAP
+    z3, z13 = np.zeros((1, 3)), np.zeros((1, 4))
+    if imu:
+        sl = truth.sensor_slices
+        s_ip = [kernels.SUITE_IMU_MOCAP, sensors.mocap_every, sl["gyro"].start, sl["accel"].start,
+                sl["mocap_pos"].start, sl["mocap_quat"].start]  # fmt: skip
+        modes = faults.mocap_table(ref.t, sensors.mocap_every) if faults.active else np.zeros(n, dtype=np.int64)
+    else:
+        s_ip = [kernels.SUITE_FULL, 1, 0, 0, 0, 0]
+        modes = np.zeros(n, dtype=np.int64)
+    meas = sensors.meas
+    sn = kernels.SensorPack(
+        n_gyro=sensors.n_gyro if imu else z3, n_acc=sensors.n_acc if imu else z3, n_mp=sensors.n_mp if imu else z3,
+        n_mq=sensors.n_mq if imu else z13, gyro_bias=sensors.gyro_bias if imu else np.zeros(3),
+        accel_bias=sensors.accel_bias if imu else np.zeros(3),
+        n_full=np.zeros((1, truth.nx)) if imu else sensors.n_full, modes=modes,
+        glitch=np.asarray(cfg.faults.mocap_glitch, dtype=float), stuck_pos=np.full(3, np.nan),
+        stuck_quat=np.full(4, np.nan), imu=meas.imu, mocap_pos=meas.mocap_pos, mocap_quat=meas.mocap_quat,
+        full=meas.full, ip=np.array(s_ip, dtype=np.int64),
+    )  # fmt: skip
+    g = ctrl.gains
+    ct = kernels.CtrlPack(
+        ref_state=np.ascontiguousarray(ref.state), u_ref=np.ascontiguousarray(ref.u), L=np.ascontiguousarray(g.L),
+        z=ctrl.z, lo=ctrl._lo, hi=ctrl._hi, u=ctrl.u, dt=float(ctrl.dt),
+        int_clip=float(ctrl.int_clip), integral=bool(g.integral),
+    )  # fmt: skip
+    lg = kernels.LogPack(
+        state=L["state"], est=L["est"], P_hist=P_hist, ctrl=L["ctrl"], meas=L["meas"], nis=L["nis"],
+        nis_dof=L["nis_dof"], rejected=L["rejected"],
+    )  # fmt: skip
+    for pack in (tr, ekf.pack, sn, ct, lg):
+        for name, arr in zip(pack._fields, pack, strict=True):
+            if isinstance(arr, np.ndarray) and not arr.flags.c_contiguous and name != "warning":  # a strided view
+                raise ValueError(f"{type(pack).__name__}.{name}: the compiled loop needs C-contiguous arrays")
+    return tr, ekf.pack, sn, ct, lg
 
 
 def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
@@ -204,7 +263,6 @@ def fly(
     faults = FaultSchedule(cfg.faults, truth, cfg.run.control_dt)
     x0 = ref.state[0].copy()
     d = truth.make_data(x0)
-    integrate = _integrator(tm)
 
     # --- the estimator: same MJCF, its own data; starts near (not at) the truth
     x_hat0 = x0.copy()
@@ -245,8 +303,9 @@ def fly(
     P_hist = np.empty((N, nx, nx))
     step_us = np.zeros(N) if timing else None
     clock = time.perf_counter
-    S, E, C, M = L["state"], L["est"], L["ctrl"], L["meas"]
-    nis_a, dof_a, rej_a = L["nis"], L["nis_dof"], L["rejected"]
+    S, E, C = L["state"], L["est"], L["ctrl"]
+    nis_a = L["nis"]
+    packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, ref, nsub, w_noise, u_noise, L, P_hist)
     meta = _meta(setup, sensors)
     if run_dir is not None:
         run_dir.write_meta(meta)
@@ -258,97 +317,56 @@ def fly(
     for ob in observers:
         ob.start(info)
 
-    body = truth.body_id
-    xf = d.xfrc_applied[body]
     qa = truth.qpos_adr
     a0 = tm.nq + tm.nv
     pr = ref.state[:, qa : qa + 3]
     diverge = cfg.run.diverge_distance
-    mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
-    stuck_pos = np.full(3, np.nan)  # last delivered sample; NaN until the first one
-    stuck_quat = np.full(4, np.nan)
-    uc = np.empty(nu)
-    lo, hi = truth.thrust_min, truth.thrust_max
     status, error = Status.OK, None
     k_done = 0
     energy_live = 0.0
     p_coef = float(plant.power(np.ones(1))[0])  # 1 / sqrt(2 rho A)
+    # Stretches of the flight run compiled (quadmj.kernels.fly_chunk); Python takes over between them for
+    # fault events that edit the model, observers (every step), progress and Ctrl-C.
+    chunk = 1 if observers else (_TIMED_CHUNK if timing else _CHUNK)
+    rotor_k = faults.rotor_step
+    fly_chunk(0, 0, *packs, diverge, _CHECK_EVERY)  # compiles (or loads) the loop outside the timed flight
     wall0 = time.perf_counter()
     try:
-        for k in range(N):
-            if timing:
+        k = 0
+        with timers_off():  # MuJoCo profiling clock reads: ~25 % of a step here, never read
+            while k < N:
+                k_end = min(N, k + chunk)
+                if k < rotor_k < k_end:
+                    k_end = rotor_k
+                if k == rotor_k:
+                    faults.at_step(k)
                 tic = clock()
-            tk = ref.t[k]
-            if faults.active:
-                faults.at_step(k)
-            wind = faults.wind(tk) if faults.has_wind else None
-            if wind is not None:
-                tm.opt.wind[:] = wind
-            # 1. truth forces at x_k (drag + disturbance), forward pass, sensors
-            truth.apply_drag(d, wind)
-            xf += w_noise[k]
-            mujoco.mj_forward(tm, d)
-            mode = faults.mocap(tk) if faults.active and mocap_on else MocapMode.OK
-            meas = sensors.measure(k, d, mocap_ok=mode != MocapMode.DROPOUT)
-            if mocap_on and meas.has_mocap:
-                if mode == MocapMode.STUCK and np.isnan(stuck_pos[0]):
-                    meas.has_mocap = False  # stuck before any sample: the tracker delivers nothing
-                elif mode == MocapMode.STUCK:
-                    meas.mocap_pos[:] = stuck_pos
-                    meas.mocap_quat[:] = stuck_quat
-                else:
-                    if mode == MocapMode.GLITCH:
-                        meas.mocap_pos += np.asarray(cfg.faults.mocap_glitch)
-                        faults.glitch_used()
-                    stuck_pos[:] = meas.mocap_pos
-                    stuck_quat[:] = meas.mocap_quat
-            # 2. estimator update (measurements only)
-            st = ekf.update(meas)
-            # 3. control from the estimate
-            u = ctrl(k, ekf.x)
-            # 4. truth advances with noisy commands; the estimator predicts with what was sent
-            np.add(u, u_noise[k], out=uc)
-            np.clip(uc, lo, hi, out=uc)
-            d.ctrl[:] = uc
-            mujoco.mj_forwardSkip(tm, d, mujoco.mjtStage.mjSTAGE_VEL, 1)
-            truth.get_state(d, S[k])
-            integrate(tm, d)
-            for _ in range(nsub - 1):
-                truth.apply_drag(d, wind)
-                xf += w_noise[k]
-                mujoco.mj_step(tm, d)
-            E[k] = ekf.x
-            P_hist[k] = ekf.P
-            C[k] = u
-            sensors.write_row(M[k])
-            nis_a[k] = st.nis
-            dof_a[k] = st.dof
-            rej_a[k] = st.rejected
-            ekf.predict(u)
-            k_done = k + 1
-            if timing:
-                step_us[k] = (clock() - tic) * 1e6
-            if observers:
-                energy_live += rotor_power(S[k, a0:], p_coef) * cfg.run.control_dt
-                fr = Frame(
-                    k=k, t=float(tk), pos=S[k, qa : qa + 3], quat=S[k, qa + 3 : qa + 7], pos_est=E[k, qa : qa + 3],
-                    quat_est=E[k, qa + 3 : qa + 7], P_pos=P_hist[k, :3, :3], pos_ref=pr[k], thrust=S[k, a0:],
-                    ctrl=C[k], energy=energy_live, nis=float(st.nis), nees=float("nan"),
-                )  # fmt: skip
-                for ob in observers:
-                    ob.update(fr)
-            if k % 25 == 0:
-                if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
-                    raise DivergenceError(f"the state became non-finite at t = {tk:.3f} s")
-                if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
-                    raise DivergenceError(f"MuJoCo reported unstable accelerations at t = {tk:.3f} s")
-                dist = float(np.linalg.norm(S[k, qa : qa + 3] - pr[k]))
-                if dist > diverge:
+                k_done, code, value = fly_chunk(k, k_end, *packs, diverge, _CHECK_EVERY)
+                if timing:
+                    step_us[k:k_done] = (clock() - tic) * 1e6 / max(k_done - k, 1)
+                if observers:
+                    for j in range(k, k_done):
+                        energy_live += rotor_power(S[j, a0:], p_coef) * cfg.run.control_dt
+                        fr = Frame(
+                            k=j, t=float(ref.t[j]), pos=S[j, qa : qa + 3], quat=S[j, qa + 3 : qa + 7],
+                            pos_est=E[j, qa : qa + 3], quat_est=E[j, qa + 3 : qa + 7], P_pos=P_hist[j, :3, :3],
+                            pos_ref=pr[j], thrust=S[j, a0:], ctrl=C[j], energy=energy_live, nis=float(nis_a[j]),
+                            nees=float("nan"),
+                        )  # fmt: skip
+                        for ob in observers:
+                            ob.update(fr)
+                if code != DIV_OK:
+                    tk = ref.t[k_done - 1]
+                    if code == DIV_NONFINITE:
+                        raise DivergenceError(f"the state became non-finite at t = {tk:.3f} s")
+                    if code == DIV_BADQACC:
+                        raise DivergenceError(f"MuJoCo reported unstable accelerations at t = {tk:.3f} s")
                     raise DivergenceError(
-                        f"tracking error {dist:.2f} m exceeds run.diverge_distance = {diverge} m at t = {tk:.3f} s"
+                        f"tracking error {value:.2f} m exceeds run.diverge_distance = {diverge} m at t = {tk:.3f} s"
                     )
-                if progress is not None and k % 1000 == 0:
-                    progress("flight", k, N)
+                if progress is not None:
+                    progress("flight", k_done, N)
+                k = k_done
     except DivergenceError as exc:
         status, error = Status.DIVERGED, str(exc)
     except KeyboardInterrupt:

@@ -76,14 +76,17 @@ def test_quat_log_is_the_rotation_vector() -> None:
 
 
 def test_compiled_update_matches_the_numpy_specification(os4: Plant) -> None:
-    """The numba kernels (IMU + mocap, gated and fused) give the NumPy reference update to round-off."""
-    import copy
+    """The compiled update (IMU + mocap, gated and fused) gives the NumPy reference update to round-off.
 
+    Two filters fed the same commands stay bit-identical until one updates with the compiled stage and
+    the other with :meth:`EKF.update_reference`; both linearize at the same prior.
+    """
     import mujoco
 
     sensors = SensorConfig()
     s0 = os4.hover_state([0.3, -0.2, 1.0], yaw=0.5)
     a = EKF(os4, s0, sensors, NoiseConfig(), EKFConfig(), dt=0.002)
+    b = EKF(os4, s0, sensors, NoiseConfig(), EKFConfig(), dt=0.002)
     rng = np.random.default_rng(4)
     d = os4.make_data(os4.add(s0, rng.normal(scale=0.01, size=os4.nx)))
     mujoco.mj_forward(os4.model, d)
@@ -91,17 +94,17 @@ def test_compiled_update_matches_the_numpy_specification(os4: Plant) -> None:
     sl = os4.sensor_slices
     for has_mocap in (False, True):
         for _ in range(3):
-            a.predict(os4.hover_thrust + rng.normal(scale=0.05, size=4))
-        b = copy.copy(a)
-        b.P, b.x = a.P.copy(), a.x.copy()
-        b.lin = a.lin  # same Jacobian workspace: both linearize at the same prior
+            u = os4.hover_thrust + rng.normal(scale=0.05, size=4)
+            a.predict(u)
+            b.predict(u)
+        np.testing.assert_array_equal(a.P, b.P)
         meas = Measurement(True, has_mocap, False, np.r_[sd[sl["gyro"]], sd[sl["accel"]]], sd[sl["mocap_pos"]].copy(),
                            sd[sl["mocap_quat"]].copy(), np.zeros(os4.ns))  # fmt: skip
-        k0 = a._k
         st_a = a.update(meas)
-        b._k = k0
         st_b = b.update_reference(meas)
         assert st_a.dof == st_b.dof == (12 if has_mocap else 6)
         np.testing.assert_allclose(st_a.nis, st_b.nis, rtol=1e-9)
         np.testing.assert_allclose(a.P, b.P, rtol=1e-9, atol=1e-18)
         np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-12)
+        b.x[:] = a.x  # continue from one state (in place: the compiled stages hold these arrays)
+        b.P[:] = a.P

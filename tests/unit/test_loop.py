@@ -1,0 +1,153 @@
+"""The compiled control loop (quadmj.kernels.fly_chunk) against a plain-Python loop over the same stages.
+
+The reference loop below is the readable specification of one control step (seed Fig. 4 with MuJoCo as
+the plant): MuJoCo through its Python bindings, faults queried live, the EKF and the controller through
+their Python classes. The compiled loop must reproduce it: same MuJoCo, same noise, same order.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from quadmj import mjc
+from quadmj.config import SensorSuite, load_scenario
+from quadmj.ekf import EKF
+from quadmj.faults import FaultSchedule, MocapMode
+from quadmj.lqr import TrackingController
+from quadmj.plant import Plant
+from quadmj.sensors import NoiseStreams, SensorModel
+from quadmj.sim import fly, prepare
+
+
+def _python_loop(setup) -> dict:
+    """sim.fly's step order, one Python call at a time (what the compiled loop replaced)."""
+    plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
+    N, nx, nu = ref.n, plant.nx, plant.nu
+    streams = NoiseStreams(cfg.run.seed)
+    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, N, streams)
+    truth = plant.copy()
+    tm = truth.model
+    tm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+    faults = FaultSchedule(cfg.faults, truth, cfg.run.control_dt)
+    x0 = ref.state[0].copy()
+    d = truth.make_data(x0)
+    x_hat0 = x0.copy()
+    if cfg.ekf.init_pos_error > 0:
+        dx = np.zeros(nx)
+        dx[:3] = streams["initial_estimate"].standard_normal(3) * cfg.ekf.init_pos_error
+        x_hat0 = plant.add(x0, dx)
+    ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub)
+    ctrl = TrackingController(plant, ref, setup.gains, cfg.lqr.int_clip)
+    nz = cfg.noise
+    w = np.empty((N, 6))
+    w[:, :3] = streams["process_force"].standard_normal((N, 3)) * nz.force_sigma
+    w[:, 3:] = streams["process_torque"].standard_normal((N, 3)) * nz.torque_sigma
+    un = streams["rotor_command"].standard_normal((N, nu)) * nz.rotor_sigma
+    xf = d.xfrc_applied[truth.body_id]
+    mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
+    stuck_pos, stuck_quat = np.full(3, np.nan), np.full(4, np.nan)
+    log = {"state": np.empty((N, plant.ns)), "est": np.empty((N, plant.ns)), "ctrl": np.empty((N, nu)),
+           "nis": np.empty(N), "rejected": np.empty(N), "P": np.empty((N, nx, nx))}  # fmt: skip
+    for k in range(N):
+        tk = ref.t[k]
+        faults.at_step(k)
+        wind = faults.wind(tk)
+        if wind is not None:
+            tm.opt.wind[:] = wind
+        truth.apply_drag(d, wind)
+        xf += w[k]
+        mujoco.mj_forward(tm, d)
+        mode = faults.mocap(tk) if mocap_on else MocapMode.OK
+        meas = sensors.measure(k, d, mocap_ok=mode != MocapMode.DROPOUT)
+        if mocap_on and meas.has_mocap:
+            if mode == MocapMode.STUCK and np.isnan(stuck_pos[0]):
+                meas.has_mocap = False
+            elif mode == MocapMode.STUCK:
+                meas.mocap_pos[:], meas.mocap_quat[:] = stuck_pos, stuck_quat
+            else:
+                if mode == MocapMode.GLITCH:
+                    meas.mocap_pos += np.asarray(cfg.faults.mocap_glitch)
+                    faults.glitch_used()
+                stuck_pos[:], stuck_quat[:] = meas.mocap_pos, meas.mocap_quat
+        st = ekf.update(meas)
+        u = ctrl(k, ekf.x).copy()
+        d.ctrl[:] = np.clip(u + un[k], truth.thrust_min, truth.thrust_max)
+        mujoco.mj_forwardSkip(tm, d, mujoco.mjtStage.mjSTAGE_VEL, 1)
+        truth.get_state(d, log["state"][k])
+        mujoco.mj_Euler(tm, d)
+        for _ in range(nsub - 1):
+            truth.apply_drag(d, wind)
+            xf += w[k]
+            mujoco.mj_step(tm, d)
+        log["est"][k], log["ctrl"][k], log["P"][k] = ekf.x, u, ekf.P
+        log["nis"][k], log["rejected"][k] = st.nis, st.rejected
+        ekf.predict(u)
+    return log
+
+
+CASES = {
+    "imu-mocap with faults": [
+        "run.duration=1.6", "faults.rotor_start=0.3", "faults.rotor_scale=0.9", "faults.gust_start=0.2",
+        "faults.gust_duration=0.5", "faults.gust_speed=[1.0, 0.5, 0.0]", "faults.mocap_dropout_start=0.5",
+        "faults.mocap_dropout_duration=0.1", "faults.mocap_stuck_start=0.8", "faults.mocap_stuck_duration=0.2",
+        "faults.mocap_glitch_time=0.55", "faults.mocap_glitch=[0.02, 0.0, 0.0]", "faults.wind=[0.3, 0.0, 0.0]",
+    ],
+    "full state, no drag": ["run.duration=1.0", "sensors.suite='full'", "run.aero=false"],
+    "two physics steps per control step": ["run.duration=1.0", "run.control_dt=0.004", "sensors.mocap_rate=50"],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_loop_reproduces_the_python_loop(case: str) -> None:
+    """Same MuJoCo (one shared library), same noise, same step order: the logs agree to the last bits.
+
+    Both loops run the same compiled EKF and controller arithmetic, and MuJoCo is one library called
+    through two doors (bindings / C API); 1e-12 leaves room only for nothing to be different.
+    """
+    cfg = load_scenario("helix-a", overrides=CASES[case])
+    plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
+    setup = prepare(plant, cfg)
+    ref_log = _python_loop(setup)
+    res = fly(setup)
+    assert res.status == "ok"
+    log = res.log
+    for key in ("state", "est", "ctrl"):
+        np.testing.assert_allclose(log[key], ref_log[key], rtol=0, atol=1e-12, err_msg=key)
+    np.testing.assert_allclose(log["nis"], ref_log["nis"], rtol=1e-12, equal_nan=True)
+    np.testing.assert_array_equal(log["rejected"], ref_log["rejected"])
+    np.testing.assert_allclose(log["P_diag"], np.diagonal(ref_log["P"], axis1=1, axis2=2), rtol=1e-12, atol=0)
+
+
+def test_profiling_timers_are_restored_after_a_flight() -> None:
+    """Flights switch MuJoCo's timer callback off (a quarter of a step here) and put it back, re-entrantly."""
+    before = mjc.timers_enabled()
+    with mjc.timers_off():
+        assert not mjc.timers_enabled()
+        with mjc.timers_off():
+            assert not mjc.timers_enabled()
+        assert not mjc.timers_enabled()
+    assert mjc.timers_enabled() == before
+    cfg = load_scenario("hover", overrides=["run.duration=0.1"])
+    plant = Plant.from_path(cfg.run.model)
+    fly(prepare(plant, cfg))
+    assert mjc.timers_enabled() == before
+
+
+def test_the_glitch_table_lands_on_the_first_delivered_sample() -> None:
+    """The one-shot mocap glitch waits through a dropout and off-sample steps, then marks exactly one step."""
+    cfg = load_scenario(
+        "hover",
+        overrides=["faults.mocap_glitch_time=0.013", "faults.mocap_dropout_start=0.015",
+                   "faults.mocap_dropout_duration=0.02"],
+    )  # fmt: skip
+    plant = Plant.from_path(cfg.run.model)
+    t = np.arange(50) * 0.002
+    f = FaultSchedule(cfg.faults, plant, 0.002)
+    modes = f.mocap_table(t, 5)
+    glitch = np.flatnonzero(modes == MocapMode.GLITCH)
+    # pending from 0.013 s (step 7); steps 10 (0.020) .. 17 are dropped; the next sample is step 20 (0.040 s)
+    assert glitch.tolist() == [20]
+    assert np.all(modes[8:18] == MocapMode.DROPOUT)
+    assert f.mocap(0.05) == MocapMode.GLITCH  # the table did not consume the live schedule's glitch
