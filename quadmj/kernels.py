@@ -733,7 +733,7 @@ def fd_linearize(
             A[i, j] += hh * X[j, i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # releases the GIL: viewer threads run meanwhile
 def linearize_points(
     mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, act: np.ndarray, ctrl: np.ndarray, xfrc: np.ndarray,
     states: np.ndarray, us: np.ndarray, k0: int, k1: int, eps: float, centered: bool, with_drag: bool,
@@ -903,7 +903,7 @@ def ekf_predict(e: EkfPack, u: np.ndarray) -> None:
 
 
 # ---------------------------------------------------------------------- the loop
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # releases the GIL: viewer threads run meanwhile
 def fly_chunk(
     k0: int, k1: int, tr: TruthPack, e: EkfPack, sn: SensorPack, ct: CtrlPack, lg: LogPack, diverge: float,
     check_every: int,

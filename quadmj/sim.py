@@ -35,7 +35,7 @@ from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, to_dict
 from quadmj.ekf import EKF
 from quadmj.errors import ConfigError, DivergenceError
 from quadmj.faults import FaultSchedule
-from quadmj.kernels import DIV_BADQACC, DIV_NONFINITE, DIV_OK, fly_chunk, rotor_power
+from quadmj.kernels import DIV_BADQACC, DIV_NONFINITE, DIV_OK, fly_chunk
 from quadmj.linearize import check_controllable
 from quadmj.lqr import GainSchedule, TrackingController, schedule_gains
 from quadmj.metrics import compute_metrics
@@ -138,6 +138,7 @@ def prepare(
 
 _CHUNK = 250  # control steps per compiled stretch (0.5 s at 500 Hz): Ctrl-C and progress stay responsive
 _TIMED_CHUNK = 50  # with timing=True, step_us is the mean over stretches this long
+_OBSERVED_CHUNK = 25  # with observers: frames are delivered after stretches this long (50 ms at 500 Hz)
 _CHECK_EVERY = 25  # divergence checks every this many steps (inside the compiled loop)
 
 
@@ -326,9 +327,14 @@ def fly(
     energy_live = 0.0
     p_coef = float(plant.power(np.ones(1))[0])  # 1 / sqrt(2 rho A)
     # Stretches of the flight run compiled (quadmj.kernels.fly_chunk); Python takes over between them for
-    # fault events that edit the model, observers (every step), progress and Ctrl-C.
-    chunk = 1 if observers else (_TIMED_CHUNK if timing else _CHUNK)
+    # fault events that edit the model, observers, progress and Ctrl-C. Observers get every step's frame, in
+    # order, after each short stretch (50 ms of flight at 500 Hz; a compiled call costs ~30 µs to enter).
+    chunk = _OBSERVED_CHUNK if observers else (_TIMED_CHUNK if timing else _CHUNK)
     rotor_k = faults.rotor_step
+    # Views the observers' frames index (one cheap row view each per step).
+    v_pos, v_quat = S[:, qa : qa + 3], S[:, qa + 3 : qa + 7]
+    v_pos_est, v_quat_est = E[:, qa : qa + 3], E[:, qa + 3 : qa + 7]
+    v_P, v_thrust, nan = P_hist[:, :3, :3], S[:, a0:], float("nan")
     fly_chunk(0, 0, *packs, diverge, _CHECK_EVERY)  # compiles (or loads) the loop outside the timed flight
     wall0 = time.perf_counter()
     try:
@@ -345,13 +351,13 @@ def fly(
                 if timing:
                     step_us[k:k_done] = (clock() - tic) * 1e6 / max(k_done - k, 1)
                 if observers:
+                    th = np.maximum(S[k:k_done, a0:], 0.0)
+                    e_cum = energy_live + np.cumsum((th * np.sqrt(th)).sum(axis=1)) * (p_coef * cfg.run.control_dt)
+                    energy_live = float(e_cum[-1]) if len(e_cum) else energy_live
                     for j in range(k, k_done):
-                        energy_live += rotor_power(S[j, a0:], p_coef) * cfg.run.control_dt
                         fr = Frame(
-                            k=j, t=float(ref.t[j]), pos=S[j, qa : qa + 3], quat=S[j, qa + 3 : qa + 7],
-                            pos_est=E[j, qa : qa + 3], quat_est=E[j, qa + 3 : qa + 7], P_pos=P_hist[j, :3, :3],
-                            pos_ref=pr[j], thrust=S[j, a0:], ctrl=C[j], energy=energy_live, nis=float(nis_a[j]),
-                            nees=float("nan"),
+                            j, float(ref.t[j]), v_pos[j], v_quat[j], v_pos_est[j], v_quat_est[j], v_P[j], pr[j],
+                            v_thrust[j], C[j], float(e_cum[j - k]), float(nis_a[j]), nan,
                         )  # fmt: skip
                         for ob in observers:
                             ob.update(fr)

@@ -102,7 +102,11 @@ class Observer(Protocol):
         """Called once before the first step with ``meta.json``'s content (model path, reference, …)."""
 
     def update(self, frame: Frame) -> None:
-        """Called after every control step; may block to pace the flight (e.g. to real time)."""
+        """Called once per control step, in order; may block to pace the flight (e.g. to real time).
+
+        The compiled loop runs a few steps (50 ms of flight at 500 Hz) between calls and then delivers their
+        frames one by one, so a frame arrives at most that much after its step was computed.
+        """
 
     def finish(self, status: str) -> None:
         """Called once when the flight ends (``status`` as in ``metrics.json``)."""
