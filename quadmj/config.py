@@ -161,6 +161,11 @@ class EKFConfig:
     q_scale: float = 1.0  # scale of the filter's process noise relative to the injected noise
     q_floor: float = 1e-14  # added to every diagonal entry of the discrete process noise (numerical floor)
     jacobian_every: int = 1  # refresh the FD Jacobian every n steps
+    disturbance: bool = False  # also estimate an external force (world) and torque (body): 6 more states
+    dist_force_rw: float = 0.0  # force random-walk intensity [N / sqrt(s)]; 0: a constant, re-learned at gate timeouts
+    dist_torque_rw: float = 0.0  # torque random-walk intensity [N m / sqrt(s)]
+    dist_force_sigma0: float = 0.05  # initial 1-sigma of the force estimate [N]
+    dist_torque_sigma0: float = 0.005  # initial 1-sigma of the torque estimate [N m]
 
 
 @dataclass(frozen=True)

@@ -134,8 +134,20 @@ class EKF:
         self.suite = sensors.suite
         self.x = np.array(x0, dtype=float)
         nx = plant.nx
-        self.P = cfg.sigma0 * np.eye(nx)
-        self.Q = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
+        # Disturbance states (cfg.disturbance): an external wrench the model does not know — a weak rotor,
+        # wind, a payload — as a random walk d = [f_W; tau_B], estimated with the vehicle.
+        self.n_dist = 6 if cfg.disturbance else 0
+        self.dist = np.zeros(self.n_dist)
+        ne = nx + self.n_dist
+        self.nx_filter = ne
+        self.P = cfg.sigma0 * np.eye(ne)
+        self.Q = np.zeros((ne, ne))
+        self.Q[:nx, :nx] = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
+        if self.n_dist:
+            sig0 = np.r_[np.full(3, cfg.dist_force_sigma0), np.full(3, cfg.dist_torque_sigma0)]
+            rw = np.r_[np.full(3, cfg.dist_force_rw), np.full(3, cfg.dist_torque_rw)]
+            self.P[nx:, nx:] = np.diag(sig0**2)
+            self.Q[nx:, nx:] = np.diag(rw**2 * dt)
         self.d = plant.make_data(self.x)
         # The Linearizer adds the rotor drag's damping that mjd_transitionFD cannot see (without it P is too
         # large on the damped velocity and yaw-rate states).
@@ -159,7 +171,7 @@ class EKF:
             site = m.sensor_objid[plant.model.sensor_adr.tolist().index(self.sl_mq.start)]
             Rsb = np.zeros(9)
             mujoco.mju_quat2Mat(Rsb, m.site_quat[site])
-            self.H_att = np.zeros((3, nx))
+            self.H_att = np.zeros((3, ne))
             self.H_att[:, 3:6] = Rsb.reshape(3, 3).T
             self.gate_imu = chi2.ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
             self.gate_mocap = chi2.ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
@@ -181,13 +193,16 @@ class EKF:
     def _make_pack(self) -> kernels.EkfPack:
         """The arrays and parameters the compiled stages (:mod:`quadmj.kernels`) work on, views of this filter."""
         p, m, d, lin = self.plant, self.m, self.d, self.lin
-        nx = p.nx
+        nx, ne = p.nx, self.nx_filter
         imu = self.suite == SensorSuite.IMU_MOCAP
+        acc = p.sensor_slices.get("accel")
+        accel_site = int(m.sensor_objid[m.sensor_adr.tolist().index(acc.start)]) if acc is not None else 0
         ip = np.array(
             [
                 m.nq, m.nv, m.na, p.qpos_adr, p.dof_adr, self.sl_mq.start if imu else 0, self.every, self.nsub,
                 self.timeout_imu, self.timeout_mocap, int(lin.with_drag), int(self._need_C),
                 kernels.SUITE_IMU_MOCAP if imu else kernels.SUITE_FULL, int(p.has_drag), int(lin.centered),
+                self.n_dist, acc.start if acc is not None else -1, accel_site, p.body_id,
             ],
             dtype=np.int64,
         )  # fmt: skip
@@ -196,24 +211,28 @@ class EKF:
              getattr(self, "gate_full", np.inf)]
         )  # fmt: skip
         z66 = np.zeros((6, 6))
+        H_full = np.zeros((nx, ne))
+        H_full[:, :nx] = np.eye(nx)
         return kernels.EkfPack(
             mptr=m._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl,
-            sensordata=d.sensordata, xfrc=d.xfrc_applied[p.body_id], x=self.x, P=self.P, A=np.eye(nx),
-            A_fd=lin.A, C=lin.C, h_pred=np.zeros(m.nsensordata), Q=self.Q, dx=np.zeros(nx), stats=np.zeros(7),
-            Gt=lin._Gt, X=lin._X, Ccom=lin._Ccom, D=p.drag_matrix, zero3=np.zeros(3),
-            R_imu=self.R_imu if imu else z66, R_mocap=self.R_mocap if imu else z66,
-            H_att=self.H_att if imu else np.zeros((3, nx)),
+            sensordata=d.sensordata, xfrc=d.xfrc_applied[p.body_id], x=self.x, P=self.P, A=np.eye(ne),
+            A_fd=lin.A, C=np.zeros((m.nsensordata, ne)), C_fd=lin.C, dist=self.dist, Jd=np.zeros((6, 6)),
+            Xd=np.zeros((6, 6)), site_xpos=d.site_xpos[accel_site], site_xmat=d.site_xmat[accel_site],
+            body_xpos=d.xpos[p.body_id], body_xmat=d.xmat[p.body_id], h_pred=np.zeros(m.nsensordata), Q=self.Q,
+            dx=np.zeros(ne), stats=np.zeros(7), Gt=lin._Gt, X=lin._X, Ccom=lin._Ccom, D=p.drag_matrix,
+            zero3=np.zeros(3), R_imu=self.R_imu if imu else z66, R_mocap=self.R_mocap if imu else z66,
+            H_att=self.H_att if imu else np.zeros((3, ne)),
             rows_imu=self.rows_imu.astype(np.int64) if imu else np.zeros(6, np.int64),
             rows_mp=self.rows_mp.astype(np.int64) if imu else np.zeros(3, np.int64),
             last_mp=np.full(3, np.nan), last_mq=np.full(4, np.nan),
-            R_full=np.zeros((nx, nx)) if imu else self.R_full, I=np.eye(nx), nu_full=np.zeros(nx),
+            R_full=np.zeros((nx, nx)) if imu else self.R_full, H_full=H_full, nu_full=np.zeros(nx),
             cnt=np.zeros(6, dtype=np.int64), ip=ip, fp=fp,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter
     @property
     def A(self) -> np.ndarray:
-        """(nx, nx) the Jacobian of one control step used by the last covariance prediction."""
+        """(nx + n_dist, nx + n_dist) the Jacobian of one control step used by the last covariance prediction."""
         return self.pack.A
 
     @property
@@ -260,7 +279,7 @@ class EKF:
         kernels.ekf_linearize(self.pack)
         groups = []  # (H, nu, R, gate)
         if self.suite == SensorSuite.IMU_MOCAP:
-            C = self.lin.C
+            C = self.pack.C  # vehicle columns from mjd_transitionFD, disturbance columns analytic
             if meas.has_imu:
                 groups.append((C[self.rows_imu], meas.imu - self.h_pred[self.rows_imu], self.R_imu, self.gate_imu))
             if meas.has_mocap:
@@ -270,7 +289,7 @@ class EKF:
                 nu[3:] = quat_log(_quat_conj_mul(self.h_pred[self.sl_mq], meas.mocap_quat))
                 groups.append((H, nu, self.R_mocap, self.gate_mocap))
         elif meas.has_full:
-            groups.append((np.eye(self.plant.nx), self.plant.diff(meas.full, self.x), self.R_full, self.gate_full))
+            groups.append((self.pack.H_full, self.plant.diff(meas.full, self.x), self.R_full, self.gate_full))
         if not groups:
             return UpdateStats(np.nan, 0, 0)
         P = self.P
@@ -294,7 +313,10 @@ class EKF:
         nis = float(nu @ np.linalg.solve(S, nu))
         P_new = P - K @ S @ K.T
         self.P[:] = 0.5 * (P_new + P_new.T)  # in place: the compiled stages hold this array
-        self.plant.add(self.x, K @ nu, out=self.x)
+        dx = K @ nu
+        nx = self.plant.nx
+        self.plant.add(self.x, dx[:nx], out=self.x)
+        self.dist += dx[nx:]
         return UpdateStats(nis, len(nu), rejected)
 
     # ------------------------------------------------------------------ prediction

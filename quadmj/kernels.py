@@ -48,6 +48,7 @@ __all__ = [
     "kalman_update",
     "imu_mocap_update",
     "cov_predict",
+    "cov_predict_aug",
     "lqr_control",
     "imu_mocap_measure",
     "rotor_power",
@@ -60,6 +61,7 @@ __all__ = [
     "fd_linearize",
     "linearize_points",
     "ekf_linearize",
+    "disturbance_jacobians",
     "ekf_update",
     "ekf_predict",
     "ekf_prior_sensors",
@@ -379,6 +381,47 @@ def imu_mocap_update(
 
 
 @njit(cache=True)
+def cov_predict_aug(P: np.ndarray, A: np.ndarray, Q: np.ndarray, nx: int) -> None:
+    """``P <- A P A' + Q`` for ``A = [[Av, G], [0, I]]`` (vehicle ``nx`` rows, constant parameters below).
+
+    Only the top ``nx`` rows of ``A`` act: with ``W = A[:nx]``, the new blocks are ``W P W'`` (vehicle),
+    ``W P[:, nx:]`` (cross) and ``P[nx:, nx:]`` (parameters), plus ``Q``. Equal to :func:`cov_predict` for
+    that structure, at about half its cost.
+    """
+    n = P.shape[0]
+    if nx == n:
+        cov_predict(P, A, Q)
+        return
+    WP = np.zeros((nx, n))
+    for i in range(nx):
+        for k in range(n):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    WP[i, j] += a * P[k, j]
+    Wt = A[:nx].T.copy()  # (n, nx)
+    Pn = np.empty((n, n))
+    for i in range(nx):
+        for j in range(nx):
+            Pn[i, j] = Q[i, j]
+        for k in range(n):
+            a = WP[i, k]
+            for j in range(nx):
+                Pn[i, j] += a * Wt[k, j]
+        for j in range(nx, n):
+            Pn[i, j] = WP[i, j] + Q[i, j]
+    for i in range(nx, n):
+        for j in range(nx, n):
+            Pn[i, j] = P[i, j] + Q[i, j]
+    for i in range(n):
+        P[i, i] = Pn[i, i]
+        for j in range(i + 1, n):
+            v = Pn[i, j] if i < nx else 0.5 * (Pn[i, j] + Pn[j, i])
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit(cache=True)
 def cov_predict(P: np.ndarray, A: np.ndarray, Q: np.ndarray) -> None:
     """``P <- A P A' + Q`` in place (seed eq. 18), kept exactly symmetric."""
     n = P.shape[0]
@@ -538,8 +581,13 @@ class EkfPack(NamedTuple):
     """Everything the compiled EKF stages read and write (see :class:`quadmj.ekf.EKF`).
 
     Integer parameters ``ip``: ``[nq, nv, na, qpos_adr, dof_adr, mocap_quat_adr, jacobian_every, nsub,
-    timeout_imu, timeout_mocap, with_drag, need_C, suite, has_drag, centered]``; float parameters
-    ``fp``: ``[eps, timestep, gate_imu, gate_mocap, gate_full]``.
+    timeout_imu, timeout_mocap, with_drag, need_C, suite, has_drag, centered, n_dist, accel_adr,
+    accel_site, body]``; float parameters ``fp``: ``[eps, timestep, gate_imu, gate_mocap, gate_full]``.
+
+    The error state is the vehicle's tangent state (``nx``) followed by ``n_dist`` disturbance states
+    (0, or 6: external force at the CoM [N, world] and torque [N m, body], random walks): ``P``, ``A``,
+    ``Q``, ``C`` (sensor Jacobian, ``nsensordata x (nx + n_dist)``), ``H_att`` and ``H_full`` have that
+    width; ``A_fd`` and ``C_fd`` are the vehicle part from ``mjd_transitionFD``.
     """
 
     mptr: int
@@ -555,6 +603,14 @@ class EkfPack(NamedTuple):
     A: np.ndarray
     A_fd: np.ndarray
     C: np.ndarray
+    C_fd: np.ndarray
+    dist: np.ndarray
+    Jd: np.ndarray
+    Xd: np.ndarray
+    site_xpos: np.ndarray
+    site_xmat: np.ndarray
+    body_xpos: np.ndarray
+    body_xmat: np.ndarray
     h_pred: np.ndarray
     Q: np.ndarray
     dx: np.ndarray
@@ -572,7 +628,7 @@ class EkfPack(NamedTuple):
     last_mp: np.ndarray
     last_mq: np.ndarray
     R_full: np.ndarray
-    I: np.ndarray
+    H_full: np.ndarray
     nu_full: np.ndarray
     cnt: np.ndarray
     ip: np.ndarray
@@ -649,6 +705,8 @@ class LogPack(NamedTuple):
     nis: np.ndarray
     nis_dof: np.ndarray
     rejected: np.ndarray
+    dist: np.ndarray
+    P_dist: np.ndarray
 
 
 # ---------------------------------------------------------------------- state algebra
@@ -770,27 +828,107 @@ def linearize_points(
 
 
 @njit(cache=True)
+def disturbance_jacobians(e: EkfPack) -> None:
+    """The disturbance columns of ``A`` (one physics step) and of the sensor Jacobian, at the data's state.
+
+    The disturbance ``d = [f_W; tau_B]`` is a wrench at the CoM (``c`` in the body frame). On the free
+    joint's generalized forces it acts as ``qfrc = [f_W; [c]x R' f_W + tau_B]``, so ``qacc_d = M^-1 Jd d``
+    (MuJoCo's mass matrix, ``mj_solveM``). Semi-implicit Euler: velocity rows ``h qacc_d``, position and
+    rotation rows ``h^2 qacc_d``. The accelerometer (site ``s``, offset ``r_W`` from the body origin) reads
+    ``R_S' (qacc_lin - [r_W]x R qacc_ang + ...)``; gyro and motion capture do not see ``d`` directly.
+    Written into ``A_fd``-sized scratch: ``Xd`` (6, 6) = ``M^-1 Jd`` and ``C[:, nx:]``.
+    """
+    ip = e.ip
+    nx = e.A_fd.shape[0]
+    R = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = e.body_xmat[3 * i + j]
+    c = e.Ccom  # [c]x
+    Jt = e.Jd  # transposed: (6 disturbance inputs, 6 dofs), the layout mj_solveM takes
+    Jt[:] = 0.0
+    for i in range(3):
+        Jt[i, i] = 1.0  # f_W -> linear dofs
+        Jt[3 + i, 3 + i] = 1.0  # tau_B -> angular dofs
+    for a in range(3):  # f_W component a -> angular dofs: ([c]x R')[:, a]
+        for i in range(3):
+            s = 0.0
+            for k in range(3):
+                s += c[i, k] * R[a, k]
+            Jt[a, 3 + i] = s
+    mjc.mj_solveM(e.mptr, e.dptr, e.Xd.ctypes.data, Jt.ctypes.data, 6)  # row j: qacc per unit input j
+    C = e.C
+    C[:, nx:] = 0.0
+    a0 = ip[16]
+    if a0 >= 0:
+        Rs = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                Rs[i, j] = e.site_xmat[3 * i + j]
+        r = e.site_xpos - e.body_xpos
+        for j in range(6):
+            x = e.Xd[j]
+            w = np.empty(3)  # R qacc_ang
+            for i in range(3):
+                w[i] = R[i, 0] * x[3] + R[i, 1] * x[4] + R[i, 2] * x[5]
+            a_site = np.empty(3)  # qacc_lin - r x (R qacc_ang)... = qacc_lin + (R qacc_ang) x r
+            a_site[0] = x[0] + w[1] * r[2] - w[2] * r[1]
+            a_site[1] = x[1] + w[2] * r[0] - w[0] * r[2]
+            a_site[2] = x[2] + w[0] * r[1] - w[1] * r[0]
+            for i in range(3):
+                C[a0 + i, nx + j] = Rs[0, i] * a_site[0] + Rs[1, i] * a_site[1] + Rs[2, i] * a_site[2]
+
+
+@njit(cache=True)
 def ekf_linearize(e: EkfPack) -> None:
     """Refresh ``A`` (and the sensor Jacobian ``C``) at the prior held in the estimator's MjData.
 
-    Every ``jacobian_every`` updates; ``A`` of one control step is the physics step's Jacobian to the
-    power ``nsub``.
+    Every ``jacobian_every`` updates. ``A`` of one control step (``nsub`` physics steps, the disturbance
+    held) is ``[[A1^nsub, sum_i A1^i G1], [0, I]]`` with ``A1`` from :func:`fd_linearize` and ``G1`` the
+    disturbance's effect (:func:`disturbance_jacobians`).
     """
     ip = e.ip
     k = e.cnt[CNT_K]
     if k % ip[6] == 0:
+        nd = ip[15]
+        nx = e.A_fd.shape[0]
+        if nd > 0:
+            disturbance_jacobians(e)  # before the FD call: it leaves the derived fields perturbed
         fd_linearize(
-            e.mptr, e.dptr, e.fp[0], ip[14] != 0, e.A_fd, e.A_fd, e.C, False, ip[11] != 0, ip[10] != 0, e.qpos,
+            e.mptr, e.dptr, e.fp[0], ip[14] != 0, e.A_fd, e.A_fd, e.C_fd, False, ip[11] != 0, ip[10] != 0, e.qpos,
             e.qvel, ip[3], ip[4], e.D, e.Ccom, e.Gt, e.X, e.fp[1],
         )  # fmt: skip
+        if ip[11] != 0:
+            e.C[:, :nx] = e.C_fd
         nsub = ip[7]
+        A = e.A
         if nsub == 1:
-            e.A[:] = e.A_fd
+            A[:nx, :nx] = e.A_fd
         else:
             M = e.A_fd.copy()
             for _ in range(nsub - 1):
                 M = M @ e.A_fd
-            e.A[:] = M
+            A[:nx, :nx] = M
+        if nd > 0:
+            # G1: one physics step's response to the wrench; held over nsub steps: sum_i A1^i G1.
+            h = e.fp[1]
+            nv = ip[1]
+            G = A[:nx, nx:]
+            G[:] = 0.0
+            for j in range(nd):
+                for i in range(nv):
+                    G[nv + i, j] = h * e.Xd[j, i]
+                    G[i, j] = h * h * e.Xd[j, i]
+            if nsub > 1:
+                G1 = G.copy()
+                Mi = np.eye(nx)
+                acc = np.zeros((nx, nd))
+                for _ in range(nsub):
+                    acc += Mi @ G1
+                    Mi = Mi @ e.A_fd
+                G[:] = acc
+            for i in range(nd):
+                A[nx + i, nx + i] = 1.0
     e.cnt[CNT_K] = k + 1
 
 
@@ -850,7 +988,7 @@ def ekf_update(
         rejected = int(st[2]) + stale
         cnt[CNT_REJECTED] += rejected
         if st[1] > 0:
-            state_add(e.mptr, e.x, e.dx, nq, nv)
+            _add_estimate(e, nq, nv)
         cnt[CNT_REJ_IMU] = cnt[CNT_REJ_IMU] + 1 if st[5] != 0 else 0
         if has_mocap:
             cnt[CNT_REJ_MOCAP] = cnt[CNT_REJ_MOCAP] + 1 if st[6] != 0 else 0
@@ -868,13 +1006,22 @@ def ekf_update(
     nu = e.nu_full
     state_diff(e.mptr, full, e.x, nq, nv, nu)
     gate = e.fp[4]
-    nis = kalman_update(e.P, e.I, nu, e.R_full, gate, e.dx)
+    nis = kalman_update(e.P, e.H_full, nu, e.R_full, gate, e.dx)
     if not np.isfinite(nis) or nis > gate:
         cnt[CNT_REJECTED] += 1
         out[0], out[1], out[2] = np.nan, 0.0, 1.0
         return
+    _add_estimate(e, nq, nv)
+    out[0], out[1], out[2] = nis, float(nu.shape[0]), 0.0
+
+
+@njit(cache=True)
+def _add_estimate(e: EkfPack, nq: int, nv: int) -> None:
+    """Apply the correction ``dx``: the vehicle state on its manifold, the disturbance by addition."""
     state_add(e.mptr, e.x, e.dx, nq, nv)
-    out[0], out[1], out[2] = nis, float(e.P.shape[0]), 0.0
+    nx = e.A_fd.shape[0]
+    for i in range(e.dist.shape[0]):
+        e.dist[i] += e.dx[nx + i]
 
 
 @njit(cache=True)
@@ -894,11 +1041,20 @@ def ekf_predict(e: EkfPack, u: np.ndarray) -> None:
     ip = e.ip
     _set_state(e.qpos, e.qvel, e.act, e.x)
     e.ctrl[:] = u
+    nd = ip[15]
     for _ in range(ip[7]):
         _apply_drag(e.qpos, e.qvel, ip[3], ip[4], e.zero3, e.D, ip[13] != 0, e.xfrc)
+        if nd > 0:
+            # the estimated disturbance: world force at the CoM, body torque turned to the world frame
+            q = e.qpos[ip[3] + 3 : ip[3] + 7]
+            R = np.empty((3, 3))
+            quat_to_mat(q, R)
+            for i in range(3):
+                e.xfrc[i] += e.dist[i]
+                e.xfrc[3 + i] += R[i, 0] * e.dist[3] + R[i, 1] * e.dist[4] + R[i, 2] * e.dist[5]
         mjc.mj_step(e.mptr, e.dptr)
     _get_state(e.qpos, e.qvel, e.act, e.x)
-    cov_predict(e.P, e.A, e.Q)
+    cov_predict_aug(e.P, e.A, e.Q, e.A_fd.shape[0])
     ekf_prior_sensors(e)
 
 
@@ -924,7 +1080,8 @@ def fly_chunk(
     suite = sip[0]
     every = sip[1]
     nu_ = tr.ctrl.shape[0]
-    nx = e.P.shape[0]
+    nx = e.A_fd.shape[0]
+    nx_v = nx
     nref = ct.ref_state.shape[0]
     upd = np.empty(3)
     dxc = ct.z[:nx]
@@ -985,7 +1142,10 @@ def fly_chunk(
                 tr.xfrc[i] += tr.w_noise[k, i]
             mjc.mj_step(tr.mptr, tr.dptr)
         lg.est[k] = e.x
-        lg.P_hist[k] = e.P
+        lg.P_hist[k] = e.P[:nx_v, :nx_v]
+        lg.dist[k] = e.dist
+        for i in range(e.dist.shape[0]):
+            lg.P_dist[k, i] = e.P[nx_v + i, nx_v + i]
         lg.ctrl[k] = ct.u
         row = lg.meas[k]
         if suite == SUITE_IMU_MOCAP:

@@ -194,7 +194,7 @@ def _packs(
     )  # fmt: skip
     lg = kernels.LogPack(
         state=L["state"], est=L["est"], P_hist=P_hist, ctrl=L["ctrl"], meas=L["meas"], nis=L["nis"],
-        nis_dof=L["nis_dof"], rejected=L["rejected"],
+        nis_dof=L["nis_dof"], rejected=L["rejected"], dist=L["dist"], P_dist=L["P_dist"],
     )  # fmt: skip
     for pack in (tr, ekf.pack, sn, ct, lg):
         for name, arr in zip(pack._fields, pack, strict=True):
@@ -298,6 +298,8 @@ def fly(
         "nis_dof": np.zeros(N),
         "nees": np.full(N, np.nan),
         "rejected": np.zeros(N),
+        "dist": np.full((N, ekf.n_dist), np.nan),
+        "P_dist": np.full((N, ekf.n_dist), np.nan),
         "power": np.full(N, np.nan),
         "energy": np.full(N, np.nan),
     }

@@ -23,6 +23,9 @@ nis            (N,)         normalized innovation squared of the step's update (
 nis_dof        (N,)         its degrees of freedom
 nees           (N,)         normalized estimation error squared (against the truth)
 rejected       (N,)         1 where the NIS gate rejected a measurement group
+dist           (N, nd)      estimated disturbance ``[f_W (N, world, at the CoM); tau_B (N m, body)]``
+                            (nd = 6 with ``ekf.disturbance``, else 0)
+P_dist         (N, nd)      its variance (diagonal of the covariance)
 power          (N,)         rotor induced power, momentum theory [W]
 energy         (N,)         its running integral [J]
 =============  ===========  =====================================================================

@@ -113,6 +113,24 @@ def test_the_gate_timeout_is_what_saves_the_rotor_fault(base) -> None:
     assert g.status == Status.OK and g.response()["fault_peak_err_m"] <= 0.01
 
 
+def test_a_weak_rotor_during_a_mocap_outage_needs_the_disturbance_states(base) -> None:
+    """Rotor 1 at 90 % from 2 s, then 0.5 s without motion capture from 2.5 s — two faults each survived alone.
+
+    The 16-state filter dead-reckons the outage with a model that lacks the rotor's 0.16 N / 0.037 N m: its IMU
+    group is gated out, the estimate drifts, and the flight diverges when the tracker returns. With
+    ``ekf.disturbance`` the filter has learned the missing wrench before the outage (6 more states, re-learned
+    at gate timeouts): measured peak 14 mm, back on track at once.
+    """
+    spec = "rotor:0@2.0x0.9&dropout@2.5+0.5"
+    plain = fly_fault(spec)
+    assert plain.status == Status.DIVERGED
+    f = fly_fault(spec, "ekf.disturbance=true")
+    assert_survives(f, peak_max=0.03, recovery_max=0.0)
+    k = k_at(f, 2.5)
+    # the learned force opposes the lost thrust (rotor 1 pushes along body z): the z component is negative
+    assert f.log["dist"][k, 2] < -0.05, f.log["dist"][k]
+
+
 # ---------------------------------------------------------------------------------------------- motion capture
 def test_mocap_dropout_half_a_second(base) -> None:
     """0.5 s without motion capture: the EKF dead-reckons on IMU and model; error stays within 10 mm.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
 from quadmj.ekf import EKF, quat_log
@@ -14,38 +15,44 @@ def _full_meas(plant: Plant, s: np.ndarray) -> Measurement:
     return Measurement(False, False, True, np.zeros(6), np.zeros(3), np.array([1.0, 0, 0, 0]), s.copy())
 
 
-def test_ekf_on_a_linear_plant_equals_the_kalman_filter(os4_paper: Plant) -> None:
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_ekf_on_a_linear_plant_equals_the_kalman_filter(os4_paper: Plant, disturbance: bool) -> None:
     """In hover with the seed's full-state measurement, the EKF's covariance and estimate follow the textbook KF.
 
     Near hover the MuJoCo model is linear to first order. Fed the EKF's own FD Jacobian A_k, the standard
     Kalman filter (predict P = A P A' + Q, gain K = P H' (H P H' + R)^-1, Joseph-form update) on the same
     data must reproduce the EKF's covariance to round-off; the estimates agree up to the model's second-order
-    terms (the EKF predicts with MuJoCo, the KF with A x).
+    terms (the EKF predicts with MuJoCo, the KF with A x). With the disturbance states the KF's state is the
+    tangent deviation plus the wrench, and H = [I 0].
     """
     plant = os4_paper
     sensors = SensorConfig(suite=SensorSuite.FULL)
     noise = NoiseConfig()
     s0 = plant.hover_state([0, 0, 1.0])
-    ekf = EKF(plant, s0, sensors, noise, EKFConfig(nis_gate=1.0), dt=0.002)
+    ekf = EKF(plant, s0, sensors, noise, EKFConfig(nis_gate=1.0, disturbance=disturbance), dt=0.002)
     rng = np.random.default_rng(0)
     from quadmj.sensors import SensorModel
 
+    nx, ne = plant.nx, ekf.nx_filter
+    assert ne == nx + (6 if disturbance else 0)
     sig = SensorModel.full_sigmas(plant, sensors)
     Rm = np.diag(sig**2)
-    P = 0.001 * np.eye(plant.nx)
-    x_kf = np.zeros(plant.nx)  # KF state: tangent deviation from hover
+    H = np.eye(nx, ne)
+    P = ekf.P.copy()
+    x_kf = np.zeros(ne)  # KF state: tangent deviation from hover (and the disturbance)
     for _ in range(200):
-        y_dev = rng.normal(size=plant.nx) * sig
+        y_dev = rng.normal(size=nx) * sig
         y = plant.add(s0, y_dev)
         ekf.update(_full_meas(plant, y))
         A = ekf.A.copy()
-        S = P + Rm
-        K = P @ np.linalg.inv(S)
-        x_kf = x_kf + K @ (y_dev - x_kf)
-        IKH = np.eye(plant.nx) - K
+        S = H @ P @ H.T + Rm
+        K = P @ H.T @ np.linalg.inv(S)
+        x_kf = x_kf + K @ (y_dev - H @ x_kf)
+        IKH = np.eye(ne) - K @ H
         P = IKH @ P @ IKH.T + K @ Rm @ K.T
         np.testing.assert_allclose(ekf.P, P, rtol=1e-9, atol=1e-15)
-        np.testing.assert_allclose(plant.diff(ekf.x, s0), x_kf, atol=2e-5)  # second order in |x| ~ 2e-3
+        np.testing.assert_allclose(plant.diff(ekf.x, s0), x_kf[:nx], atol=2e-5)  # second order in |x| ~ 2e-3
+        np.testing.assert_allclose(ekf.dist, x_kf[nx:], atol=2e-5)
         ekf.predict(plant.hover_thrust)
         x_kf = A @ x_kf
         P = A @ P @ A.T + ekf.Q
@@ -108,3 +115,60 @@ def test_compiled_update_matches_the_numpy_specification(os4: Plant) -> None:
         np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-12)
         b.x[:] = a.x  # continue from one state (in place: the compiled stages hold these arrays)
         b.P[:] = a.P
+
+
+@pytest.mark.parametrize("name", ["os4", "x250"])
+def test_disturbance_jacobians_match_finite_differences(name: str) -> None:
+    """The disturbance columns of A (mean prediction) and of C (sensors) are the wrench's true effect.
+
+    Perturbing each disturbance component by 1e-4 (N or N m) and re-running the filter's own MuJoCo
+    prediction, and a forward pass with the wrench in ``xfrc_applied``, reproduces the analytic columns
+    to the finite difference's truncation (1e-5 relative), at a tilted, spinning, moving state where the
+    CoM offset (x250) and the accelerometer's frame matter.
+    """
+    import mujoco
+
+    from quadmj import kernels
+
+    plant = Plant.from_path(name)
+    nx = plant.nx
+    dx = np.zeros(nx)
+    dx[3:12] = [0.2, -0.1, 0.3, 0.5, -0.3, 0.2, 0.3, 0.2, -0.4]
+    s0 = plant.add(plant.hover_state([0.3, -0.2, 1.0], yaw=0.5), dx)
+    dist0 = np.array([0.05, -0.02, 0.03, 0.002, -0.001, 0.003])
+    u = plant.hover_thrust
+
+    def filt(dist: np.ndarray) -> EKF:
+        e = EKF(plant, s0, SensorConfig(), NoiseConfig(), EKFConfig(disturbance=True), dt=plant.timestep)
+        e.dist[:] = dist
+        return e
+
+    e = filt(dist0)
+    kernels.ekf_linearize(e.pack)
+    A, C = e.A.copy(), e.pack.C.copy()
+
+    def predicted(dist: np.ndarray) -> np.ndarray:
+        f = filt(dist)
+        f.predict(u)
+        return f.x.copy()
+
+    def sensed(dist: np.ndarray) -> np.ndarray:
+        d = plant.make_data(s0)
+        plant.apply_drag(d)
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, d.qpos[3:7])
+        d.xfrc_applied[plant.body_id, :3] += dist[:3]
+        d.xfrc_applied[plant.body_id, 3:] += R.reshape(3, 3) @ dist[3:]
+        mujoco.mj_forward(plant.model, d)
+        return d.sensordata.copy()
+
+    x0, y0 = predicted(dist0), sensed(dist0)
+    eps = 1e-4
+    for j in range(6):
+        dd = dist0.copy()
+        dd[j] += eps
+        col_A = plant.diff(predicted(dd), x0) / eps
+        np.testing.assert_allclose(col_A, A[:nx, nx + j], rtol=1e-5, atol=1e-5 * np.abs(A[:nx, nx + j]).max())
+        col_C = (sensed(dd) - y0) / eps
+        np.testing.assert_allclose(col_C, C[:, nx + j], rtol=1e-6, atol=1e-9)
+    assert np.abs(C[plant.sensor_slices["accel"], nx : nx + 3]).max() > 1.0  # the accelerometer sees the force

@@ -49,7 +49,8 @@ def _python_loop(setup) -> dict:
     mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
     stuck_pos, stuck_quat = np.full(3, np.nan), np.full(4, np.nan)
     log = {"state": np.empty((N, plant.ns)), "est": np.empty((N, plant.ns)), "ctrl": np.empty((N, nu)),
-           "nis": np.empty(N), "rejected": np.empty(N), "P": np.empty((N, nx, nx))}  # fmt: skip
+           "nis": np.empty(N), "rejected": np.empty(N), "P": np.empty((N, ekf.nx_filter, ekf.nx_filter)),
+           "dist": np.empty((N, ekf.n_dist))}  # fmt: skip
     for k in range(N):
         tk = ref.t[k]
         faults.at_step(k)
@@ -82,7 +83,7 @@ def _python_loop(setup) -> dict:
             xf += w[k]
             mujoco.mj_step(tm, d)
         log["est"][k], log["ctrl"][k], log["P"][k] = ekf.x, u, ekf.P
-        log["nis"][k], log["rejected"][k] = st.nis, st.rejected
+        log["nis"][k], log["rejected"][k], log["dist"][k] = st.nis, st.rejected, ekf.dist
         ekf.predict(u)
     return log
 
@@ -93,6 +94,12 @@ CASES = {
         "faults.gust_duration=0.5", "faults.gust_speed=[1.0, 0.5, 0.0]", "faults.mocap_dropout_start=0.5",
         "faults.mocap_dropout_duration=0.1", "faults.mocap_stuck_start=0.8", "faults.mocap_stuck_duration=0.2",
         "faults.mocap_glitch_time=0.55", "faults.mocap_glitch=[0.02, 0.0, 0.0]", "faults.wind=[0.3, 0.0, 0.0]",
+    ],
+    "imu-mocap, disturbance states, rotor loss": [
+        "run.duration=1.0", "ekf.disturbance=true", "faults.rotor_start=0.2", "faults.rotor_scale=0.8",
+    ],
+    "full state, no drag, disturbance states": [
+        "run.duration=1.0", "sensors.suite='full'", "run.aero=false", "ekf.disturbance=true",
     ],
     "full state, no drag": ["run.duration=1.0", "sensors.suite='full'", "run.aero=false"],
     "two physics steps per control step": ["run.duration=1.0", "run.control_dt=0.004", "sensors.mocap_rate=50"],
@@ -117,7 +124,11 @@ def test_compiled_loop_reproduces_the_python_loop(case: str) -> None:
         np.testing.assert_allclose(log[key], ref_log[key], rtol=0, atol=1e-12, err_msg=key)
     np.testing.assert_allclose(log["nis"], ref_log["nis"], rtol=1e-12, equal_nan=True)
     np.testing.assert_array_equal(log["rejected"], ref_log["rejected"])
-    np.testing.assert_allclose(log["P_diag"], np.diagonal(ref_log["P"], axis1=1, axis2=2), rtol=1e-12, atol=0)
+    nx = plant.nx
+    P_ref = np.diagonal(ref_log["P"], axis1=1, axis2=2)
+    np.testing.assert_allclose(log["P_diag"], P_ref[:, :nx], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(log["P_dist"], P_ref[:, nx:], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(log["dist"], ref_log["dist"], rtol=0, atol=1e-12)
 
 
 def test_profiling_timers_are_restored_after_a_flight() -> None:
