@@ -68,6 +68,7 @@ __all__ = [
     "fly_chunk",
     "state_add",
     "state_diff",
+    "state_diff_rows",
     "SUITE_IMU_MOCAP",
     "SUITE_FULL",
     "CNT_K",
@@ -724,6 +725,13 @@ def state_diff(mptr: int, s_a: np.ndarray, s_b: np.ndarray, nq: int, nv: int, ou
     mjc.mj_differentiatePos(mptr, out.ctypes.data, 1.0, s_b.ctypes.data, s_a.ctypes.data)
     for i in range(s_a.shape[0] - nq):
         out[nv + i] = s_a[nq + i] - s_b[nq + i]
+
+
+@njit(cache=True)
+def state_diff_rows(mptr: int, S_a: np.ndarray, S_b: np.ndarray, nq: int, nv: int, out: np.ndarray) -> None:
+    """Row-wise :func:`state_diff`: ``out[i] = S_a[i] (-) S_b[i]`` (the NEES errors of a whole flight)."""
+    for i in range(S_a.shape[0]):
+        state_diff(mptr, S_a[i], S_b[i], nq, nv, out[i])
 
 
 @njit(cache=True)

@@ -13,6 +13,7 @@ import json
 import os
 import platform
 import subprocess
+import time
 import zipfile
 from importlib import metadata
 from pathlib import Path
@@ -57,8 +58,26 @@ def versions() -> dict:
     return dict(_versions())
 
 
+_GIT_CACHE: dict[str, tuple[float, str]] = {}
+_GIT_TTL_S = 60.0
+
+
 def git_commit() -> str:
-    """The repository's HEAD commit (with ``+dirty`` when the tree has changes), or ``unknown``."""
+    """The repository's HEAD commit (with ``+dirty`` when the tree has changes), or ``unknown``.
+
+    Remembered for a minute per process: a sweep worker flies hundreds of flights, and two ``git``
+    subprocesses per flight cost more than a short flight's finalization.
+    """
+    now = time.monotonic()
+    hit = _GIT_CACHE.get("head")
+    if hit is not None and now - hit[0] < _GIT_TTL_S:
+        return hit[1]
+    value = _git_commit()
+    _GIT_CACHE["head"] = (now, value)
+    return value
+
+
+def _git_commit() -> str:
     root = Path(__file__).resolve().parent.parent
     try:
         head = subprocess.run(

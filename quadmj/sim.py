@@ -391,8 +391,10 @@ def fly(
     log = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == N else v) for k, v in L.items()}
     if n > 0:
         err = np.empty((n, nx))
-        for i in range(n):
-            plant.diff(log["state"][i], log["est"][i], out=err[i])
+        m = plant.model
+        kernels.state_diff_rows(
+            m._address, np.ascontiguousarray(log["state"]), np.ascontiguousarray(log["est"]), m.nq, m.nv, err
+        )
         Ph = P_hist[:n]
         log["nees"] = np.einsum("ni,ni->n", err, np.linalg.solve(Ph, err[..., None])[..., 0])
         log["P_diag"] = np.diagonal(Ph, axis1=1, axis2=2).copy()

@@ -6,10 +6,11 @@ with the shipped tuning. Bounds are on the true position error against the refer
 survival (no divergence), its peak, and the time until it is back within 5 cm for good. Each bound has the
 measured value of seeds 0-4 and a physical scale in its docstring; the 50-seed campaign is in the README.
 
-The EKF has no disturbance, bias or actuator-effectiveness states. Under a sustained unmodeled force (a degraded
-rotor, a gust, a steady wind) its IMU innovations leave the NIS gate at once and the motion capture's follow; the
-gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected that long reopens by inflating P) is what brings the
-filter back. A frozen motion-capture reading must not reopen it: the EKF refuses bit-identical repeated samples as
+By default the EKF has no disturbance, bias or actuator-effectiveness states. Under a sustained unmodeled force (a
+degraded rotor, a gust, a steady wind) its IMU innovations leave the NIS gate at once and the motion capture's
+follow; the gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected that long reopens by inflating P) is what
+brings the filter back. Two such faults at once (a weak rotor during a motion-capture outage) need the optional
+disturbance states (``ekf.disturbance``), tested on both sides below. A frozen motion-capture reading must not reopen it: the EKF refuses bit-identical repeated samples as
 stale (real samples always carry noise), so a stuck tracker is rejected for as long as it stays stuck.
 """
 
