@@ -231,7 +231,7 @@ def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
         "versions": versions(),
         "git_commit": git_commit(),
     }  # fmt: skip
-    if setup.plan is not None:
+    if setup.plan is not None and hasattr(setup.plan, "to_dict"):
         meta["plan_file"] = "plan.json"
     return meta
 

@@ -39,6 +39,11 @@ def test_compare_energy_beats_minsnap_and_tracks(tmp_path, capsys) -> None:
         # The flight spends what the plan said it would, to 3 %.
         assert r["measured_energy_J"] == pytest.approx(r["planned_energy_J"], rel=0.03)
     assert "energy" in capsys.readouterr().out
+    for name in rows:  # every run directory names only files it has (the minimum-snap plan has no plan.json)
+        meta = json.loads((out / name / "meta.json").read_text())
+        if "plan_file" in meta:
+            assert (out / name / meta["plan_file"]).is_file(), name
+    assert "plan_file" not in json.loads((out / "minsnap" / "meta.json").read_text())
 
 
 def test_fly_convex_with_a_keep_out_sphere(tmp_path, capsys) -> None:
