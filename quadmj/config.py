@@ -166,6 +166,11 @@ class EKFConfig:
     dist_torque_rw: float = 0.0  # torque random-walk intensity [N m / sqrt(s)]
     dist_force_sigma0: float = 0.05  # initial 1-sigma of the force estimate [N]
     dist_torque_sigma0: float = 0.005  # initial 1-sigma of the torque estimate [N m]
+    imu_bias: bool = False  # also estimate gyro and accelerometer biases (imu-mocap suite): 6 more states
+    gyro_bias_sigma0: float = 0.001  # initial 1-sigma of the gyro bias estimate [rad/s]
+    accel_bias_sigma0: float = 0.02  # initial 1-sigma of the accelerometer bias estimate [m/s^2]
+    gyro_bias_rw: float = 0.0  # gyro bias random walk [rad/s / sqrt(s)]; 0: a constant
+    accel_bias_rw: float = 0.0  # accelerometer bias random walk [m/s^2 / sqrt(s)]; 0: a constant
 
 
 @dataclass(frozen=True)

@@ -134,20 +134,30 @@ class EKF:
         self.suite = sensors.suite
         self.x = np.array(x0, dtype=float)
         nx = plant.nx
-        # Disturbance states (cfg.disturbance): an external wrench the model does not know — a weak rotor,
-        # wind, a payload — as a random walk d = [f_W; tau_B], estimated with the vehicle.
+        # Parameter states after the vehicle's, constants or random walks estimated with it:
+        # - cfg.disturbance: an external wrench the model does not know (a weak rotor, wind, a payload),
+        #   d = [f_W; tau_B], which the prediction applies;
+        # - cfg.imu_bias: gyro and accelerometer biases in their sensor frames (imu-mocap suite only), which the
+        #   predicted IMU readings include.
         self.n_dist = 6 if cfg.disturbance else 0
-        self.dist = np.zeros(self.n_dist)
-        ne = nx + self.n_dist
+        self.n_imu_bias = 6 if cfg.imu_bias and self.suite == SensorSuite.IMU_MOCAP else 0
+        n_par = self.n_dist + self.n_imu_bias
+        self.dist = np.zeros(n_par)  # [wrench (n_dist), gyro bias, accel bias (n_imu_bias)]
+        ne = nx + n_par
         self.nx_filter = ne
         self.P = cfg.sigma0 * np.eye(ne)
         self.Q = np.zeros((ne, ne))
         self.Q[:nx, :nx] = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
+        sig0, rw = [], []
         if self.n_dist:
-            sig0 = np.r_[np.full(3, cfg.dist_force_sigma0), np.full(3, cfg.dist_torque_sigma0)]
-            rw = np.r_[np.full(3, cfg.dist_force_rw), np.full(3, cfg.dist_torque_rw)]
-            self.P[nx:, nx:] = np.diag(sig0**2)
-            self.Q[nx:, nx:] = np.diag(rw**2 * dt)
+            sig0 += [cfg.dist_force_sigma0] * 3 + [cfg.dist_torque_sigma0] * 3
+            rw += [cfg.dist_force_rw] * 3 + [cfg.dist_torque_rw] * 3
+        if self.n_imu_bias:
+            sig0 += [cfg.gyro_bias_sigma0] * 3 + [cfg.accel_bias_sigma0] * 3
+            rw += [cfg.gyro_bias_rw] * 3 + [cfg.accel_bias_rw] * 3
+        if n_par:
+            self.P[nx:, nx:] = np.diag(np.square(sig0))
+            self.Q[nx:, nx:] = np.diag(np.square(rw) * dt)
         self.d = plant.make_data(self.x)
         # The Linearizer adds the rotor drag's damping that mjd_transitionFD cannot see (without it P is too
         # large on the damped velocity and yaw-rate states).
@@ -188,6 +198,9 @@ class EKF:
         every = int(round(1.0 / (sensors.mocap_rate * dt))) if sensors.suite == SensorSuite.IMU_MOCAP else 1
         self.timeout_mocap = int(round(cfg.gate_timeout / (every * dt))) if cfg.gate_timeout > 0 else 0
         self.pack = self._make_pack()
+        if self.n_imu_bias:  # a bias adds to its reading: identity columns, constant
+            for i, r in enumerate(self.rows_imu):
+                self.pack.C[r, nx + self.n_dist + i] = 1.0
         kernels.ekf_prior_sensors(self.pack)
 
     def _make_pack(self) -> kernels.EkfPack:
@@ -202,7 +215,7 @@ class EKF:
                 m.nq, m.nv, m.na, p.qpos_adr, p.dof_adr, self.sl_mq.start if imu else 0, self.every, self.nsub,
                 self.timeout_imu, self.timeout_mocap, int(lin.with_drag), int(self._need_C),
                 kernels.SUITE_IMU_MOCAP if imu else kernels.SUITE_FULL, int(p.has_drag), int(lin.centered),
-                self.n_dist, acc.start if acc is not None else -1, accel_site, p.body_id,
+                self.n_dist, acc.start if acc is not None else -1, accel_site, p.body_id, self.n_imu_bias,
             ],
             dtype=np.int64,
         )  # fmt: skip
@@ -232,7 +245,7 @@ class EKF:
     # ------------------------------------------------------------------ state of the filter
     @property
     def A(self) -> np.ndarray:
-        """(nx + n_dist, nx + n_dist) the Jacobian of one control step used by the last covariance prediction."""
+        """(nx + n_par, nx + n_par) the Jacobian of one control step used by the last covariance prediction."""
         return self.pack.A
 
     @property

@@ -582,13 +582,15 @@ class EkfPack(NamedTuple):
     """Everything the compiled EKF stages read and write (see :class:`quadmj.ekf.EKF`).
 
     Integer parameters ``ip``: ``[nq, nv, na, qpos_adr, dof_adr, mocap_quat_adr, jacobian_every, nsub,
-    timeout_imu, timeout_mocap, with_drag, need_C, suite, has_drag, centered, n_dist, accel_adr,
-    accel_site, body]``; float parameters ``fp``: ``[eps, timestep, gate_imu, gate_mocap, gate_full]``.
+    timeout_imu, timeout_mocap, with_drag, need_C, suite, has_drag, centered, n_wrench, accel_adr,
+    accel_site, body, n_imu_bias]``; float parameters ``fp``: ``[eps, timestep, gate_imu, gate_mocap,
+    gate_full]``.
 
-    The error state is the vehicle's tangent state (``nx``) followed by ``n_dist`` disturbance states
-    (0, or 6: external force at the CoM [N, world] and torque [N m, body], random walks): ``P``, ``A``,
-    ``Q``, ``C`` (sensor Jacobian, ``nsensordata x (nx + n_dist)``), ``H_att`` and ``H_full`` have that
-    width; ``A_fd`` and ``C_fd`` are the vehicle part from ``mjd_transitionFD``.
+    The error state is the vehicle's tangent state (``nx``) followed by the parameter states ``dist``:
+    ``n_wrench`` (0 or 6) external force at the CoM [N, world] and torque [N m, body], then ``n_imu_bias``
+    (0 or 6) gyro [rad/s] and accelerometer [m/s^2] biases in their sensor frames; constants or random walks.
+    ``P``, ``A``, ``Q``, ``C`` (sensor Jacobian, ``nsensordata x (nx + n_par)``), ``H_att`` and ``H_full``
+    have that width; ``A_fd`` and ``C_fd`` are the vehicle part from ``mjd_transitionFD``.
     """
 
     mptr: int
@@ -866,7 +868,7 @@ def disturbance_jacobians(e: EkfPack) -> None:
             Jt[a, 3 + i] = s
     mjc.mj_solveM(e.mptr, e.dptr, e.Xd.ctypes.data, Jt.ctypes.data, 6)  # row j: qacc per unit input j
     C = e.C
-    C[:, nx:] = 0.0
+    C[:, nx : nx + 6] = 0.0
     a0 = ip[16]
     if a0 >= 0:
         Rs = np.empty((3, 3))
@@ -921,7 +923,7 @@ def ekf_linearize(e: EkfPack) -> None:
             # G1: one physics step's response to the wrench; held over nsub steps: sum_i A1^i G1.
             h = e.fp[1]
             nv = ip[1]
-            G = A[:nx, nx:]
+            G = A[:nx, nx : nx + nd]
             G[:] = 0.0
             for j in range(nd):
                 for i in range(nv):
@@ -1034,9 +1036,16 @@ def _add_estimate(e: EkfPack, nq: int, nv: int) -> None:
 
 @njit(cache=True)
 def ekf_prior_sensors(e: EkfPack) -> None:
-    """Forward pass at the prior and its predicted sensor outputs ``h_pred`` (before any FD call)."""
+    """Forward pass at the prior and its predicted sensor outputs ``h_pred`` (before any FD call).
+
+    With IMU bias states the predicted gyro and accelerometer readings include the estimated biases.
+    """
     mjc.mj_forward(e.mptr, e.dptr)
     e.h_pred[:] = e.sensordata
+    if e.ip[19] > 0:
+        nd = e.ip[15]
+        for i in range(6):
+            e.h_pred[e.rows_imu[i]] += e.dist[nd + i]
 
 
 @njit(cache=True)

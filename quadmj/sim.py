@@ -298,8 +298,8 @@ def fly(
         "nis_dof": np.zeros(N),
         "nees": np.full(N, np.nan),
         "rejected": np.zeros(N),
-        "dist": np.full((N, ekf.n_dist), np.nan),
-        "P_dist": np.full((N, ekf.n_dist), np.nan),
+        "dist": np.full((N, len(ekf.dist)), np.nan),  # all parameter states; split after the flight
+        "P_dist": np.full((N, len(ekf.dist)), np.nan),
         "power": np.full(N, np.nan),
         "energy": np.full(N, np.nan),
     }
@@ -389,6 +389,11 @@ def fly(
     if timing:
         L["step_us"] = step_us
     log = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == N else v) for k, v in L.items()}
+    nd = ekf.n_dist
+    for key in ("dist", "P_dist"):  # the wrench (n_dist) and the IMU biases (gyro, accelerometer) apart
+        par = log.pop(key)
+        log[key] = par[:, :nd]
+        log[key.replace("dist", "imu_bias")] = par[:, nd:]
     if n > 0:
         err = np.empty((n, nx))
         m = plant.model

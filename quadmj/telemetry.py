@@ -26,6 +26,9 @@ rejected       (N,)         1 where the NIS gate rejected a measurement group
 dist           (N, nd)      estimated disturbance ``[f_W (N, world, at the CoM); tau_B (N m, body)]``
                             (nd = 6 with ``ekf.disturbance``, else 0)
 P_dist         (N, nd)      its variance (diagonal of the covariance)
+imu_bias       (N, nb)      estimated gyro [rad/s] and accelerometer [m/s^2] biases, sensor frames
+                            (nb = 6 with ``ekf.imu_bias``, else 0)
+P_imu_bias     (N, nb)      their variance
 power          (N,)         rotor induced power, momentum theory [W]
 energy         (N,)         its running integral [J]
 =============  ===========  =====================================================================

@@ -10,8 +10,9 @@ By default the EKF has no disturbance, bias or actuator-effectiveness states. Un
 degraded rotor, a gust, a steady wind) its IMU innovations leave the NIS gate at once and the motion capture's
 follow; the gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected that long reopens by inflating P) is what
 brings the filter back. Two such faults at once (a weak rotor during a motion-capture outage) need the optional
-disturbance states (``ekf.disturbance``), tested on both sides below. A frozen motion-capture reading must not reopen it: the EKF refuses bit-identical repeated samples as
-stale (real samples always carry noise), so a stuck tracker is rejected for as long as it stays stuck.
+disturbance states (``ekf.disturbance``), tested on both sides below. A frozen motion-capture reading must not
+reopen the gate: the EKF refuses bit-identical repeated samples as stale (real samples always carry noise), so a
+stuck tracker is rejected for as long as it stays stuck.
 """
 
 from __future__ import annotations
@@ -198,6 +199,22 @@ def test_accelerometer_bias(base) -> None:
     assert f.metrics["nis_rejected"] >= 0.9 * len(f.log["t"])  # the IMU is gated out at (nearly) every step
     assert_survives(f, peak_max=0.015, recovery_max=0.0)
     assert f.metrics["est_pos_rmse_m"] <= 0.006
+
+
+@pytest.mark.parametrize(
+    ("spec", "index", "value"), [("accel-bias:0.7,0,0", 3, 0.7), ("gyro-bias:0.01,0,0", 0, 0.01)]
+)
+def test_imu_bias_states_learn_a_constant_bias(base, spec: str, index: int, value: float) -> None:
+    """With ``ekf.imu_bias`` the filter learns the bias (the motion capture tells it from motion) and flies as if
+    the IMU were calibrated: measured peak 3.3 mm (no bias: 2.6), learned 0.699 of 0.7 m/s^2 and 0.009 of
+    0.01 rad/s by the end of the 6 s flight. (The states' price, a weak rotor mistaken for a bias, is in the
+    README.)
+    """
+    f = fly_fault(spec, "ekf.imu_bias=true")
+    assert_survives(f, peak_max=0.005, recovery_max=0.0)
+    learned = f.log["imu_bias"][-1, index]
+    assert learned == pytest.approx(value, rel=0.15), f.log["imu_bias"][-1]
+    assert f.metrics["est_pos_rmse_m"] <= 1.5 * base.metrics["est_pos_rmse_m"]
 
 
 def test_gyro_bias(base) -> None:

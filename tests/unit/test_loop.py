@@ -50,7 +50,7 @@ def _python_loop(setup) -> dict:
     stuck_pos, stuck_quat = np.full(3, np.nan), np.full(4, np.nan)
     log = {"state": np.empty((N, plant.ns)), "est": np.empty((N, plant.ns)), "ctrl": np.empty((N, nu)),
            "nis": np.empty(N), "rejected": np.empty(N), "P": np.empty((N, ekf.nx_filter, ekf.nx_filter)),
-           "dist": np.empty((N, ekf.n_dist))}  # fmt: skip
+           "dist": np.empty((N, len(ekf.dist)))}  # fmt: skip
     for k in range(N):
         tk = ref.t[k]
         faults.at_step(k)
@@ -98,6 +98,10 @@ CASES = {
     "imu-mocap, disturbance states, rotor loss": [
         "run.duration=1.0", "ekf.disturbance=true", "faults.rotor_start=0.2", "faults.rotor_scale=0.8",
     ],
+    "imu-mocap, disturbance and IMU bias states, biased IMU": [
+        "run.duration=1.0", "ekf.disturbance=true", "ekf.imu_bias=true", "sensors.gyro_bias=[0.01, 0.0, 0.0]",
+        "sensors.accel_bias=[0.0, 0.3, 0.0]",
+    ],
     "full state, no drag, disturbance states": [
         "run.duration=1.0", "sensors.suite='full'", "run.aero=false", "ekf.disturbance=true",
     ],
@@ -127,8 +131,8 @@ def test_compiled_loop_reproduces_the_python_loop(case: str) -> None:
     nx = plant.nx
     P_ref = np.diagonal(ref_log["P"], axis1=1, axis2=2)
     np.testing.assert_allclose(log["P_diag"], P_ref[:, :nx], rtol=1e-12, atol=0)
-    np.testing.assert_allclose(log["P_dist"], P_ref[:, nx:], rtol=1e-12, atol=0)
-    np.testing.assert_allclose(log["dist"], ref_log["dist"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.c_[log["P_dist"], log["P_imu_bias"]], P_ref[:, nx:], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.c_[log["dist"], log["imu_bias"]], ref_log["dist"], rtol=0, atol=1e-12)
 
 
 def test_profiling_timers_are_restored_after_a_flight() -> None:
