@@ -234,6 +234,14 @@ class ScenarioConfig:
             raise ConfigError(f"ekf.jacobian_every must be >= 1, got {self.ekf.jacobian_every}")
         if not 0 < self.ekf.nis_gate <= 1:
             raise ConfigError(f"ekf.nis_gate must be a probability in (0, 1], got {self.ekf.nis_gate}")
+        for name in ("dist_force_rw", "dist_torque_rw", "gyro_bias_rw", "accel_bias_rw"):
+            v = getattr(self.ekf, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"ekf.{name} must be >= 0 (a random-walk intensity; 0: a constant), got {v}")
+        for name in ("dist_force_sigma0", "dist_torque_sigma0", "gyro_bias_sigma0", "accel_bias_sigma0"):
+            v = getattr(self.ekf, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"ekf.{name} must be > 0 (an initial 1-sigma), got {v}")
         ref = self.reference
         if ref.kind == ReferenceKind.HELIX:
             if not ref.radius > 0 or not ref.period > 0:

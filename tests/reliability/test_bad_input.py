@@ -85,6 +85,21 @@ def test_nan_and_inf_in_a_config_file_are_refused(capsys, tmp_path) -> None:
     one_line_exit_2(capsys, [*FLY, "--config", str(bad)], r"faults\.gust_speed\[1\] must be finite")
 
 
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ("ekf.dist_force_rw=-1", r"ekf\.dist_force_rw must be >= 0"),
+        ("ekf.accel_bias_rw=-0.1", r"ekf\.accel_bias_rw must be >= 0"),
+        ("ekf.dist_torque_sigma0=0", r"ekf\.dist_torque_sigma0 must be > 0"),
+        ("ekf.gyro_bias_sigma0=-0.01", r"ekf\.gyro_bias_sigma0 must be > 0"),
+    ],
+)
+def test_the_parameter_states_refuse_negative_noise(capsys, tmp_path, entry: str, message: str) -> None:
+    """The disturbance / IMU-bias states' random walks and priors: a negative intensity or a zero prior is refused."""
+    one_line_exit_2(capsys, [*FLY, "--out", str(tmp_path / "r"), "--set", entry], message)
+    assert not (tmp_path / "r").exists()
+
+
 def test_a_variance_that_overflows_is_refused(capsys) -> None:
     """1e200 is finite, but its square (the EKF's covariance entry) is not: refused, not an OverflowError."""
     one_line_exit_2(capsys, [*FLY, "--set", "noise.force_sigma=1e200"], r"noise\.force_sigma .* variance overflows")
