@@ -9,6 +9,7 @@ from pathlib import Path
 
 from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, load_scenario, scenario_names
 from quadmj.errors import ConfigError, QuadmjError
+from quadmj.kernels import cache_ready
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, default_runs_dir
 from quadmj.sim import FlightResult, fly, prepare
@@ -128,6 +129,9 @@ def fly_scenario(
 ) -> FlightResult:  # fmt: skip
     """Prepare and fly ``cfg``, writing a run directory (and ``flight.rrd`` when the viewers are installed)."""
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
+    if progress is not None and not progress.quiet and not cache_ready():
+        print("quadmj: compiling the flight loop (first run after an install or an update: about a minute)",
+              file=sys.stderr, flush=True)  # fmt: skip
     setup = prepare(plant, cfg, plan=plan, progress=progress)
     run_dir = RunDir.at(Path(out)) if out else RunDir.create(default_runs_dir(), f"{cfg.name}_s{cfg.run.seed}")
     try:

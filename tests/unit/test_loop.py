@@ -166,3 +166,12 @@ def test_the_glitch_table_lands_on_the_first_delivered_sample() -> None:
     assert glitch.tolist() == [20]
     assert np.all(modes[8:18] == MocapMode.DROPOUT)
     assert f.mocap(0.05) == MocapMode.GLITCH  # the table did not consume the live schedule's glitch
+
+
+def test_the_compiled_loop_is_cached_on_disk_after_a_flight() -> None:
+    """After one flight numba's cache holds the loop, so the CLI's one-line 'compiling' notice is not shown again."""
+    from quadmj import kernels
+
+    cfg = load_scenario("hover", overrides=["run.duration=0.05"])
+    fly(prepare(Plant.from_path(cfg.run.model), cfg))
+    assert kernels.cache_ready()
