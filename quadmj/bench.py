@@ -13,6 +13,8 @@ the same run are not. Keys (``--json``):
 - ``loop_ratio`` = loop_us / mujoco_us (goal <= 2.0);
 - ``rtf`` / ``rtf_jac10``: real-time factor of the loop with the Jacobian refreshed every step / every
   10 steps (goal rtf >= 20);
+- ``loop_us_disturbance`` / ``rtf_disturbance``: the same loop with the optional disturbance states
+  (``ekf.disturbance``, 22 filter states);
 - guidance and viewer keys when those packages are installed (see their modules).
 """
 
@@ -76,6 +78,8 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     cfg10 = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.jacobian_every=10"])
     setup10 = prepare(plant, cfg10)
     res10 = fly(setup10, timing=True)
+    cfg_d = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.disturbance=true"])
+    res_d = fly(prepare(plant, cfg_d), timing=True)
     mj = 0.5 * (mj_before + mj_after)
     loop = float(np.median(res.log["step_us"]))
     return {
@@ -88,6 +92,8 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "rtf": res.metrics["rtf"],
         "rtf_jac10": res10.metrics["rtf"],
         "loop_us_jac10": float(np.median(res10.log["step_us"])),
+        "loop_us_disturbance": float(np.median(res_d.log["step_us"])),
+        "rtf_disturbance": res_d.metrics["rtf"],
         "setup_s": setup.setup_time_s,
         "pos_rmse_m": res.metrics["pos_rmse_m"],
     }

@@ -51,7 +51,6 @@ __all__ = [
     "cov_predict_aug",
     "lqr_control",
     "imu_mocap_measure",
-    "rotor_power",
     "drag_force_jacobian",
     "EkfPack",
     "TruthPack",
@@ -123,11 +122,14 @@ def drag_wrench(
     """
     R = np.empty((3, 3))
     quat_to_mat(q, R)
-    tw = np.empty(6)
+    tw = np.empty(6)  # [R'(v - wind); omega]
     for i in range(3):
         tw[i] = R[0, i] * (v[0] - wind[0]) + R[1, i] * (v[1] - wind[1]) + R[2, i] * (v[2] - wind[2])
         tw[3 + i] = omega[i]
-    wb = D @ tw
+    wb = np.zeros(6)  # D tw, by loops (a BLAS matvec call costs more than these 36 products)
+    for i in range(6):
+        for j in range(6):
+            wb[i] += D[i, j] * tw[j]
     for i in range(3):
         out[i] = R[i, 0] * wb[0] + R[i, 1] * wb[1] + R[i, 2] * wb[2]
         out[3 + i] = R[i, 0] * wb[3] + R[i, 1] * wb[4] + R[i, 2] * wb[5]
@@ -136,6 +138,17 @@ def drag_wrench(
 # The small dense products below keep the innermost loop over contiguous, independent outputs
 # (``out[i, :] += a * row``), so LLVM vectorizes them without reassociating sums (no fastmath: results
 # stay reproducible), and call no BLAS: at 16 x 16 a dgemm call's overhead exceeds its arithmetic.
+@njit(cache=True)
+def _symmetrize(M: np.ndarray) -> None:
+    """``M <- (M + M') / 2`` in place (square M)."""
+    n = M.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (M[i, j] + M[j, i])
+            M[i, j] = v
+            M[j, i] = v
+
+
 @njit(cache=True)
 def _cholesky(S: np.ndarray, Lc: np.ndarray) -> bool:
     """Lower Cholesky factor of the symmetric positive-definite S into Lc; False if S is not positive definite."""
@@ -240,11 +253,7 @@ def _fused_update(
             a = PHt[i, rows[l]]
             for j in range(n):
                 P[i, j] -= a * X[l, j]
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
+    _symmetrize(P)
     return nis
 
 
@@ -264,11 +273,7 @@ def _innovation_cov(P: np.ndarray, Ht: np.ndarray, R: np.ndarray, PHt: np.ndarra
             a = Ht[k, i]
             for j in range(m):
                 S[i, j] += a * PHt[k, j]
-    for i in range(m):
-        for j in range(i + 1, m):
-            v = 0.5 * (S[i, j] + S[j, i])
-            S[i, j] = v
-            S[j, i] = v
+    _symmetrize(S)
 
 
 @njit(cache=True)
@@ -440,11 +445,7 @@ def cov_predict(P: np.ndarray, A: np.ndarray, Q: np.ndarray) -> None:
             a = AP[i, k]
             for j in range(n):
                 P[i, j] += a * At[k, j]
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
+    _symmetrize(P)
 
 
 @njit(cache=True)
@@ -491,36 +492,6 @@ def imu_mocap_measure(
 
 
 @njit(cache=True)
-def rotor_power(thrust: np.ndarray, coef: float) -> float:
-    """Total momentum-theory power ``coef * sum max(T_i, 0)^1.5`` [W] (coef = 1 / sqrt(2 rho A))."""
-    s = 0.0
-    for t in thrust:
-        if t > 0:
-            s += t * np.sqrt(t)
-    return coef * s
-
-
-@njit(cache=True)
-def _skew(a: np.ndarray) -> np.ndarray:
-    S = np.zeros((3, 3))
-    S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -a[2], a[1], a[2], -a[0], -a[1], a[0]
-    return S
-
-
-@njit(cache=True)
-def _mm(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """3x3 product by loops (BLAS call overhead dominates at this size)."""
-    C = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            s = 0.0
-            for k in range(3):
-                s += A[i, k] * B[k, j]
-            C[i, j] = s
-    return C
-
-
-@njit(cache=True)
 def drag_force_jacobian(
     q: np.ndarray, v: np.ndarray, w: np.ndarray, D: np.ndarray, C: np.ndarray, Gt: np.ndarray
 ) -> None:
@@ -529,39 +500,60 @@ def drag_force_jacobian(
     The compiled twin of :func:`quadmj.linearize.drag_jacobian` with ``frozen_seen=True`` before its
     ``M^-1``: the caller solves with MuJoCo's mass matrix (``mj_solveM``). ``C`` is ``[c]x`` of the CoM.
     """
-    R = np.empty((3, 3))
+    T = np.empty((7, 3, 3))  # one scratch allocation: R, [vb]x, [f_b]x, [tau_b]x, Dt, R Dvf, Dvf [vb]x - [f_b]x
+    R, Svb, Sf, St, Dt, RD, M = T[0], T[1], T[2], T[3], T[4], T[5], T[6]
     quat_to_mat(q, R)
-    Rt = R.T.copy()
-    vb = np.zeros(3)
-    for i in range(3):
-        vb[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
-    f_b = np.zeros(3)
-    tau_b = np.zeros(3)
+    vb0 = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]  # v_B = R' v
+    vb1 = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+    vb2 = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+    _skew_into(vb0, vb1, vb2, Svb)
+    fb = np.empty(6)  # [f_b; tau_b] = D [v_B; omega]
+    for i in range(6):
+        fb[i] = D[i, 0] * vb0 + D[i, 1] * vb1 + D[i, 2] * vb2 + D[i, 3] * w[0] + D[i, 4] * w[1] + D[i, 5] * w[2]
+    _skew_into(fb[0], fb[1], fb[2], Sf)
+    _skew_into(fb[3], fb[4], fb[5], St)
     for i in range(3):
         for j in range(3):
-            f_b[i] += D[i, j] * vb[j] + D[i, 3 + j] * w[j]
-            tau_b[i] += D[3 + i, j] * vb[j] + D[3 + i, 3 + j] * w[j]
-    Dvf = D[:3, :3].copy()
-    Dvt = D[3:, :3].copy()
-    Dwf = D[:3, 3:].copy()
-    Dwt = D[3:, 3:].copy()
-    Svb = _skew(vb)
-    Dt = Dvt + _mm(C, Dvf)
-    G1 = _mm(R, -_skew(f_b) + _mm(Dvf, Svb))
-    G2 = _mm(Dt, Svb) - (_skew(tau_b) + _mm(C, _skew(f_b)))
-    G3 = _mm(_mm(R, Dvf), Rt)
-    G4 = _mm(Dt, Rt)
-    G5 = _mm(R, Dwf)
-    G6 = Dwt + _mm(C, Dwf)
+            dt = D[3 + i, j]  # Dt = Dvt + [c]x Dvf
+            rd = 0.0
+            m = -Sf[i, j]
+            for k in range(3):
+                dt += C[i, k] * D[k, j]
+                rd += R[i, k] * D[k, j]
+                m += D[i, k] * Svb[k, j]
+            Dt[i, j] = dt
+            RD[i, j] = rd
+            M[i, j] = m
     Gt[:] = 0.0
     for i in range(3):
         for j in range(3):
-            Gt[3 + j, i] = G1[i, j]
-            Gt[3 + j, 3 + i] = G2[i, j]
-            Gt[6 + j, i] = G3[i, j]
-            Gt[6 + j, 3 + i] = G4[i, j]
-            Gt[9 + j, i] = G5[i, j]
-            Gt[9 + j, 3 + i] = G6[i, j]
+            g1 = 0.0  # R (-[f_b]x + Dvf [v_B]x)
+            g2 = -St[i, j]  # Dt [v_B]x - ([tau_b]x + [c]x [f_b]x)
+            g3 = 0.0  # R Dvf R'
+            g4 = 0.0  # Dt R'
+            g5 = 0.0  # R Dwf
+            g6 = D[3 + i, 3 + j]  # Dwt + [c]x Dwf
+            for k in range(3):
+                g1 += R[i, k] * M[k, j]
+                g2 += Dt[i, k] * Svb[k, j] - C[i, k] * Sf[k, j]
+                g3 += RD[i, k] * R[j, k]
+                g4 += Dt[i, k] * R[j, k]
+                g5 += R[i, k] * D[k, 3 + j]
+                g6 += C[i, k] * D[k, 3 + j]
+            Gt[3 + j, i] = g1
+            Gt[3 + j, 3 + i] = g2
+            Gt[6 + j, i] = g3
+            Gt[6 + j, 3 + i] = g4
+            Gt[9 + j, i] = g5
+            Gt[9 + j, 3 + i] = g6
+
+
+@njit(cache=True)
+def _skew_into(a0: float, a1: float, a2: float, S: np.ndarray) -> None:
+    """``S = [a]x`` (3, 3) in place."""
+    S[0, 0], S[0, 1], S[0, 2] = 0.0, -a2, a1
+    S[1, 0], S[1, 1], S[1, 2] = a2, 0.0, -a0
+    S[2, 0], S[2, 1], S[2, 2] = -a1, a0, 0.0
 
 
 SUITE_IMU_MOCAP = 0
@@ -658,7 +650,6 @@ class TruthPack(NamedTuple):
     w_noise: np.ndarray
     u_noise: np.ndarray
     winds: np.ndarray
-    uc: np.ndarray
     ip: np.ndarray  # [nq, nv, na, qpos_adr, dof_adr, nsub, has_drag, has_wind, implicit]
 
 

@@ -193,16 +193,3 @@ class SensorModel:
     def n_columns(self) -> int:
         """Width of the logged measurement vector."""
         return 13 if self.suite == SensorSuite.IMU_MOCAP else self.plant.ns
-
-    def write_row(self, row: np.ndarray) -> None:
-        """Copy this step's measurements into a log row (NaN where not sampled)."""
-        meas = self.meas
-        if self.suite == SensorSuite.IMU_MOCAP:
-            row[:6] = meas.imu
-            if meas.has_mocap:
-                row[6:9] = meas.mocap_pos
-                row[9:13] = meas.mocap_quat
-            else:
-                row[6:13] = np.nan
-        else:
-            row[:] = meas.full

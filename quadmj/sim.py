@@ -46,7 +46,7 @@ from quadmj.runlog import RunDir, git_commit, versions
 from quadmj.sensors import NoiseStreams, SensorModel
 from quadmj.telemetry import Frame, Observer
 
-__all__ = ["FlightSetup", "FlightResult", "prepare", "fly", "substeps", "Status"]
+__all__ = ["FlightSetup", "FlightResult", "FlightParts", "prepare", "flight_parts", "fly", "substeps", "Status"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -163,7 +163,7 @@ def _packs(
         mptr=tm._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, sensordata=d.sensordata,
         xfrc=d.xfrc_applied[truth.body_id], warning=d.warning.number, opt_wind=tm.opt.wind, D=truth.drag_matrix,
         lo=truth.thrust_min, hi=truth.thrust_max, w_noise=w_noise, u_noise=u_noise,
-        winds=faults.wind_table(ref.t) if faults.has_wind else np.zeros((1, 3)), uc=np.empty(truth.nu), ip=t_ip,
+        winds=faults.wind_table(ref.t) if faults.has_wind else np.zeros((1, 3)), ip=t_ip,
     )  # fmt: skip
     n = ref.n
     imu = cfg.sensors.suite == SensorSuite.IMU_MOCAP
@@ -236,31 +236,52 @@ def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
     return meta
 
 
-def fly(
-    setup: FlightSetup,
-    observers: Sequence[Observer] = (),
-    run_dir: RunDir | None = None,
-    progress: Progress | None = None,
-    raise_on_divergence: bool = True,
-    timing: bool = False,
-) -> FlightResult:
-    """Fly the scenario: returns the log and metrics; writes the run directory when given.
+@dataclass
+class FlightParts:
+    """Everything a flight starts from, built by :func:`flight_parts`.
 
-    A divergence (non-finite state, MuJoCo instability warning, or a tracking error beyond
-    ``run.diverge_distance``) ends the flight with status ``diverged``: the partial log and metrics are
-    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False).
-    Any other exception leaves status ``crashed`` and the partial log, and propagates.
-    ``timing`` adds ``step_us`` (N,), the wall time of every control step, to the log (for the benchmark).
+    The compiled loop and the tests' plain-Python loop start from the same parts.
+
+    Attributes
+    ----------
+    sensors : SensorModel
+        Measurement noise drawn for the whole flight.
+    truth : Plant
+        The true vehicle on its own model copy (faults edit it; MuJoCo's auto-reset disabled).
+    d : mujoco.MjData
+        The truth's data, at the reference's first state.
+    faults : FaultSchedule
+        The scenario's faults, acting on ``truth``.
+    ekf : EKF
+        The estimator on the setup's plant, started at the first state plus ``ekf.init_pos_error``.
+    ctrl : TrackingController
+        The TVLQR along the reference.
+    w_noise : numpy.ndarray
+        (N, 6) world force [N] and torque [N m] disturbance of each step.
+    u_noise : numpy.ndarray
+        (N, nu) rotor command noise [N] of each step.
     """
+
+    sensors: SensorModel
+    truth: Plant
+    d: mujoco.MjData
+    faults: FaultSchedule
+    ekf: EKF
+    ctrl: TrackingController
+    w_noise: np.ndarray
+    u_noise: np.ndarray
+
+
+def flight_parts(setup: FlightSetup) -> FlightParts:
+    """The truth, the estimator, the controller and every noise draw of a flight, one seeded stream per source."""
     plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
-    N, ns, nx, nu = ref.n, plant.ns, plant.nx, plant.nu
+    N, nx, nu = ref.n, plant.nx, plant.nu
     streams = NoiseStreams(cfg.run.seed)
     sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, N, streams)
 
     # --- the truth: its own model copy (faults change it), its own data
     truth = plant.copy()
-    tm = truth.model
-    tm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET  # divergence must be seen, not reset away
+    truth.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET  # divergence must be seen, not reset
     faults = FaultSchedule(cfg.faults, truth, cfg.run.control_dt)
     x0 = ref.state[0].copy()
     d = truth.make_data(x0)
@@ -282,6 +303,31 @@ def fly(
     w_noise[:, :3] = streams["process_force"].standard_normal((N, 3)) * nz.force_sigma
     w_noise[:, 3:] = streams["process_torque"].standard_normal((N, 3)) * nz.torque_sigma
     u_noise = streams["rotor_command"].standard_normal((N, nu)) * nz.rotor_sigma
+    return FlightParts(sensors, truth, d, faults, ekf, ctrl, w_noise, u_noise)
+
+
+def fly(
+    setup: FlightSetup,
+    observers: Sequence[Observer] = (),
+    run_dir: RunDir | None = None,
+    progress: Progress | None = None,
+    raise_on_divergence: bool = True,
+    timing: bool = False,
+) -> FlightResult:
+    """Fly the scenario: returns the log and metrics; writes the run directory when given.
+
+    A divergence (non-finite state, MuJoCo instability warning, or a tracking error beyond
+    ``run.diverge_distance``) ends the flight with status ``diverged``: the partial log and metrics are
+    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False).
+    Any other exception leaves status ``crashed`` and the partial log, and propagates.
+    ``timing`` adds ``step_us`` (N,), the wall time of every control step, to the log (for the benchmark).
+    """
+    plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
+    N, ns, nx, nu = ref.n, plant.ns, plant.nx, plant.nu
+    parts = flight_parts(setup)
+    sensors, truth, d, faults, ekf, ctrl = parts.sensors, parts.truth, parts.d, parts.faults, parts.ekf, parts.ctrl
+    tm = truth.model
+    w_noise, u_noise = parts.w_noise, parts.u_noise
 
     # --- log buffers
     L = {

@@ -13,38 +13,19 @@ import pytest
 
 from quadmj import mjc
 from quadmj.config import SensorSuite, load_scenario
-from quadmj.ekf import EKF
 from quadmj.faults import FaultSchedule, MocapMode
-from quadmj.lqr import TrackingController
 from quadmj.plant import Plant
-from quadmj.sensors import NoiseStreams, SensorModel
-from quadmj.sim import fly, prepare
+from quadmj.sim import flight_parts, fly, prepare
 
 
 def _python_loop(setup) -> dict:
     """sim.fly's step order, one Python call at a time (what the compiled loop replaced)."""
     plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
-    N, nx, nu = ref.n, plant.nx, plant.nu
-    streams = NoiseStreams(cfg.run.seed)
-    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, N, streams)
-    truth = plant.copy()
+    N, nu = ref.n, plant.nu
+    parts = flight_parts(setup)  # same truth, estimator, controller and noise draws as sim.fly
+    sensors, truth, d, faults, ekf, ctrl = parts.sensors, parts.truth, parts.d, parts.faults, parts.ekf, parts.ctrl
     tm = truth.model
-    tm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    faults = FaultSchedule(cfg.faults, truth, cfg.run.control_dt)
-    x0 = ref.state[0].copy()
-    d = truth.make_data(x0)
-    x_hat0 = x0.copy()
-    if cfg.ekf.init_pos_error > 0:
-        dx = np.zeros(nx)
-        dx[:3] = streams["initial_estimate"].standard_normal(3) * cfg.ekf.init_pos_error
-        x_hat0 = plant.add(x0, dx)
-    ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub)
-    ctrl = TrackingController(plant, ref, setup.gains, cfg.lqr.int_clip)
-    nz = cfg.noise
-    w = np.empty((N, 6))
-    w[:, :3] = streams["process_force"].standard_normal((N, 3)) * nz.force_sigma
-    w[:, 3:] = streams["process_torque"].standard_normal((N, 3)) * nz.torque_sigma
-    un = streams["rotor_command"].standard_normal((N, nu)) * nz.rotor_sigma
+    w, un = parts.w_noise, parts.u_noise
     xf = d.xfrc_applied[truth.body_id]
     mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
     stuck_pos, stuck_quat = np.full(3, np.nan), np.full(4, np.nan)
