@@ -1,8 +1,10 @@
 """The run log: one owner of a run directory's schema, its writer and its reader.
 
 A run directory holds ``meta.json`` (written first, ``status: running`` until the flight ends), the log
-arrays (``log.npz``) and ``metrics.json`` (written last), and for convex flights the plan named by
-``meta["plan_file"]``.
+arrays (``log/chunk-000000.parquet``, … : streamed during the flight, one atomic Parquet file per chunk;
+old runs hold one ``log.npz``, still read) and ``metrics.json`` (written last), and for convex flights the
+plan named by ``meta["plan_file"]``. A run killed mid-flight keeps ``status: running``, every chunk it
+committed and no ``metrics.json``; it reads like any other (:func:`cut_short`, :func:`metrics_from_run`).
 
 Modules
 -------
@@ -11,13 +13,15 @@ Modules
     not) and the JSON entries readers compute with; :func:`~quadmj.runlog.schema.check_log` checks a log
     on write and on read.
 :mod:`~quadmj.runlog.directory`
-    :class:`RunDir` writes a run (atomic files, always finalized), and the output-path checks done before
-    any work; versions and commit for ``meta.json``.
+    :class:`RunDir` writes a run (atomic files, always finalized; :meth:`RunDir.open_log` streams the log),
+    and the output-path checks done before any work; versions and commit for ``meta.json``.
 :mod:`~quadmj.runlog.reader`
     :func:`load_run` reads a run back into one typed, frozen :class:`Run` (or one :class:`RunLogError`
-    line naming the file and the problem); the replay picker's cheap probes.
+    line naming the file and the problem); a cut-short run's metrics recomputed from its chunks; the replay
+    picker's cheap probes.
 :mod:`~quadmj.runlog.storage`
-    How the arrays lie on disk (the only module that knows the file format).
+    How the arrays lie on disk (the only module that knows the file format): :class:`LogWriter`, and
+    readers of the whole log or chunk by chunk.
 """
 
 from quadmj.runlog.directory import (
@@ -32,30 +36,36 @@ from quadmj.runlog.directory import (
 from quadmj.runlog.reader import (
     Run,
     check_plan,
+    cut_short,
     is_run_dir,
     load_run,
+    metrics_from_run,
     probe_run,
     probe_runs,
     read_json,
     sibling_runs,
 )
 from quadmj.runlog.schema import LOG_ARRAYS, REQUIRED, LogArray, check_log
+from quadmj.runlog.storage import LogWriter
 
 __all__ = [
     "LOG_ARRAYS",
     "REQUIRED",
     "LogArray",
+    "LogWriter",
     "Run",
     "RunDir",
     "check_log",
     "check_out_dir",
     "check_out_file",
     "check_plan",
+    "cut_short",
     "default_runs_dir",
     "dumps",
     "git_commit",
     "is_run_dir",
     "load_run",
+    "metrics_from_run",
     "probe_run",
     "probe_runs",
     "read_json",

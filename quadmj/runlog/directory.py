@@ -1,8 +1,9 @@
-"""Writing run directories: ``meta.json`` first, the log, ``metrics.json`` last; always finalized.
+"""Writing run directories: ``meta.json`` first, the log chunk by chunk, ``metrics.json`` last; always finalized.
 
 Every write is atomic (temporary file + rename), so a run killed at any moment leaves files that are
 either complete or absent, and ``meta.json``'s ``status`` says how far it got: ``running`` while the
-flight is on, then ``ok``, ``diverged``, ``crashed`` or ``interrupted``.
+flight is on, then ``ok``, ``diverged``, ``crashed`` or ``interrupted``. The log is streamed
+(:meth:`RunDir.open_log`): a flight killed at step k leaves every chunk committed before it readable.
 """
 
 from __future__ import annotations
@@ -177,7 +178,7 @@ def check_out_dir(path: str | os.PathLike | None, option: str = "--out") -> None
         except OSError as exc:
             raise RunLogError(f"{option} {p}: cannot list the directory ({exc.strerror or exc})") from None
         if entries:
-            # A run writes log.npz, metrics.json, report/ ...: whatever is there already could be overwritten.
+            # A run writes log/, metrics.json, report/ ...: whatever is there already could be overwritten.
             shown = ", ".join(repr(e) for e in entries[:3]) + (", ..." if len(entries) > 3 else "")
             raise RunLogError(f"{option} {p}: exists and is not empty ({len(entries)} entries: {shown}); a run "
                               "directory must be a new or empty directory")  # fmt: skip
@@ -332,20 +333,38 @@ class RunDir:
             return False  # the disk refused: the original error is what the user must see
         return True
 
-    def write_log(self, arrays: Mapping[str, np.ndarray]) -> None:
-        """Write the log arrays (after ``meta.json``), checked first against the schema and the meta's layout.
+    def open_log(self) -> storage.LogWriter:
+        """A writer of the streamed log (after ``meta.json``): chunks of control steps, each committed atomically.
+
+        The first chunk is checked against :mod:`quadmj.runlog.schema` and the meta's layout before anything
+        is written (:func:`~quadmj.runlog.schema.check_log`); every later chunk must have the first one's
+        arrays, trailing shapes and dtypes (:class:`~quadmj.runlog.storage.LogWriter`'s own cheap check).
 
         Raises
         ------
         RunLogError
-            The arrays do not fit :mod:`quadmj.runlog.schema` (a bug of the writer, refused before the file).
+            The run directory holds a log already. (An append raises it for a chunk that does not fit.)
         """
-        check_log(arrays, self.meta, self.path / storage.LOG_FILE, self.path / "meta.json")
-        storage.write_arrays(self.path, arrays)
+        log, meta = self.path / storage.LOG_DIR, self.path / "meta.json"
+        return storage.LogWriter(self.path, check=lambda rows: check_log(rows, self.meta, log, meta))
+
+    def write_log(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """Write a whole log held in memory (after ``meta.json``) through :meth:`open_log`'s writer.
+
+        The whole log is checked against the schema first, then written in chunks of at most
+        :data:`~quadmj.runlog.storage.CHUNK_ROWS` (5000) rows; a log of no step is one empty chunk.
+
+        Raises
+        ------
+        RunLogError
+            The arrays do not fit :mod:`quadmj.runlog.schema` (a bug of the writer, refused before any file).
+        """
+        check_log(arrays, self.meta, self.path / storage.LOG_DIR, self.path / "meta.json")
+        storage.write_arrays(self.path, arrays, storage.CHUNK_ROWS)
 
     @property
     def has_log(self) -> bool:
-        """True once the log has been written."""
+        """True once a chunk of the log has been committed."""
         return storage.exists(self.path)
 
     def write_metrics(self, metrics: dict) -> None:

@@ -1,9 +1,13 @@
 """Reading a run directory back: one typed, frozen :class:`Run`, or one line saying what is wrong.
 
 :func:`load_run` is the one reader of a run directory for the viewers, ``quadmj report``, the campaign and
-the tests. Every failure to read a run — a file missing, truncated, binary, not JSON, a JSON entry of the
-wrong type, an array missing or of the wrong shape, a layout in ``meta.json`` that does not fit the logged
-state — is a :class:`quadmj.errors.RunLogError` whose message names the file and the problem. The arrays
+the tests; a run cut short (killed while ``running``: its committed chunks, no ``metrics.json``) reads like
+any other, with its status, and :func:`cut_short` says so in one line; :func:`metrics_from_run` recomputes
+its metrics from the log chunk by chunk, in bounded memory.
+
+Every failure to read a run — a file missing, truncated, binary, not JSON, a JSON entry of the wrong type,
+an array missing or of the wrong shape, a layout in ``meta.json`` that does not fit the logged state — is
+a :class:`quadmj.errors.RunLogError` whose message names the file and the problem. The arrays
 are checked against :mod:`quadmj.runlog.schema`; how they lie on disk only :mod:`quadmj.runlog.storage`
 knows.
 """
@@ -21,15 +25,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from quadmj.errors import RunLogError
+from quadmj.metrics import METRICS_ARRAYS, MetricsAccumulator
 from quadmj.runlog import storage
-from quadmj.runlog.schema import META_TYPES, METRICS_TYPES, REQUIRED, check_log, check_types
+from quadmj.runlog.schema import META_TYPES, METRICS_TYPES, REQUIRED, check_log, check_types, layout_dims
 from quadmj.textfile import read_text
 
 if TYPE_CHECKING:
     from quadmj.telemetry import Frame
 
 __all__ = ["Run", "load_run", "read_json", "check_plan", "is_run_dir", "sibling_runs", "probe_run", "probe_runs",
-           "JSON_MAX_BYTES"]  # fmt: skip
+           "JSON_MAX_BYTES", "cut_short", "metrics_from_run"]  # fmt: skip
 
 JSON_MAX_BYTES = 64 << 20  # meta.json holds a down-sampled reference path: well below this
 
@@ -64,7 +69,9 @@ class Run:
     plan : Mapping[str, Any] or None
         The guidance plan (``plan.json``) when the run flew one.
     dims : Mapping[str, int]
-        The schema's dimensions this log has (``N``, ``ns``, ``nx``, ``nu``, …).
+        The schema's dimensions this log has (``N``, ``ns``, ``nx``, ``nu``, …; ``N`` the rows read).
+    logged_rows : int or None
+        Control steps the run's log holds, when fewer were read (``load_run(max_rows=...)``); see :attr:`n_logged`.
     """
 
     path: Path | None
@@ -73,6 +80,7 @@ class Run:
     metrics: Mapping[str, Any] | None = None
     plan: Mapping[str, Any] | None = None
     dims: Mapping[str, int] = field(default_factory=dict)
+    logged_rows: int | None = None
 
     @classmethod
     def from_arrays(
@@ -92,7 +100,7 @@ class Run:
         """
         where = Path(path) if path is not None else Path("(flight in memory)")
         arrays = {k: np.asarray(v) for k, v in log.items()}
-        dims = check_log(arrays, meta, where / storage.LOG_FILE, where / "meta.json")
+        dims = check_log(arrays, meta, where / storage.LOG_DIR, where / "meta.json")
         return cls(
             path=None if path is None else Path(path), meta=_frozen(meta), plan=_frozen(plan), metrics=_frozen(metrics),
             log=MappingProxyType({k: _frozen_array(v) for k, v in arrays.items()}), dims=MappingProxyType(dims),
@@ -105,7 +113,12 @@ class Run:
         m = len(log["t"])
         return Run(path=self.path, meta=self.meta, metrics=self.metrics, plan=self.plan,
                    log=MappingProxyType({k: _frozen_array(v) for k, v in log.items()}),
-                   dims=MappingProxyType({**self.dims, "N": m}))  # fmt: skip
+                   dims=MappingProxyType({**self.dims, "N": m}), logged_rows=self.n_logged)  # fmt: skip
+
+    def with_metrics(self, metrics: Mapping[str, Any]) -> Run:
+        """The same run with ``metrics`` in place of ``metrics.json``'s (recomputed ones: :func:`metrics_from_run`)."""
+        return Run(path=self.path, meta=self.meta, log=self.log, metrics=_frozen(metrics), plan=self.plan,
+                   dims=self.dims, logged_rows=self.logged_rows)  # fmt: skip
 
     def frames(self) -> Iterator[Frame]:
         """The :class:`quadmj.telemetry.Frame` of every logged step, in order (a replay's feed)."""
@@ -116,8 +129,13 @@ class Run:
     # ------------------------------------------------------------------ layout (meta.json)
     @property
     def n(self) -> int:
-        """Number of logged control steps N."""
+        """Number of control steps read, N (all of the log's unless it was read decimated)."""
         return int(len(self.log["t"]))
+
+    @property
+    def n_logged(self) -> int:
+        """Number of control steps the run's log holds (:attr:`n` unless it was read decimated)."""
+        return self.n if self.logged_rows is None else int(self.logged_rows)
 
     @property
     def qpos_adr(self) -> int:
@@ -284,8 +302,10 @@ def read_json(path: Path) -> dict:
     return obj
 
 
-def load_run(path: str | os.PathLike, need_metrics: bool = False, allow_empty: bool = False) -> Run:
-    """Read a run directory into a :class:`Run`.
+def load_run(
+    path: str | os.PathLike, need_metrics: bool = False, allow_empty: bool = False, max_rows: int | None = None
+) -> Run:
+    """Read a run directory into a :class:`Run` (a run cut short too: its committed chunks, with its status).
 
     Parameters
     ----------
@@ -296,6 +316,10 @@ def load_run(path: str | os.PathLike, need_metrics: bool = False, allow_empty: b
         may run before the run log is finalized, does not).
     allow_empty : bool
         Accept a log of no control step (a flight that failed at its first step).
+    max_rows : int, optional
+        Read at most this many control steps: a longer log is read chunk by chunk keeping every k-th step
+        (k = ceil(N / max_rows)) and the last, so memory stays within ``max_rows`` steps (viewers and figures of
+        long flights; :attr:`Run.n_logged` is the log's own count). Default: every step.
 
     Raises
     ------
@@ -314,17 +338,24 @@ def load_run(path: str | os.PathLike, need_metrics: bool = False, allow_empty: b
         raise RunLogError(f"{p}: meta.json is missing (not a run directory written by quadmj fly)")
     meta = read_json(mp)
     check_types(meta, mp, META_TYPES)
-    if meta.get("kind") == "sweep":  # its log.npz is not missing: a sweep keeps no flight's log
+    if meta.get("kind") == "sweep":  # its log is not missing: a sweep keeps no flight's log
         raise RunLogError(f"{p}: a sweep directory (status {meta.get('status', 'unknown')}), not one flight's run: "
                           "its results are campaign.csv, results.parquet and the figures in it; to watch a flight, "
                           "fly its seed with quadmj fly")  # fmt: skip
-    lp = p / storage.LOG_FILE
+    lp = storage.log_path(p)
     if not storage.exists(p):
         why = meta.get("error")
-        hint = {"running": "; the flight never finished (killed, or still flying)"}.get(meta.get("status"), "")
+        hint = {"running": "; the flight never finished a chunk (killed, or still flying)"}.get(meta.get("status"), "")
         raise RunLogError(f"{lp}: missing (run status: {meta.get('status', 'unknown')}){hint}"
                           + (f"; the run's error: {why}" if isinstance(why, str) and why else ""))  # fmt: skip
-    arrays = storage.read_arrays(p)
+    if max_rows is not None and max_rows < 1:
+        raise RunLogError(f"max_rows must be >= 1, got {max_rows}")
+    logged = None
+    if max_rows is not None and (logged := storage.committed_rows(p)) > max_rows:
+        arrays = _strided(p, logged, max_rows)
+    else:
+        arrays = storage.read_arrays(p)
+        logged = None
     dims = check_log(arrays, meta, lp, mp)
     metrics = None
     xp = p / "metrics.json"
@@ -343,7 +374,112 @@ def load_run(path: str | os.PathLike, need_metrics: bool = False, allow_empty: b
     return Run(
         path=p, meta=_frozen(meta), metrics=_frozen(metrics), plan=_frozen(plan),
         log=MappingProxyType({k: _frozen_array(v) for k, v in arrays.items()}), dims=MappingProxyType(dims),
+        logged_rows=logged,
     )  # fmt: skip
+
+
+def _strided(p: Path, n: int, max_rows: int) -> dict[str, np.ndarray]:
+    """Every k-th row of the log and its last (k = ceil(n / max_rows)), read chunk by chunk: at most max_rows + 1."""
+    k = -(-n // max_rows)
+    parts: dict[str, list[np.ndarray]] = {}
+    r0 = 0
+    for chunk in storage.iter_chunks(p):
+        m = len(chunk["t"]) if "t" in chunk else 0
+        m = min(m, n - r0)  # chunks committed after the count was taken are left out
+        if m <= 0:
+            break
+        idx = np.arange((-r0) % k, m, k)
+        if r0 + m == n and (n - 1) % k:
+            idx = np.r_[idx, m - 1]
+        for name, v in chunk.items():
+            if v.ndim >= 1 and len(v) == len(chunk["t"]):
+                parts.setdefault(name, []).append(v[idx])
+            elif name not in parts:
+                parts[name] = [v]  # an array of an old run with its own length (reference_path)
+        r0 += m
+    return {name: np.concatenate(v) if len(v) > 1 else np.array(v[0]) for name, v in parts.items()}
+
+
+def cut_short(run: Run) -> str | None:
+    """One line saying that ``run`` did not end as a flight ends (None when it did).
+
+    A run is cut short when ``meta.json`` still says ``running`` (the process was killed or crashed
+    without recording how the flight ended, or it is still flying) or ``metrics.json`` is missing; the
+    line gives how far the log goes.
+    """
+    status = run.meta.get("status")
+    if status != "running" and run.metrics is not None:
+        return None
+    n = run.n_logged
+    t = f"t = {float(run.t[-1]):.3f} s" if run.n else "t = 0"
+    if status == "running":
+        also = "; its metrics.json is the flight's own" if run.metrics is not None else \
+            "; its metrics are recomputed from the log"  # fmt: skip
+        return (f"the run was cut short at {t}, {n} steps: meta.json still says 'running', so the process ended "
+                f"without finishing: killed or crashed (or it is still flying){also}")  # fmt: skip
+    return f"metrics.json is missing (run status: {status}); the metrics are recomputed from the log ({n} steps, {t})"
+
+
+def _settle_time(meta: Mapping[str, Any]) -> float:
+    """``run.settle_time`` of the run's config in meta.json, else the config's default [s]."""
+    run = (meta.get("config") or {}).get("run") if isinstance(meta.get("config"), Mapping) else None
+    v = run.get("settle_time") if isinstance(run, Mapping) else None
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        return float(v)
+    from quadmj.config import RunConfig
+
+    return float(RunConfig().settle_time)
+
+
+def _helix_radius(meta: Mapping[str, Any]) -> float | None:
+    cfg = meta.get("config")
+    ref = cfg.get("reference") if isinstance(cfg, Mapping) else None
+    if isinstance(ref, Mapping) and ref.get("kind") == "helix" and isinstance(ref.get("radius"), int | float):
+        return float(ref["radius"])
+    return None
+
+
+def metrics_from_run(run_dir: str | os.PathLike) -> dict:
+    """The metrics of a run recomputed from its log, chunk by chunk (memory bounded by one chunk).
+
+    For a run whose ``metrics.json`` is missing, or was never written because the process was killed:
+    the same keys as the flight's own (:func:`quadmj.metrics.compute_metrics`, with the settle time and the
+    helix radius of the config in ``meta.json``), the run's status (``meta.json``'s, ``running`` for a
+    killed run) and ``recomputed`` saying so; the wall time is unknown (``wall_time_s`` and ``rtf`` None).
+    Nothing is written.
+
+    Raises
+    ------
+    RunLogError
+        The run cannot be read (as :func:`load_run` says); the first chunk is checked against the schema.
+    """
+    p = Path(run_dir)
+    mp = p / "meta.json"
+    if not mp.is_file():
+        raise RunLogError(f"{p}: meta.json is missing (not a run directory written by quadmj fly)")
+    meta = read_json(mp)
+    check_types(meta, mp, META_TYPES)
+    lp = storage.log_path(p)
+    if not storage.exists(p):
+        raise RunLogError(f"{lp}: missing (run status: {meta.get('status', 'unknown')})")
+    first = next(storage.iter_chunks(p))
+    dims = check_log(first, meta, lp, mp)  # every chunk has the first one's arrays and shapes (storage's rule)
+    nx = layout_dims(meta).get("nx", dims.get("nx"))
+    if nx is None:
+        raise RunLogError(f"{mp}: gives no layout (nq, nv, na) and the log no P_diag: the NEES dof is unknown")
+    acc = MetricsAccumulator(int(meta.get("qpos_adr", 0)), int(nx), _settle_time(meta), _helix_radius(meta))
+    for chunk in storage.iter_chunks(p, METRICS_ARRAYS):
+        acc.add(chunk)
+    status = str(meta.get("status", "unknown"))
+    out = acc.result(0.0, status)
+    out["nees_dof"] = int(nx)
+    out["wall_time_s"] = None
+    out["rtf"] = None
+    if isinstance(meta.get("error"), str):
+        out["error"] = meta["error"]
+    out["recomputed"] = "from the log's chunks, the run's metrics.json being " + (
+        "absent" if not (p / "metrics.json").exists() else "superseded")  # fmt: skip
+    return out
 
 
 def check_plan(plan: Mapping[str, Any], where: str | os.PathLike = "plan") -> dict[str, np.ndarray]:
@@ -409,7 +545,7 @@ def probe_run(run_dir: str | os.PathLike) -> str | None:
         return str(exc)
     missing = [k for k in REQUIRED if k not in names]
     if missing:
-        return f"{p / storage.LOG_FILE}: lacks the arrays {missing}"
+        return f"{storage.log_path(p)}: lacks the arrays {missing}"
     return None
 
 

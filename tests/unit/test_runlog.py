@@ -7,6 +7,7 @@ one thing and expects the one line that names the file and the problem.
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -19,6 +20,12 @@ from unit.conftest_viz import write_synthetic_run
 @pytest.fixture
 def run_dir(tmp_path):
     return write_synthetic_run(tmp_path / "run", n=200, plan=True)
+
+
+def _rewrite(run_dir, log) -> None:
+    """Replace the run's log by ``log``, past the writer's schema check (as a damaged or foreign log would be)."""
+    shutil.rmtree(run_dir / storage.LOG_DIR)
+    storage.write_arrays(run_dir, log)
 
 
 def test_the_schema_declares_every_array_once_with_its_shape_and_unit() -> None:
@@ -61,7 +68,7 @@ def test_the_writer_refuses_a_log_that_breaks_the_schema(tmp_path, run_dir) -> N
     log = storage.read_arrays(run_dir)
     rd = RunDir.at(tmp_path / "w")
     rd.write_meta({"nq": 7, "nv": 6, "na": 4, "qpos_adr": 0})
-    with pytest.raises(RunLogError, match=r"w/log\.npz: array 'ctrl' has shape \(200, 3\), expected \(N, nu=4\)"):
+    with pytest.raises(RunLogError, match=r"w/log: array 'ctrl' has shape \(200, 3\), expected \(N, nu=4\)"):
         rd.write_log({**log, "ctrl": log["ctrl"][:, :3]})
     assert not rd.has_log  # refused before the file
     rd.write_log(log)
@@ -71,28 +78,48 @@ def test_the_writer_refuses_a_log_that_breaks_the_schema(tmp_path, run_dir) -> N
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda d: d.pop("nees"), r"log\.npz: lacks the arrays \['nees'\]"),
-        (lambda d: d.update(nis=d["nis"][:-1]), r"array 'nis' has 199 rows, expected 200"),
+        (lambda d: d.pop("nees"), r"run/log: lacks the arrays \['nees'\]"),
         (lambda d: d.update(P_pos=d["P_pos"][:, :2]), r"array 'P_pos' has shape \(200, 2, 3\), expected \(N, 3, 3\)"),
         (lambda d: d.update(est=d["est"][:, :10]), r"array 'est' has shape \(200, 10\), expected \(N, ns=17\)"),
         (lambda d: d.update(dist=np.zeros((200, 6)), P_dist=np.zeros((200, 5))), r"'P_dist' .* expected \(N, nd=6\)"),
-        (lambda d: d.update(energy=d["energy"].astype(complex)), r"array 'energy' holds complex128, not real numbers"),
         (lambda d: d.update(t=d["t"][:, None]), r"array 't' has shape \(200, 1\), expected \(N,\)"),
     ],
-    ids=["missing", "rows", "fixed-dim", "layout-dim", "bound-dim", "dtype", "t-2d"],
+    ids=["missing", "fixed-dim", "layout-dim", "bound-dim", "t-2d"],
 )
 def test_the_reader_names_the_file_and_what_is_wrong(run_dir, edit, message) -> None:
     log = storage.read_arrays(run_dir)
     edit(log)
-    storage.write_arrays(run_dir, log)  # past the writer's check, as a damaged or foreign file would be
+    _rewrite(run_dir, log)
     with pytest.raises(RunLogError, match=message):
         load_run(run_dir)
 
 
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d.update(energy=d["energy"].astype(complex)), r"array 'energy' holds complex128, not real numbers"),
+        (lambda d: d.update(nis=d["nis"][:-1]), r"array 'nis' has 199 rows"),
+    ],
+    ids=["dtype", "rows"],
+)
+def test_what_no_chunk_can_hold_is_refused_by_the_writer_and_by_the_check(run_dir, edit, message) -> None:
+    """Complex numbers and arrays of other lengths cannot be on disk: both the check and the raw writer refuse them."""
+    log = storage.read_arrays(run_dir)
+    edit(log)
+    meta = json.loads((run_dir / "meta.json").read_text())
+    with pytest.raises(RunLogError, match=message):
+        Run.from_arrays(meta, log)
+    shutil.rmtree(run_dir / storage.LOG_DIR)
+    with pytest.raises(RunLogError, match=message):
+        storage.write_arrays(run_dir, log)
+    assert not storage.exists(run_dir)
+
+
 def test_an_empty_log_is_refused_unless_asked_for(run_dir) -> None:
     log = {k: v[:0] for k, v in storage.read_arrays(run_dir).items()}
-    storage.write_arrays(run_dir, log)
-    with pytest.raises(RunLogError, match=r"log\.npz: holds no control step \(run status: running\)"):
+    _rewrite(run_dir, log)  # one chunk of no row: the arrays' names and shapes are kept
+    assert storage.exists(run_dir) and storage.committed_rows(run_dir) == 0
+    with pytest.raises(RunLogError, match=r"log: holds no control step \(run status: running\)"):
         load_run(run_dir)
     assert load_run(run_dir, allow_empty=True).n == 0
 
@@ -101,5 +128,5 @@ def test_the_probe_reads_only_the_table_of_contents(run_dir) -> None:
     assert probe_run(run_dir) is None
     log = storage.read_arrays(run_dir)
     del log["ref"]
-    storage.write_arrays(run_dir, log)
+    _rewrite(run_dir, log)
     assert "lacks the arrays ['ref']" in probe_run(run_dir)
