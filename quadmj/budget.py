@@ -1,4 +1,4 @@
-"""What a machine can hold: memory estimates of a flight and of a sweep, checked before any work.
+"""What a machine can hold: memory and disk estimates of a flight and of a sweep, checked before any work.
 
 A flight keeps its whole log, its reference and its gain schedule in memory until it ends (until the
 streamed log of the long-flight issue lands), so memory grows linearly with ``run.duration / run.control_dt``;
@@ -8,14 +8,23 @@ the message instead of failing with a ``MemoryError`` after minutes of work.
 
 Measured (``ru_maxrss``, OS4, 16 tangent states): 10.5 kB per control step at the peak, reached while the
 gain schedule is built (A, B, the Riccati matrices and the gains of every step), above the flight's log.
+
+The streamed log grows on disk instead, linearly with the steps: :func:`log_bytes_per_step` estimates it
+from the log's dimensions (an upper bound: 8 bytes per logged number; the Parquet chunks take 0.55-0.9 of
+that), and :func:`check_disk` refuses a flight whose log would not fit in the free space of its run directory.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import shutil
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
 
 from quadmj.errors import ConfigError
+from quadmj.runlog.schema import LOG_ARRAYS
 
 __all__ = [
     "available_bytes",
@@ -24,6 +33,9 @@ __all__ = [
     "sweep_bytes",
     "check_sweep",
     "human_bytes",
+    "log_bytes_per_step",
+    "check_disk",
+    "free_bytes",
     "MAX_SWEEP_FLIGHTS",
 ]
 
@@ -129,3 +141,93 @@ def check_sweep(n_seeds: int, n_arms: int, points: int, available: int | None = 
             f"{what}: their summaries (--points {points}) need about {human_bytes(need)}, and {human_bytes(have)} "
             "is available; fewer seeds or fewer --points"
         )
+
+
+_CHUNK_OVERHEAD = 1.05  # Parquet footers and page headers, at most a few kB per chunk of thousands of steps
+_IMU_MOCAP_COLUMNS = 13  # measurement columns of the IMU + motion-capture suite (the full-state suite logs ns)
+
+
+def log_bytes_per_step(source: Any, nm: int | None = None, nd: int = 6, nb: int = 6) -> float:
+    """Bytes the run log takes per control step on disk [B], an upper estimate from the log's dimensions.
+
+    Every array of :data:`quadmj.runlog.schema.LOG_ARRAYS` (optional ones included) at 8 bytes per entry,
+    uncompressed, plus 5 % for the chunks' footers and page headers. Measured against it: a hover of the
+    OS4 (ns = 17, nx = 16, IMU + mocap, no parameter states) takes 0.55 kB per step against the 1.3 kB
+    estimated; random numbers, which do not compress, 0.9 of the estimate.
+
+    Parameters
+    ----------
+    source : Mapping[str, int] or quadmj.plant.Plant
+        The schema's dimensions (``ns``, ``nx``, ``nu``, ``nr``; ``nm``, ``nd``, ``nb`` when known), or a
+        plant, whose MuJoCo model gives them (``ns = nq + nv + na``, ``nx = 2 nv + na``, ``nu``, its rotors).
+    nm : int, optional
+        Measurement columns (default: the dims' ``nm``, else the larger suite's: max(13, ns)).
+    nd, nb : int
+        Estimated disturbance and IMU-bias states (default 6 each: the estimate holds for every EKF option).
+
+    Raises
+    ------
+    ConfigError
+        ``source`` gives no ``ns``, ``nx``, ``nu`` or ``nr``.
+    """
+    if isinstance(source, Mapping):
+        dims = {k: int(v) for k, v in source.items()}
+    else:
+        m = source.model
+        dims = {"ns": m.nq + m.nv + m.na, "nx": 2 * m.nv + m.na, "nu": m.nu, "nr": len(source.rotors)}
+    lack = [k for k in ("ns", "nx", "nu", "nr") if k not in dims]
+    if lack:
+        raise ConfigError(f"log_bytes_per_step needs the dimensions {lack}")
+    if nm is not None:
+        dims["nm"] = nm
+    dims.setdefault("nm", max(_IMU_MOCAP_COLUMNS, dims["ns"]))
+    dims.setdefault("nd", nd)
+    dims.setdefault("nb", nb)
+    entries = 0
+    for a in LOG_ARRAYS:
+        entries += math.prod(int(s) if s.isdigit() else dims[s] for s in a.shape[1:])
+    return 8.0 * entries * _CHUNK_OVERHEAD
+
+
+def free_bytes(path: str | os.PathLike) -> tuple[int, Path]:
+    """Bytes free to this process on the file system of ``path`` (or its closest existing ancestor), and that place."""
+    p = Path(path)
+    while not p.exists() and p.parent != p:
+        p = p.parent
+    return int(shutil.disk_usage(p).free), p
+
+
+def check_disk(path: str | os.PathLike, n_steps: float, bytes_per_step: float, free: int | None = None) -> None:
+    """Refuse a flight whose streamed log would not fit in the free space where it is written.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The run directory (or where it will be made).
+    n_steps : float
+        Control steps of the flight.
+    bytes_per_step : float
+        Its log's bytes per step (:func:`log_bytes_per_step`) [B].
+    free : int, optional
+        Bytes free (default: the file system's, :func:`free_bytes`).
+
+    Raises
+    ------
+    ConfigError
+        With the estimate, the free space, where, and the longest flight that fits.
+    """
+    need = float(n_steps) * float(bytes_per_step)
+    where = Path(path)
+    if free is None:
+        try:
+            free, where = free_bytes(path)
+        except OSError:
+            return  # the space cannot be known: the writer's own error will name the disk if it fills
+    if need <= free:
+        return
+    fits = int(free // bytes_per_step) if bytes_per_step > 0 else 0
+    raise ConfigError(
+        f"the log of this flight needs about {human_bytes(need)} ({float(n_steps):.3g} control steps x "
+        f"{human_bytes(bytes_per_step)}); {human_bytes(free)} free on {where}: at most about {fits:.3g} steps fit "
+        "there; shorten run.duration or write the run elsewhere (--out)"
+    )

@@ -30,13 +30,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 import quadmj
 from quadmj.errors import ConfigError, RunLogError
-from quadmj.runlog import Run, check_plan, load_run
+from quadmj.runlog import Run, check_plan, cut_short, load_run, metrics_from_run
 
 __all__ = ["report", "FIG_PX", "FIGURES", "relative_error", "position_measurements"]
 
@@ -371,14 +372,15 @@ _CAPTIONS = {
 }
 
 
-def _write_md(run: Run, figs: list[Path], out: Path, video: Path | None) -> Path:
+def _write_md(run: Run, figs: list[Path], out: Path, video: Path | None, note: str | None = None) -> Path:
     m = run.meta
     lines = [
         f"# Flight report: {run.scenario}",
         "",
         f"Run `{run.path}` · model `{run.model_path}` · seed {m.get('seed', '?')} · status **{run.status}** · "
-        f"{run.n} steps of {m.get('dt', '?')} s · commit `{m.get('git_commit', '?')}`",
+        f"{run.n_logged} steps of {m.get('dt', '?')} s · commit `{m.get('git_commit', '?')}`",
         "",
+        *([f"**Cut short:** {note}.", ""] if note else []),
         "## Metrics",
         "",
         "| metric | value | unit |",
@@ -399,7 +401,8 @@ def _thin(run: Run, max_rows: int = MAX_PLOT_ROWS) -> Run:
     """The run with its log strided to at most ``max_rows`` steps (the last one kept), for plotting.
 
     A 100 s flight at 500 Hz has 50 000 steps, more than a figure has pixels; the metrics table
-    comes from ``metrics.json``, which was computed on every step.
+    comes from ``metrics.json``, which was computed on every step. (:func:`report` reads a run already
+    strided so, chunk by chunk: a one-hour flight's 1.8 M steps never are in memory at once.)
     """
     n = run.n
     if n <= max_rows:
@@ -408,17 +411,27 @@ def _thin(run: Run, max_rows: int = MAX_PLOT_ROWS) -> Run:
     return run.rows(idx)
 
 
-def report(run_dir: str | os.PathLike, video: bool = False, out_dir: str | os.PathLike | None = None) -> list[Path]:
+def report(
+    run_dir: str | os.PathLike, video: bool = False, out_dir: str | os.PathLike | None = None,
+    notice: Callable[[str], None] | None = None,
+) -> list[Path]:  # fmt: skip
     """Write the seed's figures, a report page and optionally a video for a run directory.
+
+    A run cut short (no ``metrics.json``: the process was killed or crashed while ``meta.json`` said
+    ``running``, or the file was lost) is reported from the chunks its log committed, its metrics recomputed from them
+    (:func:`quadmj.runlog.metrics_from_run`, nothing written to the run directory), and the one line
+    saying so (:func:`quadmj.runlog.cut_short`) goes to ``notice`` and to the top of ``report.md``.
 
     Parameters
     ----------
     run_dir : str or os.PathLike
-        A finished run directory (meta.json, log.npz, metrics.json; the plan when it flew one).
+        A run directory (meta.json and the log; metrics.json and the plan when present).
     video : bool
         Also render ``flight.mp4`` with MuJoCo's offscreen renderer (needs EGL or OSMesa and ffmpeg).
     out_dir : str or os.PathLike or None
         Where to write (default ``<run_dir>/report``).
+    notice : callable, optional
+        Called with the cut-short line, when the run was cut short.
 
     Returns
     -------
@@ -432,7 +445,12 @@ def report(run_dir: str | os.PathLike, video: bool = False, out_dir: str | os.Pa
     quadmj.errors.ConfigError
         ``video`` was asked for and no renderer or encoder works on this machine.
     """
-    run = load_run(run_dir, need_metrics=True)
+    run = load_run(run_dir, max_rows=MAX_PLOT_ROWS)  # figures draw at most this many steps of a longer flight
+    note = cut_short(run)
+    if run.metrics is None:
+        run = run.with_metrics(metrics_from_run(run.path))
+    if note and notice is not None:
+        notice(note)
     out = Path(out_dir) if out_dir is not None else run.path / "report"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -445,7 +463,7 @@ def report(run_dir: str | os.PathLike, video: bool = False, out_dir: str | os.Pa
     plot_run = _thin(run)
     figs = [mk(plot_run, out) for mk in makers]
     mp4 = render_video(run.path, out / "flight.mp4") if video else None
-    md = _write_md(run, figs, out, mp4)  # the full run: its step count, not the plotted one
+    md = _write_md(run, figs, out, mp4, note)  # the full run: its step count, not the plotted one
     return figs + [md] + ([mp4] if mp4 is not None else [])
 
 

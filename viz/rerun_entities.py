@@ -36,7 +36,8 @@ import numpy as np
 
 from quadmj.viz.scene import Airframe, mat_to_quat, quat_to_mat, vertex_normals
 
-__all__ = ["ENTITIES", "APP_ID", "to_xyzw", "resample", "blueprint", "log_static", "log_steps", "summary_text"]
+__all__ = ["ENTITIES", "APP_ID", "MAX_STATIC_POINTS", "to_xyzw", "resample", "blueprint", "log_static", "log_steps",
+           "summary_text"]  # fmt: skip
 
 # Entities with one row per logged step (the read-back test checks these counts).
 ENTITIES = (
@@ -52,7 +53,7 @@ ENTITIES = (
     "plots/energy_J",
 )
 APP_ID = "quadmj"
-_MAX_STATIC_POINTS = 20000  # static strips are resampled to at most this many points
+MAX_STATIC_POINTS = 20000  # static strips are resampled to at most this many points
 _RGB_AXES = [[230, 60, 50], [60, 170, 60], [50, 100, 230]]
 
 
@@ -62,7 +63,7 @@ def to_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 1:4], q[..., :1]], axis=-1)
 
 
-def resample(p: np.ndarray, n: int = _MAX_STATIC_POINTS) -> np.ndarray:
+def resample(p: np.ndarray, n: int = MAX_STATIC_POINTS) -> np.ndarray:
     """At most ``n`` of the (M, 3) points ``p`` by even striding, the last one kept."""
     if len(p) <= n:
         return p

@@ -3,8 +3,10 @@
 Entry points (names and signatures are a contract with ``quadmj fly``)
 ---------------------------------------------------------------------
 ``write_rrd(run_dir, path=None) -> Path``
-    Write ``<run_dir>/flight.rrd`` from the run log (:func:`quadmj.runlog.load_run`) in column batches
-    (``send_columns``), so 50 000 steps record in about a second. Open it with ``rerun flight.rrd``.
+    Write ``<run_dir>/flight.rrd`` from the run log in column batches (``send_columns``), one batch per
+    chunk of the log (:func:`quadmj.runlog.storage.iter_chunks`), so 50 000 steps record in about a
+    second and memory stays within a chunk and the static strips whatever the flight's length (a
+    one-hour flight, 1.8 M steps: see :func:`write_rrd`). Open it with ``rerun flight.rrd``.
 ``RerunLiveObserver(port=0, web_port=0, host="127.0.0.1", open_browser=False, realtime=True, speed=1.0)``
     An :class:`quadmj.telemetry.Observer` that streams a flight live to Rerun's web viewer, paced to
     real time × ``speed`` like the viser viewer; both of its servers listen on ``host`` only (see
@@ -23,9 +25,12 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from quadmj.viz.rerun_entities import (
     APP_ID,
     ENTITIES,
+    MAX_STATIC_POINTS,
     blueprint,
     log_static,
     log_steps,
@@ -39,13 +44,23 @@ from quadmj.viz.scene import airframe
 __all__ = ["write_rrd", "RerunLiveObserver", "blueprint", "to_xyzw", "rerun_executable", "ENTITIES"]
 
 
+_STEP_ARRAYS = ("t", "state", "est", "ref", "P_pos", "thrust", "energy", "nis", "nees")  # what log_steps draws
+
+
 def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
-    """Write the flight of a run directory as a Rerun recording, headless.
+    """Write the flight of a run directory as a Rerun recording, headless, chunk by chunk of its log.
+
+    The run is first read strided to the static strips' points (:func:`quadmj.runlog.load_run` with
+    ``max_rows``: checked against the schema, the reference and the trail), then every chunk of the log
+    is sent as column batches and flushed to the file before the next is read. Memory: one chunk and the
+    strips, not the flight; rerun's file sink writes what it is sent (measured: a synthetic one-hour flight
+    of 1.8 M steps records with a peak RSS of a few hundred MB, see the README).
 
     Parameters
     ----------
     run_dir : str or os.PathLike
-        A run directory (meta.json and log.npz; metrics.json and the plan when present).
+        A run directory (meta.json and its log; metrics.json and the plan when present). A run cut short
+        is recorded as far as its log goes.
     path : str or os.PathLike or None
         Output file (default ``<run_dir>/flight.rrd``); written to a temporary name and renamed, so
         a reader never sees half a file.
@@ -62,31 +77,41 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
     """
     import rerun as rr
 
-    from quadmj.runlog import load_run
+    from quadmj.runlog import load_run, storage
 
-    run = load_run(run_dir)
+    # The strips' points, read strided; the whole log is checked against the schema on the way.
+    run = load_run(run_dir, max_rows=MAX_STATIC_POINTS)
     out = Path(path) if path is not None else run.path / "flight.rrd"
     af = airframe(run.model_path)
+    a, nq, nv = run.qpos_adr, run.nq, run.nv
     tmp = out.with_name(out.name + ".part")
     rec = rr.RecordingStream(APP_ID, recording_id=f"{run.path.name}", send_properties=False)
     rec.save(tmp, default_blueprint=blueprint())
     try:
         log_static(rec, af, run.pos_ref, run.plan, summary_text(run.meta, run.metrics))
         rec.log("world/trail", rr.LineStrips3D([resample(run.pos)], colors=[30, 90, 220], radii=0.005), static=True)
-        arr = {
-            "t": run.t,
-            "pos": run.pos,
-            "quat": run.quat,
-            "pos_est": run.pos_est,
-            "P_pos": run.P_pos,
-            "pos_ref": run.pos_ref,
-            "thrust": run.thrust,
-            "energy": run.energy,
-            "nis": run.nis,
-            "nees": run.nees,
-        }
-        log_steps(rec, af, arr)
-        rec.flush()
+        left = run.n_logged  # chunks a flight still writing commits after this count are left out
+        for chunk in storage.iter_chunks(run.path, _STEP_ARRAYS):
+            m = min(len(chunk["t"]), left)
+            if m <= 0:
+                break
+            st = chunk["state"][:m]
+            arr = {
+                "t": chunk["t"][:m],
+                "pos": st[:, a : a + 3],
+                "quat": st[:, a + 3 : a + 7],
+                "pos_est": chunk["est"][:m, a : a + 3],
+                "P_pos": chunk["P_pos"][:m],
+                "pos_ref": chunk["ref"][:m, a : a + 3],
+                # Older runs log no thrust: the act part of the state (as Run.thrust reads it).
+                "thrust": chunk["thrust"][:m] if "thrust" in chunk else st[:, nq + nv :],
+                "energy": chunk["energy"][:m],
+                "nis": chunk["nis"][:m],
+                "nees": chunk["nees"][:m],
+            }
+            log_steps(rec, af, {k: np.asarray(v) for k, v in arr.items()})
+            rec.flush()  # to the file before the next chunk is read (the sink's queue stays one chunk long)
+            left -= m
     finally:
         rec.disconnect()
     os.replace(tmp, out)

@@ -26,6 +26,7 @@ __all__ = ["write_video"]
 _REF_RGBA = np.array([1.0, 0.55, 0.0, 1.0], dtype=np.float32)
 _TRAIL_RGBA = np.array([0.12, 0.35, 0.86, 1.0], dtype=np.float32)
 _MAX_SEGMENTS = 300  # per path, so the scene's geom buffer cannot overflow
+_MAX_ROWS = 100_000  # steps read of a longer log (strided while read: a video shows at most fps x max_seconds)
 
 
 class _Encoder:
@@ -120,7 +121,7 @@ def write_video(
     from quadmj.plant import Plant
     from quadmj.runlog import load_run
 
-    run = load_run(run_dir)
+    run = load_run(run_dir, max_rows=_MAX_ROWS)
     out = Path(out)
     plant = Plant.from_path(run.model_path)
     model = plant.model

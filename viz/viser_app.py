@@ -29,6 +29,10 @@ same per redraw as a short one. With ``realtime=True`` it sleeps so that simulat
 ``speed`` × wall time; with ``realtime=False`` it never sleeps (benchmarks, fast flights). While the
 user has paused, ``update`` blocks — the viewer paces the flight, it never drives the physics.
 
+A replayed run is read with at most :data:`REPLAY_MAX_ROWS` steps (a longer log is read chunk by chunk,
+every k-th step kept): a one-hour flight at 500 Hz (1.8 M steps, ~2 GB of log) replays from ~0.2 GB, at
+about 55 frames per simulated second, more than the page draws.
+
 Frames: world z up; quaternions (w, x, y, z) as in MuJoCo and viser, so none is converted here.
 """
 
@@ -64,6 +68,7 @@ __all__ = ["ViserObserver", "replay", "TRAIL_CHUNK", "sample_path", "COLOR_REFER
            "COLOR_PLAN_THRUST"]  # fmt: skip
 
 _TRAIL_DT = 0.01  # flight time between trail samples [s]
+REPLAY_MAX_ROWS = 200_000  # steps a replay reads of a longer log (strided; memory ~1 kB per step)
 
 
 def _start_server(ep: Endpoint, timeout: float) -> Any:
@@ -336,7 +341,8 @@ def replay(
     Parameters
     ----------
     run_dir : str or os.PathLike
-        A run directory (meta.json, log.npz); it is what plays first, whatever else its folder holds.
+        A run directory (meta.json and its log); it is what plays first, whatever else its folder holds. A
+        run cut short (killed while flying) plays what it logged, with its status ``running``.
     port, host : int, str
         Where the viewer listens (loopback by default; port 0 picks a free one). Ignored with ``observer``.
     speed : float
@@ -372,7 +378,7 @@ def replay(
     """
     from quadmj.runlog import load_run, probe_runs, sibling_runs
 
-    run = load_run(run_dir)  # fail before starting a server
+    run = load_run(run_dir, max_rows=REPLAY_MAX_ROWS)  # fail before starting a server
     if observer is None:
         obs = ViserObserver(port=port, host=host, realtime=realtime, speed=speed, mode="replay")
     else:
@@ -421,7 +427,7 @@ def replay(
         nonlocal run
         if isinstance(req, tuple) and req[0] == "switch":
             try:
-                run = load_run(req[1])
+                run = load_run(req[1], max_rows=REPLAY_MAX_ROWS)
             except RunLogError as exc:
                 obs.mark_unreadable(Path(req[1]), str(exc))  # listed as unreadable; the current run plays on
                 return False

@@ -72,10 +72,20 @@ def run_view(args: argparse.Namespace) -> int:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    """Write the figures (and video); print each file written; exit 0."""
+    """Write the figures (and video); print each file written; exit 0.
+
+    A run cut short (killed while flying) is reported from the log it committed, with one
+    ``quadmj: notice:`` line on stderr saying so.
+    """
+    import sys
+
     from quadmj.viz.figures import report
 
     _check_paths(args)
-    for path in report(args.run_dir, video=args.video, out_dir=args.out):
+
+    def notice(line: str) -> None:
+        print(f"quadmj: notice: {line}", file=sys.stderr, flush=True)
+
+    for path in report(args.run_dir, video=args.video, out_dir=args.out, notice=notice):
         print(path)
     return 0

@@ -25,7 +25,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from quadmj.errors import RunLogError
-from quadmj.metrics import METRICS_ARRAYS, MetricsAccumulator
 from quadmj.runlog import storage
 from quadmj.runlog.schema import META_TYPES, METRICS_TYPES, REQUIRED, check_log, check_types, layout_dims
 from quadmj.textfile import read_text
@@ -403,20 +402,22 @@ def _strided(p: Path, n: int, max_rows: int) -> dict[str, np.ndarray]:
 def cut_short(run: Run) -> str | None:
     """One line saying that ``run`` did not end as a flight ends (None when it did).
 
-    A run is cut short when ``meta.json`` still says ``running`` (the process was killed or crashed
-    without recording how the flight ended, or it is still flying) or ``metrics.json`` is missing; the
-    line gives how far the log goes.
+    A flight writes ``metrics.json`` when it ends, whatever the end, so a run without it was cut short:
+    with ``meta.json`` still ``running``, the process was killed or crashed before the flight ended (or
+    it is still flying); otherwise the file was lost. (``running`` beside a ``metrics.json`` is a
+    flight that ended, killed in the instant between its last two writes: not cut short.) The line
+    gives how far the log goes and says that the metrics are recomputed from it
+    (:func:`metrics_from_run`).
     """
-    status = run.meta.get("status")
-    if status != "running" and run.metrics is not None:
+    if run.metrics is not None:
         return None
+    status = run.meta.get("status", "unknown")
     n = run.n_logged
     t = f"t = {float(run.t[-1]):.3f} s" if run.n else "t = 0"
     if status == "running":
-        also = "; its metrics.json is the flight's own" if run.metrics is not None else \
-            "; its metrics are recomputed from the log"  # fmt: skip
-        return (f"the run was cut short at {t}, {n} steps: meta.json still says 'running', so the process ended "
-                f"without finishing: killed or crashed (or it is still flying){also}")  # fmt: skip
+        return (f"the run was cut short at {t}, {n} steps: meta.json still says 'running' and there is no "
+                "metrics.json, so the process ended without finishing: killed or crashed (or it is still flying); "
+                "its metrics are recomputed from the log")  # fmt: skip
     return f"metrics.json is missing (run status: {status}); the metrics are recomputed from the log ({n} steps, {t})"
 
 
@@ -453,6 +454,8 @@ def metrics_from_run(run_dir: str | os.PathLike) -> dict:
     RunLogError
         The run cannot be read (as :func:`load_run` says); the first chunk is checked against the schema.
     """
+    from quadmj.metrics import METRICS_ARRAYS, MetricsAccumulator  # scipy.stats: 0.7 s, only when recomputing
+
     p = Path(run_dir)
     mp = p / "meta.json"
     if not mp.is_file():

@@ -20,7 +20,8 @@ in order, are in the Parquet schema's key-value metadata under ``quadmj`` (JSON:
 the reader reshapes exactly. An array with no column (a trailing size 0, e.g. ``dist`` (N, 0) of a
 filter without disturbance states) is in the metadata only. Dtypes are kept (float64 for nearly
 everything; integers and booleans stay so), in native byte order. Compression: snappy, no dictionary
-(floats do not repeat), statistics on ``t`` only (so a query engine can skip chunks by time).
+(floats do not repeat), statistics on ``t`` only (so a query engine can skip chunks by time), a CRC of
+every page (verified on read: a damaged byte is an error naming the file, not a wrong number).
 
 Why Parquet
 -----------
@@ -277,8 +278,9 @@ class LogWriter:
         path, tmp = self.dir / name, self.dir / f".{name}.tmp"
         try:
             self.dir.mkdir(exist_ok=True)
+            stats = ["t"] if "t" in spec.items else False
             pq.write_table(table, tmp, row_group_size=max(n, 1), compression="snappy", use_dictionary=False,
-                           write_statistics=["t"] if "t" in spec.items else False)  # fmt: skip
+                           write_statistics=stats, write_page_checksum=True)  # fmt: skip
             os.replace(tmp, path)
         except (OSError, pa.ArrowException) as exc:
             try:
@@ -383,7 +385,7 @@ def _spec_of(path: Path, schema: pa.Schema) -> list[tuple[str, tuple[int, ...], 
 
 def _open(path: Path) -> pq.ParquetFile:
     try:
-        return pq.ParquetFile(path)
+        return pq.ParquetFile(path, page_checksum_verification=True)
     except (OSError, pa.ArrowException, ValueError) as exc:
         raise _damaged(path, exc) from None
 

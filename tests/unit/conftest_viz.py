@@ -42,7 +42,7 @@ def write_synthetic_run(
     n_rotors: int = 4,
     hover_N: float = 1.594125,
 ) -> Path:
-    """Write meta.json, log.npz, metrics.json (and plan.json) of an n-step helix flight into ``run_dir``."""
+    """Write meta.json, the log (log/), metrics.json (and plan.json) of an n-step helix flight into ``run_dir``."""
     rng = np.random.default_rng(seed)
     run_dir.mkdir(parents=True, exist_ok=True)
     t = np.arange(n) * dt
@@ -143,6 +143,14 @@ def write_synthetic_run(
     }
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return run_dir
+
+
+def truncate_log(run_dir: Path, keep: float = 0.5, chunk: int = 0) -> Path:
+    """Cut one chunk file of the run's log to ``keep`` of its bytes (a copy cut short, a full disk); return it."""
+    path = Path(run_dir) / "log" / f"chunk-{chunk:06d}.parquet"
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+    return path
 
 
 def listening_addresses(port: int) -> set[str]:

@@ -18,7 +18,7 @@ from quadmj.errors import RunLogError
 from quadmj.runlog import load_run
 from quadmj.viz.figures import FIG_PX, FIGURES, position_measurements, relative_error, report
 
-from .conftest_viz import write_synthetic_run
+from .conftest_viz import truncate_log, write_synthetic_run
 
 
 @pytest.fixture(scope="module")
@@ -84,20 +84,23 @@ def test_observed_positions_come_from_the_measurement_layout(plan_run):
 
 def test_truncated_log_is_one_line_and_exit_2(tmp_path, capsys):
     rd = write_synthetic_run(tmp_path / "broken", n=300)
-    data = (rd / "log.npz").read_bytes()
-    (rd / "log.npz").write_bytes(data[: len(data) // 2])
-    with pytest.raises(RunLogError, match=r"log\.npz: truncated or corrupt"):
+    truncate_log(rd, 0.5)
+    with pytest.raises(RunLogError, match=r"log/chunk-000000\.parquet: truncated or corrupt"):
         report(rd)
     assert main(["report", str(rd)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("quadmj: error: ") and "log.npz" in err[0]
+    assert len(err) == 1 and err[0].startswith("quadmj: error: ") and "chunk-000000.parquet" in err[0]
 
 
 def test_cli_one_line_errors_for_missing_files(tmp_path, capsys):
     rd = write_synthetic_run(tmp_path / "nometrics", n=300)
     (rd / "metrics.json").unlink()
-    assert main(["report", str(rd)]) == 2
-    assert "metrics.json" in capsys.readouterr().err
+    # Not an error any more: the metrics are recomputed from the log, and one line says so.
+    assert main(["report", str(rd)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("quadmj: notice: the run was cut short at t = 0.598 s, 300 steps")
+    assert err[0].endswith("its metrics are recomputed from the log")
+    assert not (rd / "metrics.json").exists()  # nothing written into the run
     assert main(["view", str(tmp_path / "missing"), "--port", "0", "--once"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing" in err[0]
@@ -108,7 +111,7 @@ def test_console_script_exits_2_without_traceback(tmp_path):
     if exe is None:
         pytest.skip("the quadmj console script is not installed in this environment")
     rd = write_synthetic_run(tmp_path / "broken", n=300)
-    (rd / "log.npz").write_bytes(b"PK\x03\x04 not really a zip")
+    (rd / "log" / "chunk-000000.parquet").write_bytes(b"PAR1 not really a Parquet file")
     r = subprocess.run([exe, "report", str(rd)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()

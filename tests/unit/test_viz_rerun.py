@@ -16,7 +16,7 @@ from quadmj.viz import rerun_rec
 from quadmj.viz.rerun_rec import ENTITIES, RerunLiveObserver, to_xyzw, write_rrd
 from quadmj.viz.scene import airframe
 
-from .conftest_viz import listening_addresses, write_synthetic_run
+from .conftest_viz import listening_addresses, truncate_log, write_synthetic_run
 
 
 def _read(path, with_cols=True):
@@ -121,9 +121,8 @@ def test_50000_steps_record_in_seconds(tmp_path):
 
 def test_corrupt_log_is_a_run_log_error(tmp_path):
     rd = write_synthetic_run(tmp_path / "bad", n=200)
-    data = (rd / "log.npz").read_bytes()
-    (rd / "log.npz").write_bytes(data[: len(data) // 3])
-    with pytest.raises(RunLogError, match="log.npz: truncated or corrupt"):
+    truncate_log(rd, 1 / 3)
+    with pytest.raises(RunLogError, match=r"log/chunk-000000\.parquet: truncated or corrupt"):
         write_rrd(rd)
     assert not (rd / "flight.rrd").exists()
 

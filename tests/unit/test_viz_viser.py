@@ -3,6 +3,7 @@ keeps the trail in frozen chunks; replay loops, restarts and switches runs."""
 
 from __future__ import annotations
 
+import shutil
 import threading
 import time
 
@@ -14,7 +15,7 @@ from quadmj.runlog import load_run
 from quadmj.telemetry import frames_from_log
 from quadmj.viz.viser_app import TRAIL_CHUNK, ViserObserver, _replay_info, replay, sample_path
 
-from .conftest_viz import listening_addresses, write_synthetic_run
+from .conftest_viz import listening_addresses, truncate_log, write_synthetic_run
 
 
 @pytest.fixture(scope="module")
@@ -240,8 +241,7 @@ def runs_folder(tmp_path):
     good = {name: write_synthetic_run(root / name, n=n, seed=i) for i, (name, n) in
             enumerate([("a_first", 300), ("b_asked", 500), ("c_last", 700)])}  # fmt: skip
     bad_log = write_synthetic_run(root / "b_truncated", n=200)
-    data = (bad_log / "log.npz").read_bytes()
-    (bad_log / "log.npz").write_bytes(data[: len(data) // 3])
+    truncate_log(bad_log, 1 / 3)
     bad_meta = write_synthetic_run(root / "z_garbage_meta", n=200)  # sorts last
     (bad_meta / "meta.json").write_bytes(b"\x00\xff not json")
     return good, bad_log, bad_meta
@@ -309,6 +309,7 @@ def test_picking_an_unreadable_run_keeps_the_current_one_playing(runs_folder):
 
     d = storage.read_arrays(arr)
     d["state"] = d["state"][:, :3]
+    shutil.rmtree(arr / storage.LOG_DIR)
     storage.write_arrays(arr, d)  # past the writer's schema check, as a damaged file would be
     obs._run_options["d_bad_array"] = arr
     k, t_pick = obs.n_updates, obs._frame.t
