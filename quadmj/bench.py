@@ -72,7 +72,7 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}"])
     plant = Plant.from_path(cfg.run.model)
     setup = prepare(plant, cfg)
-    state0, u0 = setup.ref.state[0], setup.ref.u[0]
+    state0, u0 = setup.first.ref.state[0], setup.first.ref.u[0]
     # Machine speed drifts on shared hosts: the bare-MuJoCo reference is taken right before and right after
     # the timed flight and averaged, so both halves of the ratio see the same machine.
     mj_before = bench_mujoco(plant, state0, u0)

@@ -24,6 +24,7 @@ __all__ = [
     "ReferenceKind",
     "YawPolicy",
     "Riccati",
+    "Horizon",
     "RunConfig",
     "ReferenceConfig",
     "SensorConfig",
@@ -162,6 +163,13 @@ class Riccati(StrEnum):
     ODE = "ode"  # the seed's continuous Riccati differential equation, integrated backward
 
 
+class Horizon(StrEnum):
+    """Over which steps the TVLQR gains are computed (see :mod:`quadmj.gain_window`)."""
+
+    WINDOW = "window"  # a receding window ahead of the vehicle, segment by segment: bounded memory
+    FULL = "full"  # the whole flight before take-off (the oracle)
+
+
 class Terminal(StrEnum):
     """Terminal cost of the finite-horizon LQR."""
 
@@ -197,6 +205,8 @@ class ReferenceConfig:
     period: float = num(20.0, gt=0, unit="s")  # helix period [s]
     climb_rate: float = num(0.05, unit="m/s")  # helix vertical speed [m/s]
     height: float = num(1.0, unit="m")  # helix start height [m]
+    # helix: 0 climbs steadily; P > 0 repeats the climb, z = height + (climb_rate P / 2 pi) sin(2 pi t / P) [s]
+    climb_period: float = num(0.0, ge=0, unit="s")
     yaw_policy: YawPolicy = YawPolicy.FIXED
     yaw: float = num(0.0, unit="rad")  # fixed heading [rad]
     ramp_time: float = num(0.0, ge=0, unit="s")  # smooth start of a helix from rest [s] (0: start on the path at speed)
@@ -252,6 +262,12 @@ class LQRConfig:
     int_clip: float = num(0.5, ge=0, unit="m s")  # anti-windup clip on the integral [m s]
     riccati: Riccati = Riccati.DISCRETE
     terminal: Terminal = Terminal.DARE  # "dare" (infinite-horizon cost-to-go at the end) or "q" (Q_T = Q)
+    # "window": gains over a receding window ahead of the vehicle (bounded memory, any flight length);
+    # "full": the whole flight's schedule before take-off (the oracle; memory grows with the flight)
+    horizon: Horizon = Horizon.WINDOW
+    # recursion beyond each segment's end [s] (its terminal cost from the DARE there); see quadmj.gain_window
+    window_s: float = num(1.0, gt=0, le=3600.0, unit="s")
+    window_thread: bool = True  # compute the next segments on a worker thread (the second core) while flying
 
 
 @dataclass(frozen=True)

@@ -104,23 +104,27 @@ class FaultSchedule:
                 out[k] = self.wind(float(tk))
         return out
 
-    def mocap_table(self, t: np.ndarray, mocap_every: int) -> np.ndarray:
+    def mocap_table(self, t: np.ndarray, mocap_every: int, k0: int = 0, carry: bool = False) -> np.ndarray:
         """(N,) :class:`MocapMode` of each control step, as :meth:`mocap` and :meth:`glitch_used` play out.
 
         The one-shot glitch is pending from its time on and lands on the first motion-capture sample that is
-        neither dropped nor stuck; the table marks that step only.
+        neither dropped nor stuck; the table marks that step only. ``t[0]`` is control step ``k0`` (motion
+        capture samples the steps that are multiples of ``mocap_every``). With ``carry`` the delivered glitch
+        stays delivered, so consecutive segments' tables make one flight's; otherwise the live schedule is
+        left as it was.
         """
         out = np.zeros(len(t), dtype=np.int64)
         saved = self._glitch_done
         try:
-            for k, tk in enumerate(t):
+            for i, tk in enumerate(t):
                 mode = self.mocap(float(tk))
                 if mode == MocapMode.GLITCH:
-                    if k % mocap_every == 0:
+                    if (k0 + i) % mocap_every == 0:
                         self.glitch_used()
                     else:
                         mode = MocapMode.OK
-                out[k] = mode
+                out[i] = mode
         finally:
-            self._glitch_done = saved
+            if not carry:
+                self._glitch_done = saved
         return out

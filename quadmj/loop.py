@@ -102,10 +102,13 @@ class LogPack(NamedTuple):
 
 @njit(nogil=True)  # releases the GIL: viewer threads run meanwhile
 def fly_chunk(
-    k0: int, k1: int, tr: TruthPack, e: EkfPack, sn: SensorPack, ct: CtrlPack, lg: LogPack, diverge: float,
-    check_every: int,
+    k0: int, k1: int, base: int, tr: TruthPack, e: EkfPack, sn: SensorPack, ct: CtrlPack, lg: LogPack,
+    diverge: float, check_every: int,
 ) -> tuple[int, int, float]:  # fmt: skip
     """Fly control steps ``k0 .. k1-1`` (see :mod:`quadmj.sim` for the order of a step).
+
+    The per-step arrays of the packs (noise, fault tables, reference, gains, log rows) hold the current
+    segment of the flight: step ``k`` is their row ``k - base``.
 
     Returns ``(k_done, code, value)``: the number of the step after the last one completed, a divergence
     code (``DIV_*``; checked every ``check_every`` steps) and, for ``DIV_DISTANCE``, the distance [m].
@@ -128,22 +131,23 @@ def fly_chunk(
     dxc = ct.z[:nx]
     wind = np.zeros(3)
     for k in range(k0, k1):
+        j = k - base  # row of this step in the segment's arrays
         # 1. truth forces at x_k (drag + disturbance), forward pass, sensors
         if has_wind:
-            wind[:] = tr.winds[k]
+            wind[:] = tr.winds[j]
             tr.opt_wind[:] = wind
         apply_drag(tr.qpos, tr.qvel, qa, va, wind, tr.D, t_drag, tr.xfrc)
         for i in range(6):
-            tr.xfrc[i] += tr.w_noise[k, i]
+            tr.xfrc[i] += tr.w_noise[j, i]
         mjc.mj_forward(tr.mptr, tr.dptr)
         has_mocap = False
         if suite == SuiteCode.IMU_MOCAP:
-            mode = sn.modes[k]
+            mode = sn.modes[j]
             has_mocap = mode != MocapMode.DROPOUT and k % every == 0
             imu_mocap_measure(
                 tr.sensordata, sip[SensorI.GYRO_ADR], sip[SensorI.ACCEL_ADR], sip[SensorI.MOCAP_POS_ADR],
-                sip[SensorI.MOCAP_QUAT_ADR], sn.gyro_bias, sn.accel_bias, sn.n_gyro[k], sn.n_acc[k], sn.n_mp[k],
-                sn.n_mq[k], has_mocap, sn.imu, sn.mocap_pos, sn.mocap_quat,
+                sip[SensorI.MOCAP_QUAT_ADR], sn.gyro_bias, sn.accel_bias, sn.n_gyro[j], sn.n_acc[j], sn.n_mp[j],
+                sn.n_mq[j], has_mocap, sn.imu, sn.mocap_pos, sn.mocap_quat,
             )  # fmt: skip
             if has_mocap:
                 if mode == MocapMode.STUCK and np.isnan(sn.stuck_pos[0]):
@@ -159,21 +163,21 @@ def fly_chunk(
                     sn.stuck_quat[:] = sn.mocap_quat
         else:
             get_state(tr.qpos, tr.qvel, tr.act, sn.full)
-            state_add(tr.mptr, sn.full, sn.n_full[k], nq, nv)
+            state_add(tr.mptr, sn.full, sn.n_full[j], nq, nv)
         # 2. estimator update (measurements only)
         ekf_update(
             e, suite == SuiteCode.IMU_MOCAP, sn.imu, has_mocap, sn.mocap_pos, sn.mocap_quat, suite == SuiteCode.FULL,
             sn.full, upd,
         )  # fmt: skip
         # 3. control from the estimate
-        kr = min(k, nref - 1)
+        kr = min(j, nref - 1)
         state_diff(e.mptr, e.x, ct.ref_state[kr], nq, nv, dxc)
         lqr_control(ct.L[kr], ct.z, ct.u_ref[kr], ct.lo, ct.hi, nx, ct.dt, ct.int_clip, ct.integral, ct.u)
         # 4. truth advances with noisy commands; the estimator predicts with what was sent
         for i in range(nu_):
-            tr.ctrl[i] = min(max(ct.u[i] + tr.u_noise[k, i], tr.lo[i]), tr.hi[i])
+            tr.ctrl[i] = min(max(ct.u[i] + tr.u_noise[j, i], tr.lo[i]), tr.hi[i])
         mjc.mj_forwardSkip(tr.mptr, tr.dptr, mjc.STAGE_VEL, 1)
-        get_state(tr.qpos, tr.qvel, tr.act, lg.state[k])
+        get_state(tr.qpos, tr.qvel, tr.act, lg.state[j])
         if implicit:
             mjc.mj_implicit(tr.mptr, tr.dptr)
         else:
@@ -181,15 +185,15 @@ def fly_chunk(
         for _ in range(nsub - 1):
             apply_drag(tr.qpos, tr.qvel, qa, va, wind, tr.D, t_drag, tr.xfrc)
             for i in range(6):
-                tr.xfrc[i] += tr.w_noise[k, i]
+                tr.xfrc[i] += tr.w_noise[j, i]
             mjc.mj_step(tr.mptr, tr.dptr)
-        lg.est[k] = e.x
-        lg.P_hist[k] = e.P[:nx_v, :nx_v]
-        lg.dist[k] = e.dist
+        lg.est[j] = e.x
+        lg.P_hist[j] = e.P[:nx_v, :nx_v]
+        lg.dist[j] = e.dist
         for i in range(e.dist.shape[0]):
-            lg.P_dist[k, i] = e.P[nx_v + i, nx_v + i]
-        lg.ctrl[k] = ct.u
-        row = lg.meas[k]
+            lg.P_dist[j, i] = e.P[nx_v + i, nx_v + i]
+        lg.ctrl[j] = ct.u
+        row = lg.meas[j]
         if suite == SuiteCode.IMU_MOCAP:
             row[:6] = sn.imu
             if has_mocap:
@@ -199,9 +203,9 @@ def fly_chunk(
                 row[6:13] = np.nan
         else:
             row[:] = sn.full
-        lg.nis[k] = upd[0]
-        lg.nis_dof[k] = upd[1]
-        lg.rejected[k] = upd[2]
+        lg.nis[j] = upd[0]
+        lg.nis_dof[j] = upd[1]
+        lg.rejected[j] = upd[2]
         ekf_predict(e, ct.u)
         if k % check_every == 0:
             for i in range(nq):
@@ -214,7 +218,7 @@ def fly_chunk(
                 return k + 1, DIV_BADQACC, 0.0
             s = 0.0
             for i in range(3):
-                dd = lg.state[k, qa + i] - ct.ref_state[min(k, nref - 1), qa + i]
+                dd = lg.state[j, qa + i] - ct.ref_state[min(j, nref - 1), qa + i]
                 s += dd * dd
             dist = np.sqrt(s)
             if dist > diverge:

@@ -22,19 +22,16 @@ estimator's state the seed's 16.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from quadmj.config import LQRConfig, Riccati
+from quadmj.config import LQRConfig
 from quadmj.errors import ConfigError
 from quadmj.jitcache import njit
-from quadmj.linearize import Linearizer
 from quadmj.plant import Plant
-from quadmj.reference import Reference
 
 __all__ = [
     "bryson_weights",
@@ -42,8 +39,7 @@ __all__ = [
     "riccati_ode",
     "dare_gain",
     "augment_integral",
-    "GainSchedule",
-    "schedule_gains",
+    "riccati_backward",
     "TrackingController",
 ]
 
@@ -106,25 +102,53 @@ def riccati_recursion(
         (N, m, n) feedback gains, ``du_k = L_k dx_k``.
     P : numpy.ndarray
         (N + 1, n, n) cost-to-go matrices ``K_k``, ``P[N] = QT``.
+
+    Notes
+    -----
+    Compiled (:func:`riccati_backward`); ``tests/oracles/riccati_numpy.py`` holds the NumPy form it is
+    tested against.
     """
     N = B.shape[0]
+    if A.ndim == 2:
+        A = np.broadcast_to(A, (N, *A.shape))
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float)
     n, m = B.shape[1], B.shape[2]
-    tv = A.ndim == 3
     L = np.empty((N, m, n))
     P = np.empty((N + 1, n, n))
+    riccati_backward(A, B, np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(R, dtype=float),
+                     np.ascontiguousarray(QT, dtype=float), L, P, True)  # fmt: skip
+    return L, P
+
+
+@njit(nogil=True)  # releases the GIL: the gain window is computed on a worker thread while the loop flies
+def riccati_backward(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, QT: np.ndarray, L: np.ndarray, P: np.ndarray,
+    keep_all: bool,
+) -> None:  # fmt: skip
+    """Seed eqs. 13-15 backward from ``K_N = QT``: ``L_k = -(B'KB + R)^-1 B'K A``, ``K_k = Q + A'K A - A'K B G``.
+
+    Fills ``L`` (N, m, n) and ``P``: all of ``K_0 .. K_N`` ((N + 1, n, n)) with ``keep_all``, else only
+    ``P[0] = K_0`` (a (1, n, n) array is enough).
+    """
+    N = B.shape[0]
     K = QT.copy()
-    P[N] = K
+    if keep_all:
+        P[N] = K
     for k in range(N - 1, -1, -1):
-        Ak = A[k] if tv else A
+        Ak = A[k]
         Bk = B[k]
         KB = K @ Bk
         S = R + Bk.T @ KB
-        G = np.linalg.solve(S, KB.T @ Ak)  # (m, n) = S^-1 B' K A
+        G = np.linalg.solve(S, np.ascontiguousarray(KB.T @ Ak))  # (m, n) = S^-1 B' K A
         L[k] = -G
-        K = Q + Ak.T @ (K @ Ak) - (Ak.T @ KB) @ G
+        AtKB = Ak.T @ KB
+        K = Q + Ak.T @ (K @ Ak) - AtKB @ G
         K = 0.5 * (K + K.T)
-        P[k] = K
-    return L, P
+        if keep_all:
+            P[k] = K
+    if not keep_all:
+        P[0] = K
 
 
 def riccati_ode(
@@ -180,88 +204,6 @@ def dare_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tup
     return L, P
 
 
-@dataclass(frozen=True)
-class GainSchedule:
-    """Time-varying gains along a reference.
-
-    Attributes
-    ----------
-    L : numpy.ndarray
-        (N, nu, nz) feedback gains, ``du_k = L_k z_k`` with ``z = [dx; xi]``.
-    P0 : numpy.ndarray
-        (nz, nz) cost-to-go at the first step.
-    Q, R, QT : numpy.ndarray
-        The weights used.
-    integral : bool
-        Whether ``z`` carries the position integral.
-    method : str
-        "discrete" or "ode".
-    spectral_radius : numpy.ndarray
-        (ceil(N/10),) spectral radius of the closed loop ``A_k + B_k L_k`` at every tenth step.
-    """
-
-    L: np.ndarray
-    P0: np.ndarray
-    Q: np.ndarray
-    R: np.ndarray
-    QT: np.ndarray
-    integral: bool
-    method: str
-    spectral_radius: np.ndarray
-
-
-def linearize_along(
-    plant: Plant, ref: Reference, nsub: int = 1, progress=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete (A_k, B_k) of one control step at every reference point (``nsub`` physics steps).
-
-    ``mjd_transitionFD`` at each point, plus the rotor-drag Jacobian it cannot see (the same
-    :class:`~quadmj.linearize.Linearizer` the EKF uses).
-    """
-    return Linearizer(plant).along(ref.state, ref.u, nsub, progress)
-
-
-def schedule_gains(
-    plant: Plant, ref: Reference, cfg: LQRConfig, nsub: int = 1, progress=None,
-    AB: tuple[np.ndarray, np.ndarray] | None = None,
-) -> GainSchedule:  # fmt: skip
-    """Finite-horizon TVLQR gains along ``ref`` from MuJoCo's linearization at every reference point."""
-    dt = ref.dt
-    A, B = AB if AB is not None else linearize_along(plant, ref, nsub, progress)
-    if cfg.integral:
-        nz = plant.nx + 3
-        Az = np.empty((ref.n, nz, nz))
-        Bz = np.empty((ref.n, nz, plant.nu))
-        for k in range(ref.n):
-            Az[k], Bz[k] = augment_integral(A[k], B[k], dt)
-    else:
-        Az, Bz = A, B
-    Q, R = bryson_weights(plant, cfg, dt)
-    if cfg.terminal == "dare":
-        try:
-            _, QT = dare_gain(Az[-1], Bz[-1], Q, R)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise ConfigError(f"no stabilizing terminal cost at the end of the reference: {exc}") from None
-    elif cfg.terminal == "q":
-        QT = Q.copy()
-    else:
-        raise ConfigError(f"lqr.terminal must be 'dare' or 'q', got {cfg.terminal!r}")
-    if cfg.riccati == Riccati.DISCRETE:
-        L, P = riccati_recursion(Az, Bz, Q, R, QT)
-    else:
-        nz = Az.shape[1]
-        Ac = (Az - np.eye(nz)) / dt
-        Bc = Bz / dt
-        grid = dt * np.arange(ref.n + 1)
-        L, P = riccati_ode(Ac, Bc, Q / dt, R / dt, QT, grid)
-    # Closed-loop spectral radius, sampled every 10 steps (an eigen-decomposition per step costs seconds).
-    idx = np.arange(0, ref.n, 10)
-    rho = np.abs(np.linalg.eigvals(Az[idx] + Bz[idx] @ L[idx])).max(axis=1)
-    return GainSchedule(
-        L=L, P0=P[0], Q=Q, R=R, QT=QT, integral=cfg.integral, method=cfg.riccati.value, spectral_radius=rho
-    )
-
-
 class TrackingController:
     """``u_k = u_ref,k + L_k [x_hat (-) x_ref,k ; xi_k]``, clipped to the thrust range. Acts on the estimate only.
 
@@ -269,39 +211,44 @@ class TrackingController:
     ----------
     plant : Plant
         The vehicle (tangent differences and limits).
-    ref : Reference
-        Reference on the control grid.
-    gains : GainSchedule
-        Gains from :func:`schedule_gains`.
+    segment : quadmj.gain_window.Segment
+        Reference rows and gains of the steps flown (see :meth:`load`).
+    integral : bool
+        Whether the gains carry the position integral.
     int_clip : float
         Anti-windup bound on each integral component [m s].
     """
 
-    def __init__(self, plant: Plant, ref: Reference, gains: GainSchedule, int_clip: float = 0.5) -> None:
+    def __init__(self, plant: Plant, segment, integral: bool, int_clip: float = 0.5) -> None:
         self.plant = plant
-        self.ref = ref
-        self.gains = gains
+        self.integral = bool(integral)
         self.int_clip = int_clip
         nx = plant.nx
-        self.z = np.zeros(nx + (3 if gains.integral else 0))
+        self.z = np.zeros(nx + (3 if integral else 0))
         self._dx = self.z[:nx]
         self._xi = self.z[nx:]
         self._lo = plant.ctrl_min
         self._hi = plant.ctrl_max
-        self.dt = ref.dt
         self.u = np.empty(plant.nu)
+        self.load(segment)
+
+    def load(self, segment) -> None:
+        """Fly ``segment`` next (its reference rows and gains; the integral state carries over)."""
+        self.segment = segment
+        self.dt = segment.ref.dt
 
     def reset(self) -> None:
         """Zero the integral."""
         self.z[:] = 0.0
 
     def __call__(self, k: int, x_hat: np.ndarray) -> np.ndarray:
-        """Rotor commands [N] at step ``k`` from the estimate ``x_hat`` (full state)."""
-        k = min(k, self.ref.n - 1)
-        self.plant.diff(x_hat, self.ref.state[k], out=self._dx)
+        """Actuator controls at step ``k`` (within the loaded segment) from the estimate ``x_hat`` (full state)."""
+        seg = self.segment
+        j = min(k - seg.k0, len(seg.L) - 1)
+        self.plant.diff(x_hat, seg.ref.state[j], out=self._dx)
         lqr_control(
-            self.gains.L[k], self.z, self.ref.u[k], self._lo, self._hi, self.plant.nx, self.dt, self.int_clip,
-            self.gains.integral, self.u,
+            seg.L[j], self.z, seg.ref.u[j], self._lo, self._hi, self.plant.nx, self.dt, self.int_clip, self.integral,
+            self.u,
         )  # fmt: skip
         return self.u
 

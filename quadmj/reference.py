@@ -30,7 +30,10 @@ from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.plant import Plant, _skew
 
-__all__ = ["Reference", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point", "hover"]
+__all__ = [
+    "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
+    "hover",
+]  # fmt: skip
 
 # Shortest box of the angular-acceleration smoothing [s] (the motor time constant when it is longer).
 _SMOOTH_MIN_S = 0.02
@@ -92,8 +95,14 @@ def point_to_point(start: np.ndarray, goal: np.ndarray, move_time: float) -> Fla
     return fn
 
 
-def helix(center: tuple[float, float], radius: float, period: float, climb_rate: float, height: float) -> FlatFn:
+def helix(
+    center: tuple[float, float], radius: float, period: float, climb_rate: float, height: float,
+    climb_period: float = 0.0,
+) -> FlatFn:  # fmt: skip
     """Helix about a vertical axis, starting on the path at ``(cx + r, cy, height)`` and turning counter-clockwise.
+
+    With ``climb_period`` ``P > 0`` the climb repeats: ``z = height + (c P / 2 pi) sin(2 pi t / P)``, which starts
+    climbing at ``c`` like the steady helix and stays within ``height +- c P / 2 pi`` for any flight length.
 
     Parameters
     ----------
@@ -107,15 +116,23 @@ def helix(center: tuple[float, float], radius: float, period: float, climb_rate:
         Vertical speed [m/s].
     height : float
         Start height [m].
+    climb_period : float
+        Period of the vertical oscillation [s] (0: a steady climb).
     """
     cx, cy = center
     w = 2 * np.pi / period
+    wz = 2 * np.pi / climb_period if climb_period > 0 else 0.0
 
     def fn(t: np.ndarray):
         c, s = np.cos(w * t), np.sin(w * t)
-        pos = np.stack([cx + radius * c, cy + radius * s, height + climb_rate * t], axis=1)
-        vel = np.stack([-radius * w * s, radius * w * c, np.full_like(t, climb_rate)], axis=1)
-        acc = np.stack([-radius * w * w * c, -radius * w * w * s, np.zeros_like(t)], axis=1)
+        if wz > 0:
+            amp = climb_rate / wz
+            z, vz, az = height + amp * np.sin(wz * t), climb_rate * np.cos(wz * t), -climb_rate * wz * np.sin(wz * t)
+        else:
+            z, vz, az = height + climb_rate * t, np.full_like(t, climb_rate), np.zeros_like(t)
+        pos = np.stack([cx + radius * c, cy + radius * s, z], axis=1)
+        vel = np.stack([-radius * w * s, radius * w * c, vz], axis=1)
+        acc = np.stack([-radius * w * w * c, -radius * w * w * s, az], axis=1)
         return pos, vel, acc
 
     return fn
@@ -131,13 +148,14 @@ def flat_outputs(cfg: ReferenceConfig, plan: object | None = None) -> FlatOutput
         fn = point_to_point(np.array(cfg.position), np.array(cfg.goal), cfg.move_time)
         params = {"start": list(cfg.position), "goal": list(cfg.goal), "move_time": cfg.move_time}
     elif kind == ReferenceKind.HELIX:
-        fn = helix(cfg.center, cfg.radius, cfg.period, cfg.climb_rate, cfg.height)
+        fn = helix(cfg.center, cfg.radius, cfg.period, cfg.climb_rate, cfg.height, cfg.climb_period)
         params = {
             "center": list(cfg.center),
             "radius": cfg.radius,
             "period": cfg.period,
             "climb_rate": cfg.climb_rate,
             "height": cfg.height,
+            "climb_period": cfg.climb_period,
         }
     elif kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP):
         if plan is None or not hasattr(plan, "sample"):
@@ -255,7 +273,10 @@ def build_reference(
     iterations: int = 3,
     margin: float = 0.0,
 ) -> Reference:
-    """Sample a flat-output trajectory on the control grid and compute its flatness feed-forward.
+    """Sample a flat-output trajectory on the whole control grid and compute its flatness feed-forward.
+
+    The whole flight at once: :meth:`ReferenceSource.window` over every step (a long flight samples its
+    reference in windows instead, see :class:`ReferenceSource`).
 
     Parameters
     ----------
@@ -280,121 +301,190 @@ def build_reference(
         When any rotor command leaves the thrust range, or the tilt exceeds ``tilt_max_deg``, naming
         the rotor or limit and the first time it happens.
     """
-    m = plant.model
-    n = int(round(duration / dt))
-    if n < 3:
-        raise ConfigError(f"run.duration = {duration} s is shorter than three control steps")
-    # Two extra samples at each end make every central difference on the grid two-sided.
-    tt = dt * np.arange(-2, n + 2)
-    p, v, a = flat.fn(tt)
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
-        raise InfeasibleReference("the reference has NaN or infinite positions, velocities or accelerations")
-    if flat.yaw_policy == YawPolicy.TANGENT:
-        sp = np.hypot(v[:, 0], v[:, 1])
-        raw = np.arctan2(v[:, 1], v[:, 0])
-        raw = np.where(sp > 1e-6, raw, flat.yaw)
-        yaw = np.unwrap(raw)
-    else:
-        yaw = np.full(len(tt), flat.yaw)
+    src = ReferenceSource(plant, flat, duration, dt, tilt_max_deg, iterations, margin)
+    return src.window(0, src.n)
 
-    mass, g = plant.mass, plant.gravity
-    d = mujoco.MjData(m)
-    nv = m.nv
-    qa, da = plant.qpos_adr, plant.dof_adr
-    # The flat output of a rigid body is its centre of mass. The requested path is the body origin's in level
-    # flight at the initial heading, so the CoM path is that path shifted by the CoM offset rotated by that
-    # heading; the origin then follows the CoM at the offset rotated by the attitude (exact, any tilt).
-    c = plant.com_offset
-    has_offset = bool(np.any(c != 0.0))
-    if has_offset:
-        p = p + Rotation.from_euler("z", yaw[2]).apply(c)
-    p_o, v_o, a_o = p, v, a
-    F = mass * (a - g)  # first guess: the seed's drag-free balance
-    qfrc = np.zeros((len(tt), nv))
-    Dm = plant.drag_matrix
-    # A first-order-hold plan has piecewise-constant jerk, so its body rates jump at the knots and the
-    # exact angular acceleration is a train of impulses. The feed-forward spreads each impulse over two motor
-    # time constants with a triangular window (a box of one time constant, applied twice): the rotor
-    # thrusts then ramp instead of stepping, so inverting the motor lag stays bounded. Smooth references
-    # (helices) are not changed by it. Actuators without dynamics get the box of _SMOOTH_MIN_S: their
-    # commands would otherwise carry the impulses themselves.
-    win = max(1, int(round(max(float(plant.motor_tau.max()), _SMOOTH_MIN_S) / dt)) | 1)
-    for _ in range(max(iterations, 1)):
-        Rm = _attitude(F, yaw)
-        w = _rates(Rm, dt)
-        alpha = np.gradient(w, dt, axis=0)
-        if win > 1:
-            kern = np.ones(win) / win
-            for _pass in range(2):
-                pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
-                alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
-        quat = Rotation.from_matrix(Rm).as_quat(scalar_first=True)
+
+class ReferenceSource:
+    """The reference of a whole flight, sampled on the control grid window by window, on demand.
+
+    A window's rows are those of the whole-flight computation (:func:`build_reference` is the window over
+    every step): each window is computed on the grid widened by :attr:`halo` steps on both sides (cut at
+    the flight's own two padding samples), farther than any central difference, smoothing box and lag
+    inversion reaches, so its edges cannot be seen inside it. Only a tangent heading can differ, by a
+    whole turn (``np.unwrap`` starts at each window), which leaves the attitude the same to rounding.
+
+    Parameters
+    ----------
+    plant, flat, duration, dt, tilt_max_deg, iterations, margin
+        As :func:`build_reference`.
+
+    Attributes
+    ----------
+    n : int
+        Control steps of the flight.
+    halo : int
+        Extra grid samples computed on each side of a window.
+    """
+
+    def __init__(
+        self, plant: Plant, flat: FlatOutputs, duration: float, dt: float, tilt_max_deg: float = 60.0,
+        iterations: int = 3, margin: float = 0.0,
+    ) -> None:  # fmt: skip
+        n = int(round(duration / dt))
+        if n < 3:
+            raise ConfigError(f"run.duration = {duration} s is shorter than three control steps")
+        self.plant, self.flat, self.dt, self.n = plant, flat, float(dt), n
+        self.tilt_max_deg, self.iterations, self.margin = tilt_max_deg, max(int(iterations), 1), margin
+        # A first-order-hold plan has piecewise-constant jerk, so its body rates jump at the knots and the
+        # exact angular acceleration is a train of impulses. The feed-forward spreads each impulse over two
+        # motor time constants with a triangular window (a box of one time constant, applied twice): the rotor
+        # thrusts then ramp instead of stepping, so inverting the motor lag stays bounded. Smooth references
+        # (helices) are not changed by it. Actuators without dynamics get the box of _SMOOTH_MIN_S: their
+        # commands would otherwise carry the impulses themselves.
+        self.win = max(1, int(round(max(float(plant.motor_tau.max()), _SMOOTH_MIN_S) / dt)) | 1)
+        # Reach of one row's dependence on its neighbours: per fixed-point iteration, the rates (1) and their
+        # gradient (1) and the two smoothing passes (win // 2 each); then the lag inversion (1). Plus margin.
+        self.halo = self.iterations * (2 + 2 * (self.win // 2)) + 8
+        # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
+        self.yaw0 = float(self._yaw(dt * np.arange(-2, 3))[2])
+        self._data = mujoco.MjData(plant.model)
+
+    def _yaw(self, tt: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
+        flat = self.flat
+        if flat.yaw_policy == YawPolicy.TANGENT:
+            if v is None:
+                v = flat.fn(tt)[1]
+            sp = np.hypot(v[:, 0], v[:, 1])
+            raw = np.arctan2(v[:, 1], v[:, 0])
+            raw = np.where(sp > 1e-6, raw, flat.yaw)
+            return np.unwrap(raw)
+        return np.full(len(tt), flat.yaw)
+
+    def positions(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), 3) the requested body-origin path [m, world] at ``times`` [s] (the flat source's)."""
+        return self.flat.fn(np.asarray(times, dtype=float))[0]
+
+    def describe(self) -> dict:
+        """JSON-ready description for meta.json (the residual is a property of computed windows, not here)."""
+        return {"kind": self.flat.kind, **self.flat.params, "n": self.n, "dt": self.dt}
+
+    def window(self, k0: int, k1: int) -> Reference:
+        """The reference rows of control steps ``k0 .. k1-1`` (``0 <= k0 < k1 <= n``).
+
+        Raises
+        ------
+        InfeasibleReference
+            A limit is broken in these rows (naming it and the first time).
+        """
+        n, dt, plant, flat = self.n, self.dt, self.plant, self.flat
+        if not 0 <= k0 < k1 <= n:
+            raise ValueError(f"reference window {k0}..{k1} outside 0..{n}")
+        # Grid samples a .. b-1 (step numbers): the flight's own grid is -2 .. n+1 (two padding samples at each
+        # end make every central difference two-sided); a window keeps `halo` samples beyond its rows.
+        a = max(-2, k0 - self.halo)
+        b = min(n + 2, k1 + self.halo)
+        tt = dt * np.arange(a, b)
+        p, v, acc = flat.fn(tt)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(acc))):
+            raise InfeasibleReference("the reference has NaN or infinite positions, velocities or accelerations")
+        yaw = self._yaw(tt, v)
+
+        m = plant.model
+        mass, g = plant.mass, plant.gravity
+        d = self._data
+        nv = m.nv
+        qa, da = plant.qpos_adr, plant.dof_adr
+        # The flat output of a rigid body is its centre of mass. The requested path is the body origin's in level
+        # flight at the initial heading, so the CoM path is that path shifted by the CoM offset rotated by that
+        # heading; the origin then follows the CoM at the offset rotated by the attitude (exact, any tilt).
+        c = plant.com_offset
+        has_offset = bool(np.any(c != 0.0))
         if has_offset:
-            r_w = Rm @ c
-            w_w = np.einsum("nij,nj->ni", Rm, w)
-            al_w = np.einsum("nij,nj->ni", Rm, alpha)
-            p_o = p - r_w
-            v_o = v - np.cross(w_w, r_w)
-            a_o = a - np.cross(al_w, r_w) - np.cross(w_w, np.cross(w_w, r_w))
-        # Rotor drag at this attitude: body wrench D [R^T v; omega], world force R f_B.
-        vb = np.einsum("nji,nj->ni", Rm, v_o)
-        wrench_b = np.concatenate([vb, w], axis=1) @ Dm.T
-        f_drag_w = np.einsum("nij,nj->ni", Rm, wrench_b[:, :3])
-        tau_drag_o = wrench_b[:, 3:] + np.cross(c, wrench_b[:, :3])
-        for k in range(len(tt)):
-            d.qpos[qa : qa + 3] = p_o[k]
-            d.qpos[qa + 3 : qa + 7] = quat[k]
-            d.qvel[da : da + 3] = v_o[k]
-            d.qvel[da + 3 : da + 6] = w[k]
-            d.qacc[da : da + 3] = a_o[k]
-            d.qacc[da + 3 : da + 6] = alpha[k]
-            mujoco.mj_inverse(m, d)
-            if d.ncon:
-                _refuse_contact(m, d, float(tt[k]), p_o[k])
-            qfrc[k] = d.qfrc_inverse
-        # What the rotors must supply = inverse-dynamics force minus the rotor drag (MuJoCo's passive
-        # fluid forces are already inside qfrc_inverse).
-        F = qfrc[:, da : da + 3] - f_drag_w
-    tau_o = qfrc[:, da + 3 : da + 6] - tau_drag_o  # body frame, about the body origin
+            p = p + Rotation.from_euler("z", self.yaw0).apply(c)
+        p_o, v_o, a_o = p, v, acc
+        F = mass * (acc - g)  # first guess: the seed's drag-free balance
+        qfrc = np.zeros((len(tt), nv))
+        Dm = plant.drag_matrix
+        win = self.win
+        for _ in range(self.iterations):
+            Rm = _attitude(F, yaw)
+            w = _rates(Rm, dt)
+            alpha = np.gradient(w, dt, axis=0)
+            if win > 1:
+                kern = np.ones(win) / win
+                for _pass in range(2):
+                    pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
+                    alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
+            quat = Rotation.from_matrix(Rm).as_quat(scalar_first=True)
+            if has_offset:
+                r_w = Rm @ c
+                w_w = np.einsum("nij,nj->ni", Rm, w)
+                al_w = np.einsum("nij,nj->ni", Rm, alpha)
+                p_o = p - r_w
+                v_o = v - np.cross(w_w, r_w)
+                a_o = acc - np.cross(al_w, r_w) - np.cross(w_w, np.cross(w_w, r_w))
+            # Rotor drag at this attitude: body wrench D [R^T v; omega], world force R f_B.
+            vb = np.einsum("nji,nj->ni", Rm, v_o)
+            wrench_b = np.concatenate([vb, w], axis=1) @ Dm.T
+            f_drag_w = np.einsum("nij,nj->ni", Rm, wrench_b[:, :3])
+            tau_drag_o = wrench_b[:, 3:] + np.cross(c, wrench_b[:, :3])
+            for k in range(len(tt)):
+                d.qpos[qa : qa + 3] = p_o[k]
+                d.qpos[qa + 3 : qa + 7] = quat[k]
+                d.qvel[da : da + 3] = v_o[k]
+                d.qvel[da + 3 : da + 6] = w[k]
+                d.qacc[da : da + 3] = a_o[k]
+                d.qacc[da + 3 : da + 6] = alpha[k]
+                mujoco.mj_inverse(m, d)
+                if d.ncon:
+                    _refuse_contact(m, d, float(tt[k]), p_o[k])
+                qfrc[k] = d.qfrc_inverse
+            # What the rotors must supply = inverse-dynamics force minus the rotor drag (MuJoCo's passive
+            # fluid forces are already inside qfrc_inverse).
+            F = qfrc[:, da : da + 3] - f_drag_w
+        tau_o = qfrc[:, da + 3 : da + 6] - tau_drag_o  # body frame, about the body origin
 
-    # Controls from the body wrench about the body origin, W_o u + b_o = [F_B; tau_B] (seed Fig. 2's mixer
-    # inverted): nearest the trim in range units, and within the control limits where redundant actuators allow.
-    com = _skew(plant.com_offset)
-    W_o = plant.wrench_map.copy()
-    W_o[3:] += com @ W_o[:3]
-    b_o = plant.wrench_bias.copy()
-    b_o[3:] += com @ b_o[:3]
-    Fb = np.einsum("nji,nj->ni", Rm, F)
-    wrench = np.concatenate([Fb, tau_o], axis=1)
-    T = _allocate(plant, W_o, wrench - b_o)
-    resid = np.abs(wrench - b_o - T @ W_o.T)
-    residual = float(resid[2:-2].max())
+        # Controls from the body wrench about the body origin, W_o u + b_o = [F_B; tau_B] (seed Fig. 2's mixer
+        # inverted): nearest the trim in range units, and within the control limits where redundant actuators
+        # allow.
+        com = _skew(plant.com_offset)
+        W_o = plant.wrench_map.copy()
+        W_o[3:] += com @ W_o[:3]
+        b_o = plant.wrench_bias.copy()
+        b_o[3:] += com @ b_o[:3]
+        Fb = np.einsum("nji,nj->ni", Rm, F)
+        wrench = np.concatenate([Fb, tau_o], axis=1)
+        T = _allocate(plant, W_o, wrench - b_o)
+        rows = slice(k0 - a, k1 - a)  # grid indices of steps k0 .. k1-1
+        resid = np.abs(wrench - b_o - T @ W_o.T)
+        residual = float(resid[rows].max())
 
-    # Commands: invert the exact discrete lag T_{k+1} = T_k e^{-dt/tau} + u_k (1 - e^{-dt/tau}) of the
-    # actuators that have one; an actuator without dynamics is commanded what it must give.
-    tau = plant.motor_tau
-    with np.errstate(divide="ignore"):
-        decay = np.where(tau > 0, np.exp(-dt / np.where(tau > 0, tau, 1.0)), 0.0)
-    U = (T[1:] - T[:-1] * decay) / (1 - decay)
-    U = U[1 : n + 1]
-    T = T[2 : n + 2]
-    U[:, tau <= 0] = T[:, tau <= 0]
+        # Commands: invert the exact discrete lag T_{k+1} = T_k e^{-dt/tau} + u_k (1 - e^{-dt/tau}) of the
+        # actuators that have one; an actuator without dynamics is commanded what it must give. (Step k's
+        # command is the inversion between grid samples k-1 and k, as the whole-grid computation has it.)
+        tau = plant.motor_tau
+        with np.errstate(divide="ignore"):
+            decay = np.where(tau > 0, np.exp(-dt / np.where(tau > 0, tau, 1.0)), 0.0)
+        U = (T[1:] - T[:-1] * decay) / (1 - decay)
+        U = U[k0 - a - 1 : k1 - a - 1]
+        T = T[rows]
+        U[:, tau <= 0] = T[:, tau <= 0]
 
-    sl = slice(2, n + 2)
-    state = np.zeros((n, plant.ns))
-    state[:, qa : qa + 3] = p_o[sl]
-    state[:, qa + 3 : qa + 7] = quat[sl]
-    state[:, m.nq + da : m.nq + da + 3] = v_o[sl]
-    state[:, m.nq + da + 3 : m.nq + da + 6] = w[sl]
-    state[:, m.nq + nv :] = T[:, plant.act_ids]
-    tilt = np.arccos(np.clip(Rm[sl, 2, 2], -1.0, 1.0))
-    t = tt[sl]
+        state = np.zeros((k1 - k0, plant.ns))
+        state[:, qa : qa + 3] = p_o[rows]
+        state[:, qa + 3 : qa + 7] = quat[rows]
+        state[:, m.nq + da : m.nq + da + 3] = v_o[rows]
+        state[:, m.nq + da + 3 : m.nq + da + 6] = w[rows]
+        state[:, m.nq + nv :] = T[:, plant.act_ids]
+        tilt = np.arccos(np.clip(Rm[rows, 2, 2], -1.0, 1.0))
+        t = tt[rows]
 
-    _check_limits(plant, t, U, T, tilt, tilt_max_deg, margin)
-    return Reference(
-        t=t, dt=dt, state=state, u=U, acc=a_o[sl].copy(), tilt=tilt, kind=flat.kind, params=flat.params,
-        residual=residual,
-    )  # fmt: skip
+        _check_limits(plant, t, U, T, tilt, self.tilt_max_deg, self.margin)
+        return Reference(
+            t=t, dt=dt, state=state, u=U, acc=a_o[rows].copy(), tilt=tilt, kind=flat.kind, params=flat.params,
+            residual=residual,
+        )  # fmt: skip
 
 
 def _allocate(plant: Plant, W: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -105,7 +105,7 @@ class SensorModel:
     dt : float
         Control step [s].
     n_steps : int
-        Flight length in control steps (noise is drawn for all of them).
+        Control steps of the first noise draw (the whole flight, or its first segment: see :meth:`draw`).
     streams : NoiseStreams
         Seeded generators.
     """
@@ -132,22 +132,34 @@ class SensorModel:
             sl = plant.sensor_slices
             self._sl_gyro, self._sl_acc = sl["gyro"], sl["accel"]
             self._sl_mp, self._sl_mq = sl["mocap_pos"], sl["mocap_quat"]
-            self.n_gyro = streams["gyro"].standard_normal((n_steps, 3)) * cfg.gyro_sigma
-            self.n_acc = streams["accel"].standard_normal((n_steps, 3)) * cfg.accel_sigma
-            self.n_mp = streams["mocap_pos"].standard_normal((n_steps, 3)) * cfg.mocap_pos_sigma
-            att = streams["mocap_att"].standard_normal((n_steps, 3)) * np.radians(cfg.mocap_att_sigma_deg)
-            self.n_mq = _rotvec_quat(att)
             self.gyro_bias = np.array(cfg.gyro_bias)
             self.accel_bias = np.array(cfg.accel_bias)
         else:
             self.mocap_every = 1
             self.sigma_full = self.full_sigmas(plant, cfg)
-            self.n_full = streams["full_state"].standard_normal((n_steps, plant.nx)) * self.sigma_full
+        self._streams = streams
+        self.draw(n_steps)
         ns = plant.ns
         self.meas = Measurement(
             False, False, False, np.zeros(6), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(ns)
         )
         self._state = np.zeros(ns)
+
+    def draw(self, n_steps: int) -> None:
+        """Draw the noise of the next ``n_steps`` control steps (replacing the arrays of the last draw).
+
+        Each source has its own stream, drawn in flight order: the draws of consecutive segments are the rows
+        of one whole-flight draw, whatever the segment lengths.
+        """
+        cfg, streams = self.cfg, self._streams
+        if self.suite == SensorSuite.IMU_MOCAP:
+            self.n_gyro = streams["gyro"].standard_normal((n_steps, 3)) * cfg.gyro_sigma
+            self.n_acc = streams["accel"].standard_normal((n_steps, 3)) * cfg.accel_sigma
+            self.n_mp = streams["mocap_pos"].standard_normal((n_steps, 3)) * cfg.mocap_pos_sigma
+            att = streams["mocap_att"].standard_normal((n_steps, 3)) * np.radians(cfg.mocap_att_sigma_deg)
+            self.n_mq = _rotvec_quat(att)
+        else:
+            self.n_full = streams["full_state"].standard_normal((n_steps, self.plant.nx)) * self.sigma_full
 
     @staticmethod
     def full_sigmas(plant: Plant, cfg: SensorConfig) -> np.ndarray:

@@ -30,20 +30,21 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from quadmj.budget import check_flight
-from quadmj.config import ReferenceKind, ScenarioConfig, SensorSuite, to_dict
-from quadmj.errors import ConfigError, DivergenceError
+from quadmj.budget import check_disk, check_flight, log_bytes_per_step
+from quadmj.config import Horizon, ReferenceKind, ScenarioConfig, SensorSuite, to_dict
+from quadmj.errors import ConfigError, DivergenceError, QuadmjError
 from quadmj.estimation import EKF, process_sigmas
 from quadmj.faults import FaultSchedule
+from quadmj.gain_window import GainWindow, Segment, SegmentFeed, segment_bounds
 from quadmj.jitcache import table
 from quadmj.linearize import check_controllable
 from quadmj.loop import DIV_BADQACC, DIV_NONFINITE, DIV_OK, LogPack, TruthI, TruthPack, fly_chunk
-from quadmj.lqr import CtrlPack, GainSchedule, TrackingController, schedule_gains
-from quadmj.metrics import compute_metrics
+from quadmj.lqr import CtrlPack, TrackingController
+from quadmj.metrics import MetricsAccumulator
 from quadmj.mjc import timers_off
 from quadmj.plant import Plant
 from quadmj.plant.compiled import state_diff_rows
-from quadmj.reference import Reference, build_reference, flat_outputs
+from quadmj.reference import Reference, ReferenceSource, flat_outputs
 from quadmj.runlog import RunDir, git_commit, versions
 from quadmj.sensors import NoiseStreams, SensorI, SensorModel, SensorPack, SuiteCode
 from quadmj.telemetry import Frame, Observer
@@ -60,6 +61,7 @@ class Status:
     DIVERGED = "diverged"
     CRASHED = "crashed"
     INTERRUPTED = "interrupted"
+    ERROR = "error"  # a typed error during the flight (e.g. the reference refused ahead of the vehicle)
 
 
 def peak_rss_mb() -> float:
@@ -116,30 +118,64 @@ class FlightSetup:
         The model the controller and estimator use.
     cfg : ScenarioConfig
         The scenario.
-    ref : Reference
-        Reference on the control grid.
-    gains : GainSchedule
-        TVLQR gains along it.
+    source : ReferenceSource
+        The flight's reference, sampled window by window.
+    window : GainWindow
+        Where each segment's reference rows and gains come from.
+    bounds : list of (int, int)
+        The flight's segments (control-step ranges), in order.
+    first : Segment
+        The first segment, computed before take-off (its reference checked, its gains solved).
     nsub : int
         Physics steps per control step.
     plan : object or None
         The guidance plan flown, if any (anything with ``to_dict()``).
     setup_time_s : float
-        Wall time of reference + gains [s].
+        Wall time of the set-up [s].
     """
 
     plant: Plant
     cfg: ScenarioConfig
-    ref: Reference
-    gains: GainSchedule
+    source: ReferenceSource
+    window: GainWindow
+    bounds: list
+    first: Segment
     nsub: int
     plan: object | None = None
     setup_time_s: float = 0.0
 
+    @property
+    def n(self) -> int:
+        """Control steps of the flight."""
+        return self.source.n
+
+    def schedule(self) -> Segment:
+        """The whole flight as one segment: every reference row and gain (memory grows with the flight).
+
+        With ``lqr.horizon = "full"`` these are the gains the flight uses; with the window, the full-horizon
+        schedule they converge to (the window's oracle) is ``GainWindow(..., None)``'s.
+        """
+        return self.window.segment(0, self.n) if self.window.full else _whole(self.window, self.bounds)
+
+
+def _whole(window: GainWindow, bounds: list) -> Segment:
+    segs = [window.segment(a, b) for a, b in bounds]
+    ref = segs[0].ref if len(segs) == 1 else Reference(
+        t=np.concatenate([g.ref.t for g in segs]), dt=segs[0].ref.dt,
+        state=np.concatenate([g.ref.state for g in segs]), u=np.concatenate([g.ref.u for g in segs]),
+        acc=np.concatenate([g.ref.acc for g in segs]), tilt=np.concatenate([g.ref.tilt for g in segs]),
+        kind=segs[0].ref.kind, params=segs[0].ref.params, residual=max(g.ref.residual for g in segs),
+    )  # fmt: skip
+    return Segment(0, window.n, ref, np.concatenate([g.L for g in segs]), segs[-1].window_end,
+                   np.concatenate([g.spectral_radius for g in segs]), sum(g.compute_s for g in segs))  # fmt: skip
+
 
 @dataclass
 class FlightResult:
-    """Outcome of a flight: log arrays (schema in :mod:`quadmj.runlog.schema`), metrics and status."""
+    """Outcome of a flight: log arrays (schema in :mod:`quadmj.runlog.schema`), metrics and status.
+
+    ``log`` is empty when the flight was flown with ``keep_log=False`` (its rows are in the run directory).
+    """
 
     log: dict
     metrics: dict
@@ -148,26 +184,40 @@ class FlightResult:
     meta: dict = field(default_factory=dict)
 
 
+SEGMENT_S = 5.0  # seconds of flight per segment: reference rows, gains, noise and log rows in memory at a time
+
+
 def prepare(
     plant: Plant, cfg: ScenarioConfig, plan: object | None = None, progress: Progress | None = None
 ) -> FlightSetup:
-    """Build the reference (refusing one the airframe cannot fly) and the TVLQR gain schedule."""
+    """Set a flight up: the reference source, the gain window and the first segment (checked and solved).
+
+    With ``lqr.horizon = "window"`` (the default) the work before take-off is one segment's, whatever the
+    flight's length; later segments are computed during the flight, ahead of the vehicle. With ``"full"``
+    the whole schedule is computed here (and the flight's memory is checked first).
+    """
     t0 = time.perf_counter()
     check_controllable(plant)
     nsub = substeps(plant, cfg.run.control_dt, cfg.run.timestep)
-    check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)  # the log is held in memory: refuse before work
+    full = cfg.lqr.horizon == Horizon.FULL
+    if full:  # the whole schedule is held in memory: refuse before work
+        check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)
     if cfg.reference.kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP) and plan is None:
         raise ConfigError(f"reference kind {cfg.reference.kind.value!r} needs a plan (quadmj fly convex builds one)")
     flat = flat_outputs(cfg.reference, plan)
-    ref = build_reference(plant, flat, cfg.run.duration, cfg.run.control_dt, cfg.reference.tilt_max_deg)
+    dt = cfg.run.control_dt
+    source = ReferenceSource(plant, flat, cfg.run.duration, dt, cfg.reference.tilt_max_deg)
     cb = None
     if progress is not None:
 
         def cb(k: int, n: int) -> None:
             progress("gains", k, n)
 
-    gains = schedule_gains(plant, ref, cfg.lqr, nsub=nsub, progress=cb)
-    return FlightSetup(plant, cfg, ref, gains, nsub, plan, time.perf_counter() - t0)
+    window = GainWindow(plant, source, cfg.lqr, nsub, None if full else max(1, int(round(cfg.lqr.window_s / dt))),
+                        progress=cb)  # fmt: skip
+    bounds = segment_bounds(source.n, max(1, int(round(SEGMENT_S / dt))))
+    first = window.segment(*bounds[0])
+    return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0)
 
 
 _CHUNK = 250  # control steps per compiled stretch (0.5 s at 500 Hz): Ctrl-C and progress stay responsive
@@ -176,30 +226,33 @@ _OBSERVED_CHUNK = 25  # with observers: frames are delivered after stretches thi
 _CHECK_EVERY = 25  # divergence checks every this many steps (inside the compiled loop)
 
 
+def _integrator_code(tm: mujoco.MjModel) -> int:
+    if tm.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
+        return 0
+    if tm.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
+        return 1
+    raise ConfigError("the truth integrator must be Euler, implicit or implicitfast")
+
+
 def _packs(
     truth: Plant, d: mujoco.MjData, ekf: EKF, ctrl: TrackingController, sensors: SensorModel, faults: FaultSchedule,
-    cfg: ScenarioConfig, ref: Reference, nsub: int, w_noise: np.ndarray, u_noise: np.ndarray, L: dict,
-    P_hist: np.ndarray,
+    cfg: ScenarioConfig, seg: Segment, nsub: int, w_noise: np.ndarray, u_noise: np.ndarray, lg: LogPack,
+    stuck: tuple[np.ndarray, np.ndarray],
 ) -> tuple:  # fmt: skip
-    """The compiled loop's view of this flight: (TruthPack, EkfPack, SensorPack, CtrlPack, LogPack)."""
+    """The compiled loop's view of one segment of the flight: (TruthPack, EkfPack, SensorPack, CtrlPack, LogPack)."""
     tm = truth.model
-    if tm.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
-        implicit = 0
-    elif tm.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
-        implicit = 1
-    else:
-        raise ConfigError("the truth integrator must be Euler, implicit or implicitfast")
     t_ip = table(
         TruthI, np.int64, nq=tm.nq, nv=tm.nv, na=tm.na, qpos_adr=truth.qpos_adr, dof_adr=truth.dof_adr, nsub=nsub,
-        has_drag=int(truth.has_drag), has_wind=int(faults.has_wind), implicit=implicit,
+        has_drag=int(truth.has_drag), has_wind=int(faults.has_wind), implicit=_integrator_code(tm),
     )  # fmt: skip
+    t_seg = seg.ref.t
     tr = TruthPack(
         mptr=tm._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, sensordata=d.sensordata,
         xfrc=d.xfrc_applied[truth.body_id], warning=d.warning.number, opt_wind=tm.opt.wind, D=truth.drag_matrix,
         lo=truth.ctrl_min, hi=truth.ctrl_max, w_noise=w_noise, u_noise=u_noise,
-        winds=faults.wind_table(ref.t) if faults.has_wind else np.zeros((1, 3)), ip=t_ip,
+        winds=faults.wind_table(t_seg) if faults.has_wind else np.zeros((1, 3)), ip=t_ip,
     )  # fmt: skip
-    n = ref.n
+    n = len(t_seg)
     imu = cfg.sensors.suite == SensorSuite.IMU_MOCAP
     z3, z13 = np.zeros((1, 3)), np.zeros((1, 4))
     if imu:
@@ -208,7 +261,8 @@ def _packs(
             SensorI, np.int64, suite=SuiteCode.IMU_MOCAP, mocap_every=sensors.mocap_every, gyro_adr=sl["gyro"].start,
             accel_adr=sl["accel"].start, mocap_pos_adr=sl["mocap_pos"].start, mocap_quat_adr=sl["mocap_quat"].start,
         )  # fmt: skip
-        modes = faults.mocap_table(ref.t, sensors.mocap_every) if faults.active else np.zeros(n, dtype=np.int64)
+        modes = (faults.mocap_table(t_seg, sensors.mocap_every, k0=seg.k0, carry=True) if faults.active
+                 else np.zeros(n, dtype=np.int64))  # fmt: skip
     else:
         s_ip = table(SensorI, np.int64, suite=SuiteCode.FULL, mocap_every=1, gyro_adr=0, accel_adr=0, mocap_pos_adr=0,
                      mocap_quat_adr=0)  # fmt: skip
@@ -219,19 +273,12 @@ def _packs(
         n_mq=sensors.n_mq if imu else z13, gyro_bias=sensors.gyro_bias if imu else np.zeros(3),
         accel_bias=sensors.accel_bias if imu else np.zeros(3),
         n_full=np.zeros((1, truth.nx)) if imu else sensors.n_full, modes=modes,
-        glitch=np.asarray(cfg.faults.mocap_glitch, dtype=float), stuck_pos=np.full(3, np.nan),
-        stuck_quat=np.full(4, np.nan), imu=meas.imu, mocap_pos=meas.mocap_pos, mocap_quat=meas.mocap_quat,
-        full=meas.full, ip=s_ip,
+        glitch=np.asarray(cfg.faults.mocap_glitch, dtype=float), stuck_pos=stuck[0], stuck_quat=stuck[1],
+        imu=meas.imu, mocap_pos=meas.mocap_pos, mocap_quat=meas.mocap_quat, full=meas.full, ip=s_ip,
     )  # fmt: skip
-    g = ctrl.gains
     ct = CtrlPack(
-        ref_state=np.ascontiguousarray(ref.state), u_ref=np.ascontiguousarray(ref.u), L=np.ascontiguousarray(g.L),
-        z=ctrl.z, lo=ctrl._lo, hi=ctrl._hi, u=ctrl.u, dt=float(ctrl.dt),
-        int_clip=float(ctrl.int_clip), integral=bool(g.integral),
-    )  # fmt: skip
-    lg = LogPack(
-        state=L["state"], est=L["est"], P_hist=P_hist, ctrl=L["ctrl"], meas=L["meas"], nis=L["nis"],
-        nis_dof=L["nis_dof"], rejected=L["rejected"], dist=L["dist"], P_dist=L["P_dist"],
+        ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L, z=ctrl.z, lo=ctrl._lo, hi=ctrl._hi, u=ctrl.u,
+        dt=float(ctrl.dt), int_clip=float(ctrl.int_clip), integral=bool(ctrl.integral),
     )  # fmt: skip
     for pack in (tr, ekf.pack, sn, ct, lg):
         for name, arr in zip(pack._fields, pack, strict=True):
@@ -242,9 +289,9 @@ def _packs(
 
 def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
     cfg = setup.cfg
-    ref = setup.ref
-    pts = ref.positions(setup.plant)
-    stride = max(1, len(pts) // 2000)
+    src = setup.source
+    n_path = min(src.n, 2000)
+    times = np.linspace(0.0, (src.n - 1) * src.dt, n_path)
     meta = {
         "scenario": cfg.name,
         "seed": cfg.run.seed,
@@ -255,17 +302,19 @@ def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
         "timestep": setup.plant.timestep,
         "control_rate_hz": 1.0 / cfg.run.control_dt,
         "model_notices": list(setup.plant.notices),
-        "n_steps": ref.n,
+        "n_steps": src.n,
         "nq": setup.plant.model.nq,
         "nv": setup.plant.model.nv,
         "na": setup.plant.model.na,
         "qpos_adr": setup.plant.qpos_adr,
         "rotor_names": [r.name for r in setup.plant.rotors],
-        "reference": ref.describe(),
-        "reference_path": pts[::stride].tolist(),
+        "reference": {**src.describe(), "residual": setup.first.ref.residual},
+        "reference_path": src.positions(times).tolist(),
         "measurements": sensors.layout(),
-        "gains": {"method": setup.gains.method, "integral": setup.gains.integral,
-                  "max_spectral_radius": float(setup.gains.spectral_radius.max())},
+        "gains": {"method": cfg.lqr.riccati.value, "integral": cfg.lqr.integral, "horizon": cfg.lqr.horizon.value,
+                  "window_s": None if setup.window.full else setup.window.window_steps * src.dt,
+                  "segment_steps": setup.bounds[0][1] - setup.bounds[0][0],
+                  "max_spectral_radius": float(setup.first.spectral_radius.max())},
         "setup_time_s": setup.setup_time_s,
         "versions": versions(),
         "git_commit": git_commit(),
@@ -279,12 +328,13 @@ def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
 class FlightParts:
     """Everything a flight starts from, built by :func:`flight_parts`.
 
-    The compiled loop and the tests' plain-Python loop start from the same parts.
+    The compiled loop and the tests' plain-Python loop start from the same parts. Noise comes segment by
+    segment (:meth:`draw`); consecutive draws are the rows of one whole-flight draw.
 
     Attributes
     ----------
     sensors : SensorModel
-        Measurement noise drawn for the whole flight.
+        Measurement noise of the current draw.
     truth : Plant
         The true vehicle on its own model copy (faults edit it; MuJoCo's auto-reset disabled).
     d : mujoco.MjData
@@ -294,11 +344,11 @@ class FlightParts:
     ekf : EKF
         The estimator on the setup's plant, started at the first state plus ``ekf.init_pos_error``.
     ctrl : TrackingController
-        The TVLQR along the reference.
+        The TVLQR, loaded with the first segment.
     w_noise : numpy.ndarray
-        (N, 6) world force [N] and torque [N m] disturbance of each step.
+        (n, 6) world force [N] and torque [N m] disturbance of each step of the current draw.
     u_noise : numpy.ndarray
-        (N, nu) rotor command noise [N] of each step.
+        (n, nu) actuator command noise [control units] of each step of the current draw.
     """
 
     sensors: SensorModel
@@ -309,20 +359,36 @@ class FlightParts:
     ctrl: TrackingController
     w_noise: np.ndarray
     u_noise: np.ndarray
+    streams: NoiseStreams
+    sigmas: tuple
+
+    def draw(self, n: int) -> None:
+        """The noise of the next ``n`` control steps (sensors, process wrench, command noise)."""
+        self.sensors.draw(n)
+        f_sig, t_sig, u_sig = self.sigmas
+        w = np.empty((n, 6))
+        w[:, :3] = self.streams["process_force"].standard_normal((n, 3)) * f_sig
+        w[:, 3:] = self.streams["process_torque"].standard_normal((n, 3)) * t_sig
+        self.w_noise = w
+        self.u_noise = self.streams["rotor_command"].standard_normal((n, len(u_sig))) * u_sig
 
 
-def flight_parts(setup: FlightSetup) -> FlightParts:
-    """The truth, the estimator, the controller and every noise draw of a flight, one seeded stream per source."""
-    plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
-    N, nx, nu = ref.n, plant.nx, plant.nu
+def flight_parts(setup: FlightSetup, n_first: int | None = None) -> FlightParts:
+    """The truth, the estimator, the controller and the first noise draw of a flight, one seeded stream per source.
+
+    ``n_first``: steps of the first draw (default the whole flight: the plain-Python loop of the tests).
+    """
+    plant, cfg, nsub = setup.plant, setup.cfg, setup.nsub
+    N, nx = setup.n, plant.nx
+    n0 = N if n_first is None else int(n_first)
     streams = NoiseStreams(cfg.run.seed)
-    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, N, streams)
+    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, 0, streams)
 
     # --- the truth: its own model copy (faults change it), its own data
     truth = plant.copy()
     truth.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET  # divergence must be seen, not reset
     faults = FaultSchedule(cfg.faults, truth, cfg.run.control_dt)
-    x0 = ref.state[0].copy()
+    x0 = setup.first.ref.state[0].copy()
     d = truth.make_data(x0)
 
     # --- the estimator: same MJCF, its own data; starts near (not at) the truth
@@ -332,18 +398,71 @@ def flight_parts(setup: FlightSetup) -> FlightParts:
         dx[:3] = streams["initial_estimate"].standard_normal(3) * cfg.ekf.init_pos_error
         x_hat0 = plant.add(x0, dx)
     ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub)
-    ctrl = TrackingController(plant, ref, setup.gains, cfg.lqr.int_clip)
+    ctrl = TrackingController(plant, setup.first, cfg.lqr.integral, cfg.lqr.int_clip)
 
-    # --- noise drawn up front, one stream per source
-    nz = cfg.noise
-    # Force and torque disturbances as one world-frame wrench per step (the torque noise is isotropic, so
-    # its world-frame draw has the body-frame distribution the EKF assumes).
-    w_noise = np.empty((N, 6))
-    f_sig, t_sig = process_sigmas(plant, nz)
-    w_noise[:, :3] = streams["process_force"].standard_normal((N, 3)) * f_sig
-    w_noise[:, 3:] = streams["process_torque"].standard_normal((N, 3)) * t_sig
-    u_noise = streams["rotor_command"].standard_normal((N, nu)) * (nz.rotor_sigma * plant.ctrl_per_newton)
-    return FlightParts(sensors, truth, d, faults, ekf, ctrl, w_noise, u_noise)
+    # --- noise, one stream per source. Force and torque disturbances are one world-frame wrench per step
+    # (the torque noise is isotropic, so its world-frame draw has the body-frame distribution the EKF assumes).
+    f_sig, t_sig = process_sigmas(plant, cfg.noise)
+    u_sig = cfg.noise.rotor_sigma * plant.ctrl_per_newton
+    parts = FlightParts(sensors, truth, d, faults, ekf, ctrl, np.empty((0, 6)), np.empty((0, plant.nu)), streams,
+                        (f_sig, t_sig, u_sig))  # fmt: skip
+    parts.draw(n0)
+    return parts
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux ``/proc``; None elsewhere): the time from the command."""
+    try:
+        import os
+
+        with open("/proc/self/stat") as f:
+            start_ticks = float(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - start_ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _log_buffers(n: int, plant: Plant, sensors: SensorModel, ekf: EKF) -> tuple[LogPack, np.ndarray]:
+    """One segment's log rows, filled by the compiled loop (re-used from segment to segment)."""
+    ns, nx, nu, nd = plant.ns, plant.nx, plant.nu, len(ekf.dist)
+    P_hist = np.empty((n, nx, nx))
+    lg = LogPack(
+        state=np.full((n, ns), np.nan), est=np.full((n, ns), np.nan), P_hist=P_hist, ctrl=np.full((n, nu), np.nan),
+        meas=np.full((n, sensors.n_columns), np.nan), nis=np.full(n, np.nan), nis_dof=np.zeros(n),
+        rejected=np.zeros(n), dist=np.full((n, nd), np.nan), P_dist=np.full((n, nd), np.nan),
+    )  # fmt: skip
+    return lg, P_hist
+
+
+def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: float, energy0: float,
+           step_us: np.ndarray | None) -> dict:  # fmt: skip
+    """The log rows of a segment's first ``m`` steps (copies), with the columns computed after the loop."""
+    rows = slice(0, m)
+    c = {
+        "t": seg.ref.t[rows].copy(), "state": lg.state[rows].copy(), "est": lg.est[rows].copy(),
+        "ref": seg.ref.state[rows].copy(), "u_ref": seg.ref.u[rows].copy(), "ctrl": lg.ctrl[rows].copy(),
+        "meas": lg.meas[rows].copy(), "nis": lg.nis[rows].copy(), "nis_dof": lg.nis_dof[rows].copy(),
+        "rejected": lg.rejected[rows].copy(),
+    }  # fmt: skip
+    # The wrench (n_dist) and the IMU biases (gyro, accelerometer) apart.
+    c["dist"], c["imu_bias"] = lg.dist[rows, :n_dist].copy(), lg.dist[rows, n_dist:].copy()
+    c["P_dist"], c["P_imu_bias"] = lg.P_dist[rows, :n_dist].copy(), lg.P_dist[rows, n_dist:].copy()
+    nx = plant.nx
+    err = np.empty((m, nx))
+    mm = plant.model
+    state_diff_rows(mm._address, c["state"], c["est"], mm.nq, mm.nv, err)
+    Ph = lg.P_hist[rows]
+    c["nees"] = np.einsum("ni,ni->n", err, np.linalg.solve(Ph, err[..., None])[..., 0])
+    c["P_diag"] = np.diagonal(Ph, axis1=1, axis2=2).copy()
+    c["P_pos"] = Ph[:, :3, :3].copy()
+    c["thrust"] = plant.rotor_thrust(plant.ctrl_force(c["state"], c["ctrl"]))
+    c["power"] = plant.power(c["thrust"]).sum(axis=1)
+    c["energy"] = energy0 + np.cumsum(c["power"]) * dt
+    if step_us is not None:
+        c["step_us"] = step_us[rows].copy()
+    return c
 
 
 def fly(
@@ -353,52 +472,46 @@ def fly(
     progress: Progress | None = None,
     raise_on_divergence: bool = True,
     timing: bool = False,
+    keep_log: bool = True,
 ) -> FlightResult:
-    """Fly the scenario: returns the log and metrics; writes the run directory when given.
+    """Fly the scenario, segment by segment: returns the metrics (and the log); writes the run directory when given.
+
+    Each segment's reference rows and gains come from the setup's gain window (computed ahead on a worker
+    thread with ``lqr.window_thread``); its log rows go to the run directory's streamed log as soon as it is
+    flown, so a flight killed at any moment leaves every finished segment on disk. Memory is bounded by a
+    segment's size whatever the flight's length, unless ``keep_log`` (the Python API's default) also keeps
+    every row for :attr:`FlightResult.log`.
 
     A divergence (non-finite state, MuJoCo instability warning, or a tracking error beyond
     ``run.diverge_distance``) ends the flight with status ``diverged``: the partial log and metrics are
-    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False).
-    Any other exception leaves status ``crashed`` and the partial log, and propagates.
-    ``timing`` adds ``step_us`` (N,), the wall time of every control step, to the log (for the benchmark).
+    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False). A
+    typed error during the flight (a reference found infeasible ahead of the vehicle) ends it with status
+    ``error`` and is raised after the same write-up; any other exception leaves status ``crashed`` and
+    propagates. ``timing`` adds ``step_us``, the wall time of every control step, to the log (the benchmark).
     """
-    plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
-    N, ns, nx, nu = ref.n, plant.ns, plant.nx, plant.nu
-    parts = flight_parts(setup)
+    plant, cfg, nsub = setup.plant, setup.cfg, setup.nsub
+    N, nx = setup.n, plant.nx
+    bounds = setup.bounds
+    seg_max = max(b - a for a, b in bounds)
+    if run_dir is not None:
+        check_disk(run_dir.path, N, log_bytes_per_step(plant))
+    if keep_log:
+        check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)  # every row is kept in memory: refuse first
+    parts = flight_parts(setup, n_first=bounds[0][1] - bounds[0][0])
     sensors, truth, d, faults, ekf, ctrl = parts.sensors, parts.truth, parts.d, parts.faults, parts.ekf, parts.ctrl
-    w_noise, u_noise = parts.w_noise, parts.u_noise
-
-    # --- log buffers
-    L = {
-        "t": ref.t.copy(),
-        "state": np.full((N, ns), np.nan),
-        "est": np.full((N, ns), np.nan),
-        "P_diag": np.full((N, nx), np.nan),
-        "P_pos": np.full((N, 3, 3), np.nan),
-        "ref": ref.state,
-        "u_ref": ref.u,
-        "ctrl": np.full((N, nu), np.nan),
-        "meas": np.full((N, sensors.n_columns), np.nan),
-        "nis": np.full(N, np.nan),
-        "nis_dof": np.zeros(N),
-        "nees": np.full(N, np.nan),
-        "rejected": np.zeros(N),
-        "dist": np.full((N, len(ekf.dist)), np.nan),  # all parameter states; split after the flight
-        "P_dist": np.full((N, len(ekf.dist)), np.nan),
-        "power": np.full(N, np.nan),
-        "energy": np.full(N, np.nan),
-    }
-    P_hist = np.empty((N, nx, nx))
-    step_us = np.zeros(N) if timing else None
+    stuck = (np.full(3, np.nan), np.full(4, np.nan))  # the mocap's last sample (a stuck reading repeats it)
+    lg, P_hist = _log_buffers(seg_max, plant, sensors, ekf)
+    step_us = np.zeros(seg_max) if timing else None
     clock = time.perf_counter
-    S, E, C = L["state"], L["est"], L["ctrl"]
-    nis_a = L["nis"]
-    packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, ref, nsub, w_noise, u_noise, L, P_hist)
+    S, E, C = lg.state, lg.est, lg.ctrl
+    nis_a = lg.nis
     meta = _meta(setup, sensors)
+    writer = None
     if run_dir is not None:
         run_dir.write_meta(meta)
         if setup.plan is not None and hasattr(setup.plan, "to_dict"):
             run_dir.write_json("plan.json", setup.plan.to_dict())
+        writer = run_dir.open_log()
     info = {**meta, "run_dir": str(run_dir.path) if run_dir else None}
     if setup.plan is not None and hasattr(setup.plan, "to_dict"):
         info["plan"] = setup.plan.to_dict()
@@ -406,11 +519,17 @@ def fly(
         ob.start(info)
 
     qa = truth.qpos_adr
-    pr = ref.state[:, qa : qa + 3]
     diverge = cfg.run.diverge_distance
+    radius = cfg.reference.radius if cfg.reference.kind == ReferenceKind.HELIX else None
+    acc = MetricsAccumulator(qa, nx, cfg.run.settle_time, radius)
+    kept: list[dict] = []
     status, error = Status.OK, None
     k_done = 0
+    n_rows = 0  # log rows written
+    energy = 0.0
     energy_live = 0.0
+    rho_max = 0.0
+    resid_max = 0.0
     p_coef = float(plant.power(np.ones(1))[0])  # 1 / sqrt(2 rho A)
     # Stretches of the flight run compiled (quadmj.loop.fly_chunk); Python takes over between them for
     # fault events that edit the model, observers, progress and Ctrl-C. Observers get every step's frame, in
@@ -421,90 +540,121 @@ def fly(
     v_pos, v_quat = S[:, qa : qa + 3], S[:, qa + 3 : qa + 7]
     v_pos_est, v_quat_est = E[:, qa : qa + 3], E[:, qa + 3 : qa + 7]
     v_P, nan = P_hist[:, :3, :3], float("nan")
-    fly_chunk(0, 0, *packs, diverge, _CHECK_EVERY)  # compiles (or loads) the loop outside the timed flight
+    feed = SegmentFeed(setup.window, bounds, ahead=2, threaded=cfg.lqr.window_thread and len(bounds) > 1,
+                       first=setup.first)  # fmt: skip
+    seg = setup.first
+    m_done = 0  # rows of the current segment flown
+
+    def flush() -> None:
+        nonlocal energy, n_rows
+        if m_done == 0:
+            return
+        c = _chunk(seg, m_done, lg, plant, ekf.n_dist, cfg.run.control_dt, energy, step_us)
+        energy = float(c["energy"][-1])
+        if writer is not None:
+            writer.append(c)
+        acc.add(c)
+        n_rows += m_done
+        if keep_log:
+            kept.append(c)
+
+    packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise, parts.u_noise, lg, stuck)
+    fly_chunk(0, 0, 0, *packs, diverge, _CHECK_EVERY)  # compiles (or loads) the loop outside the timed flight
+    first_step_s = process_age_s()
     wall0 = time.perf_counter()
     try:
-        k = 0
         with timers_off():  # MuJoCo profiling clock reads: ~25 % of a step here, never read
-            while k < N:
-                k_end = min(N, k + chunk)
-                if k < rotor_k < k_end:
-                    k_end = rotor_k
-                if k == rotor_k:
-                    faults.at_step(k)
-                tic = clock()
-                k_done, code, value = fly_chunk(k, k_end, *packs, diverge, _CHECK_EVERY)
-                if timing:
-                    step_us[k:k_done] = (clock() - tic) * 1e6 / max(k_done - k, 1)
-                if observers:
-                    # Rotor thrusts [N] as MuJoCo applies them: activation where lagged, else the control.
-                    thr = plant.rotor_thrust(plant.ctrl_force(S[k:k_done], C[k:k_done]))
-                    th = np.maximum(thr, 0.0)
-                    e_cum = energy_live + np.cumsum((th * np.sqrt(th)).sum(axis=1)) * (p_coef * cfg.run.control_dt)
-                    energy_live = float(e_cum[-1]) if len(e_cum) else energy_live
-                    for j in range(k, k_done):
-                        fr = Frame(
-                            j, float(ref.t[j]), v_pos[j], v_quat[j], v_pos_est[j], v_quat_est[j], v_P[j], pr[j],
-                            thr[j - k], C[j], float(e_cum[j - k]), float(nis_a[j]), nan,
-                        )  # fmt: skip
-                        for ob in observers:
-                            ob.update(fr)
-                if code != DIV_OK:
-                    tk = ref.t[k_done - 1]
-                    if code == DIV_NONFINITE:
-                        raise DivergenceError(f"the state became non-finite at t = {tk:.3f} s")
-                    if code == DIV_BADQACC:
-                        raise DivergenceError(f"MuJoCo reported unstable accelerations at t = {tk:.3f} s")
-                    raise DivergenceError(
-                        f"tracking error {value:.2f} m exceeds run.diverge_distance = {diverge} m at t = {tk:.3f} s"
-                    )
-                if progress is not None:
-                    progress("flight", k_done, N)
-                k = k_done
+            for i_seg in range(len(bounds)):
+                if i_seg > 0:
+                    seg = feed.get()
+                    parts.draw(seg.k1 - seg.k0)
+                    ctrl.load(seg)
+                    packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise,
+                                   parts.u_noise, lg, stuck)  # fmt: skip
+                else:
+                    feed.get()  # the first segment (prepared)
+                rho_max = max(rho_max, float(seg.spectral_radius.max()))
+                resid_max = max(resid_max, seg.ref.residual)
+                k0 = seg.k0
+                m_done = 0
+                k = k0
+                while k < seg.k1:
+                    k_end = min(seg.k1, k + chunk)
+                    if k < rotor_k < k_end:
+                        k_end = rotor_k
+                    if k == rotor_k:
+                        faults.at_step(k)
+                    tic = clock()
+                    k_done, code, value = fly_chunk(k, k_end, k0, *packs, diverge, _CHECK_EVERY)
+                    m_done = k_done - k0
+                    if timing:
+                        step_us[k - k0 : m_done] = (clock() - tic) * 1e6 / max(k_done - k, 1)
+                    if observers:
+                        j0, j1 = k - k0, m_done
+                        # Rotor thrusts [N] as MuJoCo applies them: activation where lagged, else the control.
+                        thr = plant.rotor_thrust(plant.ctrl_force(S[j0:j1], C[j0:j1]))
+                        th = np.maximum(thr, 0.0)
+                        e_cum = energy_live + np.cumsum((th * np.sqrt(th)).sum(axis=1)) * (p_coef * cfg.run.control_dt)
+                        energy_live = float(e_cum[-1]) if len(e_cum) else energy_live
+                        pr = seg.ref.state[:, qa : qa + 3]
+                        for j in range(j0, j1):
+                            fr = Frame(
+                                k0 + j, float(seg.ref.t[j]), v_pos[j], v_quat[j], v_pos_est[j], v_quat_est[j], v_P[j],
+                                pr[j], thr[j - j0], C[j], float(e_cum[j - j0]), float(nis_a[j]), nan,
+                            )  # fmt: skip
+                            for ob in observers:
+                                ob.update(fr)
+                    if code != DIV_OK:
+                        tk = seg.ref.t[m_done - 1]
+                        if code == DIV_NONFINITE:
+                            raise DivergenceError(f"the state became non-finite at t = {tk:.3f} s")
+                        if code == DIV_BADQACC:
+                            raise DivergenceError(f"MuJoCo reported unstable accelerations at t = {tk:.3f} s")
+                        raise DivergenceError(
+                            f"tracking error {value:.2f} m exceeds run.diverge_distance = {diverge} m at t = {tk:.3f} s"
+                        )
+                    if progress is not None:
+                        progress("flight", k_done, N)
+                    k = k_done
+                flush()
+                m_done = 0
     except DivergenceError as exc:
         status, error = Status.DIVERGED, str(exc)
     except KeyboardInterrupt:
         status, error = Status.INTERRUPTED, "interrupted by the user"
+    except QuadmjError as exc:  # typed: found ahead of the vehicle (an infeasible reference) or by a role
+        status, error = Status.ERROR, str(exc)
+        crash = exc
     except Exception as exc:  # noqa: BLE001 - recorded, then re-raised below
         status, error = Status.CRASHED, f"{type(exc).__name__}: {exc}"
         crash = exc
+    finally:
+        feed.close()
     wall = time.perf_counter() - wall0
+    try:
+        flush()  # the rows of an unfinished segment (a divergence, Ctrl-C)
+    finally:
+        if writer is not None:
+            writer.close()
 
-    # --- finalize: truncate to the steps done, NEES in one batch, energy
-    n = k_done
-    if timing:
-        L["step_us"] = step_us
-    log = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == N else v) for k, v in L.items()}
-    nd = ekf.n_dist
-    for key in ("dist", "P_dist"):  # the wrench (n_dist) and the IMU biases (gyro, accelerometer) apart
-        par = log.pop(key)
-        log[key] = par[:, :nd]
-        log[key.replace("dist", "imu_bias")] = par[:, nd:]
-    if n > 0:
-        err = np.empty((n, nx))
-        m = plant.model
-        state_diff_rows(
-            m._address, np.ascontiguousarray(log["state"]), np.ascontiguousarray(log["est"]), m.nq, m.nv, err
-        )
-        Ph = P_hist[:n]
-        log["nees"] = np.einsum("ni,ni->n", err, np.linalg.solve(Ph, err[..., None])[..., 0])
-        log["P_diag"] = np.diagonal(Ph, axis1=1, axis2=2).copy()
-        log["P_pos"] = Ph[:, :3, :3].copy()
-        log["thrust"] = plant.rotor_thrust(plant.ctrl_force(log["state"], log["ctrl"]))
-        log["power"] = plant.power(log["thrust"]).sum(axis=1)
-        log["energy"] = np.cumsum(log["power"]) * cfg.run.control_dt
-    radius = cfg.reference.radius if cfg.reference.kind == ReferenceKind.HELIX else None
-    metrics = compute_metrics(log, qa, nx, cfg.run.settle_time, wall, status, radius) if n > 1 else {
-        "status": status, "steps": n}  # fmt: skip
+    log: dict = {}
+    if keep_log and kept:
+        log = {key: np.concatenate([c[key] for c in kept]) for key in kept[0]}
+    metrics = acc.result(wall, status)
     if error:
         metrics["error"] = error
     metrics["nees_dof"] = nx
     metrics["gate_resets"] = ekf.gate_resets
     metrics["stale_mocap"] = ekf.stale_total
     metrics["setup_time_s"] = setup.setup_time_s
+    metrics["first_step_s"] = first_step_s
+    steps = max(n_rows, 1)
+    metrics["window_us_per_step"] = feed.compute_s / steps * 1e6
+    metrics["window_wait_s"] = feed.wait_s
+    metrics["gain_max_spectral_radius"] = rho_max
+    metrics["reference_residual"] = resid_max
     metrics["peak_rss_MB"] = peak_rss_mb()
     if run_dir is not None:
-        run_dir.write_log(log)
         run_dir.write_metrics(metrics)
         run_dir.set_status(status, error)
     for ob in observers:
@@ -513,7 +663,7 @@ def fly(
     if status == Status.DIVERGED and raise_on_divergence:
         where = f" (partial log in {run_dir.path})" if run_dir is not None else ""
         raise DivergenceError(f"{error}{where}")
-    if status == Status.CRASHED:
+    if status in (Status.CRASHED, Status.ERROR):
         raise crash
     if status == Status.INTERRUPTED:
         raise KeyboardInterrupt

@@ -177,9 +177,15 @@ def _open_loop_energy(plant: Plant, plan, tf: float) -> float:
 
 def _move_energy(res, tf: float) -> float:
     """Measured rotor energy from t = 0 to t_f [J] (the hold after arrival excluded)."""
-    t, e = res.log["t"], res.log["energy"]
-    k = int(np.searchsorted(t, tf))
-    return float(e[min(k, len(e) - 1)])
+    from quadmj.runlog.storage import iter_chunks
+
+    last = 0.0
+    for c in iter_chunks(res.run_dir.path, names=("t", "energy")):  # the streamed log, one chunk at a time
+        t, e = c["t"], c["energy"]
+        if len(t) and t[-1] >= tf:
+            return float(e[int(np.searchsorted(t, tf))])
+        last = float(e[-1]) if len(e) else last
+    return last
 
 
 def run_compare(args: argparse.Namespace) -> int:

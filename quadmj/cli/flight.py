@@ -163,7 +163,8 @@ def fly_setup(
     cfg = setup.cfg
     run_dir = RunDir.at(Path(out)) if out else RunDir.create(default_runs_dir(), f"{cfg.name}_s{cfg.run.seed}")
     try:
-        result = fly(setup, observers=observers, run_dir=run_dir, progress=progress)
+        # The rows stream to the run directory; none are kept in memory (any flight length fits).
+        result = fly(setup, observers=observers, run_dir=run_dir, progress=progress, keep_log=False)
     except BaseException as exc:
         if run_dir.finish_error(exc, {"scenario": cfg.name, "seed": cfg.run.seed, "config": to_dict(cfg)}):
             if isinstance(exc, QuadmjError):

@@ -44,7 +44,7 @@ def test_helix_a_tracks_within_5_mm(helix_a) -> None:
     z_err = log["state"][t >= 20.0, 2] - log["ref"][t >= 20.0, 2]
     assert abs(z_err.mean()) <= 0.001  # integral action: no steady z error (the seed's Figs. 9-11)
     assert m["est_pos_rmse_m"] <= MOCAP_SIGMA / 2  # the EKF beats its position sensor by 2x
-    assert setup.gains.spectral_radius.max() < 1.0  # closed loop contracts at every sampled step
+    assert m["gain_max_spectral_radius"] < 1.0  # closed loop contracts at every sampled step
 
 
 def test_helix_a_run_is_consistent_and_complete(helix_a) -> None:

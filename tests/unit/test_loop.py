@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadmj import mjc
+from quadmj import mjc, sim
 from quadmj.config import SensorSuite, load_scenario
 from quadmj.faults import FaultSchedule, MocapMode
 from quadmj.plant import Plant
@@ -20,10 +20,13 @@ from quadmj.sim import flight_parts, fly, prepare
 
 def _python_loop(setup) -> dict:
     """sim.fly's step order, one Python call at a time (what the compiled loop replaced)."""
-    plant, cfg, ref, nsub = setup.plant, setup.cfg, setup.ref, setup.nsub
+    plant, cfg, nsub = setup.plant, setup.cfg, setup.nsub
+    whole = setup.schedule()  # every segment's reference rows and gains, as sim.fly flies them
+    ref = whole.ref
     N, nu = ref.n, plant.nu
-    parts = flight_parts(setup)  # same truth, estimator, controller and noise draws as sim.fly
+    parts = flight_parts(setup)  # same truth, estimator, controller and noise draws as sim.fly (one draw)
     sensors, truth, d, faults, ekf, ctrl = parts.sensors, parts.truth, parts.d, parts.faults, parts.ekf, parts.ctrl
+    ctrl.load(whole)
     tm = truth.model
     w, un = parts.w_noise, parts.u_noise
     xf = d.xfrc_applied[truth.body_id]
@@ -91,19 +94,30 @@ CASES = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_compiled_loop_reproduces_the_python_loop(case: str) -> None:
+# Segments of 0.37 s: the faults' tables, the mocap's stuck sample, the noise draws, the integral state and the
+# gains cross segment boundaries (the glitch and the stuck reading sit astride them).
+SEGMENTED = {"imu-mocap with faults, 0.37 s segments": ("imu-mocap with faults", 0.37),
+             "full state, no drag, 0.37 s segments": ("full state, no drag", 0.37)}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(CASES) + sorted(SEGMENTED))
+def test_compiled_loop_reproduces_the_python_loop(case: str, monkeypatch) -> None:
     """Same MuJoCo (one shared library), same noise, same step order: the logs agree to the last bits.
 
     Both loops run the same compiled EKF and controller arithmetic, and MuJoCo is one library called
-    through two doors (bindings / C API); 1e-12 leaves room only for nothing to be different.
+    through two doors (bindings / C API); 1e-12 leaves room only for nothing to be different. The Python loop
+    flies the whole flight as one segment; the compiled one flies it segment by segment.
     """
+    if case in SEGMENTED:
+        case, seg_s = SEGMENTED[case]
+        monkeypatch.setattr(sim, "SEGMENT_S", seg_s)
     cfg = load_scenario("helix-a", overrides=CASES[case])
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     setup = prepare(plant, cfg)
     ref_log = _python_loop(setup)
     res = fly(setup)
     assert res.status == "ok"
+    assert len(setup.bounds) == (1 if sim.SEGMENT_S == 5.0 else int(np.ceil(cfg.run.duration / sim.SEGMENT_S - 1e-9)))
     log = res.log
     for key in ("state", "est", "ctrl"):
         np.testing.assert_allclose(log[key], ref_log[key], rtol=0, atol=1e-12, err_msg=key)

@@ -12,7 +12,6 @@ from quadmj.lqr import (
     augment_integral,
     bryson_weights,
     dare_gain,
-    linearize_along,
     riccati_ode,
     riccati_recursion,
 )
@@ -72,7 +71,7 @@ def test_realized_cost_equals_x0_P0_x0(os4: Plant) -> None:
     cfg = ReferenceConfig(kind=ReferenceKind.HELIX, radius=1.0, period=5.0, climb_rate=0.2)
     dt = 0.002
     ref = build_reference(os4, flat_outputs(cfg), 1.0, dt)
-    A, B = linearize_along(os4, ref)
+    A, B = Linearizer(os4).along(ref.state, ref.u)
     Q, R = bryson_weights(os4, LQRConfig(integral=False), dt)
     QT = 5 * Q
     L, P = riccati_recursion(A, B, Q, R, QT)

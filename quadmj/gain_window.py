@@ -1,0 +1,373 @@
+"""The receding-horizon gain window: TVLQR gains computed ahead of the vehicle, segment by segment.
+
+A real vehicle computes its gains ahead of itself. The flight is flown in *segments* of ``S`` control steps;
+the gains of the segment ``[k0, k1)`` come from the backward Riccati recursion (seed eqs. 13-15) over the
+*window* ``[k0, k1 + W)``, whose terminal cost is the DARE solution at the window's end (the infinite-horizon
+cost-to-go there, so a long window's gains equal the full-horizon schedule's). Every row is the same
+computation as the full schedule's: the reference rows come from :class:`quadmj.reference.ReferenceSource`
+(bit-identical to the whole-flight reference for a fixed heading), the linearization at each reference point
+is MuJoCo's (:meth:`quadmj.linearize.Linearizer.along`), done once per point and kept while the window still
+covers it, and only the recursion is re-run over the window. The window length ``W`` is chosen from the closed
+loop: the recursion forgets its terminal cost at the closed loop's contraction rate, so the gains within
+``W`` steps of the window's start agree with the full-horizon ones (the README states the measured difference
+on helix A).
+
+Memory and work per segment are bounded by ``S + W`` steps whatever the flight's length. With
+``horizon="full"`` the window is the whole flight: the schedule of :func:`quadmj.lqr.schedule_gains`,
+computed once (the test oracle, and the option for short flights).
+
+The reference can be replaced from a step on (:meth:`GainWindow.replace`): rows from that step are dropped and
+later segments are computed along the new reference. That is the interface in-flight re-planning uses.
+
+:class:`SegmentFeed` computes the segments ahead on a worker thread (the second core) while the loop flies the
+current one; the numbers do not depend on the thread (each segment is a function of the reference only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadmj.config import LQRConfig, Riccati
+from quadmj.errors import ConfigError
+from quadmj.linearize import Linearizer
+from quadmj.lqr import bryson_weights, dare_gain, riccati_backward, riccati_ode
+from quadmj.plant import Plant
+from quadmj.reference import Reference, ReferenceSource
+
+__all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds"]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The reference rows and gains of control steps ``k0 .. k1-1``.
+
+    Attributes
+    ----------
+    k0, k1 : int
+        First step and the step after the last.
+    ref : Reference
+        Reference rows of these steps (``ref.t[0] = k0 dt``).
+    L : numpy.ndarray
+        (k1 - k0, nu, nz) gains, ``du_k = L_k [dx_k; xi_k]``.
+    window_end : int
+        The step after the window's last (its terminal cost sits there); ``n`` for the full horizon.
+    spectral_radius : numpy.ndarray
+        Spectral radius of the closed loop ``A_k + B_k L_k`` at every tenth step of the segment.
+    compute_s : float
+        Wall time spent on this segment: reference, linearization and recursion [s].
+    """
+
+    k0: int
+    k1: int
+    ref: Reference
+    L: np.ndarray
+    window_end: int
+    spectral_radius: np.ndarray
+    compute_s: float
+
+
+def segment_bounds(n: int, size: int, first: int | None = None) -> list[tuple[int, int]]:
+    """Split ``n`` steps into segments of ``size`` (the first of ``first`` steps when given)."""
+    out, k = [], 0
+    step = first or size
+    while k < n:
+        out.append((k, min(n, k + step)))
+        k = out[-1][1]
+        step = size
+    return out
+
+
+class GainWindow:
+    """TVLQR gains over a receding window ahead of the vehicle.
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model (linearized by finite differences of MuJoCo).
+    source : ReferenceSource
+        The flight's reference.
+    cfg : LQRConfig
+        Weights, integral action, terminal cost and Riccati form (``cfg.horizon``, ``cfg.window_s``).
+    nsub : int
+        Physics steps per control step.
+    window_steps : int or None
+        ``W``: recursion steps beyond each segment's end (``None``: the whole flight, the full schedule).
+    memo_bytes : float
+        Computed segments are kept for re-use while they fit in this many bytes [B].
+    progress : callable, optional
+        ``progress(k, n)`` during long linearizations (the full schedule's).
+    """
+
+    def __init__(
+        self, plant: Plant, source: ReferenceSource, cfg: LQRConfig, nsub: int, window_steps: int | None,
+        memo_bytes: float = 128e6, progress=None,
+    ) -> None:  # fmt: skip
+        if window_steps is not None and window_steps < 1:
+            raise ConfigError(f"the gain window must span at least one control step, got {window_steps}")
+        self.plant, self.source, self.cfg, self.nsub = plant, source, cfg, int(nsub)
+        self.window_steps = window_steps
+        self.dt = source.dt
+        self.Q, self.R = bryson_weights(plant, cfg, self.dt)
+        if cfg.terminal not in ("dare", "q"):
+            raise ConfigError(f"lqr.terminal must be 'dare' or 'q', got {cfg.terminal!r}")
+        self._lin = Linearizer(plant)
+        self._lock = threading.Lock()
+        self._progress = progress
+        # Segments already computed, kept while they fit in memo_bytes: a second flight along the same
+        # reference (a sweep's next seed) re-uses them instead of computing them again.
+        self.memo_bytes = float(memo_bytes)
+        self._memo: dict[tuple[int, int], Segment] = {}
+        self._memo_size = 0.0
+        self._clear()
+
+    @property
+    def n(self) -> int:
+        """Control steps of the flight."""
+        return self.source.n
+
+    @property
+    def full(self) -> bool:
+        """True when the window is the whole flight."""
+        return self.window_steps is None or self.window_steps >= self.source.n
+
+    def _clear(self) -> None:
+        self._c0 = self._c1 = 0  # cached rows: steps c0 .. c1-1
+        self._refs: list[Reference] = []
+        self._A = np.empty((0, self.plant.nx, self.plant.nx))
+        self._B = np.empty((0, self.plant.nx, self.plant.nu))
+        self._L_full: np.ndarray | None = None  # the full horizon's gains, once computed
+
+    def replace(self, k_from: int, source: ReferenceSource) -> None:
+        """Fly ``source`` from step ``k_from`` on: cached rows from there are dropped, later segments follow it.
+
+        Steps before ``k_from`` keep their rows (a segment already handed to the loop is not changed). The
+        new source must have the same step and length.
+        """
+        if source.dt != self.source.dt or source.n != self.source.n:
+            raise ConfigError("a replacement reference must keep the flight's control step and length")
+        with self._lock:
+            self.source = source
+            self._L_full = None
+            self._memo.clear()
+            self._memo_size = 0.0
+            if k_from <= self._c0:
+                self._clear()
+            elif k_from < self._c1:
+                keep = k_from - self._c0
+                ref = _concat(self._refs)
+                self._refs = [_rows(ref, 0, keep)]
+                self._A, self._B = self._A[:keep], self._B[:keep]
+                self._c1 = k_from
+
+    def _extend(self, k0: int, e: int) -> None:
+        """Make the cache hold steps ``k0 .. e-1`` (drop rows before ``k0``, compute the missing ones)."""
+        if k0 < self._c0 or k0 > self._c1:  # a jump back or past the cache: start over
+            self._clear()
+            self._c0 = self._c1 = k0
+        if k0 > self._c0:
+            drop = k0 - self._c0
+            ref = _concat(self._refs)
+            self._refs = [_rows(ref, drop, len(ref.t))] if drop < len(ref.t) else []
+            self._A, self._B = self._A[drop:], self._B[drop:]
+            self._c0 = k0
+        if e > self._c1:
+            new = self.source.window(self._c1, e)
+            A, B = self._lin.along(new.state, new.u, self.nsub, self._progress)
+            self._refs.append(new)
+            self._A = np.concatenate([self._A, A]) if len(self._A) else A
+            self._B = np.concatenate([self._B, B]) if len(self._B) else B
+            self._c1 = e
+
+    def segment(self, k0: int, k1: int) -> Segment:
+        """Reference rows and gains of steps ``k0 .. k1-1`` (``k1 - k0 >= 1``)."""
+        tic = time.perf_counter()
+        n = self.n
+        if not 0 <= k0 < k1 <= n:
+            raise ValueError(f"segment {k0}..{k1} outside 0..{n}")
+        with self._lock:
+            hit = self._memo.get((k0, k1))
+            if hit is not None:
+                return dataclasses.replace(hit, compute_s=0.0)
+            if self.full:
+                if self._L_full is None:
+                    self._extend(0, n)
+                    self._L_full = self._gains(0, n)
+                rows = slice(k0, k1)
+                L = self._L_full[rows]
+                ref = _rows(_concat(self._refs), k0, k1)
+                A, B = self._A[rows], self._B[rows]
+                end = n
+            else:
+                end = min(n, k1 + int(self.window_steps))
+                self._extend(k0, end)
+                L = self._gains(k0, end)[: k1 - k0]
+                ref = _rows(_concat(self._refs), 0, k1 - k0)
+                A, B = self._A[: k1 - k0], self._B[: k1 - k0]
+            idx = np.arange(0, k1 - k0, 10)
+            Az, Bz = self._augment(A[idx], B[idx])
+            rho = np.abs(np.linalg.eigvals(Az + Bz @ L[idx])).max(axis=1)
+            seg = Segment(k0, k1, ref, np.ascontiguousarray(L), end, rho, time.perf_counter() - tic)
+            size = float(seg.L.nbytes + ref.state.nbytes + ref.u.nbytes + ref.acc.nbytes + 3 * ref.t.nbytes)
+            if self._memo_size + size <= self.memo_bytes:
+                self._memo[(k0, k1)] = seg
+                self._memo_size += size
+        return seg
+
+    def _augment(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self.cfg.integral:
+            return A, B
+        n, nx, nu = len(A), self.plant.nx, self.plant.nu
+        Az = np.zeros((n, nx + 3, nx + 3))
+        Az[:, :nx, :nx] = A
+        Az[:, nx:, :3] = self.dt * np.eye(3)
+        Az[:, nx:, nx:] = np.eye(3)
+        Bz = np.zeros((n, nx + 3, nu))
+        Bz[:, :nx] = B
+        return Az, Bz
+
+    def _gains(self, k0: int, e: int) -> np.ndarray:
+        """Gains over the cached steps ``k0 .. e-1`` (the cache starts at ``k0``), terminal cost at ``e - 1``."""
+        i0, i1 = k0 - self._c0, e - self._c0
+        Az, Bz = self._augment(self._A[i0:i1], self._B[i0:i1])
+        Q, R = self.Q, self.R
+        if self.cfg.terminal == "dare":
+            try:
+                _, QT = dare_gain(Az[-1], Bz[-1], Q, R)
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                t_end = (e - 1) * self.dt
+                raise ConfigError(
+                    f"no stabilizing terminal cost at t = {t_end:.3f} s of the reference: {exc}"
+                ) from None
+        else:
+            QT = Q.copy()
+        m = len(Az)
+        if self.cfg.riccati == Riccati.DISCRETE:
+            L = np.empty((m, Bz.shape[2], Bz.shape[1]))
+            riccati_backward(np.ascontiguousarray(Az), np.ascontiguousarray(Bz), Q, R, QT, L, np.empty((1, *Q.shape)),
+                             False)  # fmt: skip
+            return L
+        nz = Az.shape[1]
+        grid = self.dt * np.arange(m + 1)
+        L, _ = riccati_ode((Az - np.eye(nz)) / self.dt, Bz / self.dt, Q / self.dt, R / self.dt, QT, grid)
+        return L
+
+
+def _rows(ref: Reference, i0: int, i1: int) -> Reference:
+    """Rows ``i0 .. i1-1`` of a reference (copies, so a cache trim cannot change a segment handed out)."""
+    return Reference(
+        t=ref.t[i0:i1].copy(), dt=ref.dt, state=np.ascontiguousarray(ref.state[i0:i1]), u=np.ascontiguousarray(
+            ref.u[i0:i1]), acc=ref.acc[i0:i1].copy(), tilt=ref.tilt[i0:i1].copy(), kind=ref.kind, params=ref.params,
+        residual=ref.residual,
+    )  # fmt: skip
+
+
+def _concat(refs: Sequence[Reference]) -> Reference:
+    """One reference from consecutive row blocks (kept as one block afterwards by the callers)."""
+    if len(refs) == 1:
+        return refs[0]
+    r0 = refs[0]
+    return Reference(
+        t=np.concatenate([r.t for r in refs]), dt=r0.dt, state=np.concatenate([r.state for r in refs]),
+        u=np.concatenate([r.u for r in refs]), acc=np.concatenate([r.acc for r in refs]),
+        tilt=np.concatenate([r.tilt for r in refs]), kind=r0.kind, params=r0.params,
+        residual=max(r.residual for r in refs),
+    )  # fmt: skip
+
+
+class SegmentFeed:
+    """The flight's segments, computed in order ahead of the loop (on a worker thread when ``threaded``).
+
+    Parameters
+    ----------
+    window : GainWindow
+        Where segments come from.
+    bounds : sequence of (int, int)
+        The segments' step ranges, in flight order.
+    ahead : int
+        Segments computed beyond the one being flown (bounded memory).
+    threaded : bool
+        Compute on a worker thread (the compiled recursion, linearization and MuJoCo calls release the GIL,
+        so it runs on the second core); otherwise each :meth:`get` computes its segment in the caller.
+    first : Segment, optional
+        Segment 0 already computed (by ``prepare``).
+
+    Notes
+    -----
+    An exception on the worker (an infeasible reference found ahead, for instance) is raised by the
+    :meth:`get` of that segment, in the loop's thread.
+    """
+
+    def __init__(
+        self, window: GainWindow, bounds: Sequence[tuple[int, int]], ahead: int = 2, threaded: bool = True,
+        first: Segment | None = None,
+    ) -> None:  # fmt: skip
+        self.window = window
+        self.bounds = list(bounds)
+        self.threaded = threaded
+        self.wait_s = 0.0  # time the loop waited for a segment [s]
+        self.compute_s = 0.0  # worker time spent computing segments [s]
+        self._first = first
+        self._next = 0
+        self._q: queue.Queue = queue.Queue(maxsize=max(1, ahead))
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._work, args=(1 if first is not None else 0,),
+                                            name="quadmj-gain-window", daemon=True)  # fmt: skip
+            self._thread.start()
+
+    def _work(self, start: int) -> None:
+        for i in range(start, len(self.bounds)):
+            if self._stop.is_set():
+                return
+            try:
+                item: object = self.window.segment(*self.bounds[i])
+            except BaseException as exc:  # noqa: BLE001 - handed to the loop's thread
+                item = exc
+            while not self._stop.is_set():
+                try:
+                    self._q.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if isinstance(item, BaseException):
+                return
+
+    def get(self) -> Segment:
+        """The next segment in flight order (waits for the worker when it is behind)."""
+        i = self._next
+        if i >= len(self.bounds):
+            raise IndexError("no segment left")
+        self._next += 1
+        if i == 0 and self._first is not None:
+            seg = self._first
+        elif self._thread is None:
+            seg = self.window.segment(*self.bounds[i])
+        else:
+            tic = time.perf_counter()
+            item = self._q.get()
+            self.wait_s += time.perf_counter() - tic
+            if isinstance(item, BaseException):
+                raise item
+            seg = item
+        self.compute_s += seg.compute_s
+        return seg
+
+    def close(self) -> None:
+        """Stop the worker (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            while True:  # unblock a worker waiting on a full queue
+                try:
+                    self._q.get_nowait()
+                except queue.Empty:
+                    break
+            self._thread.join(timeout=30)
+            self._thread = None

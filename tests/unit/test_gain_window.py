@@ -1,0 +1,143 @@
+"""The receding-horizon gain window: the compiled recursion, windowed references and gains against the whole flight's.
+
+Oracles: the NumPy recursion (``tests/oracles/riccati_numpy.py``), the whole-flight reference
+(:func:`quadmj.reference.build_reference`) and the full-horizon schedule (``lqr.horizon = "full"``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadmj.config import LQRConfig, ReferenceConfig, ReferenceKind, YawPolicy, load_scenario
+from quadmj.errors import InfeasibleReference
+from quadmj.gain_window import GainWindow, SegmentFeed, segment_bounds
+from quadmj.lqr import riccati_recursion
+from quadmj.plant import Plant
+from quadmj.reference import FlatOutputs, ReferenceSource, build_reference, flat_outputs
+from tests.oracles.riccati_numpy import riccati_recursion as riccati_numpy
+
+DT = 0.002
+
+
+def test_compiled_recursion_matches_the_numpy_oracle() -> None:
+    """A random time-varying system: gains and cost-to-go agree with the plain NumPy recursion to rounding."""
+    rng = np.random.default_rng(3)
+    N, n, m = 40, 7, 3
+    A = np.eye(n) + 0.05 * rng.standard_normal((N, n, n))
+    B = 0.1 * rng.standard_normal((N, n, m))
+    Q, R, QT = np.diag(rng.uniform(0.5, 2, n)), np.diag(rng.uniform(0.5, 2, m)), 3 * np.eye(n)
+    L, P = riccati_recursion(A, B, Q, R, QT)
+    L0, P0 = riccati_numpy(A, B, Q, R, QT)
+    np.testing.assert_allclose(L, L0, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(P, P0, rtol=1e-10, atol=1e-12)
+
+
+def _source(os4: Plant, duration: float, **ref) -> ReferenceSource:
+    cfg = ReferenceConfig(**ref)
+    return ReferenceSource(os4, flat_outputs(cfg), duration, DT, cfg.tilt_max_deg)
+
+
+@pytest.mark.parametrize("yaw", [YawPolicy.FIXED, YawPolicy.TANGENT])
+def test_reference_windows_are_the_whole_flights_rows(os4: Plant, yaw: YawPolicy) -> None:
+    """Windows of any split give the whole-grid rows: bit for bit with a fixed heading.
+
+    A tangent heading is unwrapped from each window's start, so it may differ by whole turns; the attitude
+    (a quaternion of the heading) then differs by rounding only.
+    """
+    kw = {"kind": ReferenceKind.HELIX, "radius": 1.5, "period": 6.0, "climb_rate": 0.1, "yaw_policy": yaw}
+    src = _source(os4, 4.0, **kw)
+    whole = build_reference(os4, flat_outputs(ReferenceConfig(**kw)), 4.0, DT)
+    cuts = [0, 1, 137, 138, 900, 1733, src.n]
+    state = np.concatenate([src.window(a, b).state for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
+    u = np.concatenate([src.window(a, b).u for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
+    if yaw == YawPolicy.FIXED:
+        np.testing.assert_array_equal(state, whole.state)
+        np.testing.assert_array_equal(u, whole.u)
+    else:
+        np.testing.assert_allclose(state, whole.state, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(u, whole.u, rtol=0, atol=1e-8)
+
+
+def test_window_gains_converge_to_the_full_horizon(os4: Plant) -> None:
+    """Helix A's gains over a 1 s window differ from the full-horizon schedule's by < 1e-6 (relative).
+
+    The recursion forgets its terminal cost at the closed loop's contraction rate; the DARE terminal cost makes
+    even a short window close (measured: 2e-4 at 0.1 s, 2e-6 at 0.5 s, 1.2e-7 at 1 s, 1e-8 at 2 s). At the
+    flight's end both windows end on the same terminal cost.
+    """
+    cfg = load_scenario("helix-a", overrides=["run.duration=8"])
+    src = ReferenceSource(os4, flat_outputs(cfg.reference), 8.0, DT, cfg.reference.tilt_max_deg)
+    full = GainWindow(os4, src, cfg.lqr, 1, None).segment(0, src.n)
+    win = GainWindow(os4, src, cfg.lqr, 1, 500)
+    bounds = segment_bounds(src.n, 1300)
+    segs = [win.segment(a, b) for a, b in bounds]
+    L = np.concatenate([s.L for s in segs])
+    rel = np.linalg.norm(L - full.L, axis=(1, 2)) / np.linalg.norm(full.L, axis=(1, 2))
+    assert rel.max() < 1e-6
+    assert rel.max() > 0  # the window is not secretly the full horizon
+    np.testing.assert_array_equal(np.concatenate([s.ref.state for s in segs]), full.ref.state)
+    assert [s.window_end for s in segs] == [min(src.n, b + 500) for _, b in bounds]
+
+
+def test_a_window_as_long_as_the_flight_is_the_full_schedule(os4: Plant) -> None:
+    """With W >= N the window mode takes the full-horizon path: the same gains exactly."""
+    cfg = load_scenario("helix-a", overrides=["run.duration=1"])
+    src = ReferenceSource(os4, flat_outputs(cfg.reference), 1.0, DT)
+    a = GainWindow(os4, src, cfg.lqr, 1, None).segment(0, src.n)
+    b = GainWindow(os4, src, cfg.lqr, 1, 10 * src.n)
+    np.testing.assert_array_equal(np.concatenate([b.segment(x, y).L for x, y in segment_bounds(src.n, 123)]), a.L)
+
+
+def test_replace_flies_the_new_reference_from_its_step_on(os4: Plant) -> None:
+    """The re-planning interface: rows before the step keep the old reference, rows from it follow the new one."""
+    lqr = LQRConfig()
+    old = _source(os4, 3.0, kind=ReferenceKind.HOVER, position=(0.0, 0.0, 1.0))
+    new = _source(os4, 3.0, kind=ReferenceKind.HOVER, position=(0.0, 0.0, 1.5))
+    win = GainWindow(os4, old, lqr, 1, 200)
+    s0 = win.segment(0, 500)
+    win.segment(500, 1000)  # cached rows reach 1200
+    win.replace(700, new)
+    s1 = win.segment(500, 1000)
+    z = os4.qpos_adr + 2
+    np.testing.assert_array_equal(s1.ref.state[:200, z], 1.0)
+    np.testing.assert_array_equal(s1.ref.state[200:, z], 1.5)
+    assert np.array_equal(s0.ref.state[:, z], np.full(500, 1.0))
+    fresh = GainWindow(os4, new, lqr, 1, 200).segment(1000, 1400)
+    np.testing.assert_array_equal(win.segment(1000, 1400).L, fresh.L)  # past the splice: the new reference's gains
+
+
+def test_the_threaded_feed_gives_the_same_segments(os4: Plant) -> None:
+    """Segments computed on the worker thread are the ones computed in the caller (a function of the reference)."""
+    cfg = load_scenario("helix-a", overrides=["run.duration=2"])
+    src = ReferenceSource(os4, flat_outputs(cfg.reference), 2.0, DT)
+    bounds = segment_bounds(src.n, 300)
+    out = []
+    for threaded in (True, False):
+        feed = SegmentFeed(GainWindow(os4, src, cfg.lqr, 1, 150, memo_bytes=0), bounds, threaded=threaded)
+        out.append([feed.get() for _ in bounds])
+        feed.close()
+    for a, b in zip(*out, strict=True):
+        np.testing.assert_array_equal(a.L, b.L)
+        np.testing.assert_array_equal(a.ref.u, b.ref.u)
+
+
+def test_an_infeasible_reference_ahead_is_raised_by_the_feed(os4: Plant) -> None:
+    """A reference that becomes infeasible after the first segments: the worker's typed error reaches the loop's
+    thread at the segment that holds it, naming the time; the segments before it come through."""
+
+    def fn(t: np.ndarray):
+        n = len(t)
+        acc = np.zeros((n, 3))
+        acc[t >= 1.5, 0] = 40.0  # 4 g sideways from t = 1.5 s: beyond any tilt limit
+        return np.tile([0.0, 0.0, 1.0], (n, 1)), np.zeros((n, 3)), acc
+
+    src = ReferenceSource(os4, FlatOutputs(fn=fn, kind="test"), 3.0, DT)
+    bounds = segment_bounds(src.n, 400)  # 0.8 s segments: 1.5 s lies in the second (with the 0.2 s window)
+    feed = SegmentFeed(GainWindow(os4, src, LQRConfig(), 1, 100), bounds, threaded=True)
+    try:
+        assert feed.get().k0 == 0
+        with pytest.raises(InfeasibleReference, match=r"at t = 1\.[45]\d* s"):
+            feed.get()
+    finally:
+        feed.close()
