@@ -38,6 +38,7 @@ COMPILED: tuple[str, ...] = (
     "sensors.py",
     "loop.py",
     "faults.py",
+    "guidance/ipm.py",
 )
 _FILES = tuple(str(_ROOT / f) for f in COMPILED)
 
