@@ -68,7 +68,7 @@ def test_x2_as_published_is_refused_naming_yaw(command: list[str], capsys, tmp_p
     err = capsys.readouterr().err.strip()
     assert "yaw" in err and "x2_published_style.xml" in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
-    assert not (tmp_path / "r" / "log.npz").exists()  # refused before any flight
+    assert not (tmp_path / "r" / "log").exists()  # refused before any flight
 
 
 def test_cf2_wrench_style_is_read_as_a_thrust_and_three_moments(capsys) -> None:

@@ -372,7 +372,7 @@ def test_unusual_airframe_is_refused_in_one_line(name: str, command: str, tmp_pa
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert err.startswith("quadmj: error: ") and f.name in err, err
     assert re.search(pattern, err), err
-    assert not (out / "log.npz").exists()
+    assert not (out / "log").exists()
 
 
 def test_zero_gravity_is_refused_before_the_trim() -> None:

@@ -125,7 +125,7 @@ def test_installed_wheel_reports_and_flies_from_another_directory(installed, tmp
     t0 = time.perf_counter()
     _run([str(exe), "fly", "hover", "--duration", "1", "--quiet", "--out", str(out)], cwd=work, env=env, timeout=600)
     wall = time.perf_counter() - t0
-    for f in ("meta.json", "log.npz", "metrics.json", "flight.rrd"):
+    for f in ("meta.json", "log/chunk-000000.parquet", "metrics.json", "flight.rrd"):
         assert (out / f).is_file(), f
     metrics = json.loads((out / "metrics.json").read_text())
     meta = json.loads((out / "meta.json").read_text())

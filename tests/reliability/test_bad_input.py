@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -219,16 +220,17 @@ def test_divergence_by_fly_away_api(tmp_path) -> None:
 # ---------------------------------------------------------------------------------------------- truncated logs
 @pytest.fixture(scope="module")
 def truncated_run(tmp_path_factory) -> Path:
-    """A finished hover run whose log.npz lost its second half (a copy cut short, a full disk)."""
+    """A finished hover run whose first log chunk lost its second half (a copy cut short, a full disk)."""
     run = tmp_path_factory.mktemp("trunc") / "run"
     assert main([*FLY, "--out", str(run)]) == 0
-    data = (run / "log.npz").read_bytes()
-    (run / "log.npz").write_bytes(data[: len(data) // 2])
+    chunk = run / "log" / "chunk-000000.parquet"
+    data = chunk.read_bytes()
+    chunk.write_bytes(data[: len(data) // 2])
     return run
 
 
 def test_truncated_log_load_run(truncated_run) -> None:
-    with pytest.raises(RunLogError, match=r"log\.npz: truncated or corrupt"):
+    with pytest.raises(RunLogError, match=r"log/chunk-000000\.parquet: truncated or corrupt"):
         load_run(truncated_run)
     assert json.loads((truncated_run / "meta.json").read_text())["status"] == "ok"  # the rest stays readable
 
@@ -238,7 +240,7 @@ def test_truncated_log_cli(capsys, truncated_run, command) -> None:
     if command not in build_parser()._subparsers._group_actions[0].choices:  # noqa: SLF001
         pytest.skip(f"quadmj {command} is not registered (viz helper)")
     argv = [command, str(truncated_run)] + (["--once", "--timeout", "1"] if command == "view" else [])
-    one_line_exit_2(capsys, argv, r"log\.npz: truncated or corrupt")
+    one_line_exit_2(capsys, argv, r"log/chunk-000000\.parquet: truncated or corrupt")
 
 
 @pytest.mark.parametrize(
@@ -257,7 +259,7 @@ def test_empty_paths_of_report_and_view(capsys, truncated_run, argv, message) ->
 
 @pytest.mark.parametrize("command", ["report", "view"])
 def test_report_or_view_of_what_is_not_one_run(capsys, tmp_path, command) -> None:
-    """A sweep directory was 'log.npz: missing (run status: ok)'; a file or a missing path, 'not a run directory'."""
+    """A sweep directory was 'log: missing (run status: ok)'; a file or a missing path, 'not a run directory'."""
     sweep = tmp_path / "sweep"
     sweep.mkdir()
     (sweep / "meta.json").write_text(json.dumps({"kind": "sweep", "status": "ok", "flights": 2}))
@@ -852,12 +854,12 @@ def _edit_meta(key, value):
         (_edit_meta("qpos_adr", "x"), r"meta\.json: 'qpos_adr' must be an integer, got 'x'"),
         (_edit_meta("qpos_adr", 99), r"meta\.json: qpos_adr = 99 leaves no free joint in the log's 17 state columns"),
         (_edit_meta("nq", 3), r"meta\.json: nq \+ nv \+ na = 13 does not match the log's 17 state columns"),
-        # A flight killed with SIGKILL: meta.json says running, nothing else was written.
-        (lambda r: (_edit_meta("status", "running")(r), (r / "log.npz").unlink(), (r / "metrics.json").unlink()),
-         r"log\.npz: missing \(run status: running\); the flight never finished \(killed, or still flying\)$"),
+        # A flight killed with SIGKILL before its first chunk: meta.json says running, nothing else was written.
+        (lambda r: (_edit_meta("status", "running")(r), shutil.rmtree(r / "log"), (r / "metrics.json").unlink()),
+         r"log: missing \(run status: running\); the flight never finished a chunk \(killed, or still flying\)$"),
         (lambda r: (_edit_meta("status", "error")(r), _edit_meta("error", "faults.rotor_index must be in 0..3")(r),
-                    (r / "log.npz").unlink()),
-         r"log\.npz: missing \(run status: error\); the run's error: faults\.rotor_index must be in 0\.\.3$"),
+                    shutil.rmtree(r / "log")),
+         r"log: missing \(run status: error\); the run's error: faults\.rotor_index must be in 0\.\.3$"),
     ],
     ids=["metrics-binary", "metrics-list", "metrics-status", "metrics-type", "meta-binary", "meta-str",
          "meta-type", "meta-layout", "meta-dims", "killed-running", "setup-error"],  # fmt: skip
