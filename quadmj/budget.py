@@ -10,7 +10,7 @@ Measured (``ru_maxrss``, OS4, 16 tangent states): 10.5 kB per control step at th
 gain schedule is built (A, B, the Riccati matrices and the gains of every step), above the flight's log.
 
 The streamed log grows on disk instead, linearly with the steps: :func:`log_bytes_per_step` estimates it
-from the log's dimensions (an upper bound: 8 bytes per logged number; the Parquet chunks take 0.55-0.9 of
+from the log's dimensions (an upper bound: 8 bytes per logged number; the Parquet chunks take 0.55-0.95 of
 that), and :func:`check_disk` refuses a flight whose log would not fit in the free space of its run directory.
 """
 
@@ -152,8 +152,8 @@ def log_bytes_per_step(source: Any, nm: int | None = None, nd: int = 6, nb: int 
 
     Every array of :data:`quadmj.runlog.schema.LOG_ARRAYS` (optional ones included) at 8 bytes per entry,
     uncompressed, plus 5 % for the chunks' footers and page headers. Measured against it: a hover of the
-    OS4 (ns = 17, nx = 16, IMU + mocap, no parameter states) takes 0.55 kB per step against the 1.3 kB
-    estimated; random numbers, which do not compress, 0.9 of the estimate.
+    OS4 (ns = 17, nx = 16, IMU + mocap, no parameter states) takes 0.64 kB per step against the 1.15 kB
+    estimated from its plant; random numbers, which do not compress, 0.9 of the estimate of their dims.
 
     Parameters
     ----------

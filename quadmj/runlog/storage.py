@@ -277,7 +277,7 @@ class LogWriter:
         name = _chunk_name(self._chunks)
         path, tmp = self.dir / name, self.dir / f".{name}.tmp"
         try:
-            self.dir.mkdir(exist_ok=True)
+            self.dir.mkdir(parents=True, exist_ok=True)
             stats = ["t"] if "t" in spec.items else False
             pq.write_table(table, tmp, row_group_size=max(n, 1), compression="snappy", use_dictionary=False,
                            write_statistics=stats, write_page_checksum=True)  # fmt: skip
