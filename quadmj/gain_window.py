@@ -107,7 +107,7 @@ class GainWindow:
 
     def __init__(
         self, plant: Plant, source: ReferenceSource, cfg: LQRConfig, nsub: int, window_steps: int | None,
-        memo_bytes: float = 128e6, progress=None,
+        memo_bytes: float = 0.0, progress=None,
     ) -> None:  # fmt: skip
         if window_steps is not None and window_steps < 1:
             raise ConfigError(f"the gain window must span at least one control step, got {window_steps}")
@@ -179,11 +179,26 @@ class GainWindow:
             self._c0 = k0
         if e > self._c1:
             new = self.source.window(self._c1, e)
-            A, B = self._lin.along(new.state, new.u, self.nsub, self._progress)
+            A, B = self._linearize(new)
             self._refs.append(new)
             self._A = np.concatenate([self._A, A]) if len(self._A) else A
             self._B = np.concatenate([self._B, B]) if len(self._B) else B
             self._c1 = e
+
+    def _linearize(self, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo's (A_k, B_k) at each row; a row equal to the one before it (a hover) re-uses its linearization.
+
+        The linearization is a function of the row's state and feed-forward alone, so the re-use is exact.
+        """
+        st, u = ref.state, ref.u
+        new = np.ones(len(st), dtype=bool)
+        new[1:] = np.any(st[1:] != st[:-1], axis=1) | np.any(u[1:] != u[:-1], axis=1)
+        if new.all():
+            return self._lin.along(st, u, self.nsub, self._progress)
+        idx = np.flatnonzero(new)
+        A1, B1 = self._lin.along(st[idx], u[idx], self.nsub, self._progress)
+        src = np.cumsum(new) - 1  # each row's distinct row
+        return A1[src], B1[src]
 
     def segment(self, k0: int, k1: int) -> Segment:
         """Reference rows and gains of steps ``k0 .. k1-1`` (``k1 - k0 >= 1``)."""

@@ -185,6 +185,7 @@ class FlightResult:
 
 
 SEGMENT_S = 5.0  # seconds of flight per segment: reference rows, gains, noise and log rows in memory at a time
+FIRST_SEGMENT_S = 0.5  # the first segment's [s]: computed before take-off
 
 
 def prepare(
@@ -215,7 +216,9 @@ def prepare(
 
     window = GainWindow(plant, source, cfg.lqr, nsub, None if full else max(1, int(round(cfg.lqr.window_s / dt))),
                         progress=cb)  # fmt: skip
-    bounds = segment_bounds(source.n, max(1, int(round(SEGMENT_S / dt))))
+    # A short first segment: the work before take-off is small, and the worker is ahead from the start.
+    seg, seg0 = (max(1, int(round(s / dt))) for s in (SEGMENT_S, FIRST_SEGMENT_S))
+    bounds = segment_bounds(source.n, seg, first=seg0)
     first = window.segment(*bounds[0])
     return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0)
 

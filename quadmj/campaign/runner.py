@@ -48,6 +48,7 @@ __all__ = [
 
 LOST = "lost"  # status of a flight whose worker died (no result came back)
 SETUP_CACHE_SIZE = 2  # gain schedules kept per worker process (a 100 s helix's is ~30 MB)
+SETUP_MEMO_BYTES = 256e6  # computed segments (reference rows and gains) each kept setup may hold for re-use [B]
 
 # Gain schedules of this worker process by setup key, oldest first.
 _SETUPS: dict[str, FlightSetup] = {}
@@ -60,6 +61,8 @@ def _setup_for(cfg: ScenarioConfig) -> FlightSetup:
     if setup is None:
         plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
         setup = prepare(plant, cfg)
+        # Keep the computed segments for the next seeds (the reference and gains do not depend on the seed).
+        setup.window.memo_bytes = SETUP_MEMO_BYTES
         while len(_SETUPS) >= SETUP_CACHE_SIZE:
             _SETUPS.pop(next(iter(_SETUPS)))
         _SETUPS[key] = setup

@@ -111,13 +111,15 @@ def test_compiled_loop_reproduces_the_python_loop(case: str, monkeypatch) -> Non
     if case in SEGMENTED:
         case, seg_s = SEGMENTED[case]
         monkeypatch.setattr(sim, "SEGMENT_S", seg_s)
+        monkeypatch.setattr(sim, "FIRST_SEGMENT_S", seg_s / 2)
     cfg = load_scenario("helix-a", overrides=CASES[case])
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     setup = prepare(plant, cfg)
     ref_log = _python_loop(setup)
     res = fly(setup)
     assert res.status == "ok"
-    assert len(setup.bounds) == (1 if sim.SEGMENT_S == 5.0 else int(np.ceil(cfg.run.duration / sim.SEGMENT_S - 1e-9)))
+    n0 = int(round(sim.FIRST_SEGMENT_S / cfg.run.control_dt))
+    assert len(setup.bounds) == 1 + int(np.ceil((setup.n - n0) / round(sim.SEGMENT_S / cfg.run.control_dt) - 1e-9))
     log = res.log
     for key in ("state", "est", "ctrl"):
         np.testing.assert_allclose(log[key], ref_log[key], rtol=0, atol=1e-12, err_msg=key)

@@ -1,0 +1,5 @@
+"""``python -m quadmj``: the ``quadmj`` command."""
+
+from quadmj.cli import main
+
+raise SystemExit(main())
