@@ -45,6 +45,15 @@ __all__ = ["write_rrd", "RerunLiveObserver", "blueprint", "to_xyzw", "rerun_exec
 
 
 _STEP_ARRAYS = ("t", "state", "est", "ref", "P_pos", "thrust", "energy", "nis", "nees")  # what log_steps draws
+# Steps per column batch: Rerun stores each batch as its own chunks, and batches of one 2500-step log chunk made
+# the file 43 % larger than one batch of a whole flight; at 25 000 steps it is within 5 % (and ~20 MB in memory).
+_BATCH_ROWS = 25_000
+
+
+def _send(rec, af, batch: list[dict[str, np.ndarray]]) -> None:
+    """Send the steps of some log chunks as one column batch, and flush them to the file before reading on."""
+    log_steps(rec, af, {k: np.concatenate([b[k] for b in batch]) for k in batch[0]})
+    rec.flush()  # the sink's queue stays one batch long
 
 
 def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
@@ -52,9 +61,9 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
 
     The run is first read strided to the static strips' points (:func:`quadmj.runlog.load_run` with
     ``max_rows``: checked against the schema, the reference and the trail), then every chunk of the log
-    is sent as column batches and flushed to the file before the next is read. Memory: one chunk and the
-    strips, not the flight; rerun's file sink writes what it is sent (measured: a synthetic one-hour flight
-    of 1.8 M steps records with a peak RSS of a few hundred MB, see the README).
+    is sent as column batches of about 25 000 steps, each flushed to the file before the next is read.
+    Memory: one batch and the strips, not the flight; rerun's file sink writes what it is sent (measured on
+    a synthetic one-hour flight of 1.8 M steps: see the README).
 
     Parameters
     ----------
@@ -91,12 +100,13 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
         log_static(rec, af, run.pos_ref, run.plan, summary_text(run.meta, run.metrics))
         rec.log("world/trail", rr.LineStrips3D([resample(run.pos)], colors=[30, 90, 220], radii=0.005), static=True)
         left = run.n_logged  # chunks a flight still writing commits after this count are left out
+        batch: list[dict[str, np.ndarray]] = []
         for chunk in storage.iter_chunks(run.path, _STEP_ARRAYS):
             m = min(len(chunk["t"]), left)
             if m <= 0:
                 break
             st = chunk["state"][:m]
-            arr = {
+            batch.append({
                 "t": chunk["t"][:m],
                 "pos": st[:, a : a + 3],
                 "quat": st[:, a + 3 : a + 7],
@@ -108,10 +118,13 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
                 "energy": chunk["energy"][:m],
                 "nis": chunk["nis"][:m],
                 "nees": chunk["nees"][:m],
-            }
-            log_steps(rec, af, {k: np.asarray(v) for k, v in arr.items()})
-            rec.flush()  # to the file before the next chunk is read (the sink's queue stays one chunk long)
+            })  # fmt: skip
             left -= m
+            if sum(len(b["t"]) for b in batch) >= _BATCH_ROWS or left <= 0:
+                _send(rec, af, batch)
+                batch = []
+        if batch:
+            _send(rec, af, batch)
     finally:
         rec.disconnect()
     os.replace(tmp, out)
