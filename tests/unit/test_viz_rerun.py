@@ -235,3 +235,52 @@ def test_each_flight_is_a_recording_of_its_own(tmp_path):
             obs.finish("ok")
         assert obs.n_flights == 2 and len(obs._recs) == 2
         assert obs._recs[0].get_recording_id() != obs._recs[1].get_recording_id()
+
+
+def _long_run(base, n_chunks: int):
+    """A run of n_chunks x 2500 steps written chunk by chunk (a synthetic chunk repeated, its time shifted)."""
+    import json
+    import shutil
+
+    from quadmj.runlog import RunDir, storage
+
+    seed = write_synthetic_run(base / "seed", n=2500)
+    log = storage.read_arrays(seed)
+    rd = RunDir(base / "run")
+    rd.path.mkdir(parents=True)
+    rd.meta = json.loads((seed / "meta.json").read_text())
+    for f in ("meta.json", "metrics.json"):
+        shutil.copy(seed / f, rd.path / f)
+    with rd.open_log() as w:
+        for i in range(n_chunks):
+            w.append({**log, "t": log["t"] + i * 5.0})
+    return rd.path
+
+
+def test_rrd_memory_does_not_grow_with_the_flight(tmp_path):
+    """A log 5x longer records at the same peak RSS: the log is sent batch by batch and rerun's file sink keeps none.
+
+    Measured for this PR: a 1.8 M-step synthetic run (one hour at 500 Hz, 770 MB of log) peaks at 364 MB, as a
+    360 k-step one does; the whole-log writer it replaced peaked at 3.7 GB. Each size in a fresh process (VmHWM).
+    """
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\n"
+        "def hwm():\n"
+        "    with open('/proc/self/status') as f:\n"
+        "        return next(int(x.split()[1]) * 1024 for x in f if x.startswith('VmHWM:'))\n"
+        "from quadmj.viz.rerun_rec import write_rrd\n"
+        "b = hwm(); write_rrd(sys.argv[1]); print(hwm() - b)\n"
+    )
+    grow = {}
+    for n_chunks in (20, 100):
+        rd = _long_run(tmp_path / str(n_chunks), n_chunks)
+        out = subprocess.run([sys.executable, "-c", probe, str(rd)], capture_output=True, text=True, timeout=600,
+                             check=True)  # fmt: skip
+        grow[n_chunks] = int(out.stdout.split()[-1])
+        if n_chunks == 100:
+            assert _read(rd / "flight.rrd", with_cols=False)["world/quad"]["rows"] == 250_000
+    extra_log = 80 * 2500 * 104 * 8  # bytes of the 80 more chunks' arrays (104 float64 per step): 166 MB
+    assert grow[100] - grow[20] < 0.25 * extra_log, grow
