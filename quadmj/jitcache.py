@@ -39,6 +39,7 @@ COMPILED: tuple[str, ...] = (
     "loop.py",
     "faults.py",
     "guidance/ipm.py",
+    "guidance/fast.py",
 )
 _FILES = tuple(str(_ROOT / f) for f in COMPILED)
 

@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,10 +47,11 @@ from quadmj.guidance.lcvx import (
 )
 from quadmj.guidance.limits import Limits, as_positive, as_vec3
 from quadmj.guidance.plan import Hold, Plan, propagate
+from quadmj.jitcache import njit
 
 __all__ = ["Replanner", "Replan", "Solver", "IPM_TOL", "IPM_MAX_ITER"]
 
-IPM_TOL = 1e-9  # residuals and s'z of the scaled problem (O(1) objective): far below the 1e-6 objective match
+IPM_TOL = 1e-8  # residuals, and s'z relative to the objective (scaled to O(1)): 100x below the 1e-6 asked
 IPM_MAX_ITER = 60  # converged solves take 12-25 iterations; more means trouble, and cvxpy decides
 # Slack on the thrust limits when checking the fast plan, relative to thrust_max (the solver's own tolerance
 # is ~1e-9 of it).
@@ -148,9 +150,10 @@ class Replanner:
             alpha[j], beta[j] = v[-1, 0], r[-1, 0]
         self._alpha, self._beta = alpha / alpha.sum(), beta / beta.sum()
         self._asum, self._bsum = alpha.sum(), beta.sum()
-        self._pinned: dict[bool, tuple] = {}
+        self._pinned: dict[bool, _Structure] = {}
         self._fallback: dict[bool, ConvexPlanner] = {}
-        self._last_x: np.ndarray | None = None
+        self._p = 1.5 if self.objective is Objective.ENERGY else 1.0  # objective exponent
+        self._last_x: dict[bool, tuple[np.ndarray, float]] = {}  # last fast solution and its t_f, per pinning
         self.last: Replan | None = None
         if warm:
             hover_goal = np.array([0.0, 0.0, 1.0])
@@ -160,18 +163,16 @@ class Replanner:
 
     # -- structure, built once per start pinning ------------------------------------------------
 
-    def _structure(self, pin_a0: bool) -> tuple:
+    def _structure(self, pin_a0: bool) -> _Structure:
         """Free knots and ball rows for a start that is pinned (or hover / free) -- cached."""
         if pin_a0 in self._pinned:
             return self._pinned[pin_a0]
         N = self.nodes
-        fix0 = pin_a0 or self._snap
-        fixN = self._snap
-        k_lo, k_hi = int(fix0), N - int(fixN)
-        nf = k_hi - k_lo + 1
+        k_lo, k_hi = int(pin_a0 or self._snap), N - int(self._snap)
         rows: list[tuple[list[tuple[int, float]], int]] = []  # (terms (knot, coef), kind 0 jerk / 1 snap)
         if self._jerk:
             rows += [([(k + 1, 1.0), (k, -1.0)], 0) for k in range(N)]
+        j0_row = len(rows) if (self._snap and pin_a0) else -1  # the row that continues the current thrust rate
         if self._snap:
             rows.append(([(1, 1.0), (0, -1.0)], 1))
             rows += [([(k + 1, 1.0), (k, -2.0), (k - 1, 1.0)], 1) for k in range(1, N)]
@@ -189,15 +190,15 @@ class Replanner:
             for j, (k, cf) in enumerate(terms):
                 if k_lo <= k <= k_hi:
                     bfree[i, j], bcoef[i, j] = k - k_lo, cf
-                elif k == 0:
-                    cfix[i, 0] += cf
                 else:
-                    cfix[i, 1] += cf
-        bw = 3 * span + 2  # the thrusts' band once the slacks are eliminated (ipm)
-        c = self._weights[k_lo : k_hi + 1] / N  # the objective of lcvx._Core, in the scaled slack
+                    cfix[i, 0 if k == 0 else 1] += cf
         free = slice(k_lo, k_hi + 1)
-        aeq = np.vstack([np.tile(self._alpha[free], (3, 1)), np.tile(self._beta[free], (3, 1))])
-        st = (k_lo, k_hi, nf, bfree, bcoef, cfix, kind, bw, np.ascontiguousarray(c), np.ascontiguousarray(aeq))
+        st = _Structure(
+            k_lo=k_lo, k_hi=k_hi, bfree=bfree, bcoef=bcoef, cfix=cfix, kind=kind, j0_row=j0_row,
+            bw=3 * span + 2,  # the thrusts' band once the slacks are eliminated (ipm)
+            c=np.ascontiguousarray(self._weights[free] / N),  # the objective of lcvx._Core, in the scaled slack
+            aeq=np.ascontiguousarray(np.vstack([np.tile(a[free], (3, 1)) for a in (self._alpha, self._beta)])),
+        )  # fmt: skip
         self._pinned[pin_a0] = st
         return st
 
@@ -219,9 +220,10 @@ class Replanner:
         goal: Sequence[float],
         tf: float,
         vf: Sequence[float] = (0.0, 0.0, 0.0),
+        j0: Sequence[float] | None = None,
         warm_start: bool = False,
     ) -> Replan:
-        """Plan from position ``r0``, velocity ``v0`` and acceleration ``a0`` to rest-or-``vf`` at ``goal``.
+        """Plan from position ``r0``, velocity ``v0`` and acceleration ``a0`` to ``goal`` at ``vf`` in ``tf``.
 
         Parameters
         ----------
@@ -234,10 +236,13 @@ class Replanner:
             (3,) final position [m] and velocity [m/s], world frame.
         tf : float
             Time to go [s].
+        j0 : sequence of float, optional
+            (3,) rate of ``a0`` now [m/s³], world frame, with ``a0`` given: the bounded thrust change continues
+            from it instead of from rest (``ConvexPlanner.solve``'s ``j0``). None: rest.
         warm_start : bool
-            Start the interior point from the last solution's thrusts (same ``nodes``), re-sampled on the new
-            knots as if the old plan had been flown for ``t_f,old - t_f``. Off by default: measured, it saves
-            no iterations on this problem (module docstring of :mod:`.ipm`).
+            Start the interior point from the last fast solution's thrusts (same start pinning), re-sampled on
+            the new knots as if the old plan had been flown for ``t_f,old - t_f`` (a shrinking horizon).
+            Measured along a re-planned flight it saves 1-2 of ~11 iterations.
 
         Returns
         -------
@@ -253,112 +258,64 @@ class Replanner:
             Neither solver found an accurate, lossless plan.
         """
         t_start = time.perf_counter()
-        lim, N, g0 = self.limits, self.nodes, self._g0
+        lim, N = self.limits, self.nodes
         r0, v0 = as_vec3("r0", r0), as_vec3("v0", v0)
         goal, vf = as_vec3("goal", goal), as_vec3("vf", vf)
         a0 = None if a0 is None else as_vec3("a0", a0)
         tf = as_positive("t_f", tf)
+        if j0 is not None and a0 is None:
+            raise GuidanceError("j0 continues the thrust rate of a given a0: pass a0 too")
+        rate = np.zeros(3) if j0 is None else as_vec3("j0", j0)
         why = check_boundary(lim, r0, goal, v0, vf, a0, None)
         if why:
             raise GuidanceInfeasible(f"{self.objective.value} re-plan is infeasible: {why}")
         pin = a0 is not None
-        k_lo, k_hi, nf, bfree, bcoef, cfix, kind, bw, c, aeq = self._structure(pin)
-        dt = tf / N
+        st = self._structure(pin)
         # Fixed end thrusts (scaled): the start's if pinned, hover where the thrust change is bounded.
-        u_first = (a0 - lim.g) / g0 if pin else self._hover
-        u_last = self._hover
-        # Equality rows: Σ α_k ũ_k = ((v_N - v_0)/Δt - g Σα) / (g0 Σα), and β likewise for the position.
-        g = lim.g
-        rhs_v = ((vf - v0) / dt - g * self._asum) / (g0 * self._asum)
-        rhs_r = ((goal - r0 - N * dt * v0) / dt**2 - g * self._bsum) / (g0 * self._bsum)
-        if k_lo == 1:
-            rhs_v = rhs_v - self._alpha[0] * u_first
-            rhs_r = rhs_r - self._beta[0] * u_first
-        if k_hi == N - 1:
-            rhs_v = rhs_v - self._alpha[N] * u_last
-            rhs_r = rhs_r - self._beta[N] * u_last
-        beq = np.concatenate([rhs_v, rhs_r])
-        nb = bfree.shape[0]
-        bh = np.empty((nb, 4))
-        bh[:, 0] = np.where(kind == 0, dt * lim.jerk_max, dt * dt * lim.snap_max) / g0 if nb else 0.0
-        bh[:, 1:] = cfix[:, :1] * u_first + cfix[:, 1:] * u_last
-        x = self._initial(nf, k_lo, u_first, u_last, tf, warm_start)
+        u_first = (a0 - lim.g) / self._g0 if pin else self._hover
+        prev = self._last_x.get(pin) if warm_start else None
+        beq, bh, x = _prepare(
+            st.k_lo, st.k_hi, st.cfix, st.kind, st.j0_row, N, tf, r0, v0, goal, vf, u_first, self._hover, rate,
+            self._g0, lim.jerk_max, lim.snap_max, lim.thrust_min / self._scale, self._alpha, self._beta,
+            self._asum, self._bsum, np.empty(0) if prev is None else prev[0], 0.0 if prev is None else prev[1],
+        )  # fmt: skip
         info = np.zeros(6)
-        s_max, s_min = lim.thrust_max / self._scale, lim.thrust_min / self._scale
-        p = 1.5 if self.objective is Objective.ENERGY else 1.0
-        code = ipm_solve(c, p, s_max, s_min, lim.cos_tilt, bfree, bcoef, bh, aeq, beq, bw, x, IPM_MAX_ITER,
-                         IPM_TOL, 1, info)  # fmt: skip
+        code = ipm_solve(st.c, self._p, lim.thrust_max / self._scale, lim.thrust_min / self._scale, lim.cos_tilt,
+                         st.bfree, st.bcoef, bh, st.aeq, beq, st.bw, x, IPM_MAX_ITER, IPM_TOL, 1, info)  # fmt: skip
         iters = int(info[0])
-        reason = "" if code == 0 else f"interior point: {STATUS[code]} after {iters} iterations"
-        plan = None
-        if not reason:
-            plan, reason = self._plan(x, k_lo, k_hi, u_first, u_last, r0, v0, goal, vf, tf, t_start)
+        plan, reason = None, f"interior point: {STATUS[code]} after {iters} iterations"
+        if code == 0:
+            plan, reason = self._plan(x, st, u_first, r0, v0, goal, vf, tf, t_start)
         if plan is not None:
-            self._last_x = x.copy()
-            self._last_tf = tf
+            self._last_x[pin] = (x, tf)
             out = Replan(plan=plan, solver=Solver.IPM, iterations=iters, ms=_since(t_start))
         else:
-            fb = self._planner(pin).solve(r0, goal, tf, v0, vf, a0=a0)
+            fb = self._planner(pin).solve(r0, goal, tf, v0, vf, a0=a0, j0=None if j0 is None else rate)
             out = Replan(plan=fb, solver=Solver.CLARABEL, iterations=iters, ms=_since(t_start), fallback=reason)
         self.last = out
         return out
 
-    def _initial(self, nf: int, k_lo: int, u_first: np.ndarray, u_last: np.ndarray, tf: float, warm: bool):
-        """(4 nf,) primal start: the last solution shifted onto the new knots, or a blend of the end thrusts."""
-        x = np.empty((nf, 4))
-        prev = self._last_x
-        if warm and prev is not None and prev.size == 4 * nf:
-            # Old knots at t_old = (tf_old - tf) + t_new: interpolate the old thrust there.
-            N = self.nodes
-            old = prev.reshape(nf, 4)
-            t_old = np.linspace(0.0, self._last_tf, N + 1)[k_lo : k_lo + nf]
-            t_new = (self._last_tf - tf) + np.linspace(0.0, tf, N + 1)[k_lo : k_lo + nf]
-            for i in range(3):
-                x[:, i] = np.interp(t_new, t_old, old[:, i])
-        else:
-            w = np.linspace(0.0, 1.0, nf + 2)[1:-1, None]
-            x[:, :3] = (1 - w) * u_first + w * u_last
-        lim = self.limits
-        lo = lim.thrust_min / self._scale
-        x[:, 3] = np.maximum(1.05 * np.linalg.norm(x[:, :3], axis=1), lo) + 0.05
-        return x.reshape(-1)
-
-    def _plan(self, x, k_lo, k_hi, u_first, u_last, r0, v0, goal, vf, tf, t_start) -> tuple[Plan | None, str]:
+    def _plan(self, x, st: _Structure, u_first, r0, v0, goal, vf, tf, t_start) -> tuple[Plan | None, str]:
         """The checked plan from the fast solution, or None and why it is refused."""
         lim, N = self.limits, self.nodes
-        xv = x.reshape(-1, 4)
-        u = np.empty((N + 1, 3))
-        s = np.empty(N + 1)
-        u[k_lo : k_hi + 1] = xv[:, :3]
-        s[k_lo : k_hi + 1] = xv[:, 3]
-        if k_lo == 1:
-            u[0], s[0] = u_first, np.linalg.norm(u_first)
-        if k_hi == N - 1:
-            u[N], s[N] = u_last, np.linalg.norm(u_last)
-        thrust = self._scale * u
-        sigma = self._scale * s
-        tn = np.linalg.norm(thrust, axis=1)
-        gap = float(np.max(sigma - tn))
+        t = np.linspace(0.0, tf, N + 1)
+        thrust, sigma, r, v, stats = _finish(x, st.k_lo, st.k_hi, u_first, self._hover, self._scale, lim.g, r0, v0,
+                                             t, lim.cos_tilt, self._weights, self._p)  # fmt: skip
+        gap, tn_max, tn_min, tilt, speed, z_low, cost = stats
         if gap > LOSSLESS_RTOL * lim.thrust_max:
             return None, f"not lossless: σ exceeds ||T|| by {gap:.3g} N"
         slack = LIMIT_RTOL * lim.thrust_max
-        if tn.max() > lim.thrust_max + slack or tn.min() < lim.thrust_min - slack:
+        if tn_max > lim.thrust_max + slack or tn_min < lim.thrust_min - slack:
             return None, "thrust outside its bounds"
-        if np.any(thrust[:, 2] < lim.cos_tilt * tn - slack):
+        if tilt > slack:
             return None, "tilt limit crossed"
-        t = np.linspace(0.0, tf, N + 1)
-        r, v = propagate(r0, v0, u * self._g0 + lim.g, t, Hold.FOH)
         dev = float(max(np.abs(r[-1] - goal).max(), np.abs(v[-1] - vf).max() * tf))
         if dev > STATE_TOL_M:
             return None, f"final state off by {dev:.3g} m"
-        if float(np.linalg.norm(v, axis=1).max()) > lim.speed_max + STATE_TOL_M:
+        if speed > lim.speed_max + STATE_TOL_M:
             return None, "speed limit active (screened out of the fast problem)"
-        if float(r[:, 2].min()) < lim.z_min - STATE_TOL_M:
+        if z_low < lim.z_min - STATE_TOL_M:
             return None, "altitude floor active (screened out of the fast problem)"
-        if self.objective is Objective.ENERGY:
-            cost = float(tf / N * self._weights @ tn**1.5)
-        else:
-            cost = float(tf / N * self._weights @ tn)
         plan = Plan(
             t=t, r=r, v=v, thrust=thrust, hold=Hold.FOH.value, sigma=sigma, objective=self.objective.value, tf=tf,
             mass=lim.mass, thrust_min=lim.thrust_min, thrust_max=lim.thrust_max, tilt_max_deg=lim.tilt_max_deg,
@@ -366,6 +323,131 @@ class Replanner:
             cost=cost, lossless_gap=max(gap, 0.0),
         )  # fmt: skip
         return plan, ""
+
+
+class _Structure(NamedTuple):
+    """What a start pinning fixes: free knots ``k_lo..k_hi``, the ball rows (:mod:`.ipm`), the objective."""
+
+    k_lo: int
+    k_hi: int
+    bfree: np.ndarray  # (nb, 3) free-knot index of each ball row's terms, -1 for none or a fixed knot
+    bcoef: np.ndarray  # (nb, 3) their coefficients
+    cfix: np.ndarray  # (nb, 2) coefficients of the fixed first / last knot
+    kind: np.ndarray  # (nb,) 0 thrust-rate row, 1 thrust-change row
+    j0_row: int  # the first thrust-change row when the start is pinned (it carries Δt j0), else -1
+    bw: int  # half-bandwidth of the Newton matrix
+    c: np.ndarray  # (nf,) objective weights of the free slacks
+    aeq: np.ndarray  # (6, nf) equality rows
+
+
+@njit
+def _prepare(k_lo, k_hi, cfix, kind, j0_row, N, tf, r0, v0, goal, vf, u_first, u_last, j0, g0, jerk_max, snap_max,
+             s_min, alpha, beta, asum, bsum, prev, tf_prev):  # fmt: skip
+    """The solve's data: equality right-hand side ``beq`` (6,), ball constants ``bh`` (nb, 4), primal start ``x``.
+
+    Equality rows (gravity along -z): ``Σ α_k ũ_k = ((v_N - v_0)/Δt + g0 Σα e_z) / (g0 Σα)`` and the same with
+    ``β`` for ``(r_N - r_0 - N Δt v_0)/Δt²``, fixed knots moved to the right. The start is the previous
+    solution ``prev`` (4 nf,) re-sampled at ``t + tf_prev - tf`` when given, else a blend of the end thrusts,
+    with the slack 5 % above the thrust's norm (and above ``s_min``).
+    """
+    dt = tf / N
+    beq = np.empty(6)
+    for i in range(3):
+        gi = -g0 if i == 2 else 0.0
+        rv = ((vf[i] - v0[i]) / dt - gi * asum) / (g0 * asum)
+        rr = ((goal[i] - r0[i] - N * dt * v0[i]) / (dt * dt) - gi * bsum) / (g0 * bsum)
+        if k_lo == 1:
+            rv -= alpha[0] * u_first[i]
+            rr -= beta[0] * u_first[i]
+        if k_hi == N - 1:
+            rv -= alpha[N] * u_last[i]
+            rr -= beta[N] * u_last[i]
+        beq[i] = rv
+        beq[3 + i] = rr
+    nb = kind.shape[0]
+    bh = np.empty((nb, 4))
+    for k in range(nb):
+        bh[k, 0] = (dt * jerk_max if kind[k] == 0 else dt * dt * snap_max) / g0
+        for i in range(3):
+            bh[k, 1 + i] = cfix[k, 0] * u_first[i] + cfix[k, 1] * u_last[i]
+        if k == j0_row:
+            for i in range(3):
+                bh[k, 1 + i] -= dt * j0[i] / g0
+    nf = k_hi - k_lo + 1
+    x = np.empty(4 * nf)
+    if prev.shape[0] == 4 * nf:
+        t_old = np.linspace(0.0, tf_prev, N + 1)[k_lo : k_hi + 1]
+        t_new = np.linspace(0.0, tf, N + 1)[k_lo : k_hi + 1] + (tf_prev - tf)
+        for i in range(3):
+            x[i::4] = np.interp(t_new, t_old, prev[i::4])
+    else:
+        for f in range(nf):
+            w = (f + 1) / (nf + 1)
+            for i in range(3):
+                x[4 * f + i] = (1.0 - w) * u_first[i] + w * u_last[i]
+    for f in range(nf):
+        nrm = math.sqrt(x[4 * f] ** 2 + x[4 * f + 1] ** 2 + x[4 * f + 2] ** 2)
+        x[4 * f + 3] = max(1.05 * nrm, s_min) + 0.05
+    return beq, bh, x
+
+
+@njit
+def _finish(x, k_lo, k_hi, u_first, u_last, scale, g, r0, v0, t, cos_t, weights, p):
+    """Thrust and σ [N] at every knot, the knot states by the exact hold, and what the checks need.
+
+    Returns ``thrust, sigma`` (N+1, 3), (N+1,); ``r, v`` (N+1, 3) as :func:`~quadmj.guidance.plan.propagate`
+    computes them; and ``(max(σ - ||T||), max ||T||, min ||T||, max(cos θ ||T|| - T_z), max ||v||, min r_z,
+    cost)`` with the cost ``Δt Σ w_k ||T_k||^p`` (trapezoid).
+    """
+    n1 = t.shape[0]
+    N = n1 - 1
+    thrust = np.empty((n1, 3))
+    sigma = np.empty(n1)
+    for k in range(n1):
+        if k_lo <= k <= k_hi:
+            f = 4 * (k - k_lo)
+            for i in range(3):
+                thrust[k, i] = scale * x[f + i]
+            sigma[k] = scale * x[f + 3]
+        else:
+            u = u_first if k == 0 else u_last
+            for i in range(3):
+                thrust[k, i] = scale * u[i]
+            sigma[k] = scale * math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+    gap = -math.inf
+    tn_max = -math.inf
+    tn_min = math.inf
+    tilt = -math.inf
+    cost = 0.0
+    mass = scale / -g[2]
+    acc = np.empty((n1, 3))
+    for k in range(n1):
+        tn = math.sqrt(thrust[k, 0] ** 2 + thrust[k, 1] ** 2 + thrust[k, 2] ** 2)
+        gap = max(gap, sigma[k] - tn)
+        tn_max = max(tn_max, tn)
+        tn_min = min(tn_min, tn)
+        tilt = max(tilt, cos_t * tn - thrust[k, 2])
+        cost += weights[k] * tn**p
+        for i in range(3):
+            acc[k, i] = thrust[k, i] / mass + g[i]
+    cost *= t[N] / N
+    # The exact hold, summed in the order of propagate's cumsum.
+    r = np.empty((n1, 3))
+    v = np.empty((n1, 3))
+    for i in range(3):
+        r[0, i] = r0[i]
+        v[0, i] = v0[i]
+    for k in range(N):
+        h = t[k + 1] - t[k]
+        for i in range(3):
+            v[k + 1, i] = v[k, i] + h / 2 * (acc[k, i] + acc[k + 1, i])
+            r[k + 1, i] = r[k, i] + (h * v[k, i] + h**2 * (acc[k, i] / 3 + acc[k + 1, i] / 6))
+    speed = 0.0
+    z_low = math.inf
+    for k in range(n1):
+        speed = max(speed, math.sqrt(v[k, 0] ** 2 + v[k, 1] ** 2 + v[k, 2] ** 2))
+        z_low = min(z_low, r[k, 2])
+    return thrust, sigma, r, v, (gap, tn_max, tn_min, tilt, speed, z_low, cost)
 
 
 def _since(t0: float) -> float:

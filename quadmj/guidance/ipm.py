@@ -153,6 +153,34 @@ def _band_forward(L: np.ndarray, bw: int, x: np.ndarray) -> None:
 
 
 @njit
+def _band_forward6(L: np.ndarray, bw: int, X: np.ndarray) -> None:
+    """In place ``X[r] <- L⁻¹ X[r]`` for the six rows at once (one pass over ``L``)."""
+    n = L.shape[0]
+    for i in range(n):
+        a0 = X[0, i]
+        a1 = X[1, i]
+        a2 = X[2, i]
+        a3 = X[3, i]
+        a4 = X[4, i]
+        a5 = X[5, i]
+        for k in range(max(0, i - bw), i):
+            lik = L[i, i - k]
+            a0 -= lik * X[0, k]
+            a1 -= lik * X[1, k]
+            a2 -= lik * X[2, k]
+            a3 -= lik * X[3, k]
+            a4 -= lik * X[4, k]
+            a5 -= lik * X[5, k]
+        d = 1.0 / L[i, 0]
+        X[0, i] = a0 * d
+        X[1, i] = a1 * d
+        X[2, i] = a2 * d
+        X[3, i] = a3 * d
+        X[4, i] = a4 * d
+        X[5, i] = a5 * d
+
+
+@njit
 def _band_backward(L: np.ndarray, bw: int, x: np.ndarray) -> None:
     """In place ``x <- L'⁻¹ x``."""
     n = L.shape[0]
@@ -447,7 +475,8 @@ def ipm_solve(
     max_iter : int
         Iteration limit.
     tol : float
-        Stop when the residuals are below ``tol`` and ``s'z`` below ``tol`` times ``max(1, f)``.
+        Stop when the dual residual is below ``tol``, the primal one below ``tol / 10`` (it sets the final
+        state's error) and ``s'z`` below ``tol`` times ``max(1, f)``.
     refine : int
         Iterative-refinement steps per Newton solve on the unreduced system.
     info : numpy.ndarray
@@ -566,7 +595,7 @@ def ipm_solve(
         if not (math.isfinite(gap) and math.isfinite(pres) and math.isfinite(dres)):
             status = 2
             break
-        if pres <= tol and dres <= tol and gap <= tol * max(1.0, fval):
+        if pres <= 0.1 * tol and dres <= tol and gap <= tol * max(1.0, fval):
             status = 0
             break
         if it == max_iter:
@@ -635,7 +664,7 @@ def ipm_solve(
                 V[r, j] = 0.0
             for f in range(nf):
                 V[r, 3 * f + r % 3] = aeq[r, f]
-            _band_forward(L, bw, V[r])
+        _band_forward6(L, bw, V)
         for r in range(6):
             for q in range(r + 1):
                 acc = 0.0

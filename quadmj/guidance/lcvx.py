@@ -145,11 +145,12 @@ class _Core:
         self.p_u0 = cp.Parameter(3, name="u0") if pin_a0 else None
         self.p_uf = cp.Parameter(3, name="uf") if pin_af else None
         # Δt-dependent coefficients as separate parameters: each multiplies a variable (DPP).
+        # Names are C identifiers: quadmj plan --codegen turns each into a field of the generated code.
         self.p_h = cp.Parameter(nonneg=True, name="dt")
-        self.p_h2 = cp.Parameter(nonneg=True, name="dt/2")
-        self.p_q2 = cp.Parameter(nonneg=True, name="dt^2/2")
-        self.p_q3 = cp.Parameter(nonneg=True, name="dt^2/3")
-        self.p_q6 = cp.Parameter(nonneg=True, name="dt^2/6")
+        self.p_h2 = cp.Parameter(nonneg=True, name="dt_half")
+        self.p_q2 = cp.Parameter(nonneg=True, name="dt2_half")
+        self.p_q3 = cp.Parameter(nonneg=True, name="dt2_third")
+        self.p_q6 = cp.Parameter(nonneg=True, name="dt2_sixth")
         r, v, u, s = self.r, self.v, self.u, self.s
         # Gravity tiled to (N, 3): a (3,) constant broadcast onto an (N, 3) expression drops cvxpy
         # onto its slow canonicalization backend.
@@ -193,8 +194,14 @@ class _Core:
                 cons.append(u[0] == hover)
             if not pin_af:
                 cons.append(u[N] == hover)
-            self.p_hh = cp.Parameter(nonneg=True, name="dt^2")
-            du = cp.vstack([u[1:2] - u[0:1], u[2:] - 2 * u[1:-1] + u[:-2], u[N - 1 : N] - u[N : N + 1]])
+            self.p_hh = cp.Parameter(nonneg=True, name="dt2")
+            first = u[1:2] - u[0:1]
+            if pin_a0:
+                # In flight the thrust already changes at the rate j0: the knot before t = 0 is u_0 - Δt j0
+                # (Δt j0 is one parameter, j0dt; zero is the rest this row assumes otherwise).
+                self.p_j0 = cp.Parameter((1, 3), name="j0dt")
+                first = first - self.p_j0
+            du = cp.vstack([first, u[2:] - 2 * u[1:-1] + u[:-2], u[N - 1 : N] - u[N : N + 1]])
             cons.append(cp.norm(du, 2, axis=1) <= self.p_hh * lim.snap_max)
         if pin_a0:
             cons.append(u[0] == self.p_u0)
@@ -229,6 +236,8 @@ class _Core:
         self.p_q6.value = dt * dt / 6
         if math.isfinite(self.limits.snap_max):
             self.p_hh.value = dt * dt
+            if self.pin_a0:
+                self.p_j0.value = dt * self._j0[None, :]
 
     def set_boundary(
         self,
@@ -238,8 +247,14 @@ class _Core:
         vf: np.ndarray,
         a0: np.ndarray | None,
         af: np.ndarray | None,
+        j0: np.ndarray | None = None,
     ) -> None:
-        """Set the boundary-condition parameters (world frame, SI units)."""
+        """Set the boundary-condition parameters (world frame, SI units).
+
+        ``j0`` [m/s³] is the current thrust rate over the mass (used with a pinned ``a0`` and a bounded thrust
+        change; None: 0). ``set_tf`` must follow (the ``j0`` row's parameter is ``Δt j0``).
+        """
+        self._j0 = np.zeros(3) if j0 is None else np.asarray(j0, dtype=float)
         self.p_r0.value, self.p_rf.value = start, goal
         self.p_v0.value, self.p_vf.value = v0, vf
         self.boundary = (start, goal, v0, vf, a0, af)
@@ -492,6 +507,7 @@ class ConvexPlanner:
         a0: Sequence[float] | None = None,
         af: Sequence[float] | None = None,
         explain: bool = True,
+        j0: Sequence[float] | None = None,
     ) -> Plan:
         """Plan from ``start`` (velocity ``v0``) to ``goal`` (velocity ``vf``) in ``tf`` seconds.
 
@@ -507,6 +523,9 @@ class ConvexPlanner:
             (3,) boundary accelerations [m/s²] (required when pinned at construction; zero = hover).
         explain : bool
             On infeasibility, diagnose the cause (may cost one more solve at a longer ``t_f``).
+        j0 : sequence of float, optional
+            (3,) current rate of the acceleration (thrust rate over the mass) [m/s³], world frame, with a pinned
+            ``a0``: the bounded thrust change then continues from it instead of from rest (None: rest).
 
         Returns
         -------
@@ -523,11 +542,14 @@ class ConvexPlanner:
         """
         bc = _boundary(start, goal, v0, vf, a0, af)
         tf = as_positive("t_f", tf)
+        if j0 is not None and not self._args[4]:
+            raise GuidanceError("j0 continues the thrust rate from a pinned start: build the planner with pin_a0")
+        rate = None if j0 is None else as_vec3("j0", j0)
         why = check_boundary(self.limits, *bc)
         if why:
             raise GuidanceInfeasible(f"{self.objective.value} plan is infeasible: {why}")
         what = f"{self.objective.value} plan"
-        self._bc = bc
+        self._bc = (*bc, rate)
 
         def cause() -> str:
             if not explain:
@@ -539,7 +561,7 @@ class ConvexPlanner:
         for stage in (self._screen, self._full) if self._screen is not None else (self.full,):
             stage = stage or self.full
             self._last = stage
-            stage.core.set_boundary(*bc)
+            stage.core.set_boundary(*self._bc)
             stage.core.set_tf(tf)
             ms += solve_problem(stage.problem, cause, what)
             try:

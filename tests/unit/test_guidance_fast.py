@@ -153,15 +153,43 @@ def test_bad_construction_and_input_are_typed_errors():
         fast.solve(START, [math.nan, 0, 0], None, GOAL, 3.0)
 
 
-def test_warm_start_reaches_the_same_optimum():
+def test_a_shrinking_horizon_continues_the_thrust_rate_with_the_same_optimum():
+    """Re-plans at 20 Hz along the last plan (its state, acceleration and jerk at 0.05 s, a small push), warm
+    started: every one is the fast path's, with ConvexPlanner's optimum (its j0 row too), and none is infeasible
+    -- from rest (no j0) the same tight 3 s move became infeasible within 1.5 s."""
     fast = Replanner(FLIGHT, nodes=50, warm=False)
     ref = ConvexPlanner(FLIGHT, nodes=50, pin_a0=True)
-    first = fast.solve(START, np.zeros(3), np.zeros(3), GOAL, 3.0).plan
-    r, v, a, _ = first.sample(np.array([0.05]))
-    out = fast.solve(r[0], v[0], a[0], GOAL, 2.95, warm_start=True)
-    want = ref.solve(r[0], GOAL, 2.95, v[0], a0=a[0])
-    assert out.solver is Solver.IPM
-    assert abs(out.plan.cost - want.cost) <= REL * want.cost
+    for with_j0 in (False, True):
+        rng = np.random.default_rng(5)
+        plan, tf = fast.solve(START, np.zeros(3), None, GOAL, 3.0).plan, 3.0
+        try:
+            _shrink(fast, ref, rng, plan, tf, with_j0)
+        except GuidanceInfeasible:
+            assert not with_j0
+        else:
+            assert with_j0
+
+
+def _shrink(fast, ref, rng, plan, tf, with_j0):
+    for k in range(30):
+        r, v, a, j = plan.sample(np.array([0.05]))
+        tf -= 0.05
+        v0 = v[0] + rng.normal(0.0, 0.01, 3)
+        out = fast.solve(r[0], v0, a[0], GOAL, tf, j0=j[0] if with_j0 else None, warm_start=True)
+        assert out.solver is Solver.IPM, out.fallback
+        if k % 6 == 0 and with_j0:
+            want = ref.solve(r[0], GOAL, tf, v0, a0=a[0], j0=j[0])
+            assert abs(out.plan.cost - want.cost) <= REL * want.cost
+        # The commanded thrust and its rate carry on: the new plan's first knot is the old plan's point.
+        np.testing.assert_allclose(out.plan.acc[0], a[0], atol=1e-12)
+        plan = out.plan
+
+
+def test_j0_needs_a_pinned_start():
+    with pytest.raises(GuidanceError, match="a0"):
+        Replanner(FLIGHT, nodes=10, warm=False).solve(START, np.zeros(3), None, GOAL, 3.0, j0=np.ones(3))
+    with pytest.raises(GuidanceError, match="pin_a0"):
+        ConvexPlanner(FLIGHT, nodes=10).solve(START, GOAL, 3.0, j0=np.ones(3))
 
 
 # -- the compiled pieces, against their definitions ----------------------------------------------
