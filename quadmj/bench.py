@@ -15,6 +15,11 @@ the same run are not. Keys (``--json``):
   10 steps (goal rtf >= 20);
 - ``loop_us_disturbance`` / ``rtf_disturbance``: the same loop with the optional disturbance states
   (``ekf.disturbance``, 22 filter states);
+- ``window_us``: the receding-horizon gain window's work per control step (reference rows, MuJoCo
+  linearization, the recursion over segment + window, spectral radii), on its worker thread;
+  ``window_wait_s`` the time the loop waited for it; ``rtf`` is the whole flight's, waits included;
+- ``rtf_full`` / ``setup_s_full``: the same flight with the whole schedule computed before take-off
+  (``lqr.horizon = "full"``): its loop alone, and the set-up it needed first (``setup_s`` is the window's);
 - ``sweep_*``: campaign throughput on a local Dask cluster of 1 and 2 workers (:func:`bench_sweep`);
 - guidance and viewer keys when those packages are installed (see their modules).
 """
@@ -84,6 +89,10 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     res10 = fly(setup10, timing=True)
     cfg_d = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.disturbance=true"])
     res_d = fly(prepare(plant, cfg_d), timing=True)
+    # The same flight with the whole gain schedule computed before take-off (lqr.horizon = "full").
+    cfg_f = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}", 'lqr.horizon="full"'])
+    setup_f = prepare(plant, cfg_f)
+    res_f = fly(setup_f, timing=True)
     mj = 0.5 * (mj_before + mj_after)
     loop = float(np.median(res.log["step_us"]))
     return {
@@ -99,7 +108,12 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "loop_us_disturbance": float(np.median(res_d.log["step_us"])),
         "rtf_disturbance": res_d.metrics["rtf"],
         "setup_s": setup.setup_time_s,
+        "window_us": res.metrics["window_us_per_step"],
+        "window_wait_s": res.metrics["window_wait_s"],
+        "rtf_full": res_f.metrics["rtf"],
+        "setup_s_full": setup_f.setup_time_s,
         "pos_rmse_m": res.metrics["pos_rmse_m"],
+        "pos_rmse_m_full": res_f.metrics["pos_rmse_m"],
     }
 
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy.stats import chi2
 
+from quadmj.chisq import chi2_ppf
 from quadmj.errors import RunLogError
 
 __all__ = ["compute_metrics", "nees_band", "MetricsAccumulator", "METRICS_ARRAYS"]
@@ -32,7 +32,7 @@ _REL_FLOOR = 1e-9  # [m]: the relative error's threshold is 0.1 x max(max |p_ref
 def nees_band(dof: int, prob: float = 0.95) -> tuple[float, float]:
     """Two-sided ``prob`` chi-square band of a single NEES sample with ``dof`` degrees of freedom."""
     a = (1 - prob) / 2
-    return float(chi2.ppf(a, dof)), float(chi2.ppf(1 - a, dof))
+    return float(chi2_ppf(a, dof)), float(chi2_ppf(1 - a, dof))
 
 
 def compute_metrics(

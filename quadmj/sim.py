@@ -16,9 +16,15 @@ Python API::
 
     cfg = load_scenario("helix-a")
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
-    setup = prepare(plant, cfg)            # reference + gain schedule
+    setup = prepare(plant, cfg)            # reference source, gain window, first segment
     result = fly(setup)                    # -> FlightResult (log arrays, metrics)
     print(result.metrics["pos_rmse_m"])
+
+A flight is flown in segments (:data:`SEGMENT_S`): each segment's reference rows and TVLQR gains come from
+the receding-horizon gain window (:mod:`quadmj.gain_window`), computed ahead of the vehicle on a worker
+thread; its noise draws and fault tables are made when it starts, and its log rows go to the run
+directory's streamed log (:mod:`quadmj.runlog`) and to the incremental metrics when it ends. Memory is a
+segment's, whatever the flight's length (``fly(keep_log=True)``, the API's default, also keeps every row).
 """
 
 from __future__ import annotations

@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from quadmj.campaign.tasks import FlightSummary, SweepResult
+from quadmj.chisq import chi2_ppf
 from quadmj.sim import Status
 
 __all__ = [
@@ -81,7 +81,7 @@ class Consistency:
     """Estimator consistency across the runs of one arm, per time step of the decimated series.
 
     With ``R`` runs alive at a time step, ``R x ANEES x dof`` is chi-square with ``R dof`` degrees of freedom
-    for a consistent filter, so ANEES lies in ``chi2.ppf([0.025, 0.975], R dof) / (R dof)`` 95 % of the
+    for a consistent filter, so ANEES lies in ``chi2_ppf([0.025, 0.975], R dof) / (R dof)`` 95 % of the
     time; ANIS likewise with the summed NIS degrees of freedom.
 
     Attributes
@@ -117,7 +117,7 @@ def _band(dof: np.ndarray, prob: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     a = (1 - prob) / 2
     with np.errstate(invalid="ignore", divide="ignore"):
         d = np.where(dof > 0, dof, np.nan)
-        return chi2.ppf(a, d) / d, chi2.ppf(1 - a, d) / d
+        return chi2_ppf(a, d) / d, chi2_ppf(1 - a, d) / d
 
 
 def consistency(summaries: Sequence[FlightSummary], t_min: float = 0.0) -> Consistency:

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from scipy.stats import chi2
 
+from quadmj.chisq import chi2_ppf
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
 from quadmj.estimation import stages
 from quadmj.jitcache import table
@@ -196,12 +196,12 @@ class EKF:
             mujoco.mju_quat2Mat(Rsb, m.site_quat[site])
             self.H_att = np.zeros((3, ne))
             self.H_att[:, 3:6] = Rsb.reshape(3, 3).T
-            self.gate_imu = chi2.ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
-            self.gate_mocap = chi2.ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
+            self.gate_imu = chi2_ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
+            self.gate_mocap = chi2_ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
         else:
             sig = SensorModel.full_sigmas(plant, sensors)
             self.R_full = np.diag(sig**2)
-            self.gate_full = chi2.ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
+            self.gate_full = chi2_ppf(self.gate_prob, nx) if self.gate_prob < 1 else np.inf
         self._need_C = self.suite == SensorSuite.IMU_MOCAP
         # Gate lock-out recovery (PX4's EKF2 resets a state after a timeout of rejections): a measurement group
         # rejected for gate_timeout seconds means the filter, not the sensor, is wrong — an unmodelled force
