@@ -197,7 +197,10 @@ def free_bytes(path: str | os.PathLike) -> tuple[int, Path]:
     return int(shutil.disk_usage(p).free), p
 
 
-def check_disk(path: str | os.PathLike, n_steps: float, bytes_per_step: float, free: int | None = None) -> None:
+def check_disk(
+    path: str | os.PathLike, n_steps: float, bytes_per_step: float, free: int | None = None,
+    what: str = "the log of this flight",
+) -> None:  # fmt: skip
     """Refuse a flight whose streamed log would not fit in the free space where it is written.
 
     Parameters
@@ -210,6 +213,8 @@ def check_disk(path: str | os.PathLike, n_steps: float, bytes_per_step: float, f
         Its log's bytes per step (:func:`log_bytes_per_step`) [B].
     free : int, optional
         Bytes free (default: the file system's, :func:`free_bytes`).
+    what : str
+        What the bytes are, for the message.
 
     Raises
     ------
@@ -227,7 +232,7 @@ def check_disk(path: str | os.PathLike, n_steps: float, bytes_per_step: float, f
         return
     fits = int(free // bytes_per_step) if bytes_per_step > 0 else 0
     raise ConfigError(
-        f"the log of this flight needs about {human_bytes(need)} ({float(n_steps):.3g} control steps x "
+        f"{what} needs about {human_bytes(need)} ({float(n_steps):.3g} control steps x "
         f"{human_bytes(bytes_per_step)}); {human_bytes(free)} free on {where}: at most about {fits:.3g} steps fit "
         "there; shorten run.duration or write the run elsewhere (--out)"
     )

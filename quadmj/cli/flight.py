@@ -17,10 +17,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from quadmj.budget import check_disk, log_bytes_per_step
 from quadmj.cli.options import Progress
 from quadmj.config import ScenarioConfig, to_dict
 from quadmj.errors import QuadmjError
 from quadmj.faults import FaultSchedule
+from quadmj.faultspec import FaultSpec
 from quadmj.loop import cache_ready
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, check_out_dir, default_runs_dir
@@ -124,16 +126,24 @@ def preflight(plant: Plant, cfg: ScenarioConfig) -> None:
 
 def fly_scenario(
     cfg: ScenarioConfig, out: str | None = None, observers=(), progress: Progress | None = None, plan=None,
-    rrd: bool = True,
+    rrd: bool = True, meta: dict | None = None,
 ) -> FlightResult:  # fmt: skip
     """Prepare and fly ``cfg``, writing a run directory (and ``flight.rrd`` when the viewers are installed).
 
-    Everything that can be checked without flying (``out``, the airframe, memory, faults, sensors, the
-    reference and the gains) is checked before the run directory exists: a refusal leaves nothing behind.
+    Everything that can be checked without flying (``out``, the airframe, the disk the log will take, faults,
+    sensors, the first segment's reference and gains) is checked before the run directory exists: a refusal
+    leaves nothing behind. (Later segments are checked ahead of the vehicle: a reference found infeasible
+    there ends the flight with ``status: error`` and its log.)
+    ``meta`` holds entries of the command's own for ``meta.json`` (``--fault``: :func:`fault_meta`).
     """
     check_out_dir(out)
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     preflight(plant, cfg)
+    # The disk the run will take, before its directory exists: the streamed log, and the recording (the log's
+    # upper estimate again: a recording takes less than the log on disk, measured 0.8 of it for an hour's hover).
+    n_steps = round(cfg.run.duration / cfg.run.control_dt)
+    check_disk(out or default_runs_dir(), n_steps, log_bytes_per_step(plant) * (2 if rrd else 1),
+               what="the log and recording of this flight" if rrd else "the log of this flight")  # fmt: skip
     if progress is not None and not progress.quiet and not cache_ready():
         print("quadmj: compiling the flight loop (first run after an install or an update: about a minute)",
               file=sys.stderr, flush=True)  # fmt: skip
@@ -142,18 +152,20 @@ def fly_scenario(
     if progress is None or not progress.quiet:
         for note in plant.notices:
             print(f"quadmj: notice: {note}", file=sys.stderr, flush=True)
-    return fly_setup(setup, out, observers, progress, rrd)
+    return fly_setup(setup, out, observers, progress, rrd, meta)
 
 
 def fly_setup(
     setup: FlightSetup, out: str | None = None, observers=(), progress: Progress | None = None, rrd: bool = True,
+    meta: dict | None = None,
 ) -> FlightResult:  # fmt: skip
     """Fly a prepared ``setup`` into a new run directory, which always ends with a status.
 
     The rule: every run directory that exists says how it ended. The flight itself records ``ok``,
     ``diverged``, ``crashed`` or ``interrupted``; an error before the flight's first step (the truth, sensors,
     faults or filter refusing the set-up) or while it is written up leaves ``status: error`` with the message
-    in ``meta.json`` and ``metrics.json``, beside whatever was written before it.
+    in ``meta.json`` and ``metrics.json``, beside whatever was written before it. ``meta``: entries of the
+    command's own that ``meta.json`` carries from its first write (:meth:`quadmj.runlog.RunDir.add_meta`).
 
     Raises
     ------
@@ -162,6 +174,7 @@ def fly_setup(
     """
     cfg = setup.cfg
     run_dir = RunDir.at(Path(out)) if out else RunDir.create(default_runs_dir(), f"{cfg.name}_s{cfg.run.seed}")
+    run_dir.add_meta(meta or {})
     try:
         # The rows stream to the run directory; none are kept in memory (any flight length fits).
         result = fly(setup, observers=observers, run_dir=run_dir, progress=progress, keep_log=False)
@@ -190,8 +203,8 @@ def _write_rrd(run_dir: RunDir) -> None:
         print(f"quadmj: warning: no flight.rrd: {exc}", file=sys.stderr)
 
 
-def summary_table(result: FlightResult) -> str:
-    """A short human summary of a flight's metrics."""
+def summary_table(result: FlightResult, fault: FaultSpec | None = None) -> str:
+    """A short human summary of a flight's metrics; ``fault`` (``--fault``) is named under its status."""
     m = result.metrics
 
     def mm(key: str) -> str:
@@ -204,6 +217,7 @@ def summary_table(result: FlightResult) -> str:
 
     rows = [
         ("status", m.get("status", "?")),
+        *([("fault", _fault_line(fault))] if fault is not None else []),
         (f"position RMSE ({_window(m)})", mm("pos_rmse_m")),
         ("max position error", mm("pos_max_err_m")),
         ("mean z error", mm("z_mean_err_m")),
@@ -218,6 +232,11 @@ def summary_table(result: FlightResult) -> str:
         rows.append(("statistics", m["stats_window"]))  # say why they are not "after settle"
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
+
+
+def _fault_line(fault: FaultSpec) -> str:
+    """The fault as written (its times are in it; its config entries are in meta.json)."""
+    return "none (the baseline)" if fault.label == "none" else fault.label
 
 
 def _window(m: dict) -> str:

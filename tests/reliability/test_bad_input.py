@@ -532,21 +532,30 @@ def test_bad_mjcf_file_names_the_file(capsys, tmp_path, content, message) -> Non
 
 
 # ---------------------------------------------------------------------------------------------- what a machine holds
+_IN_MEMORY = (r"control steps; the flight holds its log and gain schedule in memory, about [\d.]+ [TP]B, "
+              r"and [\d.]+ [kMGT]?B is available: at most about")  # fmt: skip
+_ON_DISK = (r"the log (and recording )?of this flight needs about [\d.]+ [TP]B \([\d.e+]+ control steps x [\d.]+ kB\); "
+            r"[\d.]+ [kMGT]?B free on .*: at most about [\d.e+]+ steps fit there")  # fmt: skip
+
+
 @pytest.mark.parametrize(
-    "argv",
+    ("argv", "message"),
     [
-        [*FLY, "--duration", "1e9"],
-        ["sweep", "hover", "--seeds", "0..1", "--duration", "1e7", "--scheduler", "inline", "--quiet"],
-        ["bench", "--only", "loop", "--duration", "1e9"],
+        ([*FLY, "--duration", "1e9"], _ON_DISK),
+        (["sweep", "hover", "--seeds", "0..1", "--duration", "1e7", "--scheduler", "inline", "--quiet"], _IN_MEMORY),
+        (["bench", "--only", "loop", "--duration", "1e9"], _IN_MEMORY),
     ],
     ids=["fly", "sweep", "bench"],
 )
-def test_enormous_duration_is_refused_with_the_estimate(capsys, tmp_path, argv) -> None:
-    """5e11 control steps would need petabytes: refused before any allocation, the estimate in the message."""
-    line = one_line_exit_2(capsys, [*argv, "--out", str(tmp_path / "r")] if argv[0] != "bench" else argv,
-                           r"control steps; the flight holds its log and gain schedule in memory, about [\d.]+ [TP]B, "
-                           r"and [\d.]+ [kMGT]?B is available: at most about")  # fmt: skip
-    assert "run.duration = 1e+" in line
+def test_enormous_duration_is_refused_with_the_estimate(capsys, tmp_path, argv, message) -> None:
+    """5e11 control steps would need petabytes: refused before any allocation, the estimate in the message.
+
+    A flight streams its log, so its bound is the disk (log and recording); a sweep's flights and the bench's keep
+    their logs in memory, so theirs is the memory.
+    """
+    line = one_line_exit_2(capsys, [*argv, "--out", str(tmp_path / "r")] if argv[0] != "bench" else argv, message)
+    if message is _IN_MEMORY:
+        assert "run.duration = 1e+" in line
     assert not (tmp_path / "r").exists()
 
 
