@@ -381,6 +381,7 @@ def _write_md(run: Run, figs: list[Path], out: Path, video: Path | None, note: s
         f"{run.n_logged} steps of {m.get('dt', '?')} s · commit `{m.get('git_commit', '?')}`",
         "",
         *([f"**Cut short:** {note}.", ""] if note else []),
+        *([_fault_md(m["fault"]), ""] if isinstance(m.get("fault"), dict) else []),
         "## Metrics",
         "",
         "| metric | value | unit |",
@@ -395,6 +396,12 @@ def _write_md(run: Run, figs: list[Path], out: Path, video: Path | None, note: s
     p = out / "report.md"
     p.write_text("\n".join(lines), encoding="utf-8")
     return p
+
+
+def _fault_md(fault: dict) -> str:
+    """The report's line for a flight flown with ``--fault`` (``meta.json`` ``fault``): the spec and its overrides."""
+    over = ", ".join(f"`{o}`" for o in fault.get("overrides", [])) or "no overrides (the baseline)"
+    return f"**Fault:** `{fault.get('label', '?')}` from {fault.get('onset_s', 0):g} s: {over}"
 
 
 def _thin(run: Run, max_rows: int = MAX_PLOT_ROWS) -> Run:

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quadmj.budget import MAX_SWEEP_FLIGHTS, check_flight, human_bytes, sweep_bytes
-from quadmj.campaign.faultspec import FaultSpec
 from quadmj.config import SEED_MAX, ScenarioConfig, SensorSuite, apply_overrides, from_dict, load_scenario, to_dict
 from quadmj.errors import ConfigError
 from quadmj.faults import FaultSchedule
+from quadmj.faultspec import FaultSpec
 from quadmj.plant import Plant
 from quadmj.reference import build_reference, flat_outputs
 from quadmj.sensors import NoiseStreams, SensorModel
@@ -232,7 +232,7 @@ def build_tasks(
     Raises
     ------
     ConfigError
-        Any invalid entry; a fault scheduled at or after the end of the flight.
+        Any invalid entry; a fault term scheduled at or after the end of the flight.
     """
     base0 = load_scenario(scenario) if isinstance(scenario, str) else scenario
     base0 = with_overrides(base0, overrides)
@@ -247,11 +247,7 @@ def build_tasks(
     tasks: list[FlightTask] = []
     for fault in faults:
         base = with_overrides(base0, fault.overrides)
-        if fault.onset >= base.run.duration:
-            raise ConfigError(
-                f"--fault {fault.label!r} starts at {fault.onset:g} s, not before the end of the "
-                f"{base.run.duration:g} s flight"
-            )
+        fault.check_within(base.run.duration)
         stride = _stride(base, max_points)
         for s in seeds:
             cfg = dataclasses.replace(base, run=dataclasses.replace(base.run, seed=int(s)))

@@ -23,10 +23,18 @@ from pathlib import Path
 import numpy as np
 
 from quadmj.cli.flight import after_flight, check_viewer, fly_scenario, preflight, start_viewer, summary_table
-from quadmj.cli.options import Progress, add_flight_options, parse_vec3, scenario_from_args
+from quadmj.cli.options import (
+    Progress,
+    add_flight_options,
+    fault_meta,
+    flight_fault,
+    parse_vec3,
+    scenario_from_args,
+)
 from quadmj.cli.planner import FLIGHT_OBJECTIVES, make_plan
 from quadmj.config import ScenarioConfig
 from quadmj.errors import ConfigError, InfeasibleReference, RunLogError
+from quadmj.faultspec import FaultSpec
 from quadmj.guidance.lcvx import DEFAULT_NODES
 from quadmj.guidance.limits import Limits
 from quadmj.guidance.obstacles import parse_obstacle
@@ -68,23 +76,28 @@ def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy",
     return make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
 
 
-def plan_config(args: argparse.Namespace, tf: float, label: str) -> ScenarioConfig:
+def plan_config(args: argparse.Namespace, tf: float, label: str, fault: FaultSpec | None = None) -> ScenarioConfig:
     """The flight of a plan: the shared flight options, the plan as reference, ``tf + HOLD_AFTER_S`` long.
 
-    The metrics cover the whole flight (no settle window). ``args`` has passed :func:`refuse_fixed_entries`.
+    The metrics cover the whole flight (no settle window). ``args`` has passed :func:`refuse_fixed_entries`;
+    ``fault`` (``fly convex --fault``) adds its overrides on top of ``--set``.
     """
     extra = [
         'reference.kind="plan"',
         f"run.duration={tf + HOLD_AFTER_S}",
         "run.settle_time=0.0",
+        *(fault.overrides if fault is not None else ()),
     ]
     return replace(scenario_from_args(None, args, extra), name=label)
 
 
-def _fly_plan(args, plant: Plant, plan, tf: float, label: str, out: str | None, quiet: bool, observers=()):
-    cfg = plan_config(args, tf, label)
+def _fly_plan(args, plant: Plant, plan, tf: float, label: str, out: str | None, quiet: bool, observers=(),
+              fault: FaultSpec | None = None):  # fmt: skip
+    cfg = plan_config(args, tf, label, fault)
+    meta = fault_meta(args.fault[0], fault) if fault is not None else None
     try:
-        return fly_scenario(cfg, out, list(observers), progress=Progress(quiet), plan=plan, rrd=not args.no_rrd)
+        return fly_scenario(cfg, out, list(observers), progress=Progress(quiet), plan=plan, rrd=not args.no_rrd,
+                            meta=meta)  # fmt: skip
     except InfeasibleReference as exc:
         hint = ""
         if label.endswith("seed-fuel"):
@@ -98,7 +111,7 @@ def fly_convex(args: argparse.Namespace) -> int:
 
     With ``--viewer viser`` or ``rerun`` the flight streams live, paced to real time × ``--speed``, with
     the plan's path and its thrust quivers in the scene; then, unless ``--no-linger``, the viewer keeps
-    serving (viser replays the run) until Ctrl-C.
+    serving (viser replays the run) until Ctrl-C. ``--fault SPEC`` flies the plan with a fault (as ``quadmj fly``).
     """
     vopts = check_viewer(args)  # before planning: a bad host or port is one line, never a hang
     refuse_fixed_entries(args, "quadmj fly convex")
@@ -113,20 +126,24 @@ def fly_convex(args: argparse.Namespace) -> int:
     objective = args.objective if args.objective is not None else "energy"  # an empty --objective is refused
     if objective not in FLIGHT_OBJECTIVES:
         raise ConfigError(f"--objective {objective!r}: choose energy, fuel, seed-fuel or minsnap")
+    fault = flight_fault(args)
     # The flight's config is refused before the plan is solved, and the plan is made for the airframe flown.
-    cfg = plan_config(args, tf, f"convex-{objective}")
+    cfg = plan_config(args, tf, f"convex-{objective}", fault)
+    if fault is not None:
+        fault.check_within(cfg.run.duration)
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     preflight(plant, cfg)
     plan = flight_plan(plant, start, goal, tf, objective, args.obstacle)
     ob = start_viewer(vopts, scenarios=[])
     try:
-        res = _fly_plan(args, plant, plan, tf, f"convex-{objective}", args.out, args.quiet, [ob] if ob else [])
+        res = _fly_plan(args, plant, plan, tf, f"convex-{objective}", args.out, args.quiet, [ob] if ob else [],
+                        fault)  # fmt: skip
     except BaseException:
         if ob is not None:
             ob.close()
         raise
     print(_plan_line(plan, objective, float(np.linalg.norm(goal - start)), tf))
-    print(summary_table(res))
+    print(summary_table(res, fault))
     print(f"  planned (open-loop) energy      {_open_loop_energy(plant, plan, tf):.1f} J")
     print(f"  measured energy during the move {_move_energy(res, tf):.1f} J")
     print(f"run directory: {res.run_dir.path}")

@@ -1,6 +1,8 @@
 """``quadmj fly``: fly a scenario with the LQG in MuJoCo and write a run directory.
 
 ``quadmj fly convex`` (a plan flown end to end) shares this parser and is run by :mod:`quadmj.cli.convex`.
+Both take ``--fault SPEC``, once: the sweep's fault language (:mod:`quadmj.faultspec`, ``&`` joins faults),
+applied on top of ``--set``, recorded in ``meta.json`` (``fault``) and named in the summary.
 """
 
 from __future__ import annotations
@@ -9,7 +11,14 @@ import argparse
 from pathlib import Path
 
 from quadmj.cli.flight import after_flight, check_viewer, fly_scenario, start_viewer, summary_table
-from quadmj.cli.options import Progress, add_flight_options, scenario_from_args
+from quadmj.cli.options import (
+    Progress,
+    add_fault_option,
+    add_flight_options,
+    fault_meta,
+    flight_fault,
+    scenario_from_args,
+)
 from quadmj.config import ReferenceKind, scenario_names, to_dict
 from quadmj.errors import ConfigError
 from quadmj.runlog import check_out_dir
@@ -24,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fly", help="fly a scenario with the LQG (EKF + TVLQR) in MuJoCo")
     p.add_argument("scenario", help=f"shipped scenario ({', '.join(scenario_names())}), convex, or a TOML path")
     add_flight_options(p)
+    add_fault_option(p)
     p.add_argument("--out", default=None, help="run directory (default: runs/<time>_<scenario>)")
     from quadmj.viz.options import add_viewer_options  # the parser is built by the CLI, which ships viz
 
@@ -51,7 +61,10 @@ def run(args: argparse.Namespace) -> int:
     if given:
         raise ConfigError(f"{', '.join(given)}: option(s) of `quadmj fly convex`, not of a scenario flight "
                           f"({args.scenario}); a scenario's reference is set in its [reference] section")  # fmt: skip
-    cfg = scenario_from_args(args.scenario, args)
+    fault = flight_fault(args)  # the sweep's language; its overrides go on top of --set
+    cfg = scenario_from_args(args.scenario, args, fault.overrides if fault else ())
+    if fault is not None:
+        fault.check_within(cfg.run.duration)
     check_out_dir(args.out)
     if args.show_config:
         for sec, vals in to_dict(cfg).items():
@@ -67,14 +80,15 @@ def run(args: argparse.Namespace) -> int:
     progress = Progress(args.quiet)
     ob = start_viewer(vopts)
     try:
-        result = fly_scenario(cfg, args.out, [ob] if ob else [], progress, rrd=not args.no_rrd)
+        meta = fault_meta(args.fault[0], fault) if fault else None
+        result = fly_scenario(cfg, args.out, [ob] if ob else [], progress, rrd=not args.no_rrd, meta=meta)
     except BaseException:
         if ob is not None:
             ob.close()
         raise
     print(f"{cfg.name}: {cfg.reference.kind.value} on {Path(result.meta.get('model', '')).name}, "
           f"{cfg.run.duration:g} s at {1 / cfg.run.control_dt:g} Hz, sensors {cfg.sensors.suite.value}")  # fmt: skip
-    print(summary_table(result))
+    print(summary_table(result, fault))
     print(f"run directory: {result.run_dir.path}")
     after_flight(vopts, ob, result.run_dir.path)
     return 0

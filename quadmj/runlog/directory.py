@@ -257,6 +257,7 @@ class RunDir:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.meta: dict = {}
+        self.extra: dict = {}  # the caller's own meta.json entries (add_meta), carried by every write
 
     @classmethod
     def create(cls, base: Path | None, label: str) -> RunDir:
@@ -295,9 +296,19 @@ class RunDir:
         return cls(p)
 
     def write_meta(self, meta: dict) -> None:
-        """Write ``meta.json`` (first, with ``status: running`` unless given)."""
-        self.meta = {"status": "running", **meta}
+        """Write ``meta.json`` (first, with ``status: running`` unless given), with the :meth:`add_meta` entries."""
+        self.meta = {"status": "running", **meta, **self.extra}
         _atomic_write(self.path / "meta.json", dumps(self.meta).encode())
+
+    def add_meta(self, entries: dict) -> None:
+        """Entries of the caller's own that ``meta.json`` carries beside the writer's, from its first write on.
+
+        ``quadmj fly --fault`` records its fault spec so: the flight writes ``meta.json`` itself, and a run killed
+        mid-air must still say which fault it flew. Written at once when ``meta.json`` exists already.
+        """
+        self.extra.update(entries)
+        if self.meta:
+            self.write_meta(self.meta)
 
     def set_status(self, status: str, error: str | None = None) -> None:
         """Record how the run ended in ``meta.json``."""

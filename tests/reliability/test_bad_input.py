@@ -295,6 +295,8 @@ def test_corrupt_meta_json(tmp_path) -> None:
         (["--fault", "earthquake@3"], r"--fault 'earthquake@3': cannot parse 'earthquake@3'; expected none \|"),
         (["--fault", "rotor:9@0.5x0.8"], r"faults\.rotor_index must be in 0\.\.3, got 9"),
         (["--fault", "gust@5+1"], r"starts at 5 s, not before the end of the 1 s flight"),
+        # A later term of a compound spec was not checked (only the earliest onset): it silently never happened.
+        (["--fault", "wind:1,0,0&gust@5+1"], r"--fault 'wind:1,0,0&gust@5\+1': 'gust@5\+1' starts at 5 s, not before"),
         (["--seeds", "3..1"], r"--seeds '3\.\.1': range 3\.\.1 is empty"),
         (["--seed", "3"], r"quadmj sweep takes --seeds A\.\.B, not --seed"),
         (["--workers", "0"], r"--workers must be >= 1, got 0"),
@@ -307,6 +309,48 @@ def test_bad_sweep_options_are_refused_before_any_cluster(capsys, tmp_path, argv
     one_line_exit_2(capsys, ["sweep", "hover", "--seeds", "0..1", "--duration", "1", "--quiet", "--out", str(out),
                              *argv], pattern)  # fmt: skip
     assert not out.exists()  # refused before a sweep directory (or a cluster) exists
+
+
+# ---------------------------------------------------------------------------------------------- one flight's fault
+FAULT_SYNTAX_RE = r"expected none \| rotor:I@TxS \| dropout@T\+D"
+BAD_FLIGHT_FAULTS = [
+    (["--fault", "earthquake@3"], rf"--fault 'earthquake@3': cannot parse 'earthquake@3'; {FAULT_SYNTAX_RE}"),
+    (["--fault", ""], r"--fault: empty spec; expected none"),
+    (["--fault", "rotor:0@0.2x1.5"], r"--fault 'rotor:0@0\.2x1\.5': the remaining thrust fraction must be in \[0, 1\]"),
+    (["--fault", "wind:nan,0,0"], r"--fault 'wind:nan,0,0': wind must be finite, got 'nan'"),
+    (["--fault", "wind:1,0,0&wind:0,1,0"], r"sets faults\.wind twice"),
+    (["--fault", "rotor:9@0.2x0.8"], r"faults\.rotor_index must be in 0\.\.3, got 9"),  # the airframe's rotors
+    # A flight has one fault arm: repeated --fault is refused (in a sweep it is two arms), not joined.
+    (["--fault", "none", "--fault", "wind:1,0,0"],
+     r"--fault given 2 times: a flight has one fault arm; join faults with & \(--fault 'none&wind:1,0,0'\)"),
+    (["--fault", "campaign"], r"--fault campaign is the sweep's set of arms"),
+    (["--fault", "wind:1,0,0", "--set", "faults.wind=[0.0, 1.0, 0.0]"],
+     r"--fault 'wind:1,0,0' sets faults\.wind, which --set sets too: drop one"),
+]  # fmt: skip
+FAULT_IDS = ["syntax", "empty", "fraction", "nan", "twice-in-one", "rotor-index", "repeated", "campaign", "clash"]
+
+
+@pytest.mark.parametrize(("argv", "pattern"), [
+    *BAD_FLIGHT_FAULTS,
+    (["--fault", "gust@1+0.5"], r"--fault 'gust@1\+0\.5' starts at 1 s, not before the end of the 1 s flight"),
+], ids=[*FAULT_IDS, "after-the-end"])  # fmt: skip
+def test_bad_fault_of_one_flight(capsys, tmp_path, argv, pattern) -> None:
+    """``quadmj fly --fault``: the sweep's language, refused in one line before any run directory exists."""
+    one_line_exit_2(capsys, [*FLY, "--out", str(tmp_path / "r"), *argv], pattern)
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(("argv", "pattern"), [
+    *BAD_FLIGHT_FAULTS,
+    (["--fault", "rotor:0@5x0.8"], r"--fault 'rotor:0@5x0\.8' starts at 5 s, not before the end of the 4\.5 s"),
+], ids=[*FAULT_IDS, "after-the-end"])  # fmt: skip
+def test_bad_fault_of_a_convex_flight(capsys, tmp_path, argv, pattern, monkeypatch) -> None:
+    """``quadmj fly convex --fault``: refused before the plan is solved (the flight lasts --tf + 1.5 s = 4.5 s)."""
+    import quadmj.cli.convex as cc
+
+    monkeypatch.setattr(cc, "make_plan", lambda *a, **k: pytest.fail("refused only after planning"))
+    one_line_exit_2(capsys, ["fly", "convex", "--quiet", "--no-rrd", "--out", str(tmp_path / "r"), *argv], pattern)
+    assert not (tmp_path / "r").exists()
 
 
 def test_a_scheduler_address_that_is_not_a_scheduler(capsys, tmp_path) -> None:
@@ -740,19 +784,19 @@ def test_a_run_directory_always_ends_with_a_status(tmp_path, hover_setup, entrie
     assert meta["status"] == metrics["status"] == "error"
     assert re.search(message, meta["error"]) and meta["error"] == metrics["error"]
     assert meta["config"]["faults"] == to_dict(bad.cfg)["faults"] and meta["seed"] == 0
-    with pytest.raises(RunLogError, match=r"log\.npz: missing \(run status: error\)"):
+    with pytest.raises(RunLogError, match=r"/log: missing \(run status: error\)"):
         load_run(run)
 
 
 def test_an_error_while_finishing_marks_the_run(tmp_path, hover_setup, monkeypatch) -> None:
     """An exception after meta.json said ``running`` (e.g. numerics while writing up) leaves ``status: error``."""
-    import quadmj.sim as sim
     from quadmj.cli.flight import fly_setup
+    from quadmj.metrics import MetricsAccumulator
 
     def broken(*a, **k):
         raise np.linalg.LinAlgError("Singular matrix")
 
-    monkeypatch.setattr(sim, "compute_metrics", broken)
+    monkeypatch.setattr(MetricsAccumulator, "result", broken)  # the flight's metrics, computed once it has ended
     with pytest.raises(np.linalg.LinAlgError):
         fly_setup(hover_setup, str(tmp_path / "r"), rrd=False)
     meta = json.loads((tmp_path / "r" / "meta.json").read_text())

@@ -103,6 +103,16 @@ def test_fault_after_the_flight_and_bad_rotor_are_refused_before_flying() -> Non
         preflight(tasks)
 
 
+def test_every_timed_term_must_start_before_the_end() -> None:
+    """A compound spec's onset is its earliest term (0 with a wind); each timed term is checked on its own."""
+    f = parse_fault("wind:1,0,0&rotor:0@3x0.5&dropout@1+0.5")
+    assert f.onset == 0.0 and f.timed == (("rotor:0@3x0.5", 3.0), ("dropout@1+0.5", 1.0))
+    f.check_within(3.5)
+    with pytest.raises(ConfigError, match=r"'rotor:0@3x0\.5' starts at 3 s, not before the end of the 3 s flight"):
+        f.check_within(3.0)
+    parse_fault("wind:1,0,0&gyro-bias:0.01,0,0").check_within(1e-3)  # nothing timed: nothing to miss
+
+
 @pytest.mark.parametrize(
     ("text", "seeds"), [("0..3", [0, 1, 2, 3]), ("5", [5]), ("0..2,9", [0, 1, 2, 9]), ("7,3", [7, 3])]
 )

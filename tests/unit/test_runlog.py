@@ -130,3 +130,17 @@ def test_the_probe_reads_only_the_table_of_contents(run_dir) -> None:
     del log["ref"]
     _rewrite(run_dir, log)
     assert "lacks the arrays ['ref']" in probe_run(run_dir)
+
+
+def test_add_meta_entries_are_in_every_meta_json_write(tmp_path) -> None:
+    """The caller's entries (``fly --fault``) are in the flight's first meta.json and survive each status change."""
+    rd = RunDir.at(tmp_path / "r")
+    rd.add_meta({"fault": {"label": "wind:1,0,0"}})
+    assert not (tmp_path / "r" / "meta.json").exists()  # nothing written before the flight writes its own
+    rd.write_meta({"scenario": "hover"})
+    meta = json.loads((tmp_path / "r" / "meta.json").read_text())
+    assert meta == {"status": "running", "scenario": "hover", "fault": {"label": "wind:1,0,0"}}
+    rd.set_status("ok")
+    assert json.loads((tmp_path / "r" / "meta.json").read_text())["fault"] == {"label": "wind:1,0,0"}
+    rd.add_meta({"note": 1})  # after the first write: written at once
+    assert json.loads((tmp_path / "r" / "meta.json").read_text())["note"] == 1

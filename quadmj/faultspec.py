@@ -1,0 +1,194 @@
+"""The fault language: ``--fault`` text to config overrides, for one flight (``quadmj fly``) or a sweep's arms.
+
+Fault specs (``--fault``; join several with ``&``, e.g. ``rotor:0@5x0.8&wind:2,0,0``; for ``quadmj sweep``,
+``campaign`` stands for :data:`CAMPAIGN`, every kind below once):
+
+======================  =====================================================================
+``none``                the baseline
+``rotor:I@TxS``         rotor I keeps fraction S of its thrust from t = T s (faults.rotor_*)
+``dropout@T+D``         no motion capture for D s from T s (faults.mocap_dropout_*)
+``stuck@T+D``           motion capture repeats its last reading for D s (faults.mocap_stuck_*)
+``glitch@T:X,Y,Z``      one motion-capture position sample offset by (X, Y, Z) m (faults.mocap_glitch*)
+``gust@T+D:X,Y,Z``      1 - cos gust peaking at (X, Y, Z) m/s, D s long (faults.gust_*)
+``wind:X,Y,Z``          steady wind [m/s] (faults.wind)
+``accel-bias:X,Y,Z``    constant accelerometer bias [m/s^2] (sensors.accel_bias)
+``gyro-bias:X,Y,Z``     constant gyro bias [rad/s] (sensors.gyro_bias)
+``rotor-noise:S``       rotor command noise 1-sigma [N] (noise.rotor_sigma)
+======================  =====================================================================
+
+A spec only names overrides (``section.key=value``, TOML values) of the scenario; they are validated like
+``--set`` when the flight's config is loaded (``quadmj fly``) or the tasks are built
+(:func:`quadmj.campaign.tasks.build_tasks`). :meth:`FaultSpec.check_within` refuses a term that would start at
+or after the end of the flight (it would silently never happen). The module imports nothing but the errors,
+so the CLI's ``fly`` reads the language without the campaign package; :mod:`quadmj.campaign` re-exports it.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from quadmj.errors import ConfigError
+
+__all__ = ["FaultSpec", "FAULT_SYNTAX", "CAMPAIGN", "parse_fault", "parse_faults"]
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+FAULT_SYNTAX = (
+    "none | rotor:I@TxS | dropout@T+D | stuck@T+D | glitch@T:X,Y,Z | gust@T+D:X,Y,Z | wind:X,Y,Z | "
+    "accel-bias:X,Y,Z | gyro-bias:X,Y,Z | rotor-noise:S (join with &)"
+)
+
+# The standard campaign (``--fault campaign``): every fault kind once, timed faults at 5 s.
+CAMPAIGN = (
+    "none", "rotor:0@5x0.8", "rotor:0@5x0.65", "dropout@5+0.5", "stuck@5+0.5", "glitch@5:1,0,0",
+    "accel-bias:0.7,0,0", "gyro-bias:0.01,0,0", "gust@5+1:3,0,0", "wind:2,0,0", "rotor-noise:0.05",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One arm of a campaign: a named fault and the config overrides that produce it.
+
+    Attributes
+    ----------
+    label : str
+        The spec as written (``none`` for the baseline); the ``fault`` column of the results.
+    overrides : tuple of str
+        ``section.key=value`` entries (TOML values) applied on top of the scenario.
+    onset : float
+        When the fault starts [s] (0 for faults present from the start: wind, biases, noise).
+    timed : tuple of (str, float)
+        Each timed term (rotor, dropout, stuck, glitch, gust) with its start time [s], in the order written.
+    """
+
+    label: str
+    overrides: tuple[str, ...] = ()
+    onset: float = 0.0
+    timed: tuple[tuple[str, float], ...] = ()
+
+    def check_within(self, duration: float) -> None:
+        """Refuse a timed term that starts at or after the end of a ``duration`` s flight.
+
+        Raises
+        ------
+        ConfigError
+            Naming the term and its start time (such a fault would never happen, and no one would be told).
+        """
+        for term, t in self.timed:
+            if t >= duration:
+                what = "" if term == self.label else f": {term!r}"
+                raise ConfigError(f"--fault {self.label!r}{what} starts at {t:g} s, not before the end of the "
+                                  f"{duration:g} s flight")  # fmt: skip
+
+
+def _num(text: str, what: str, spec: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ConfigError(f"--fault {spec!r}: {what} {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise ConfigError(f"--fault {spec!r}: {what} must be finite, got {text!r}")
+    return v
+
+
+def _vec(text: str, what: str, spec: str) -> str:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise ConfigError(f"--fault {spec!r}: {what} must be X,Y,Z, got {text!r}")
+    return "[" + ", ".join(repr(_num(p, what, spec)) for p in parts) + "]"
+
+
+def _time(text: str, what: str, spec: str) -> float:
+    v = _num(text, what, spec)
+    if v < 0:
+        raise ConfigError(f"--fault {spec!r}: {what} must be >= 0 s, got {v}")
+    return v
+
+
+def _duration(text: str, spec: str) -> float:
+    v = _num(text, "duration", spec)
+    if not v > 0:
+        raise ConfigError(f"--fault {spec!r}: duration must be > 0 s, got {v}")
+    return v
+
+
+def _timed(t: float, *entries: tuple[str, str | None]) -> tuple[list[str], float]:
+    """Overrides ``faults.<key>=<TOML value>`` of the entries given (value None: left out), onset ``t`` [s]."""
+    return [f"faults.{k}={v}" for k, v in entries if v is not None], t
+
+
+def _parse_one(part: str, spec: str) -> tuple[list[str], float]:
+    """Overrides and onset [s] of one fault term."""
+    if part == "none":
+        return [], 0.0
+    if m := re.fullmatch(rf"rotor:(\d+)@({_NUM})x({_NUM})", part):
+        t = _time(m[2], "start time", spec)
+        s = _num(m[3], "thrust fraction", spec)
+        if not 0 <= s <= 1:
+            raise ConfigError(f"--fault {spec!r}: the remaining thrust fraction must be in [0, 1], got {s}")
+        return [f"faults.rotor_index={int(m[1])}", f"faults.rotor_start={t!r}", f"faults.rotor_scale={s!r}"], t
+    if m := re.fullmatch(rf"(dropout|stuck)@({_NUM})(?:\+({_NUM}))?", part):
+        key = "mocap_dropout" if m[1] == "dropout" else "mocap_stuck"
+        t = _time(m[2], "start time", spec)
+        dur = None if m[3] is None else repr(_duration(m[3], spec))
+        return _timed(t, (f"{key}_start", repr(t)), (f"{key}_duration", dur))
+    if m := re.fullmatch(rf"glitch@({_NUM})(?::(.+))?", part):
+        t = _time(m[1], "glitch time", spec)
+        off = None if m[2] is None else _vec(m[2], "glitch offset", spec)
+        return _timed(t, ("mocap_glitch_time", repr(t)), ("mocap_glitch", off))
+    if m := re.fullmatch(rf"gust@({_NUM})(?:\+({_NUM}))?(?::(.+))?", part):
+        t = _time(m[1], "gust start", spec)
+        dur = None if m[2] is None else repr(_duration(m[2], spec))
+        speed = None if m[3] is None else _vec(m[3], "gust speed", spec)
+        return _timed(t, ("gust_start", repr(t)), ("gust_duration", dur), ("gust_speed", speed))
+    if m := re.fullmatch(r"(wind|accel-bias|gyro-bias):(.+)", part):
+        key = {"wind": "faults.wind", "accel-bias": "sensors.accel_bias", "gyro-bias": "sensors.gyro_bias"}[m[1]]
+        return [f"{key}={_vec(m[2], m[1], spec)}"], 0.0
+    if m := re.fullmatch(r"rotor-noise:(.+)", part):
+        s = _num(m[1], "rotor noise sigma", spec)
+        if s < 0:
+            raise ConfigError(f"--fault {spec!r}: rotor noise sigma must be >= 0 N, got {s}")
+        return [f"noise.rotor_sigma={s!r}"], 0.0
+    raise ConfigError(f"--fault {spec!r}: cannot parse {part!r}; expected {FAULT_SYNTAX}")
+
+
+def parse_faults(specs: Sequence[str]) -> list[FaultSpec]:
+    """Parse ``--fault`` options (``campaign`` expands to :data:`CAMPAIGN`; none given: the baseline only)."""
+    out: list[str] = []
+    for s in specs or ["none"]:
+        out += CAMPAIGN if s.strip() == "campaign" else [s]
+    return [parse_fault(s) for s in out]
+
+
+def parse_fault(spec: str) -> FaultSpec:
+    """Parse a fault spec (see the module docstring) into its config overrides.
+
+    Raises
+    ------
+    ConfigError
+        Unknown syntax, non-finite numbers, negative times, a thrust fraction outside [0, 1].
+    """
+    text = spec.strip()
+    if not text:
+        raise ConfigError(f"--fault: empty spec; expected {FAULT_SYNTAX}")
+    overrides: list[str] = []
+    onsets: list[float] = []
+    timed: list[tuple[str, float]] = []
+    for part in text.split("&"):
+        part = part.strip()
+        over, onset = _parse_one(part, text)
+        overrides += over
+        if part != "none":
+            onsets.append(onset)
+        if "@" in part:  # the timed kinds are written KIND@T...
+            timed.append((part, onset))
+    keys = [o.split("=", 1)[0] for o in overrides]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise ConfigError(f"--fault {text!r}: sets {', '.join(dup)} twice")
+    onset = min(onsets) if onsets else 0.0
+    # Always-on terms (wind, bias, noise) start at 0 s, so a mixed spec's onset is 0.
+    return FaultSpec(text, tuple(overrides), onset, tuple(timed))
