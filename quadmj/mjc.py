@@ -32,6 +32,7 @@ __all__ = [
     "mj_Euler",
     "mj_implicit",
     "mjd_transitionFD",
+    "mj_inverse",
     "mj_solveM",
     "mj_differentiatePos",
     "mj_integratePos",
@@ -67,6 +68,7 @@ mj_Euler = types.ExternalFunction("mj_Euler", _void(_p, _p))
 mj_implicit = types.ExternalFunction("mj_implicit", _void(_p, _p))
 # void mjd_transitionFD(m, d, mjtNum eps, mjtBool flg_centered, mjtNum* A, mjtNum* B, mjtNum* C, mjtNum* D)
 mjd_transitionFD = types.ExternalFunction("mjd_transitionFD", _void(_p, _p, _f, types.uint8, _p, _p, _p, _p))
+mj_inverse = types.ExternalFunction("mj_inverse", _void(_p, _p))
 # void mj_solveM(m, d, mjtNum* x, const mjtNum* y, int n)
 mj_solveM = types.ExternalFunction("mj_solveM", _void(_p, _p, _p, _p, _i))
 # void mj_differentiatePos(m, mjtNum* qvel, mjtNum dt, const mjtNum* qpos1, const mjtNum* qpos2)

@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.plant import Plant, _skew
+from quadmj.plant.compiled import inverse_rows
 
 __all__ = [
     "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
@@ -349,6 +350,7 @@ class ReferenceSource:
         # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
         self.yaw0 = float(self._yaw(dt * np.arange(-2, 3))[2])
         self._data = mujoco.MjData(plant.model)
+        self._screen = _ContactScreen(plant)
 
     def _yaw(self, tt: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
         flat = self.flat
@@ -429,7 +431,11 @@ class ReferenceSource:
             wrench_b = np.concatenate([vb, w], axis=1) @ Dm.T
             f_drag_w = np.einsum("nij,nj->ni", Rm, wrench_b[:, :3])
             tau_drag_o = wrench_b[:, 3:] + np.cross(c, wrench_b[:, :3])
-            for k in range(len(tt)):
+            rows = [np.ascontiguousarray(x, dtype=float) for x in (p_o, quat, v_o, w, a_o, alpha)]
+            inverse_rows(m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, qa, da, *rows, qfrc)
+            # Rows where the vehicle could touch something: inverse dynamics again through the bindings, which
+            # see the contacts (the compiled pass cannot read their count); a contact refuses the reference.
+            for k in self._screen.rows(rows[0]):
                 d.qpos[qa : qa + 3] = p_o[k]
                 d.qpos[qa + 3 : qa + 7] = quat[k]
                 d.qvel[da : da + 3] = v_o[k]
@@ -439,7 +445,6 @@ class ReferenceSource:
                 mujoco.mj_inverse(m, d)
                 if d.ncon:
                     _refuse_contact(m, d, float(tt[k]), p_o[k])
-                qfrc[k] = d.qfrc_inverse
             # What the rotors must supply = inverse-dynamics force minus the rotor drag (MuJoCo's passive
             # fluid forces are already inside qfrc_inverse).
             F = qfrc[:, da : da + 3] - f_drag_w
@@ -485,6 +490,71 @@ class ReferenceSource:
             t=t, dt=dt, state=state, u=U, acc=a_o[rows].copy(), tilt=tilt, kind=flat.kind, params=flat.params,
             residual=residual,
         )  # fmt: skip
+
+
+class _ContactScreen:
+    """Which reference rows could put the vehicle in contact: a conservative test, so only those rows are checked.
+
+    The vehicle (the free body's subtree) fits in a sphere of radius ``R`` about its body origin, whatever its
+    attitude. A geom it may collide with (by the contype / conaffinity masks or an explicit ``<pair>``) that sits
+    on a body without joints is fixed in the world: a row is a candidate when the sphere comes within the geom's
+    bounding radius and both margins (a plane: within ``R`` plus the margins of its positive side, or below it).
+    A model where such a geom can move, or whose vehicle has an unbounded geom, makes every row a candidate.
+    """
+
+    def __init__(self, plant: Plant) -> None:
+        m = plant.model
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        root = plant.body_id
+
+        def in_vehicle(b: int) -> bool:
+            while b > 0:
+                if b == root:
+                    return True
+                b = int(m.body_parentid[b])
+            return False
+
+        def fixed(b: int) -> bool:
+            while b > 0:
+                if m.body_jntnum[b] > 0 or m.body_mocapid[b] >= 0:
+                    return False
+                b = int(m.body_parentid[b])
+            return True
+
+        veh = [g for g in range(m.ngeom) if in_vehicle(int(m.geom_bodyid[g]))]
+        pairs = {(int(a), int(b)) for a, b in zip(m.pair_geom1, m.pair_geom2, strict=True)}
+        pairs |= {(b, a) for a, b in pairs}
+
+        def collides(g: int) -> bool:
+            return any(
+                (m.geom_contype[g] & m.geom_conaffinity[v]) or (m.geom_contype[v] & m.geom_conaffinity[g])
+                or (g, v) in pairs for v in veh
+            )  # fmt: skip
+
+        others = [g for g in range(m.ngeom) if not in_vehicle(int(m.geom_bodyid[g])) and collides(g)]
+        plane = int(mujoco.mjtGeom.mjGEOM_PLANE)
+        self.every_row = any(m.geom_type[v] == plane or m.geom_rbound[v] <= 0 for v in veh) or not all(
+            fixed(int(m.geom_bodyid[g])) for g in others)  # fmt: skip
+        x0 = d.xpos[root]
+        vm = max((float(m.geom_margin[v]) for v in veh), default=0.0)
+        self.R = max((float(np.linalg.norm(d.geom_xpos[v] - x0) + m.geom_rbound[v]) for v in veh), default=0.0) + vm
+        self.planes = [(d.geom_xmat[g].reshape(3, 3)[:, 2].copy(), d.geom_xpos[g].copy(), float(m.geom_margin[g]))
+                       for g in others if m.geom_type[g] == plane]  # fmt: skip
+        self.spheres = [(d.geom_xpos[g].copy(), float(m.geom_rbound[g] + m.geom_margin[g]))
+                        for g in others if m.geom_type[g] != plane]  # fmt: skip
+
+    def rows(self, origins: np.ndarray) -> np.ndarray:
+        """Indices of the rows (body origins (N, 3) [m, world]) where a contact cannot be ruled out."""
+        if self.every_row:
+            return np.arange(len(origins))
+        near = np.zeros(len(origins), dtype=bool)
+        slack = 1e-6  # [m], beyond rounding
+        for n, p0, margin in self.planes:
+            near |= (origins - p0) @ n < self.R + margin + slack
+        for c, r in self.spheres:
+            near |= np.linalg.norm(origins - c, axis=1) < self.R + r + slack
+        return np.flatnonzero(near)
 
 
 def _allocate(plant: Plant, W: np.ndarray, rhs: np.ndarray) -> np.ndarray:

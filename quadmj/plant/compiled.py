@@ -24,6 +24,7 @@ __all__ = [
     "set_state",
     "get_state",
     "apply_drag",
+    "inverse_rows",
 ]
 
 
@@ -200,3 +201,31 @@ def apply_drag(
         drag_wrench(qpos[qa + 3 : qa + 7], qvel[va : va + 3], qvel[va + 3 : va + 6], wind, D, xfrc)
     else:
         xfrc[:] = 0.0
+
+
+@njit(nogil=True)  # releases the GIL: the gain window's worker computes references while the loop flies
+def inverse_rows(
+    mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, qfrc_inverse: np.ndarray, qa: int,
+    va: int, p: np.ndarray, quat: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray, alpha: np.ndarray,
+    out: np.ndarray,
+) -> None:  # fmt: skip
+    """``mj_inverse`` at every row: free-joint pose ``(p, quat)``, twist ``(v, w)`` and its rate ``(a, alpha)``.
+
+    Rows are world position [m], quaternion (w, x, y, z), world velocity [m/s], body rates [rad/s], world
+    acceleration [m/s^2] and body angular acceleration [rad/s^2]; ``out`` (N, nv) receives ``qfrc_inverse``.
+    The other joints stay where the data holds them. (Contacts are the caller's: :mod:`quadmj.reference`
+    refuses a reference along which the vehicle touches anything.)
+    """
+    nv = out.shape[1]
+    for k in range(p.shape[0]):
+        for i in range(3):
+            qpos[qa + i] = p[k, i]
+            qvel[va + i] = v[k, i]
+            qvel[va + 3 + i] = w[k, i]
+            qacc[va + i] = a[k, i]
+            qacc[va + 3 + i] = alpha[k, i]
+        for i in range(4):
+            qpos[qa + 3 + i] = quat[k, i]
+        mjc.mj_inverse(mptr, dptr)
+        for i in range(nv):
+            out[k, i] = qfrc_inverse[i]

@@ -141,3 +141,39 @@ def test_an_infeasible_reference_ahead_is_raised_by_the_feed(os4: Plant) -> None
             feed.get()
     finally:
         feed.close()
+
+
+def test_the_contact_screen_never_misses_a_contact(tmp_path) -> None:
+    """The compiled inverse dynamics cannot see contacts; the screen picks the rows that could have one. Over random
+    poses near and far from the floor, every pose MuJoCo finds in contact is among them, and far rows are not.
+    (The shipped OS4's geoms do not collide at all: here every geom of its scene is made to.)"""
+    import mujoco
+
+    from quadmj.reference import _ContactScreen
+
+    spec = mujoco.MjSpec.from_file(Plant.from_path("os4").source)
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 1, 1
+    f = tmp_path / "colliding.xml"
+    f.write_text(spec.to_xml())
+    os4 = Plant.from_path(str(f))
+    screen = _ContactScreen(os4)
+    assert not screen.every_row
+    rng = np.random.default_rng(7)
+    n = 3000
+    p = np.c_[rng.uniform(-3, 3, (n, 2)), rng.uniform(-0.3, 2.0, n)]
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    m, d = os4.model, mujoco.MjData(os4.model)
+    qa = os4.qpos_adr
+    touching = []
+    for k in range(n):
+        d.qpos[qa : qa + 3], d.qpos[qa + 3 : qa + 7] = p[k], q[k]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if d.ncon:
+            touching.append(k)
+    flagged = set(screen.rows(p).tolist())
+    assert touching and set(touching) <= flagged
+    assert len(flagged) < 0.5 * n  # it screens: most rows are far from everything
+    assert not np.any(np.isin(np.flatnonzero(p[:, 2] > 1.0), list(flagged)))
