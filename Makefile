@@ -14,13 +14,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
-# Debian packages the browser and rendering tests need; installed only when absent.
+# Debian packages the browser and rendering tests need (and gcc, which builds quadmj plan --codegen's C sources in
+# their test; cmake comes from PyPI with cvxpygen); installed only when absent.
 sysdeps:
 	@need=""; \
 	command -v chromium >/dev/null || need="$$need chromium"; \
 	[ -e /usr/lib/x86_64-linux-gnu/libOSMesa.so.8 ] || [ -e /usr/lib/aarch64-linux-gnu/libOSMesa.so.8 ] || need="$$need libosmesa6"; \
 	[ -e /usr/lib/x86_64-linux-gnu/libEGL.so.1 ] || [ -e /usr/lib/aarch64-linux-gnu/libEGL.so.1 ] || need="$$need libegl1 libgl1"; \
 	command -v ffmpeg >/dev/null || need="$$need ffmpeg"; \
+	command -v gcc >/dev/null || need="$$need gcc"; \
 	if [ -n "$$need" ]; then \
 	  echo "installing Debian packages:$$need"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$need >/dev/null; \

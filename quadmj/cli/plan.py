@@ -19,7 +19,7 @@ from quadmj.guidance.limits import DEFAULT_SPEED_MAX, DEFAULT_TILT_MAX_DEG, Limi
 from quadmj.guidance.obstacles import parse_obstacle
 from quadmj.guidance.plan import Plan
 from quadmj.guidance.seed_fuel import ALPHA_MIN, DEFAULT_ALPHA
-from quadmj.runlog import check_out_file
+from quadmj.runlog import check_out_dir, check_out_file
 
 __all__ = ["register", "run", "MAX_NODES"]
 
@@ -60,6 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"seed-fuel: fuel rate α [kg/(N s)], >= {ALPHA_MIN:g} (default {DEFAULT_ALPHA:g})")  # fmt: skip
     p.add_argument("--out", required=True, help="plan JSON to write")
     p.add_argument("--plot", default=None, metavar="PNG", help="also write a figure of the path and thrust")
+    p.add_argument("--codegen", default=None, metavar="DIR",
+                   help="also write C sources of this problem for an embedded target (CVXPYgen + QOCO; a new or "
+                   "empty DIR, with a README: build, parameters, units)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -101,6 +104,16 @@ def _make_parent(path: str, option: str) -> None:
         raise ConfigError(f"{option} {path}: cannot create {parent}: {exc.strerror or exc}") from None
 
 
+def _check_codegen(args: argparse.Namespace) -> None:
+    """Refuse ``--codegen`` where it cannot apply, and a DIR that could not be written, before the solve."""
+    if args.obstacle:
+        raise ConfigError("--codegen writes the convex problem; keep-out zones are solved by SCvx, a sequence of "
+                          "them: drop --obstacle")  # fmt: skip
+    if args.objective not in ("energy", "fuel"):
+        raise ConfigError(f"--codegen writes the energy or fuel problem, not {args.objective}")
+    check_out_dir(args.codegen, "--codegen")
+
+
 def run(args: argparse.Namespace) -> int:
     """Plan, write ``--out`` (and ``--plot``), print one summary line; exit 0."""
     start, goal = parse_vec3("start", args.start), parse_vec3("goal", args.goal)
@@ -116,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--plot {args.plot} and --out {args.out} name the same file: the figure would "
                               "overwrite the plan; give the figure its own name (e.g. plan.png)")  # fmt: skip
         _check_figure_format(args.plot)
+    if args.codegen is not None:
+        _check_codegen(args)
     if args.tf is not None and not (math.isfinite(args.tf) and args.tf > 0):
         raise ConfigError(f"--tf must be a finite time > 0 s, got {args.tf}")
     obstacles = [parse_obstacle(s) for s in args.obstacle]
@@ -139,6 +154,13 @@ def run(args: argparse.Namespace) -> int:
 
         _make_parent(args.plot, "--plot")
         plot_plan(plan, args.plot)
+    if args.codegen is not None:
+        from quadmj.guidance.codegen import write_codegen
+
+        gen = write_codegen(args.codegen, lim, args.nodes, start, goal, plan.tf, v0, vf, objective=args.objective,
+                            hold=args.hold)  # fmt: skip
+        print(f"codegen: C sources of the {args.nodes}-interval {args.objective} re-planning problem "
+              f"({len(gen.parameters)} parameters) -> {gen.directory} (how to build: its README.md)")  # fmt: skip
     units = {"energy": "N^1.5 s", "fuel": "N s", "seed-fuel": "N s"}[args.objective]
     print(
         f"plan: {plan.objective}, t_f = {plan.tf:.3f} s ({how}), {plan.nodes + 1} knots, cost {plan.cost:.5g} {units}, "
