@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from quadmj.errors import GuidanceError, GuidanceInfeasible
+from quadmj.guidance.free_tf import FreeTfResult, plan_free_tf
 from quadmj.guidance.ipm import STATUS, ipm_solve
 from quadmj.guidance.lcvx import (
     DEFAULT_NODES,
@@ -222,6 +223,8 @@ class Replanner:
         vf: Sequence[float] = (0.0, 0.0, 0.0),
         j0: Sequence[float] | None = None,
         warm_start: bool = False,
+        fallback: bool = True,
+        explain: bool = True,
     ) -> Replan:
         """Plan from position ``r0``, velocity ``v0`` and acceleration ``a0`` to ``goal`` at ``vf`` in ``tf``.
 
@@ -243,6 +246,12 @@ class Replanner:
             Start the interior point from the last fast solution's thrusts (same start pinning), re-sampled on
             the new knots as if the old plan had been flown for ``t_f,old - t_f`` (a shrinking horizon).
             Measured along a re-planned flight it saves 1-2 of ~11 iterations.
+        fallback : bool
+            When the fast path's answer fails a check, solve with cvxpy + Clarabel (default). False raises
+            :class:`~quadmj.errors.GuidanceInfeasible` naming the failed check instead: a search over ``t_f``
+            (:meth:`solve_free_tf`) treats such a point as infeasible.
+        explain : bool
+            Let the fallback diagnose an infeasible problem (may cost one more solve at a longer ``t_f``).
 
         Returns
         -------
@@ -289,11 +298,49 @@ class Replanner:
         if plan is not None:
             self._last_x[pin] = (x, tf)
             out = Replan(plan=plan, solver=Solver.IPM, iterations=iters, ms=_since(t_start))
+        elif not fallback:
+            raise GuidanceInfeasible(f"the fast re-planner found no plan in t_f = {tf:.4g} s ({reason})")
         else:
-            fb = self._planner(pin).solve(r0, goal, tf, v0, vf, a0=a0, j0=None if j0 is None else rate)
+            fb = self._planner(pin).solve(r0, goal, tf, v0, vf, a0=a0, explain=explain,
+                                          j0=None if j0 is None else rate)  # fmt: skip
             out = Replan(plan=fb, solver=Solver.CLARABEL, iterations=iters, ms=_since(t_start), fallback=reason)
         self.last = out
         return out
+
+    def solve_free_tf(
+        self,
+        r0: Sequence[float],
+        v0: Sequence[float],
+        a0: Sequence[float] | None,
+        goal: Sequence[float],
+        vf: Sequence[float] = (0.0, 0.0, 0.0),
+        j0: Sequence[float] | None = None,
+        rtol: float = 0.04,
+    ) -> FreeTfResult:
+        """The best ``t_f`` too: :func:`~quadmj.guidance.free_tf.plan_free_tf` with every evaluation on the fast path.
+
+        A ``t_f`` where the fast path finds no checked plan counts as infeasible in the search (no fallback
+        per point: the search only needs to know where plans are). If the fast search finds none at all, the
+        same search runs on cvxpy + Clarabel, which finds the plan or raises the diagnosed
+        :class:`~quadmj.errors.GuidanceInfeasible`.
+
+        Parameters
+        ----------
+        r0, v0, a0, goal, vf, j0
+            As :meth:`solve` (world frame; m, m/s, m/s², m/s³).
+        rtol : float
+            The golden-section search's relative bracket width (see ``plan_free_tf``).
+
+        Returns
+        -------
+        FreeTfResult
+        """
+        fixed = _FixedStart(self, a0, j0)
+        try:
+            return plan_free_tf(fixed, r0, goal, v0, vf, rtol=rtol)
+        except GuidanceInfeasible:
+            slow = self._planner(a0 is not None)
+            return plan_free_tf(_FixedStart(slow, a0, j0), r0, goal, v0, vf, rtol=rtol)
 
     def _plan(self, x, st: _Structure, u_first, r0, v0, goal, vf, tf, t_start) -> tuple[Plan | None, str]:
         """The checked plan from the fast solution, or None and why it is refused."""
@@ -323,6 +370,20 @@ class Replanner:
             cost=cost, lossless_gap=max(gap, 0.0),
         )  # fmt: skip
         return plan, ""
+
+
+class _FixedStart:
+    """``plan_free_tf``'s planner interface (``solve(start, goal, tf, v0, vf, explain)``) for one start thrust."""
+
+    def __init__(self, planner: Replanner | ConvexPlanner, a0, j0) -> None:
+        self.planner, self.a0, self.j0 = planner, a0, j0
+        self.limits, self.objective = planner.limits, planner.objective
+
+    def solve(self, start, goal, tf, v0, vf, explain: bool = True) -> Plan:
+        if isinstance(self.planner, Replanner):
+            out = self.planner.solve(start, v0, self.a0, goal, tf, vf, j0=self.j0, fallback=False)
+            return out.plan
+        return self.planner.solve(start, goal, tf, v0, vf, a0=self.a0, explain=explain, j0=self.j0)
 
 
 class _Structure(NamedTuple):

@@ -22,7 +22,8 @@ only, 0 without); it is factored by a banded Cholesky in ``O(n b²)`` and the si
 eliminated by a 6×6 Schur complement. Nothing here allocates per iteration beyond small work arrays.
 
 Status codes (:data:`STATUS`): 0 converged, 1 iteration limit, 2 numerical failure (a non-positive pivot,
-a non-finite iterate), 3 diverging duals (the sign of an infeasible problem).
+a non-finite iterate), 3 diverging (``s'z`` beyond 1e6, or four steps in a row shorter than 1 % of the
+Newton step: the signs of an infeasible problem; no certificate is claimed).
 """
 
 from __future__ import annotations
@@ -558,6 +559,7 @@ def ipm_solve(
     fac = (L, V, S, kus, kss, np.empty(nu3))
     status = 1
     alpha = 0.0
+    stalled = 0
     it = 0
     pres = dres = gap = fval = 0.0
     for it in range(max_iter + 1):
@@ -601,7 +603,9 @@ def ipm_solve(
         if it == max_iter:
             status = 1
             break
-        if gap > 1e12:
+        if gap > 1e6 or stalled >= 4:
+            # Duals growing without bound while the steps shrink to nothing: the sign of an infeasible problem
+            # for an infeasible-start method (the caller's fallback decides).
             status = 3
             break
         mu = gap / nu
@@ -708,6 +712,7 @@ def ipm_solve(
             b4[i] = -b4[i]
         _newton(prob, scal, fac, b1, b2, b3, b4, dx, dy, dz, ds, work, nref)
         alpha = _STEP * _max_step(nl, nq, s, ds, z, dz, 1.0 / _STEP)
+        stalled = stalled + 1 if alpha < 1e-2 else 0
         for j in range(n):
             x[j] += alpha * dx[j]
         for r in range(6):

@@ -226,3 +226,23 @@ def test_soc_step_is_the_distance_to_the_cone_boundary():
         inside, outside = u + 0.999 * a * d, u + 1.001 * a * d
         assert inside[0] > np.linalg.norm(inside[1:])
         assert outside[0] < np.linalg.norm(outside[1:])
+
+
+def test_free_final_time_on_the_fast_path_finds_clarabels_optimum():
+    from quadmj.guidance.free_tf import plan_free_tf
+
+    fast = Replanner(FLIGHT, nodes=50, warm=False)
+    got = fast.solve_free_tf(START, np.zeros(3), None, GOAL)
+    want = plan_free_tf(ConvexPlanner(FLIGHT, nodes=50), START, GOAL)
+    # The same golden-section points, each solved to 1e-6: the same t_f and cost.
+    assert got.tf == pytest.approx(want.tf, rel=1e-6)
+    assert abs(got.plan.cost - want.plan.cost) <= REL * want.plan.cost
+
+
+def test_without_fallback_a_failed_fast_path_is_reported_not_replaced(monkeypatch):
+    import quadmj.guidance.fast as fast_mod
+
+    fast = Replanner(FLIGHT, nodes=50, warm=False)
+    monkeypatch.setattr(fast_mod, "IPM_MAX_ITER", 3)
+    with pytest.raises(GuidanceInfeasible, match="fast re-planner found no plan"):
+        fast.solve(START, np.zeros(3), np.zeros(3), GOAL, 3.0, fallback=False)
