@@ -35,7 +35,7 @@ from quadmj.cli.planner import FLIGHT_OBJECTIVES, make_plan
 from quadmj.config import ScenarioConfig
 from quadmj.errors import ConfigError, InfeasibleReference, RunLogError
 from quadmj.faultspec import FaultSpec
-from quadmj.guidance.lcvx import DEFAULT_NODES
+from quadmj.guidance.defaults import DEFAULT_NODES
 from quadmj.guidance.limits import Limits
 from quadmj.guidance.obstacles import parse_obstacle
 from quadmj.plant import Plant

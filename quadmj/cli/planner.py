@@ -11,17 +11,21 @@ from what the LQG can follow (:meth:`quadmj.guidance.Limits.for_flight`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from quadmj.errors import ConfigError
-from quadmj.guidance.lcvx import DEFAULT_NODES, ConvexPlanner
-from quadmj.guidance.limits import Limits
-from quadmj.guidance.minsnap import MinSnap
-from quadmj.guidance.obstacles import Obstacle
-from quadmj.guidance.plan import Plan
-from quadmj.guidance.scvx import ScvxPlanner
-from quadmj.guidance.seed_fuel import DEFAULT_ALPHA, SeedFuelPlanner
+from quadmj.guidance.defaults import DEFAULT_ALPHA, DEFAULT_NODES
+
+if TYPE_CHECKING:  # the planners import cvxpy: loaded when a plan is made, not when the CLI starts
+    from quadmj.guidance.lcvx import ConvexPlanner
+    from quadmj.guidance.limits import Limits
+    from quadmj.guidance.minsnap import MinSnap
+    from quadmj.guidance.obstacles import Obstacle
+    from quadmj.guidance.plan import Plan
+    from quadmj.guidance.scvx import ScvxPlanner
+    from quadmj.guidance.seed_fuel import SeedFuelPlanner
 
 __all__ = ["OBJECTIVES", "FLIGHT_OBJECTIVES", "make_planner", "make_plan"]
 
@@ -57,6 +61,10 @@ def make_planner(
     ConfigError
         An unknown objective, or keep-out zones or a zero-order hold with ``seed-fuel``.
     """
+    from quadmj.guidance.lcvx import ConvexPlanner
+    from quadmj.guidance.scvx import ScvxPlanner
+    from quadmj.guidance.seed_fuel import SeedFuelPlanner
+
     if objective == "seed-fuel":
         if obstacles:
             raise ConfigError("--objective seed-fuel is the seed's Problem 4 as written: it has no keep-out zones")
@@ -93,5 +101,7 @@ def make_plan(
         The problem is infeasible or the solver fails (the message gives the cause).
     """
     if objective == "minsnap":
+        from quadmj.guidance.minsnap import MinSnap
+
         return MinSnap([start, goal], tf, v0=v0, vf=vf)
     return make_planner(objective, limits, obstacles, nodes, hold, alpha).solve(start, goal, tf, v0, vf)

@@ -11,14 +11,25 @@
 
 from __future__ import annotations
 
-from quadmj.guidance.free_tf import FreeTfResult, plan_free_tf
-from quadmj.guidance.lcvx import ConvexPlanner, Objective, plan_trajectory
-from quadmj.guidance.limits import Limits, min_time_bound
-from quadmj.guidance.minsnap import MinSnap
-from quadmj.guidance.obstacles import Cylinder, Sphere, parse_obstacle
-from quadmj.guidance.plan import Hold, Plan, Trajectory, propagate
-from quadmj.guidance.scvx import ScvxPlanner, min_clearance
-from quadmj.guidance.seed_fuel import SeedFuelPlanner
+import importlib
+
+# Where each public name lives. Imported on first use (PEP 562): the cone programs import cvxpy, which a
+# flight without guidance never needs.
+_HOME = {
+    "FreeTfResult": "free_tf", "plan_free_tf": "free_tf", "ConvexPlanner": "lcvx", "Objective": "lcvx",
+    "plan_trajectory": "lcvx", "Limits": "limits", "min_time_bound": "limits", "MinSnap": "minsnap",
+    "Cylinder": "obstacles", "Sphere": "obstacles", "parse_obstacle": "obstacles", "Hold": "plan", "Plan": "plan",
+    "Trajectory": "plan", "propagate": "plan", "ScvxPlanner": "scvx", "min_clearance": "scvx",
+    "SeedFuelPlanner": "seed_fuel",
+}  # fmt: skip
+
+
+def __getattr__(name: str):
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module 'quadmj.guidance' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"quadmj.guidance.{home}"), name)
+
 
 __all__ = [
     "ConvexPlanner",

@@ -57,6 +57,7 @@ import cvxpy as cp
 import numpy as np
 
 from quadmj.errors import GuidanceError, GuidanceInaccurate, GuidanceInfeasible
+from quadmj.guidance.defaults import DEFAULT_NODES
 from quadmj.guidance.limits import Limits, as_positive, as_vec3, min_time_bound
 from quadmj.guidance.plan import Hold, Plan, propagate
 
@@ -71,7 +72,6 @@ __all__ = [
     "STATE_TOL_M",
 ]
 
-DEFAULT_NODES = 50
 # Losslessness tolerance relative to ρ2, and how far the solver's knot states may sit from the exact
 # re-integration of its thrust.
 LOSSLESS_RTOL = 1e-6

@@ -60,6 +60,7 @@ import cvxpy as cp
 import numpy as np
 
 from quadmj.errors import GuidanceError, GuidanceInaccurate
+from quadmj.guidance.defaults import ALPHA_MIN, DEFAULT_ALPHA
 from quadmj.guidance.lcvx import (
     DEFAULT_NODES,
     LOSSLESS_RTOL,
@@ -74,12 +75,6 @@ from quadmj.guidance.plan import Hold, Plan, propagate
 
 __all__ = ["SeedFuelPlanner", "DEFAULT_ALPHA", "ALPHA_MIN", "paper_position_step", "fixed_position_step"]
 
-# Fuel rate α [kg/(N s)]: small, so the mass (and the path) barely changes over a flight.
-DEFAULT_ALPHA = 1e-4
-# Below this the mass lost over a flight (α ρ2 t_f, ~1e-11 of a 0.65 kg vehicle) is under the solver's
-# tolerances: Clarabel then reports the problem infeasible or badly scaled, and the words would blame the
-# boundary conditions. α -> 0 is the fuel objective of lcvx, which is what such a request means.
-ALPHA_MIN = 1e-12
 # Problem 4 has no tilt or speed limit; its plans carry these values to say "not constrained".
 UNCONSTRAINED_TILT_DEG = 89.999
 UNCONSTRAINED_SPEED = 1e6
