@@ -454,7 +454,7 @@ def metrics_from_run(run_dir: str | os.PathLike) -> dict:
     RunLogError
         The run cannot be read (as :func:`load_run` says); the first chunk is checked against the schema.
     """
-    from quadmj.metrics import METRICS_ARRAYS, MetricsAccumulator  # scipy.stats: 0.7 s, only when recomputing
+    from quadmj.metrics import METRICS_ARRAYS, MetricsAccumulator  # its scipy import only when recomputing
 
     p = Path(run_dir)
     mp = p / "meta.json"

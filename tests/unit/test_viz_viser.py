@@ -273,7 +273,7 @@ def test_the_picker_switches_only_on_a_pages_choice(obs, runs_folder):
 
     good, bad_log, _ = runs_folder
     obs.set_mode("replay")
-    obs.set_run_options(list(good.values()) + [bad_log], good["b_asked"], {"b_truncated": "log/chunk-000000.parquet: corrupt"})
+    obs.set_run_options(list(good.values()) + [bad_log], good["b_asked"], {"b_truncated": "log: corrupt"})
     assert obs._dd_scenario.value == "b_asked" and obs.take_request() is None
     # The server setting the value (or new options resetting it) is not a choice.
     obs._dd_scenario.value = "c_last"
