@@ -50,7 +50,7 @@ from quadmj.guidance.lcvx import (
     plan_from_core,
     solve_problem,
 )
-from quadmj.guidance.limits import Limits, as_positive
+from quadmj.guidance.limits import Limits, as_positive, as_vec3
 from quadmj.guidance.obstacles import Cylinder, Obstacle, Sphere
 from quadmj.guidance.plan import Hold, Plan
 
@@ -119,7 +119,7 @@ class _Subproblem:
 
     def __init__(self, planner: ScvxPlanner, state_limits: bool) -> None:
         lim, N, n_obs = planner.limits, planner.nodes, len(planner.obstacles)
-        core = self.core = _Core(lim, N, planner.objective, planner.hold, False, False, state_limits)
+        core = self.core = _Core(lim, N, planner.objective, planner.hold, planner.pin_a0, False, state_limits)
         self.p_rbar = cp.Parameter((N + 1, 3), name="rbar")
         self.p_eta = cp.Parameter(nonneg=True, name="eta")
         self.p_m5 = cp.Parameter(nonneg=True, name="5dt^2/48")
@@ -174,6 +174,9 @@ class ScvxPlanner:
     margin : float, optional
         First keep-out margin [m] for every zone; default the half-chord sagitta (module docstring).
         ``0`` relies on the between-knot fix-ups alone.
+    pin_a0 : bool
+        Make the initial acceleration a boundary condition (``a0``, and optionally ``j0``, in :meth:`solve`):
+        a re-plan in flight starts from the current thrust.
     """
 
     def __init__(
@@ -186,7 +189,9 @@ class ScvxPlanner:
         penalty: float = 1e3,
         max_iters: int = 40,
         margin: float | None = None,
+        pin_a0: bool = False,
     ) -> None:
+        self.pin_a0 = bool(pin_a0)
         if not isinstance(limits, Limits):
             raise GuidanceError(f"limits must be a Limits, got {type(limits).__name__}")
         obstacles = tuple(obstacles)
@@ -252,8 +257,27 @@ class ScvxPlanner:
         v0: Sequence[float] = (0.0, 0.0, 0.0),
         vf: Sequence[float] = (0.0, 0.0, 0.0),
         explain: bool = True,
+        a0: Sequence[float] | None = None,
+        j0: Sequence[float] | None = None,
+        guess: Plan | None = None,
     ) -> Plan:
         """Plan around the obstacles from ``start``/``v0`` to ``goal``/``vf`` in ``tf`` seconds.
+
+        Parameters
+        ----------
+        start, goal, v0, vf : sequence of float
+            (3,) boundary positions [m] and velocities [m/s], world frame.
+        tf : float
+            Final time [s].
+        explain : bool
+            On infeasibility of the limits alone, say why.
+        a0, j0 : sequence of float, optional
+            (3,) acceleration [m/s²] and its rate [m/s³] now (``a0`` required with ``pin_a0``; ``j0`` as in
+            :meth:`ConvexPlanner.solve`).
+        guess : Plan, optional
+            Warm start (a re-plan in flight): the first linearization is about this plan's path, sampled on the
+            new knots after ``guess.tf - tf`` seconds of flight (a shrinking horizon), instead of the bent
+            straight line.
 
         Returns
         -------
@@ -269,8 +293,15 @@ class ScvxPlanner:
         GuidanceInaccurate
             No convergence within ``max_iters``.
         """
-        bc = _boundary(start, goal, v0, vf, None, None)
+        if self.pin_a0 and a0 is None:
+            raise GuidanceError("this planner pins the initial acceleration: pass a0")
+        if a0 is not None and not self.pin_a0:
+            raise GuidanceError("a0 is a boundary condition only with pin_a0=True")
+        bc = _boundary(start, goal, v0, vf, a0, None)
         tf = as_positive("t_f", tf)
+        rate = None if j0 is None else as_vec3("j0", j0)
+        if rate is not None and not self.pin_a0:
+            raise GuidanceError("j0 continues the thrust rate from a pinned start: build the planner with pin_a0")
         a, b = bc[0], bc[1]
         lim, N = self.limits, self.nodes
         why = check_boundary(lim, *bc)
@@ -285,9 +316,14 @@ class ScvxPlanner:
         first = [half_chord**2 / (8 * o.radius) if self.margin is None else self.margin for o in self.obstacles]
         self.margins = np.array(first)
         self.sub = self._screen
-        self.sub.set_flight(bc, tf)
+        self.sub.set_flight((*bc, rate), tf)
         self.history = []
-        rbar = self.initial_guess(a, b)
+        if guess is not None:
+            shift = max(0.0, guess.tf - tf)
+            rbar = guess.sample(np.linspace(0.0, tf, N + 1) + shift)[0]
+            rbar[0], rbar[-1] = a, b
+        else:
+            rbar = self.initial_guess(a, b)
         pts = np.vstack([rbar, 0.5 * (rbar[:-1] + rbar[1:])])
         eta = max(2.0 * max(o.radius for o in self.obstacles) + 1.0, float(np.linalg.norm(b - a)))
         eta_max = 10.0 * (float(np.linalg.norm(b - a)) + eta)
@@ -298,7 +334,7 @@ class ScvxPlanner:
         def cause() -> str:
             if not explain:
                 return f"no trajectory meets the limits in t_f = {tf:.3g} s"
-            return explain_infeasible(lim, *bc[:4], tf, None, None, None, extra=" and the trust region")
+            return explain_infeasible(lim, *bc[:4], tf, bc[4], None, None, extra=" and the trust region")
 
         best: Plan | None = None
         self.fixups = 0
@@ -343,7 +379,7 @@ class ScvxPlanner:
                 if self._full is None:
                     self._full = _Subproblem(self, state_limits=True)
                 self.sub = self._full
-                self.sub.set_flight(bc, tf)
+                self.sub.set_flight((*bc, rate), tf)
                 j_bar = math.inf
                 continue
             clear = min_clearance(plan, self.obstacles)
