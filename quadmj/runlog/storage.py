@@ -39,10 +39,11 @@ chunk). New runs never write it. A run directory holding both is read from ``log
 
 Growth
 ------
-Writing keeps one chunk in memory (the caller's) and costs about 3 µs per step of ~130 float64 columns;
-on disk a step takes about 0.6 kB for a quadrotor with IMU and motion capture (snappy; random numbers
-would not compress: 1 kB). :func:`read_arrays` holds the whole log (once: the chunks are copied into
-arrays allocated for the total); :func:`iter_chunks` holds one chunk at a time.
+Writing keeps one chunk in memory (the caller's) and costs 5.7 ms per 2500-step chunk of an OS4 hover
+(20 arrays, 108 numbers per step: 2.3 µs per step), 8 ms for 133 random float64 per step; on disk a step
+of that hover takes 0.64 kB (snappy; random numbers, which do not compress, 1 kB). :func:`read_arrays`
+holds the whole log (once: the chunks are copied into arrays allocated for the total); :func:`iter_chunks`
+holds one chunk at a time (and the Parquet reader's buffers: 40-60 MB of peak RSS whatever the length).
 """
 
 from __future__ import annotations
@@ -208,8 +209,9 @@ class LogWriter:
     Notes
     -----
     Memory: only the chunk being written (the caller's arrays, converted without copy when they are
-    C-contiguous, and the Parquet encoder's buffers). Time: ~8 ms for 2500 steps of 25 arrays, ~130 float64
-    per step (3 µs per step; see the module docstring). Not thread-safe: one flight, one writer.
+    C-contiguous, and the Parquet encoder's buffers). Time: 5.7 ms for 2500 steps of an OS4 hover's 20
+    arrays, 8 ms for 133 random float64 per step (see the module docstring). Writing is synchronous: the
+    caller may reuse its buffers once :meth:`append` returns. Not thread-safe: one flight, one writer.
     """
 
     def __init__(self, run_dir: Path, check: Callable[[Mapping[str, np.ndarray]], None] | None = None) -> None:
