@@ -170,11 +170,12 @@ def bench_all(duration: float = 20.0, sections: tuple[str, ...] = ("loop", "guid
         out["loop"] = bench_loop(duration)
     if "guidance" in sections:
         try:
-            from quadmj.guidance.bench import bench_guidance
+            from quadmj.guidance.bench import bench_guidance, bench_replan
         except ImportError:
             pass
         else:
-            out["guidance"] = bench_guidance()
+            # The offline planners, then re-planning in flight (replan_ms_n50, replan_ms_n100, ..._cvxpy).
+            out["guidance"] = {**bench_guidance(), **bench_replan()}
     if "viewers" in sections:
         try:
             from quadmj.viz.bench import bench_viz
