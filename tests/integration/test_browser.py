@@ -321,7 +321,7 @@ def test_a_live_convex_flight_shows_its_plan_and_thrust_quivers(tmp_path):
         obs.close()
     assert "error" not in box, box.get("error")
     result = box["result"]
-    assert result.status == "ok" and obs.n_updates == len(result.log["t"])
+    assert result.status == "ok" and obs.n_updates == result.metrics["steps"]  # the CLI streams its log: none kept
     if os.environ.get("QUADMJ_UPDATE_DOCS") == "1":
         Image.fromarray(shot.astype(np.uint8)).save(DOCS_CONVEX_SHOT, optimize=True)
         assert DOCS_CONVEX_SHOT.stat().st_size < 300_000
