@@ -46,8 +46,10 @@ __all__ = ["write_rrd", "RerunLiveObserver", "blueprint", "to_xyzw", "rerun_exec
 
 _STEP_ARRAYS = ("t", "state", "est", "ref", "P_pos", "thrust", "energy", "nis", "nees")  # what log_steps draws
 # Steps per column batch: Rerun stores each batch as its own chunks, and batches of one 2500-step log chunk made
-# the file 43 % larger than one batch of a whole flight; at 25 000 steps it is within 5 % (and ~20 MB in memory).
-_BATCH_ROWS = 25_000
+# the file 43 % larger than one batch of a whole flight; at 25 000 steps it is within 5 %. 10 000 steps give the
+# same file (an hour's hover: 932 MB against 930 MB) at 50 MB less peak memory (343 MB against 392 MB, the flight
+# stack imported) and in less time (15.7 s against 21.7 s).
+_BATCH_ROWS = 10_000
 
 
 def _send(rec, af, batch: list[dict[str, np.ndarray]]) -> None:
