@@ -375,6 +375,23 @@ class SegmentFeed:
         self.compute_s += seg.compute_s
         return seg
 
+    def replace(self, k_from: int, source: ReferenceSource) -> None:
+        """Fly ``source`` from step ``k_from`` on: segments not yet handed out are recomputed along it.
+
+        The worker is stopped, what it computed ahead is dropped, the window replaces its reference
+        (:meth:`GainWindow.replace`) and the worker starts again from the next segment. A segment already
+        handed out is the caller's to redo from ``k_from`` (``window.segment(k_from, k1)``).
+        """
+        threaded = self._thread is not None
+        self.close()
+        self.window.replace(k_from, source)
+        self._q = queue.Queue(maxsize=self._q.maxsize)
+        self._stop = threading.Event()
+        if threaded and self._next < len(self.bounds):
+            self._thread = threading.Thread(target=self._work, args=(self._next,), name="quadmj-gain-window",
+                                            daemon=True)  # fmt: skip
+            self._thread.start()
+
     def close(self) -> None:
         """Stop the worker (idempotent)."""
         self._stop.set()

@@ -6,6 +6,8 @@ Oracles: the NumPy recursion (``tests/oracles/riccati_numpy.py``), the whole-fli
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -177,3 +179,25 @@ def test_the_contact_screen_never_misses_a_contact(tmp_path) -> None:
     assert touching and set(touching) <= flagged
     assert len(flagged) < 0.5 * n  # it screens: most rows are far from everything
     assert not np.any(np.isin(np.flatnonzero(p[:, 2] > 1.0), list(flagged)))
+
+
+def test_the_feed_follows_a_replaced_reference(os4: Plant) -> None:
+    """After ``SegmentFeed.replace`` the segments still to come follow the new reference, whatever the worker had
+    computed ahead; the ones handed out before are unchanged."""
+    lqr = LQRConfig()
+    old = _source(os4, 2.0, kind=ReferenceKind.HOVER, position=(0.0, 0.0, 1.0))
+    new = _source(os4, 2.0, kind=ReferenceKind.HOVER, position=(0.5, 0.0, 1.2))
+    bounds = segment_bounds(old.n, 200)
+    for threaded in (True, False):
+        feed = SegmentFeed(GainWindow(os4, old, lqr, 1, 100), bounds, ahead=3, threaded=threaded)
+        try:
+            first = feed.get()
+            time.sleep(0.2 if threaded else 0.0)  # let the worker run ahead along the old reference
+            feed.replace(200, new)
+            rest = [feed.get() for _ in bounds[1:]]
+        finally:
+            feed.close()
+        assert np.all(first.ref.state[:, os4.qpos_adr + 2] == 1.0)
+        for seg in rest:
+            np.testing.assert_array_equal(seg.ref.state[:, os4.qpos_adr : os4.qpos_adr + 3],
+                                          np.tile([0.5, 0.0, 1.2], (len(seg.ref.t), 1)))  # fmt: skip
