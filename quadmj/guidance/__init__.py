@@ -7,6 +7,9 @@
 - :mod:`~quadmj.guidance.scvx`: keep-out spheres and cylinders by successive convexification.
 - :mod:`~quadmj.guidance.plan`: the :class:`Plan` result, JSON, exact sampling at any rate.
 - :mod:`~quadmj.guidance.minsnap`: minimum-snap baseline (Richter, Bry & Roy 2013).
+- :mod:`~quadmj.guidance.fast`: :class:`Replanner`, the same plan re-solved in flight in about a millisecond
+  (compiled interior point of :mod:`~quadmj.guidance.ipm`, cvxpy + Clarabel as fallback).
+- :mod:`~quadmj.guidance.codegen`: C sources of the re-planning problem (``quadmj plan --codegen``).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ _HOME = {
     "plan_trajectory": "lcvx", "Limits": "limits", "min_time_bound": "limits", "MinSnap": "minsnap",
     "Cylinder": "obstacles", "Sphere": "obstacles", "parse_obstacle": "obstacles", "Hold": "plan", "Plan": "plan",
     "Trajectory": "plan", "propagate": "plan", "ScvxPlanner": "scvx", "min_clearance": "scvx",
-    "SeedFuelPlanner": "seed_fuel",
+    "SeedFuelPlanner": "seed_fuel", "Replan": "fast", "Replanner": "fast", "Solver": "fast",
 }  # fmt: skip
 
 
@@ -40,8 +43,11 @@ __all__ = [
     "MinSnap",
     "Objective",
     "Plan",
+    "Replan",
+    "Replanner",
     "ScvxPlanner",
     "SeedFuelPlanner",
+    "Solver",
     "Sphere",
     "Trajectory",
     "min_clearance",

@@ -268,5 +268,7 @@ once at start-up: with QOCO's default (0) the solve stops at "max iterations", a
 
 Accept a solution only when `info->status` is 1 (solved) and `max_k (sigma_k - ||u_k||)` is below
 1e-6 thrust_max/m (the convexification is lossless there; the example computes it); otherwise do not fly it
-(the Python re-planner then falls back to cvxpy + Clarabel).
+(the Python re-planner then falls back to cvxpy + Clarabel). Measured with the flight limits of the shipped
+airframe: at N = 50 QOCO solved all 30 re-plan states of a 9.2 m move, at N = 100 it stopped at its iteration
+limit on 26 of them; generate with N <= 50.
 """

@@ -124,7 +124,10 @@ def _soc_prod(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 @njit
 def _band_cholesky(K: np.ndarray, bw: int) -> bool:
-    """In place: lower band ``K[i, d] = K_(i, i-d)`` becomes that of ``L`` with ``L L' = K``; False if not PD."""
+    """In place: lower band ``K[i, d] = K_(i, i-d)`` becomes that of ``L`` with ``L L' = K``; False if not PD.
+
+    The diagonal is stored inverted (``K[i, 0] = 1 / L_ii``): the solves then multiply instead of divide.
+    """
     n = K.shape[0]
     for i in range(n):
         j0 = max(0, i - bw)
@@ -136,21 +139,21 @@ def _band_cholesky(K: np.ndarray, bw: int) -> bool:
             if j == i:
                 if not acc > 0.0:
                     return False
-                K[i, 0] = math.sqrt(acc)
+                K[i, 0] = 1.0 / math.sqrt(acc)
             else:
-                K[i, i - j] = acc / K[j, 0]
+                K[i, i - j] = acc * K[j, 0]
     return True
 
 
 @njit
 def _band_forward(L: np.ndarray, bw: int, x: np.ndarray) -> None:
-    """In place ``x <- L⁻¹ x``."""
+    """In place ``x <- L⁻¹ x`` (``L`` from :func:`_band_cholesky`, its diagonal inverted)."""
     n = L.shape[0]
     for i in range(n):
         acc = x[i]
         for k in range(max(0, i - bw), i):
             acc -= L[i, i - k] * x[k]
-        x[i] = acc / L[i, 0]
+        x[i] = acc * L[i, 0]
 
 
 @njit
@@ -172,7 +175,7 @@ def _band_forward6(L: np.ndarray, bw: int, X: np.ndarray) -> None:
             a3 -= lik * X[3, k]
             a4 -= lik * X[4, k]
             a5 -= lik * X[5, k]
-        d = 1.0 / L[i, 0]
+        d = L[i, 0]
         X[0, i] = a0 * d
         X[1, i] = a1 * d
         X[2, i] = a2 * d
@@ -189,7 +192,7 @@ def _band_backward(L: np.ndarray, bw: int, x: np.ndarray) -> None:
         acc = x[i]
         for k in range(i + 1, min(n, i + bw + 1)):
             acc -= L[k, k - i] * x[k]
-        x[i] = acc / L[i, 0]
+        x[i] = acc * L[i, 0]
 
 
 @njit
