@@ -5,16 +5,18 @@ A sweep is a list of :class:`FlightTask` (one scenario config per seed and fault
 dashboard) or on an existing scheduler, or inline in this process. Every flight comes back as a
 :class:`FlightSummary`: its status and error (a divergence or any exception in a worker is a row, never a
 lost sweep), its scalar metrics, and decimated NEES / NIS / position-error series, small enough to ship
-back for 100 runs of a 100 s flight. :func:`write_sweep` writes the sweep directory.
+back for 100 runs of a 100 s flight. :class:`RowLog` writes each finished flight's row as it comes (a killed
+sweep keeps them; :func:`read_rows`), :func:`write_sweep` the sweep directory at the end.
 
 Modules, in the order a sweep uses them (each imports only those above it):
 
 - :mod:`~quadmj.campaign.faultspec`: the ``--fault`` language (``rotor:0@5x0.8``, ``campaign``, ...) to
-  config overrides;
+  config overrides (:mod:`quadmj.faultspec`, which ``quadmj fly --fault`` reads too);
 - :mod:`~quadmj.campaign.tasks`: seeds, :class:`FlightTask`, :class:`FlightSummary`, :class:`SweepResult`,
   and :func:`preflight`, the refusals before any cluster starts;
 - :mod:`~quadmj.campaign.stats`: a flight's fault response, ANEES / ANIS across runs, the campaign table;
-- :mod:`~quadmj.campaign.runner`: the worker (:func:`fly_task`) and the Dask runner (:func:`run_sweep`);
+- :mod:`~quadmj.campaign.runner`: the worker (:func:`fly_task`) and the Dask runner (:func:`run_sweep`; lost
+  workers' flights re-run; :mod:`~quadmj.campaign.sigint` keeps Ctrl-C from the local cluster's workers);
 - :mod:`~quadmj.campaign.output`: the sweep directory, written and read back, and the campaign as text.
 
 The figures are :mod:`quadmj.viz.campaign_figures`; the sweep benchmark is :func:`quadmj.bench.bench_sweep`.
@@ -32,10 +34,21 @@ Python API::
 from __future__ import annotations
 
 from quadmj.campaign.faultspec import CAMPAIGN, FAULT_SYNTAX, FaultSpec, parse_fault, parse_faults
-from quadmj.campaign.output import format_campaign, open_sweep_dir, read_sweep, replot, sweep_meta, write_sweep
+from quadmj.campaign.output import (
+    ROWS_DIR,
+    RowLog,
+    format_campaign,
+    open_sweep_dir,
+    read_rows,
+    read_sweep,
+    replot,
+    sweep_meta,
+    write_sweep,
+)
 from quadmj.campaign.runner import (
     LOST,
     ProgressFn,
+    SinkFn,
     check_workers,
     fly_config,
     fly_task,
@@ -82,9 +95,13 @@ __all__ = [
     "check_workers",
     "run_sweep",
     "ProgressFn",
+    "SinkFn",
     "consistency",
     "campaign_table",
     "write_sweep",
+    "RowLog",
+    "read_rows",
+    "ROWS_DIR",
     "read_sweep",
     "replot",
     "format_campaign",

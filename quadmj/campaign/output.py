@@ -1,9 +1,12 @@
-"""The sweep directory: written once the flights are done, read back for figures; the campaign as text.
+"""The sweep directory: rows as the flights finish, the rest once they are done; read back; the campaign as text.
 
+While the flights run, :class:`RowLog` writes the finished flights' rows to ``rows/`` (one small Parquet file
+per batch, each written whole under a temporary name and renamed: a file there is never half-written), so a
+sweep killed at any moment keeps them; :func:`read_rows` reads them back as one table. Then
 :func:`write_sweep` writes::
 
     meta.json          first (status running), then ok / interrupted; the faults and their config overrides
-    results.parquet    one row per flight: seed, fault, status, error, every scalar metric
+    results.parquet    one row per flight: seed, fault, status, error, every scalar metric (rows/ removed then)
     results.csv        the same table
     campaign.csv/json  per fault: survivals, peak position error, time to return within 5 cm
     consistency.npz    per fault: ANEES and ANIS over time with their chi-square bands
@@ -13,6 +16,11 @@
 The figures are drawn by :mod:`quadmj.viz.campaign_figures`, imported only when they are written, so the
 core imports without the viewers' package; :func:`read_sweep` is what they are drawn from again
 (:func:`replot`).
+
+What an end leaves: a finished or Ctrl-C'd sweep (``interrupted``: the flights done by then) has every file
+above and no ``rows/``; a sweep killed outright (SIGKILL, power loss) keeps ``meta.json`` saying ``running``
+and ``rows/``, the rows of every flight finished up to :attr:`RowLog.every_s` before the kill (the NEES / NIS
+series of those flights were in the client's memory only: no consistency.npz).
 """
 
 from __future__ import annotations
@@ -20,18 +28,32 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from quadmj.campaign.stats import RECOVERY_TOL_M, Consistency, by_fault, campaign_table, consistency
-from quadmj.campaign.tasks import FlightTask, SweepResult, one_line
+from quadmj.campaign.tasks import FlightSummary, FlightTask, SweepResult, one_line
 from quadmj.config import to_dict
 from quadmj.errors import RunLogError
 from quadmj.runlog import RunDir, default_runs_dir, git_commit, versions
 
-__all__ = ["write_sweep", "open_sweep_dir", "sweep_meta", "read_sweep", "replot", "format_campaign"]
+__all__ = [
+    "ROWS_DIR",
+    "RowLog",
+    "read_rows",
+    "write_sweep",
+    "open_sweep_dir",
+    "sweep_meta",
+    "read_sweep",
+    "replot",
+    "format_campaign",
+]
+
+ROWS_DIR = "rows"  # the finished flights' rows while a sweep runs (and after a kill): rows/part-NNNNNN.parquet
 
 _SERIES = ("t", "runs", "anees", "anees_lo", "anees_hi", "anis", "anis_lo", "anis_hi")  # consistency.npz, per arm
 
@@ -51,6 +73,118 @@ def _table(rows: list[dict]):
     return pa.table(data)
 
 
+def _write_parquet(table, path: Path) -> None:
+    """``table`` to ``path`` whole or not at all: written under ``<name>.tmp``, then renamed (atomic on POSIX)."""
+    import pyarrow.parquet as pq
+
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+class RowLog:
+    """The finished flights' rows, written to ``<sweep>/rows/`` while the sweep runs.
+
+    :meth:`add` (the :func:`~quadmj.campaign.runner.run_sweep` ``sink``) queues a row; a background thread
+    writes the queued rows every ``every_s`` seconds as one Parquet file ``rows/part-NNNNNN.parquet``
+    (temporary name, then renamed), and :meth:`close` writes the rest. So a sweep killed outright loses at
+    most the rows of its last ``every_s`` seconds, and the files grow with the sweep's duration divided by
+    ``every_s``, not with its flights (a file per flight would be a million files for a million flights).
+    Use it as a context manager.
+
+    Parameters
+    ----------
+    path : path
+        The sweep directory (``rows/`` is made in it).
+    every_s : float
+        Longest time a finished row waits in memory [s].
+
+    Raises
+    ------
+    RunLogError
+        ``rows/`` cannot be made.
+    """
+
+    def __init__(self, path: str | os.PathLike, every_s: float = 2.0) -> None:
+        self.dir = Path(path) / ROWS_DIR
+        self.every_s = float(every_s)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunLogError(f"{self.dir}: cannot create it: {exc.strerror or exc}") from None
+        self._parts = 0  # files written (the directory is a new sweep's)
+        self._queue: list[dict] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="quadmj-rowlog", daemon=True)
+        self._thread.start()
+
+    def add(self, summary: FlightSummary) -> None:
+        """Queue one finished flight's row (written within ``every_s``)."""
+        if self._error is not None:
+            raise RunLogError(f"{self.dir}: a batch of rows could not be written: {one_line(self._error)}")
+        row = summary.row()
+        with self._lock:
+            self._queue.append(row)
+
+    def flush(self) -> int:
+        """Write the queued rows now, as one file; returns how many."""
+        with self._lock:
+            rows, self._queue = self._queue, []
+            if not rows:
+                return 0
+            self._parts += 1
+            _write_parquet(_table(rows), self.dir / f"part-{self._parts:06d}.parquet")
+        return len(rows)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            try:
+                self.flush()
+            except Exception as exc:  # noqa: BLE001 - reported by the next add(), in the client's thread
+                self._error = exc
+                return
+
+    def close(self) -> None:
+        """Stop the writer thread and write the rows still queued."""
+        self._stop.set()
+        self._thread.join()
+        self.flush()
+
+    def __enter__(self) -> RowLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_rows(path: str | os.PathLike) -> list[dict]:
+    """The results table of a sweep directory, finished or not, one row per flight done, in task order.
+
+    ``results.parquet`` when the sweep wrote it (it finished, or was interrupted by Ctrl-C); otherwise the rows
+    ``rows/`` holds (a sweep still running, or killed). Stray ``.tmp`` files (a batch cut short) are ignored.
+
+    Raises
+    ------
+    RunLogError
+        Neither exists, or a file is unreadable.
+    """
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    try:
+        if (p / "results.parquet").is_file():
+            return pq.read_table(p / "results.parquet").to_pylist()
+        parts = sorted((p / ROWS_DIR).glob("part-*.parquet"))
+        if not parts and not (p / ROWS_DIR).is_dir():
+            raise RunLogError(f"{p}: no results.parquet and no {ROWS_DIR}/: not a sweep directory, or nothing done")
+        rows = [r for f in parts for r in pq.read_table(f).to_pylist()]
+    except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+        raise RunLogError(f"{p}: unreadable results ({one_line(exc)})") from None
+    return sorted(rows, key=lambda r: r["index"])
+
+
 def write_sweep(
     out: str | os.PathLike | None, result: SweepResult, info: dict | None = None, run_dir: RunDir | None = None
 ) -> RunDir:
@@ -68,15 +202,15 @@ def write_sweep(
         A directory whose meta.json was already written (the CLI writes it before the flights).
     """
     import pyarrow.csv as pcsv
-    import pyarrow.parquet as pq
 
     if run_dir is None:
         run_dir = open_sweep_dir(out, result.tasks)
         run_dir.write_meta(sweep_meta(result.tasks, info))
     p = run_dir.path
     table = _table(result.rows())
-    pq.write_table(table, p / "results.parquet")
+    _write_parquet(table, p / "results.parquet")
     pcsv.write_csv(table, p / "results.csv")
+    shutil.rmtree(p / ROWS_DIR, ignore_errors=True)  # the batches written while it ran: all in results.parquet
     camp = campaign_table(result)
     pcsv.write_csv(_table([{k: v for k, v in r.items() if k != "statuses"} for r in camp]), p / "campaign.csv")
     run_dir.write_json("campaign.json", {"rows": camp, "tolerance_m": RECOVERY_TOL_M})

@@ -7,9 +7,19 @@ Worker
     :data:`SETUP_CACHE_SIZE` setups, so seeds of one arm pay for them once.
 Runner
     :func:`run_sweep` maps the tasks on a Dask cluster: a fresh ``LocalCluster`` (:func:`start_client`:
-    processes, one thread each, scheduler on 127.0.0.1, no dashboard), an existing scheduler's address, or
-    ``inline`` (one flight after the other in this process, no Dask). A worker that dies costs one
-    :data:`LOST` row; Ctrl-C returns what is done, marked interrupted.
+    processes, one thread each, scheduler on 127.0.0.1, no dashboard, SIGINT ignored in the workers), an
+    existing scheduler's address, or ``inline`` (one flight after the other in this process, no Dask). Each
+    row goes to ``sink`` as it comes back (the sweep directory's ``rows/``); Ctrl-C returns what is done, marked
+    interrupted.
+Lost workers
+    A worker process that dies (killed, out of memory, a crash in native code) takes the flights assigned to
+    it; Dask's scheduler runs them again on the other workers, and the nanny starts a new process. A flight
+    whose workers died more than ``distributed.scheduler.allowed-failures`` times (default 3: a flight that
+    kills every worker it touches) comes back as a :data:`LOST` row with Dask's ``KilledWorker`` message, so
+    the table is complete either way. Each row counts the worker deaths it went through (``worker_deaths``,
+    from the scheduler's ``remove-worker`` events) and the result lists them (``cluster["lost_workers"]``).
+    A finished flight's future is released as soon as its row is taken, so a death re-runs only the flights
+    still on that worker, not every flight it ever finished.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ __all__ = [
     "LOST",
     "SETUP_CACHE_SIZE",
     "ProgressFn",
+    "SinkFn",
     "fly_config",
     "fly_task",
     "worker_name",
@@ -46,7 +57,7 @@ __all__ = [
     "run_sweep",
 ]
 
-LOST = "lost"  # status of a flight whose worker died (no result came back)
+LOST = "lost"  # status of a flight whose workers kept dying (Dask gave up on it: no result came back)
 SETUP_CACHE_SIZE = 2  # gain schedules kept per worker process (a 100 s helix's is ~30 MB)
 SETUP_MEMO_BYTES = 256e6  # computed segments (reference rows and gains) each kept setup may hold for re-use [B]
 
@@ -178,14 +189,19 @@ def start_client(scheduler: str | None = None, workers: int | None = None) -> It
         return
     n = _cores() if workers is None else int(workers)
     check_workers(n)
+    from quadmj.campaign.sigint import IgnoreSigint, sigint_ignored
+
     # No dashboard; the scheduler's plain HTTP endpoint (health, metrics) that distributed always starts goes on a
-    # free 127.0.0.1 port instead of the default 8787, which another cluster on the machine may hold.
-    cluster = LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR,
-    )  # fmt: skip
+    # free 127.0.0.1 port instead of the default 8787, which another cluster on the machine may hold. The workers
+    # ignore SIGINT from birth (and, restarted, from the plugin): a Ctrl-C is the client's to handle.
+    with sigint_ignored():
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR,
+        )  # fmt: skip
     client = Client(cluster)
     try:
+        client.register_plugin(IgnoreSigint())
         yield client
     finally:
         client.close()
@@ -193,10 +209,34 @@ def start_client(scheduler: str | None = None, workers: int | None = None) -> It
 
 
 ProgressFn = Callable[[int, int, dict], None]
+SinkFn = Callable[[FlightSummary], None]
 
 
 def _lost(task: FlightTask, exc: BaseException) -> FlightSummary:
     return FlightSummary(task.index, task.seed, task.fault.label, LOST, f"{type(exc).__name__}: {one_line(exc)}")
+
+
+class _Deaths:
+    """Worker deaths seen by the scheduler during a sweep (its ``remove-worker`` events on topic ``all``).
+
+    The handler runs on the client's event-loop thread; a death's event reaches the client before the results
+    of the flights it sent elsewhere, so a row's count is complete when the row comes back.
+    """
+
+    def __init__(self, owner: dict) -> None:
+        self.owner = owner  # future key -> FlightTask
+        self.per_flight: dict[int, int] = {}
+        self.workers: list[dict] = []
+
+    def __call__(self, event) -> None:
+        _, msg = event
+        if not isinstance(msg, dict) or msg.get("action") != "remove-worker" or msg.get("expected"):
+            return  # a worker retired on purpose (the cluster closing) costs no flight
+        keys = set(msg.get("processing-tasks", ())) | set(msg.get("lost-computed-tasks", ()))
+        flights = sorted(self.owner[k].index for k in keys if k in self.owner)
+        for i in flights:
+            self.per_flight[i] = self.per_flight.get(i, 0) + 1
+        self.workers.append({"worker": msg.get("worker"), "flights": flights})
 
 
 def run_sweep(
@@ -207,6 +247,7 @@ def run_sweep(
     progress: ProgressFn | None = None,
     inline: bool = False,
     on: Sequence[str] | None = None,
+    sink: SinkFn | None = None,
 ) -> SweepResult:
     """Fly every task, in parallel on Dask (or ``inline``, one after the other in this process).
 
@@ -222,6 +263,9 @@ def run_sweep(
         Local-cluster size (default: the usable cores).
     progress : callable, optional
         ``progress(done, total, counts)`` after each flight; ``counts`` maps status to flights.
+    sink : callable, optional
+        ``sink(summary)`` with each flight's summary as it comes back, before ``progress`` (the sweep
+        directory's incremental rows, :class:`quadmj.campaign.output.RowLog`).
     inline : bool
         No Dask at all (debugging, one-flight sweeps).
     on : sequence of str, optional
@@ -230,22 +274,33 @@ def run_sweep(
     Returns
     -------
     SweepResult
-        Every flight's summary (a worker that died leaves a ``lost`` row); ``interrupted`` after Ctrl-C.
+        Every flight's summary (flights of a worker that died are re-run, or, when Dask gives up on one, a
+        ``lost`` row); ``interrupted`` after Ctrl-C, with the flights done by then. ``cluster["lost_workers"]``
+        lists each worker that died: its address and the flights it had (``[]`` when none did).
+
+    Notes
+    -----
+    On Dask, ``client`` is subscribed to the scheduler's ``all`` event topic for the sweep (its ``remove-worker``
+    events count the deaths), which replaces a handler the caller may have set on that topic.
     """
     tasks = list(tasks)
     counts: dict[str, int] = {}
     done: dict[int, FlightSummary] = {}
+    deaths = _Deaths({})
 
     def record(s: FlightSummary) -> None:
+        s.worker_deaths = deaths.per_flight.get(s.index, 0)
         done[s.index] = s
         counts[s.status] = counts.get(s.status, 0) + 1
+        if sink is not None:
+            sink(s)
         if progress is not None:
             progress(len(done), len(tasks), dict(counts))
 
     interrupted = False
     t0 = time.perf_counter()
     if inline:
-        info = {"scheduler": "inline", "workers": 1}
+        info = {"scheduler": "inline", "workers": 1, "lost_workers": []}
         try:
             for task in tasks:
                 record(fly_task(task))
@@ -258,18 +313,31 @@ def run_sweep(
         from distributed import as_completed
 
         info = {"scheduler": client.scheduler.address, "workers": len(client.scheduler_info()["workers"])}
+        client.subscribe_topic("all", deaths)  # before the flights: no death goes unseen
         t0 = time.perf_counter()
         futures = client.map(fly_task, tasks, pure=False, workers=list(on) if on else None)
-        owner = {f.key: task for f, task in zip(futures, tasks, strict=True)}
+        deaths.owner = {f.key: task for f, task in zip(futures, tasks, strict=True)}
+        # Only the flights not yet back are held: a finished flight's result is released from its worker once its
+        # row is taken (held, every result would stay in the workers' memory, and a death would re-run them all).
+        pending = {f.key: f for f in futures}
+        queue = as_completed(futures)
+        del futures
         try:
-            for fut in as_completed(futures):
+            for fut in queue:
+                pending.pop(fut.key, None)
                 try:
-                    record(fut.result())
-                except Exception as exc:  # noqa: BLE001 - a dead worker costs one row, not the sweep
-                    record(_lost(owner[fut.key], exc))
+                    s = fut.result()
+                except Exception as exc:  # noqa: BLE001 - Dask gave up on the flight (KilledWorker): a row
+                    s = _lost(deaths.owner[fut.key], exc)
+                del fut
+                record(s)
         except KeyboardInterrupt:
             interrupted = True
-            client.cancel(futures)
+            client.cancel(list(pending.values()))
+        finally:
+            with contextlib.suppress(Exception):  # the scheduler may be gone already
+                client.unsubscribe_topic("all")
+        info["lost_workers"] = deaths.workers
         return _result(tasks, done, time.perf_counter() - t0, info, interrupted)
 
 

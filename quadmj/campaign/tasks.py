@@ -111,7 +111,7 @@ class FlightSummary:
     fault : str
         The fault label.
     status : str
-        ``ok``, ``diverged``, ``crashed`` (any other exception) or ``lost`` (the worker died).
+        ``ok``, ``diverged``, ``crashed`` (any other exception) or ``lost`` (its workers kept dying: Dask gave up).
     error : str or None
         One line: what went wrong.
     metrics : dict
@@ -133,6 +133,9 @@ class FlightSummary:
         Worker wall time, setup included [s].
     worker : str
         ``host:pid`` that flew it.
+    worker_deaths : int
+        Worker processes that died while the flight was assigned to them (Dask flew it again elsewhere; a
+        re-run is bit-identical, the seeds fix every random stream).
     """
 
     index: int
@@ -149,6 +152,7 @@ class FlightSummary:
     dof: int = 0
     wall_s: float = 0.0
     worker: str = ""
+    worker_deaths: int = 0
 
     def row(self) -> dict:
         """The results-table row: seed, fault, status, error, then every scalar metric."""
@@ -158,6 +162,7 @@ class FlightSummary:
                 out[k] = self.metrics[k]
         out["wall_s"] = self.wall_s
         out["worker"] = self.worker
+        out["worker_deaths"] = self.worker_deaths
         return out
 
 

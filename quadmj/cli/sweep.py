@@ -9,7 +9,9 @@ Examples::
 
 Every configuration is validated (and the reference checked against the airframe's limits) before a
 cluster starts; a bad option is one line on stderr and exit code 2. Flights that diverge or fail are rows
-of the results with their status and error; the sweep itself still succeeds.
+of the results with their status and error; the sweep itself still succeeds. A worker process that dies
+costs a re-run of its flights (``worker_deaths`` in their rows). Ctrl-C keeps the flights done (every output
+written from them, status ``interrupted``, exit 130); a sweep killed outright keeps the rows in ``rows/``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import contextlib
 from quadmj.budget import check_sweep
 from quadmj.campaign import (
     FAULT_SYNTAX,
+    RowLog,
     build_tasks,
     check_workers,
     format_campaign,
@@ -94,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         rd = open_sweep_dir(args.out, tasks)
         try:  # from the first meta.json on, a Ctrl-C or an error leaves the sweep directory with its status
             rd.write_meta(sweep_meta(tasks, {"options": options}))
-            result = run_sweep(tasks, client=client, progress=progress, inline=inline)
+            with RowLog(rd.path) as rows:  # each finished flight's row on disk within 2 s: a kill keeps them
+                result = run_sweep(tasks, client=client, progress=progress, inline=inline, sink=rows.add)
             progress.end()  # an interrupted sweep's bar ends before the table and the message
             write_sweep(None, result, run_dir=rd)
         except BaseException as exc:
