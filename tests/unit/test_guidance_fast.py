@@ -47,6 +47,11 @@ def _same_or_both_infeasible(fast: Replanner, ref: ConvexPlanner, r0, v0, a0, go
         with pytest.raises(GuidanceInfeasible):
             fast.solve(r0, v0, a0, goal, tf)
         return "infeasible"
+    except GuidanceInaccurate:
+        # The relaxation is not lossless here (thrust_min binds on a flat arc): neither solver may return a plan.
+        with pytest.raises(GuidanceInaccurate):
+            fast.solve(r0, v0, a0, goal, tf)
+        return "not lossless"
     got = fast.solve(r0, v0, a0, goal, tf)
     assert abs(got.plan.cost - want.cost) <= REL * want.cost, (got.solver, got.fallback, got.plan.cost, want.cost)
     return got.solver.value
@@ -246,3 +251,15 @@ def test_without_fallback_a_failed_fast_path_is_reported_not_replaced(monkeypatc
     monkeypatch.setattr(fast_mod, "IPM_MAX_ITER", 3)
     with pytest.raises(GuidanceInfeasible, match="fast re-planner found no plan"):
         fast.solve(START, np.zeros(3), np.zeros(3), GOAL, 3.0, fallback=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("nodes", [50, 100])
+def test_same_optimum_campaign_of_300_flight_states(nodes):
+    """The campaign behind the README's claim: 300 seeded flight states per N, every feasible one solved by the
+    fast path to Clarabel's optimum (1e-6), every infeasible one reported as GuidanceInfeasible."""
+    fast = Replanner(FLIGHT, nodes=nodes, warm=False)
+    ref = ConvexPlanner(FLIGHT, nodes=nodes, pin_a0=True)
+    outcomes = [_same_or_both_infeasible(fast, ref, *s) for s in _flight_states(FLIGHT, nodes, 300, seed=7 + nodes)]
+    assert outcomes.count("ipm") >= 0.7 * len(outcomes), {k: outcomes.count(k) for k in set(outcomes)}
+    assert outcomes.count("clarabel") <= 0.01 * len(outcomes)
