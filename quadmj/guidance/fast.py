@@ -6,12 +6,19 @@ current thrust, and returns the same :class:`~quadmj.guidance.plan.Plan`. What m
 
 1. **Condensing.** Under the hold the knot states are linear in the thrusts (``r_N``, ``v_N`` by the exact
    integration of :func:`~quadmj.guidance.plan.propagate`), so the decision variables are the free knots'
-   specific thrust and slack only, ``4 (N - 1)`` numbers, and the dynamics become six equality rows (the
-   goal's position and velocity). The speed limit and the floor are screened as in ``ConvexPlanner``: they
-   are checked on the optimum and, if either is crossed, the full problem is solved by cvxpy.
+   specific thrust and slack only (``4 (N - 1)`` numbers with both end thrusts fixed), and the dynamics become
+   six equality rows (the goal's position and velocity). The speed limit and the floor are screened as in
+   ``ConvexPlanner``: they are checked on the optimum and, if either is crossed, cvxpy solves the full problem.
 2. **A banded interior point** (:mod:`.ipm`, compiled): every cone touches at most three consecutive knots,
    so the Newton matrix is banded and its factorization costs ``O(N)``; no canonicalization, no sparse
    bookkeeping, no Python per iteration.
+3. **Warm start** (optional): the last solution, re-sampled after the elapsed time, starts the next solve.
+
+In flight the start is the estimate's position and velocity, the commanded thrust (``a0``: the first knot, so
+the command does not jump) and its rate (``j0``: the thrust-change row continues from it; from rest, a tight
+shrinking-horizon re-plan turned infeasible within a second). Measured (README, "Re-planning in flight"):
+about 0.7-0.9 ms at N = 50 and 1.4-1.9 ms at N = 100 end to end, 10-17x faster than cvxpy + Clarabel on the
+same states in the same run, the same optimum to ~1e-9.
 
 Every solve checks the solver's status, the terminal state of the re-integrated plan, the thrust limits
 and the losslessness ``max_k (σ_k - ||T_k||) <= LOSSLESS_RTOL ρ2`` (the relaxation must be tight where
@@ -53,7 +60,7 @@ from quadmj.jitcache import njit
 __all__ = ["Replanner", "Replan", "Solver", "IPM_TOL", "IPM_MAX_ITER"]
 
 IPM_TOL = 1e-8  # residuals, and s'z relative to the objective (scaled to O(1)): 100x below the 1e-6 asked
-IPM_MAX_ITER = 60  # converged solves take 12-25 iterations; more means trouble, and cvxpy decides
+IPM_MAX_ITER = 60  # converged solves take 8-16 iterations (infeasible ones stop at ~12); more means trouble
 # Slack on the thrust limits when checking the fast plan, relative to thrust_max (the solver's own tolerance
 # is ~1e-9 of it).
 LIMIT_RTOL = 1e-7

@@ -17,9 +17,13 @@ cone's slack *is* ``(s̃, ũ)`` (``G = -I``, ``h = 0``) and starts equal to it, 
 ``s̃ > 0`` wherever ``f`` is evaluated.
 
 Structure: each cone touches at most three consecutive knots, so the reduced Newton matrix
-``∇²f + G' W⁻² G`` is banded (half-bandwidth ``4 span + 3``, ``span`` 2 with snap rows, 1 with jerk rows
-only, 0 without); it is factored by a banded Cholesky in ``O(n b²)`` and the six dense equality rows are
-eliminated by a 6×6 Schur complement. Nothing here allocates per iteration beyond small work arrays.
+``∇²f + G' W⁻² G`` is banded. Each slack ``s̃_k`` couples only with its own knot's thrust, so it is
+eliminated per knot, leaving a band over the thrusts of half-width ``3 span + 2`` (``span`` 2 with snap rows,
+1 with jerk rows only, 0 without), factored by a banded Cholesky in ``O(N)``; the six dense equality rows enter
+by a 6×6 Schur complement (one pass over the factor for all six). Near the optimum, where ``W⁻²`` spans many
+decades, one step of iterative refinement on the unreduced system keeps the dual residual at ~1e-13 (without
+it, it grew to 1e-3 as ``s'z`` fell below 1e-9). The small cone kernels are inlined: as calls on array views
+they were half the time. Work arrays are allocated once per call; an iteration costs ~50 µs at N = 50.
 
 Status codes (:data:`STATUS`): 0 converged, 1 iteration limit, 2 numerical failure (a non-positive pivot,
 a non-finite iterate), 3 diverging (``s'z`` beyond 1e6, or four steps in a row shorter than 1 % of the
