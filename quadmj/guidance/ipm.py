@@ -439,7 +439,7 @@ def _newton(prob, scal, fac, b1, b2, b3, b4, dx, dy, dz, ds, work, refine) -> No
             e4[i] = b4[i] - e4[i] - tmp[i]
 
 
-@njit
+@njit(nogil=True)  # releases the GIL: a re-plan can run on a worker thread while the flight loop steps
 def ipm_solve(
     c: np.ndarray,
     p: float,
