@@ -116,6 +116,7 @@ def bench_replan(limits: Limits | None = None, seeds: int = 3, steps: int = 30) 
     replan_cvxpy_failures : cvxpy + Clarabel solves of those states that raised (reduced accuracy).
     replan_iterations_n100 : median interior-point iterations.
     replan_free_tf_ms : median free-final-time re-plan on the fast path (``Replanner.solve_free_tf``), N = 100.
+    replan_free_tf_guess_ms : the same in flight at 20 Hz, bracketing the last optimum (``tf_guess``).
     scvx_replan_ms : median SCvx re-plan around a sphere (N = 30), warm-started from the last plan.
 
     Parameters
@@ -158,10 +159,23 @@ def bench_replan(limits: Limits | None = None, seeds: int = 3, steps: int = 30) 
                 _ms(lambda g=g, fast=fast: fast.solve_free_tf(start, np.zeros(3), None, g))
                 for g in (goal, goal + (0.0, 0.5, 0.0), goal + (0.0, 0.0, 0.5))
             )
+            out["replan_free_tf_guess_ms"] = _free_tf_guess_ms(fast, start, goal)
     out["replan_cvxpy_failures"] = failures
     out["replan_fallbacks"] = fallbacks
     out["scvx_replan_ms"] = _scvx_replan_ms(lim)
     return out
+
+
+def _free_tf_guess_ms(fast: Replanner, start: np.ndarray, goal: np.ndarray, steps: int = 8) -> float:
+    """Median free-t_f re-plan at 20 Hz along its own best plan, each bracketing the last optimum."""
+    res = fast.solve_free_tf(start, np.zeros(3), None, goal)
+    times = []
+    for _ in range(steps):
+        r, v, a, j = res.plan.sample(np.array([0.05]))
+        t0 = time.perf_counter()
+        res = fast.solve_free_tf(r[0], v[0], a[0], goal, j0=j[0], tf_guess=res.tf - 0.05)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
 
 
 def _scvx_replan_ms(lim: Limits, steps: int = 6) -> float:

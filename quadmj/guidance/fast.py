@@ -323,6 +323,7 @@ class Replanner:
         vf: Sequence[float] = (0.0, 0.0, 0.0),
         j0: Sequence[float] | None = None,
         rtol: float = 0.04,
+        tf_guess: float | None = None,
     ) -> FreeTfResult:
         """The best ``t_f`` too: :func:`~quadmj.guidance.free_tf.plan_free_tf` with every evaluation on the fast path.
 
@@ -337,12 +338,22 @@ class Replanner:
             As :meth:`solve` (world frame; m, m/s, m/s², m/s³).
         rtol : float
             The golden-section search's relative bracket width (see ``plan_free_tf``).
+        tf_guess : float, optional
+            Where the optimum was last time [s] (in flight: the last free-t_f plan's minus the time flown):
+            the search brackets ``[0.9, 1.12]`` times it first, and the full bracket only if the optimum is
+            not inside.
 
         Returns
         -------
         FreeTfResult
         """
         fixed = _FixedStart(self, a0, j0)
+        if tf_guess is not None:
+            guess = as_positive("tf_guess", tf_guess)
+            try:
+                return plan_free_tf(fixed, r0, goal, v0, vf, rtol=rtol, bracket=(0.9 * guess, 1.12 * guess))
+            except GuidanceInfeasible:
+                pass
         try:
             return plan_free_tf(fixed, r0, goal, v0, vf, rtol=rtol)
         except GuidanceInfeasible:

@@ -108,6 +108,7 @@ def plan_free_tf(
     vf: Sequence[float] = (0.0, 0.0, 0.0),
     rtol: float = 0.04,
     max_evals: int = 30,
+    bracket: tuple[float, float] | None = None,
 ) -> FreeTfResult:
     """Minimize the planner's cost over ``t_f`` by golden-section search.
 
@@ -124,6 +125,11 @@ def plan_free_tf(
         parabolic step narrows it further.
     max_evals : int
         Cap on the number of solves.
+    bracket : tuple of float, optional
+        ``(lo, hi)`` [s] to search instead of the bounds of the module docstring (``lo`` is raised to the
+        minimum-time bound): a re-plan in flight brackets the last optimum. If no point in it is feasible, or
+        the best is the first or last point evaluated (the optimum may lie outside), :class:`GuidanceInfeasible`
+        is raised so the caller can search the full bracket.
 
     Returns
     -------
@@ -160,6 +166,17 @@ def plan_free_tf(
         plans[tf], costs[tf] = p, p.cost
         return p.cost
 
+    if bracket is not None:
+        lo, hi = max(float(bracket[0]), t_lo), float(bracket[1])
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise GuidanceError(f"free t_f: bracket must be finite with lo < hi (above {t_lo:.4g} s), got {bracket}")
+        best = _golden(cost, costs, lo, hi, rtol, max_evals)
+        ts = sorted(costs)
+        # Bracketed: a costlier (or infeasible) point evaluated on each side of the best, so by unimodality the
+        # optimum lies between them; a best at either end of what was evaluated may hide one beyond.
+        if best is None or best in (ts[0], ts[-1]):
+            raise GuidanceInfeasible(f"free t_f: no bracketed optimum in [{lo:.4g}, {hi:.4g}] s")
+        return FreeTfResult(plan=plans[best], curve=tuple(sorted(costs.items())), bounds=(lo, hi), solve_ms=total_ms)
     # A feasible probe: the cheapest t_f grows from the bound by 1.5x until the solver agrees.
     t_probe = 1.5 * t_lo
     for _ in range(8):
@@ -172,14 +189,25 @@ def plan_free_tf(
         )
     dvz = float(vb[2] - va[2])
     t_hi = max(_upper_bound(objective, lim, dvz, t_probe, costs[t_probe]), t_probe)
-    lo, hi = t_lo, t_hi
+    _golden(cost, costs, t_lo, t_hi, rtol, max_evals, probe=t_probe)
+    best = min(plans, key=lambda t: costs[t])
+    curve = tuple(sorted(costs.items()))
+    return FreeTfResult(plan=plans[best], curve=curve, bounds=(t_lo, t_hi), solve_ms=total_ms)
+
+
+def _golden(cost, costs: dict[float, float], lo: float, hi: float, rtol: float, max_evals: int,
+            probe: float | None = None) -> float | None:  # fmt: skip
+    """Golden-section search of ``cost`` on ``[lo, hi]``, then one parabolic step; the best feasible ``t_f`` seen.
+
+    ``probe``, an already evaluated point, replaces an interior point when it sits near one (saves a solve).
+    """
     c = hi - GOLDEN * (hi - lo)
     d = lo + GOLDEN * (hi - lo)
-    # Re-use the probe as an interior point when it sits near one (saves a solve).
-    if abs(t_probe - d) <= 0.05 * (hi - lo):
-        d = t_probe
-    elif abs(t_probe - c) <= 0.05 * (hi - lo):
-        c = t_probe
+    if probe is not None:
+        if abs(probe - d) <= 0.05 * (hi - lo):
+            d = probe
+        elif abs(probe - c) <= 0.05 * (hi - lo):
+            c = probe
     fc, fd = cost(c), cost(d)
     while hi - lo > rtol * 0.5 * (hi + lo) and len(costs) < max_evals:
         # Keep the better interior point; its mirror in the shrunk bracket is the next probe
@@ -193,9 +221,8 @@ def plan_free_tf(
         fnew = cost(new)
         (c, fc), (d, fd) = sorted([(keep, fkeep), (new, fnew)])
     _parabolic_step(costs, cost, lo, hi)
-    best = min(plans, key=lambda t: costs[t])
-    curve = tuple(sorted(costs.items()))
-    return FreeTfResult(plan=plans[best], curve=curve, bounds=(t_lo, t_hi), solve_ms=total_ms)
+    feasible = [t for t, f in costs.items() if math.isfinite(f)]
+    return min(feasible, key=costs.__getitem__) if feasible else None
 
 
 def _parabolic_step(costs: dict[float, float], cost, lo: float, hi: float) -> None:

@@ -13,7 +13,9 @@ FLIGHT = Limits(mass=0.65, thrust_min=4.46355, thrust_max=12.64536, tilt_max_deg
 
 def test_bench_replan_keys_and_the_fast_path_beats_cvxpy_in_the_same_run():
     res = bench_replan(FLIGHT, seeds=1, steps=6)
-    for key in ("replan_ms_n50", "replan_ms_n100", "replan_ms_n100_cvxpy", "replan_free_tf_ms", "scvx_replan_ms"):
+    keys = ("replan_ms_n50", "replan_ms_n100", "replan_ms_n100_cvxpy", "replan_free_tf_ms", "replan_free_tf_guess_ms",
+            "scvx_replan_ms")  # fmt: skip
+    for key in keys:
         assert math.isfinite(res[key]) and res[key] > 0, key
     assert res["replan_fallbacks"] == 0
     # A ratio measured side by side (10x here); 2x leaves room for a loaded machine.

@@ -263,3 +263,17 @@ def test_same_optimum_campaign_of_300_flight_states(nodes):
     outcomes = [_same_or_both_infeasible(fast, ref, *s) for s in _flight_states(FLIGHT, nodes, 300, seed=7 + nodes)]
     assert outcomes.count("ipm") >= 0.7 * len(outcomes), {k: outcomes.count(k) for k in set(outcomes)}
     assert outcomes.count("clarabel") <= 0.01 * len(outcomes)
+
+
+def test_free_final_time_from_the_last_optimum_searches_less_and_finds_the_same():
+    """In flight the last optimum, minus the time flown, brackets the new one: fewer solves, the same plan (the
+    search's own tolerance, 4 % in t_f, is ~1e-4 in cost); a guess far off falls back to the full search."""
+    fast = Replanner(FLIGHT, nodes=50, warm=False)
+    first = fast.solve_free_tf(START, np.zeros(3), None, GOAL)
+    r, v, a, j = first.plan.sample(np.array([0.05]))
+    full = fast.solve_free_tf(r[0], v[0], a[0], GOAL, j0=j[0])
+    near = fast.solve_free_tf(r[0], v[0], a[0], GOAL, j0=j[0], tf_guess=first.tf - 0.05)
+    assert len(near.curve) < len(full.curve)
+    assert near.plan.cost == pytest.approx(full.plan.cost, rel=2e-4)
+    far = fast.solve_free_tf(r[0], v[0], a[0], GOAL, j0=j[0], tf_guess=2.0 * first.tf)
+    assert far.tf == full.tf and far.plan.cost == full.plan.cost
