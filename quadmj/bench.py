@@ -15,6 +15,8 @@ the same run are not. Keys (``--json``):
   10 steps (goal rtf >= 20);
 - ``loop_us_disturbance`` / ``rtf_disturbance``: the same loop with the optional disturbance states
   (``ekf.disturbance``, 22 filter states);
+- ``loop_us_latency0`` / ``loop_us_latency20``: the same loop with current motion-capture samples and with 20 ms
+  late ones (10 control steps re-propagated per sample; ``loop_us`` is at the default ``sensors.mocap_latency``);
 - ``window_us``: the receding-horizon gain window's work per control step (reference rows, MuJoCo
   linearization, the recursion over segment + window, spectral radii), on its worker thread;
   ``window_wait_s`` the time the loop waited for it; ``rtf`` is the whole flight's, waits included;
@@ -89,6 +91,10 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     res10 = fly(setup10, timing=True)
     cfg_d = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.disturbance=true"])
     res_d = fly(prepare(plant, cfg_d), timing=True)
+    lat = {}  # what a late motion-capture sample costs: the default's step beside current and 20 ms late samples
+    for ms in (0, 20):
+        cfg_l = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"sensors.mocap_latency={ms / 1e3}"])
+        lat[ms] = float(np.median(fly(prepare(plant, cfg_l), timing=True).log["step_us"]))
     # The same flight with the whole gain schedule computed before take-off (lqr.horizon = "full").
     cfg_f = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}", 'lqr.horizon="full"'])
     setup_f = prepare(plant, cfg_f)
@@ -107,6 +113,8 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "loop_us_jac10": float(np.median(res10.log["step_us"])),
         "loop_us_disturbance": float(np.median(res_d.log["step_us"])),
         "rtf_disturbance": res_d.metrics["rtf"],
+        "loop_us_latency0": lat[0],
+        "loop_us_latency20": lat[20],
         "setup_s": setup.setup_time_s,
         "window_us": res.metrics["window_us_per_step"],
         "window_wait_s": res.metrics["window_wait_s"],

@@ -221,6 +221,9 @@ class SensorConfig:
     mocap_rate: float = num(100.0, gt=0, unit="Hz")  # motion-capture rate [Hz]; divides the control rate
     mocap_pos_sigma: float = num(0.0035, ge=0, unit="m")  # [m]
     mocap_att_sigma_deg: float = num(0.5, ge=0, unit="deg")  # [deg]
+    # age of a motion-capture sample when the estimator receives it [s] (exposure, processing, network: 5-20 ms in
+    # real systems); a whole number of control steps; the EKF fuses it at its own time (quadmj.estimation.stages).
+    mocap_latency: float = num(0.0, ge=0, le=0.1, unit="s")
     gyro_sigma: float = num(0.01, ge=0, unit="rad/s")  # [rad/s]
     accel_sigma: float = num(0.05, ge=0, unit="m/s^2")  # [m/s^2]
     gyro_bias: tuple[float, float, float] = num((0.0, 0.0, 0.0), unit="rad/s")  # constant bias [rad/s]
@@ -295,6 +298,9 @@ class EKFConfig:
     gyro_bias_rw: float = num(0.0, ge=0, unit="rad/s/sqrt(s)")  # gyro bias random walk [rad/s / sqrt(s)]; 0: a constant
     # accelerometer bias random walk [m/s^2 / sqrt(s)]; 0: a constant
     accel_bias_rw: float = num(0.0, ge=0, unit="m/s^2/sqrt(s)")
+    # fuse a late motion-capture sample at the step it was taken (re-propagating the steps since); false fuses it
+    # as if it were current (a filter that ignores sensors.mocap_latency: for comparison)
+    delayed_fusion: bool = True
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from quadmj.faults import MocapMode
 from quadmj.jitcache import njit
 from quadmj.lqr import CtrlPack, lqr_control
 from quadmj.plant.compiled import apply_drag, get_state, state_add, state_diff
-from quadmj.sensors import SensorI, SensorPack, SuiteCode, imu_mocap_measure
+from quadmj.sensors import SensorI, SensorPack, SuiteCode, imu_mocap_measure, mocap_delay
 
 __all__ = [
     "cache_ready",
@@ -123,6 +123,7 @@ def fly_chunk(
     sip = sn.ip
     suite = sip[SensorI.SUITE]
     every = sip[SensorI.MOCAP_EVERY]
+    lat = sip[SensorI.LATENCY]
     nu_ = tr.ctrl.shape[0]
     nx = e.A_fd.shape[0]
     nx_v = nx
@@ -161,6 +162,9 @@ def fly_chunk(
                             sn.mocap_pos[i] += sn.glitch[i]
                     sn.stuck_pos[:] = sn.mocap_pos
                     sn.stuck_quat[:] = sn.mocap_quat
+            if lat > 0:  # this step's sample (faults and all) waits; the one taken lat steps ago is delivered
+                has_mocap = mocap_delay(sn.late_ok, sn.late_pos, sn.late_quat, k % lat, has_mocap, sn.mocap_pos,
+                                        sn.mocap_quat)  # fmt: skip
         else:
             get_state(tr.qpos, tr.qvel, tr.act, sn.full)
             state_add(tr.mptr, sn.full, sn.n_full[j], nq, nv)

@@ -7,7 +7,8 @@ Two suites, both read from the MJCF's own sensors (``<gyro>``, ``<accelerometer>
     the seed's full-state measurement (its Fig. 6b): every tangent entry with additive white noise.
 ``imu-mocap``
     gyro and accelerometer every control step, motion-capture position and attitude at a lower rate,
-    with white noise and optional constant biases.
+    with white noise and optional constant biases; a motion-capture sample reaches the estimator
+    ``sensors.mocap_latency`` after it was taken (:func:`mocap_delay`).
 
 Noise is drawn up front, one seeded stream per source (:class:`NoiseStreams`), so the hot loop draws
 nothing and two runs with the same seed are bit-identical.
@@ -15,6 +16,7 @@ nothing and two runs with the same seed are bit-identical.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
@@ -28,6 +30,7 @@ from quadmj.plant import Plant
 
 __all__ = [
     "NoiseStreams", "Measurement", "SensorModel", "STREAMS", "SuiteCode", "SensorI", "SensorPack", "imu_mocap_measure",
+    "latency_steps", "mocap_delay",
 ]
 
 # One independent stream per source, in this order (a new source is appended, never inserted).
@@ -64,7 +67,8 @@ class Measurement:
     Attributes
     ----------
     has_imu, has_mocap, has_full : bool
-        Which groups were sampled this step.
+        Which groups were sampled this step (``has_mocap``: a motion-capture sample is delivered this step; it
+        was taken ``sensors.mocap_latency`` earlier).
     imu : numpy.ndarray
         (6,) ``[gyro (rad/s, body), accel (m/s^2 specific force, body)]``.
     mocap_pos : numpy.ndarray
@@ -82,6 +86,28 @@ class Measurement:
     mocap_pos: np.ndarray
     mocap_quat: np.ndarray
     full: np.ndarray
+
+
+def latency_steps(cfg: SensorConfig, dt: float) -> int:
+    """``sensors.mocap_latency`` in control steps of ``dt`` [s] (0 for the full-state suite, which has no mocap).
+
+    Raises
+    ------
+    ConfigError
+        When the latency is not a whole number of control steps.
+    """
+    if cfg.suite != SensorSuite.IMU_MOCAP or cfg.mocap_latency == 0:
+        return 0
+    ratio = cfg.mocap_latency / dt
+    n = int(round(ratio))
+    if abs(ratio - n) > 1e-6:
+        lo = math.floor(ratio)
+        near = " or ".join(f"{m * dt:g}" for m in (lo, lo + 1))
+        raise ConfigError(
+            f"sensors.mocap_latency = {cfg.mocap_latency} s is not a whole number of control steps of {dt:g} s "
+            f"({near} s would be)"
+        )
+    return n
 
 
 def _rotvec_quat(r: np.ndarray) -> np.ndarray:
@@ -137,6 +163,13 @@ class SensorModel:
         else:
             self.mocap_every = 1
             self.sigma_full = self.full_sigmas(plant, cfg)
+        # The motion capture's delay line (samples taken but not yet delivered): one slot per step of latency,
+        # kept for the whole flight (it crosses the segments), read then refilled by mocap_delay.
+        self.latency = latency_steps(cfg, dt)
+        n_slots = max(self.latency, 1)
+        self.late_ok = np.zeros(n_slots, dtype=np.int64)
+        self.late_pos = np.zeros((n_slots, 3))
+        self.late_quat = np.zeros((n_slots, 4))
         self._streams = streams
         self.draw(n_steps)
         ns = plant.ns
@@ -177,12 +210,13 @@ class SensorModel:
     def measure(self, k: int, d, mocap_ok: bool = True) -> Measurement:
         """Measurements of step ``k`` from the truth's MjData ``d`` (after a forward pass).
 
-        ``mocap_ok`` False models a motion-capture dropout (no sample this step).
+        ``mocap_ok`` False models a motion-capture dropout (no sample this step). The motion-capture sample is
+        the one *taken* at step ``k``; the flight loop delivers it ``latency`` steps later (:func:`mocap_delay`).
         """
         meas = self.meas
         if self.suite == SensorSuite.IMU_MOCAP:
             meas.has_imu = True
-            meas.has_mocap = mocap_ok and (k % self.mocap_every == 0)
+            meas.has_mocap = mocap_ok and (k % self.mocap_every == 0)  # taken now (delivered after the latency)
             imu_mocap_measure(
                 d.sensordata, self._sl_gyro.start, self._sl_acc.start, self._sl_mp.start, self._sl_mq.start,
                 self.gyro_bias, self.accel_bias, self.n_gyro[k], self.n_acc[k], self.n_mp[k], self.n_mq[k],
@@ -237,6 +271,30 @@ def imu_mocap_measure(
         quat[3] = aw * bz + ax * by - ay * bx + az * bw
 
 
+@njit
+def mocap_delay(
+    late_ok: np.ndarray, late_pos: np.ndarray, late_quat: np.ndarray, slot: int, has: bool, pos: np.ndarray,
+    quat: np.ndarray,
+) -> bool:  # fmt: skip
+    """The motion capture's delay line: deliver the sample of ``latency`` steps ago, keep this step's.
+
+    ``slot = k % latency`` at step ``k``: it holds the sample taken at ``k - latency`` (``late_ok`` 0: none was),
+    which is swapped with this step's (``has``, ``pos``, ``quat``) in place. Returns whether a sample is delivered;
+    ``pos`` and ``quat`` then hold it.
+    """
+    out = late_ok[slot] != 0
+    late_ok[slot] = 1 if has else 0
+    for i in range(3):
+        p = late_pos[slot, i]
+        late_pos[slot, i] = pos[i]
+        pos[i] = p
+    for i in range(4):
+        q = late_quat[slot, i]
+        late_quat[slot, i] = quat[i]
+        quat[i] = q
+    return out
+
+
 class SuiteCode(IntEnum):
     """The measurement suite as compiled code sees it (:class:`quadmj.config.SensorSuite`, one value each)."""
 
@@ -259,9 +317,14 @@ class SensorI(IntEnum):
     ACCEL_ADR = 3
     MOCAP_POS_ADR = 4
     MOCAP_QUAT_ADR = 5
+    LATENCY = 6  # motion-capture latency [control steps]
 
 class SensorPack(NamedTuple):
-    """Noise drawn up front and the per-step motion-capture mode of the faults."""
+    """Noise drawn up front, the per-step motion-capture mode of the faults and the motion capture's delay line.
+
+    ``late_ok`` (latency,) int64, ``late_pos`` (latency, 3) [m, world], ``late_quat`` (latency, 4) (w, x, y, z):
+    the samples taken and not yet delivered (:func:`mocap_delay`; one slot when the latency is 0, unused).
+    """
 
     n_gyro: np.ndarray
     n_acc: np.ndarray
@@ -274,6 +337,9 @@ class SensorPack(NamedTuple):
     glitch: np.ndarray
     stuck_pos: np.ndarray
     stuck_quat: np.ndarray
+    late_ok: np.ndarray
+    late_pos: np.ndarray
+    late_quat: np.ndarray
     imu: np.ndarray
     mocap_pos: np.ndarray
     mocap_quat: np.ndarray

@@ -269,12 +269,13 @@ def _packs(
         s_ip = table(
             SensorI, np.int64, suite=SuiteCode.IMU_MOCAP, mocap_every=sensors.mocap_every, gyro_adr=sl["gyro"].start,
             accel_adr=sl["accel"].start, mocap_pos_adr=sl["mocap_pos"].start, mocap_quat_adr=sl["mocap_quat"].start,
+            latency=sensors.latency,
         )  # fmt: skip
         modes = (faults.mocap_table(t_seg, sensors.mocap_every, k0=seg.k0, carry=True) if faults.active
                  else np.zeros(n, dtype=np.int64))  # fmt: skip
     else:
         s_ip = table(SensorI, np.int64, suite=SuiteCode.FULL, mocap_every=1, gyro_adr=0, accel_adr=0, mocap_pos_adr=0,
-                     mocap_quat_adr=0)  # fmt: skip
+                     mocap_quat_adr=0, latency=0)  # fmt: skip
         modes = np.zeros(n, dtype=np.int64)
     meas = sensors.meas
     sn = SensorPack(
@@ -283,6 +284,7 @@ def _packs(
         accel_bias=sensors.accel_bias if imu else np.zeros(3),
         n_full=np.zeros((1, truth.nx)) if imu else sensors.n_full, modes=modes,
         glitch=np.asarray(cfg.faults.mocap_glitch, dtype=float), stuck_pos=stuck[0], stuck_quat=stuck[1],
+        late_ok=sensors.late_ok, late_pos=sensors.late_pos, late_quat=sensors.late_quat,  # the delay line: the flight's
         imu=meas.imu, mocap_pos=meas.mocap_pos, mocap_quat=meas.mocap_quat, full=meas.full, ip=s_ip,
     )  # fmt: skip
     ct = CtrlPack(

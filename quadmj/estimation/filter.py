@@ -11,7 +11,9 @@ the hover linearization only. Here:
   ``x_{k|k} = x_{k|k-1} (+) Gamma_k nu_k`` (seed eqs. 20-22) never leaves the unit quaternions;
 - measurement Jacobians come from the same ``mjd_transitionFD`` call (its sensor outputs), except the
   attitude residual, which is a rotation vector with an exact identity Jacobian;
-- each measurement group (IMU, motion capture, full state) passes an innovation (NIS) gate first.
+- each measurement group (IMU, motion capture, full state) passes an innovation (NIS) gate first;
+- a late motion-capture sample (``sensors.mocap_latency``) is fused at the step it was taken, by re-propagating
+  the steps since from stored priors (:mod:`quadmj.estimation.stages`).
 
 The estimator sees measurements and commands only — never the true MjData (see the signatures).
 """
@@ -29,7 +31,7 @@ from quadmj.estimation import stages
 from quadmj.jitcache import table
 from quadmj.linearize import Linearizer
 from quadmj.plant import Plant
-from quadmj.sensors import Measurement, SensorModel, SuiteCode
+from quadmj.sensors import Measurement, SensorModel, SuiteCode, latency_steps
 
 __all__ = ["EKF", "UpdateStats", "process_noise", "process_sigmas", "quat_log"]
 
@@ -210,6 +212,9 @@ class EKF:
         self.timeout_imu = int(round(cfg.gate_timeout / dt)) if cfg.gate_timeout > 0 else 0
         every = int(round(1.0 / (sensors.mocap_rate * dt))) if sensors.suite == SensorSuite.IMU_MOCAP else 1
         self.timeout_mocap = int(round(cfg.gate_timeout / (every * dt))) if cfg.gate_timeout > 0 else 0
+        # Late motion capture fused at its own time: the steps of history kept (0: a sample is fused on arrival,
+        # also when it is late and ekf.delayed_fusion is off).
+        self.latency = latency_steps(sensors, dt) if cfg.delayed_fusion else 0
         self.pack = self._make_pack()
         if self.n_imu_bias:  # a bias adds to its reading: identity columns, constant
             for i, r in enumerate(self.rows_imu):
@@ -229,7 +234,7 @@ class EKF:
             timeout_imu=self.timeout_imu, timeout_mocap=self.timeout_mocap, with_drag=int(lin.with_drag),
             need_c=int(self._need_C), suite=SuiteCode.IMU_MOCAP if imu else SuiteCode.FULL, has_drag=int(p.has_drag),
             centered=int(lin.centered), n_wrench=self.n_dist, accel_adr=acc.start if acc is not None else -1,
-            accel_site=accel_site, body=p.body_id, n_imu_bias=self.n_imu_bias,
+            accel_site=accel_site, body=p.body_id, n_imu_bias=self.n_imu_bias, latency=self.latency,
         )  # fmt: skip
         fp = table(
             stages.EkfF, np.float64, eps=lin.eps, timestep=p.timestep, gate_imu=getattr(self, "gate_imu", np.inf),
@@ -238,6 +243,7 @@ class EKF:
         z66 = np.zeros((6, 6))
         H_full = np.zeros((nx, ne))
         H_full[:, :nx] = np.eye(nx)
+        nh, nsd = max(self.latency, 1), m.nsensordata  # delayed-fusion history (one unused slot without latency)
         return stages.EkfPack(
             mptr=m._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl,
             sensordata=d.sensordata, xfrc=d.xfrc_applied[p.body_id], x=self.x, P=self.P, A=np.eye(ne),
@@ -251,7 +257,9 @@ class EKF:
             rows_mp=self.rows_mp.astype(np.int64) if imu else np.zeros(3, np.int64),
             last_mp=np.full(3, np.nan), last_mq=np.full(4, np.nan),
             R_full=np.zeros((nx, nx)) if imu else self.R_full, H_full=H_full, nu_full=np.zeros(nx),
-            cnt=np.zeros(6, dtype=np.int64), ip=ip, fp=fp,
+            cnt=np.zeros(6, dtype=np.int64), hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)),
+            hC=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)), himu=np.zeros((nh, 6)),
+            hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), ip=ip, fp=fp,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter
@@ -284,7 +292,10 @@ class EKF:
     def update(self, meas: Measurement) -> UpdateStats:
         """Correct the prior with this step's measurements; returns NIS statistics.
 
-        Also linearizes at the prior (``A`` for the next prediction and the sensor Jacobian ``C``).
+        Also linearizes at the prior (``A`` for the next prediction and the sensor Jacobian ``C``). With
+        ``sensors.mocap_latency`` (and ``ekf.delayed_fusion``), ``meas``'s motion-capture sample is the one taken
+        that long ago: it is fused at its own step and the estimate re-propagated to now before this step's IMU
+        update (one call per control step, in order: the filter counts its steps).
         Runs the compiled stage :func:`quadmj.estimation.stages.ekf_update` (the one the flight loop runs);
         ``tests/oracles/ekf_numpy.py`` holds the same update in plain NumPy, the oracle the tests compare against.
         """

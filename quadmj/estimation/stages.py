@@ -3,8 +3,20 @@
 * :func:`ekf_linearize` — the FD Jacobian at the estimate (``mjd_transitionFD`` with the rotor-drag term) and,
   with the optional states, the disturbance and bias columns;
 * :func:`ekf_update` — the measurement update: IMU and motion capture (gated per group, stale samples refused,
-  gate timeout), or the paper's full-state measurement;
+  gate timeout), or the paper's full-state measurement; a late motion-capture sample is fused at the step it was
+  taken (below);
 * :func:`ekf_predict` — the nonlinear prediction by ``mj_step`` of the filter's own MjData and the covariance.
+
+Late motion capture (``sensors.mocap_latency`` = ``L`` control steps, ``ekf.delayed_fusion``): a sample taken at
+step ``s`` arrives at ``k = s + L``. The filter keeps, for each of the last ``L`` steps, its prior's covariance and
+predicted sensor outputs, the Jacobians it used (sensor ``C``, transition ``A``), the IMU reading, the update's
+correction and any gate-timeout inflation of ``P``. On arrival it goes back to step ``s``'s prior, fuses the
+sample there together with that step's IMU reading (as an on-time filter would have), and re-runs the ``L``
+covariance predictions (the stored ``A``) and IMU updates (the stored ``C``) up to step ``k``, carrying the mean's
+change along to first order and rewriting the stored steps, so that the next late sample starts from them; then
+step ``k``'s own update follows (:func:`_fuse_late`). The Jacobians are not refreshed at the corrected states (a
+correction of millimetres). The stored steps form a ring indexed by ``k % L``: the slot of step ``s`` is the one
+step ``k`` refills.
 
 :class:`EkfPack` carries the filter's arrays and settings; :class:`quadmj.estimation.EKF` builds it once.
 """
@@ -69,6 +81,7 @@ class EkfI(IntEnum):
     ACCEL_SITE = 17
     BODY = 18
     N_IMU_BIAS = 19
+    LATENCY = 20  # motion-capture latency fused at its own time [control steps]; 0: samples fused on arrival
 
 
 class EkfF(IntEnum):
@@ -91,6 +104,12 @@ class EkfPack(NamedTuple):
     (0 or 6) gyro [rad/s] and accelerometer [m/s^2] biases in their sensor frames; constants or random walks.
     ``P``, ``A``, ``Q``, ``C`` (sensor Jacobian, ``nsensordata x (nx + n_par)``), ``H_att`` and ``H_full``
     have that width; ``A_fd`` and ``C_fd`` are the vehicle part from ``mjd_transitionFD``.
+
+    The ``h*`` arrays are the last ``L = ip[EkfI.LATENCY]`` steps of the delayed-fusion history, slot ``k % L``
+    for step ``k`` (one unused slot when ``L`` is 0): ``hP`` (L, ne, ne) the prior covariance, ``hh``
+    (L, nsensordata) the sensor outputs predicted at the prior, ``hC`` (L, nsensordata, ne) and ``hA`` (L, ne, ne)
+    the Jacobians used, ``himu`` (L, 6) the IMU reading, ``hk`` (L,) 1 when there was one, ``hdx`` (L, ne) the
+    update's correction (tangent), ``hf`` (L,) the gate-timeout factor applied to ``P`` after it (1: none).
     """
 
     mptr: int
@@ -134,6 +153,14 @@ class EkfPack(NamedTuple):
     H_full: np.ndarray
     nu_full: np.ndarray
     cnt: np.ndarray
+    hP: np.ndarray
+    hh: np.ndarray
+    hC: np.ndarray
+    hA: np.ndarray
+    himu: np.ndarray
+    hk: np.ndarray
+    hf: np.ndarray
+    hdx: np.ndarray
     ip: np.ndarray  # (len(EkfI),) int64, by EkfI
     fp: np.ndarray  # (len(EkfF),) float64, by EkfF
 
@@ -245,14 +272,37 @@ def ekf_linearize(e: EkfPack) -> None:
 
 
 @njit
-def _reopen(e: EkfPack, nis: float, dof: int) -> None:
-    """Gate timeout: inflate P so that a locked-out group's NIS drops to its degrees of freedom."""
+def _scale_P(e: EkfPack, f: float) -> None:
+    for i in range(e.P.shape[0]):
+        for j in range(e.P.shape[1]):
+            e.P[i, j] *= f
+
+
+@njit
+def _reopen(e: EkfPack, nis: float, dof: int) -> float:
+    """Gate timeout: inflate P so that a locked-out group's NIS drops to its degrees of freedom; returns the factor."""
+    f = 1.0
     if np.isfinite(nis) and nis > dof:
         f = nis / dof
-        for i in range(e.P.shape[0]):
-            for j in range(e.P.shape[1]):
-                e.P[i, j] *= f
+        _scale_P(e, f)
     e.cnt[CNT_GATE_RESETS] += 1
+    return f
+
+
+@njit
+def _is_stale(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> bool:
+    """A motion-capture sample identical to the bit to the last one delivered (kept as the last one otherwise)."""
+    same = True
+    for i in range(3):
+        if mocap_pos[i] != e.last_mp[i]:
+            same = False
+    for i in range(4):
+        if mocap_quat[i] != e.last_mq[i]:
+            same = False
+    if not same:
+        e.last_mp[:] = mocap_pos
+        e.last_mq[:] = mocap_quat
+    return same
 
 
 @njit
@@ -266,9 +316,15 @@ def ekf_update(
     the previous one is stale (a frozen tracker; real samples carry noise) and refused; each group has an
     NIS gate and a gate timeout (PX4 EKF2-style recovery, see :class:`quadmj.estimation.EKF`). Full state: one
     gated update with ``H = I``.
+
+    With a motion-capture latency of ``L > 0`` steps (``ip[EkfI.LATENCY]``) the delivered sample is the one taken
+    ``L`` steps ago and is fused at that step (:func:`_update_late`).
     """
-    ekf_linearize(e)
     ip = e.ip
+    if ip[EkfI.SUITE] == SuiteCode.IMU_MOCAP and ip[EkfI.LATENCY] > 0:
+        _update_late(e, has_imu, imu, has_mocap, mocap_pos, mocap_quat, out)
+        return
+    ekf_linearize(e)
     nq, nv = ip[EkfI.NQ], ip[EkfI.NV]
     cnt = e.cnt
     if ip[EkfI.SUITE] == SuiteCode.IMU_MOCAP:
@@ -276,20 +332,9 @@ def ekf_update(
             out[0], out[1], out[2] = np.nan, 0.0, 0.0
             return
         stale = 0
-        if has_mocap:
-            same = True
-            for i in range(3):
-                if mocap_pos[i] != e.last_mp[i]:
-                    same = False
-            for i in range(4):
-                if mocap_quat[i] != e.last_mq[i]:
-                    same = False
-            if same:
-                has_mocap = False
-                stale = 1
-            else:
-                e.last_mp[:] = mocap_pos
-                e.last_mq[:] = mocap_quat
+        if has_mocap and _is_stale(e, mocap_pos, mocap_quat):
+            has_mocap = False
+            stale = 1
         st = e.stats
         imu_mocap_update(
             e.P, e.C, e.h_pred, e.rows_imu, e.rows_mp, ip[EkfI.MOCAP_QUAT_ADR], e.H_att, imu, has_mocap, mocap_pos,
@@ -324,6 +369,163 @@ def ekf_update(
         return
     _add_estimate(e, nq, nv)
     out[0], out[1], out[2] = nis, float(nu.shape[0]), 0.0
+
+
+@njit
+def _update_late(
+    e: EkfPack, has_imu: bool, imu: np.ndarray, has_mocap: bool, mocap_pos: np.ndarray, mocap_quat: np.ndarray,
+    out: np.ndarray,
+) -> None:  # fmt: skip
+    """:func:`ekf_update` with late motion capture: the sample (taken ``L`` steps ago) at its own time, then this step.
+
+    The delivered sample is checked for staleness on arrival, fused at step ``k - L`` and the estimate brought back
+    to step ``k`` (:func:`_fuse_late`); then the filter linearizes at the corrected prior, stores step ``k`` in the
+    history and fuses this step's IMU reading. The IMU gate timeout acts at the current step (its inflation of
+    ``P`` is stored and re-applied by later re-propagations); the motion capture's at the sample's step.
+    ``out = [nis, dof, rejected]``: the IMU's NIS now plus the motion capture's share of the joint NIS at its
+    step (its NIS given that step's IMU reading), their degrees of freedom and the rejected groups.
+    """
+    ip = e.ip
+    cnt = e.cnt
+    lat = ip[EkfI.LATENCY]
+    k = cnt[CNT_K]
+    stale = 0
+    if has_mocap and _is_stale(e, mocap_pos, mocap_quat):
+        has_mocap = False
+        stale = 1
+    if has_mocap and k < lat:
+        has_mocap = False  # taken before the filter's first step: nothing to fuse it into
+    nis_m, dof_m, rej_m = 0.0, 0, 0
+    if has_mocap:
+        nis_m, dof_m, rej_m = _fuse_late(e, mocap_pos, mocap_quat)
+    ekf_linearize(e)
+    # step k's prior and what its update and prediction use, for the late samples still to come
+    j = k % lat
+    e.hP[j] = e.P
+    e.hh[j] = e.h_pred
+    e.hC[j] = e.C
+    e.hA[j] = e.A
+    e.himu[j] = imu
+    e.hk[j] = 1 if has_imu else 0
+    e.hf[j] = 1.0
+    e.hdx[j] = 0.0
+    cnt[CNT_STALE] += stale
+    if not has_imu:
+        cnt[CNT_REJECTED] += rej_m + stale
+        out[0], out[1], out[2] = (nis_m if dof_m > 0 else np.nan), float(dof_m), float(rej_m + stale)
+        return
+    st = e.stats
+    imu_mocap_update(
+        e.P, e.C, e.h_pred, e.rows_imu, e.rows_mp, ip[EkfI.MOCAP_QUAT_ADR], e.H_att, imu, False, mocap_pos,
+        mocap_quat, e.R_imu, e.R_mocap, e.fp[EkfF.GATE_IMU], e.fp[EkfF.GATE_MOCAP], e.dx, st,
+    )  # fmt: skip
+    if st[1] > 0:
+        _add_estimate(e, ip[EkfI.NQ], ip[EkfI.NV])
+    e.hdx[j] = e.dx
+    rejected = int(st[2]) + rej_m + stale
+    cnt[CNT_REJECTED] += rejected
+    cnt[CNT_REJ_IMU] = cnt[CNT_REJ_IMU] + 1 if st[5] != 0 else 0
+    if ip[EkfI.TIMEOUT_IMU] > 0 and cnt[CNT_REJ_IMU] >= ip[EkfI.TIMEOUT_IMU]:
+        e.hf[j] = _reopen(e, st[3], 6)
+        cnt[CNT_REJ_IMU] = 0
+    dof = int(st[1]) + dof_m
+    nis = np.nan
+    if dof > 0:
+        nis = (st[0] if st[1] > 0 else 0.0) + nis_m
+    out[0], out[1], out[2] = nis, float(dof), float(rejected)
+
+
+@njit
+def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tuple[float, int, int]:
+    """Fuse a motion-capture sample taken ``L`` steps ago at its step ``s = k - L``, and re-propagate to step ``k``.
+
+    Restores the covariance of step ``s``'s prior and fuses the sample with that step's IMU reading at that prior
+    (gated per group as on time; the motion capture's gate timeout counts here). The change ``dp`` of step
+    ``s``'s posterior is then carried forward, step by step with the stored Jacobians: the covariance exactly
+    (``P <- A P A' + Q``, then the stored IMU reading fused with the stored ``C``), the mean to first order
+    (``dm = A dp`` for the next prior, predicted sensor outputs ``+ C dm``, and ``dp = dm + dx_new - dx_old`` from
+    the IMU update), rewriting each step's stored prior and correction. Finally the current prior moves by ``dm``
+    and its sensor outputs are recomputed by a forward pass (the next linearization is at it). Returns ``(nis,
+    dof, rejected)`` of the motion capture's share.
+
+    The mean's first order is what the stored Jacobians give anyway; re-running MuJoCo's prediction at every
+    re-propagated step instead changed no flight metric in its 4th digit (helix A and B at 10 and 20 ms) and cost
+    25-45 % more (README, "The LQG").
+    """
+    ip = e.ip
+    cnt = e.cnt
+    nq, nv = ip[EkfI.NQ], ip[EkfI.NV]
+    nx = e.A_fd.shape[0]
+    ne = e.P.shape[0]
+    lat = ip[EkfI.LATENCY]
+    k = cnt[CNT_K]
+    s = k - lat
+    j = s % lat
+    if e.hk[j] == 0:  # no IMU reading at that step, so no update then (as on time): the sample is dropped
+        return 0.0, 0, 0
+    P = e.P
+    P[:] = e.hP[j]
+    st = e.stats
+    nis_m, dof_m, rej_m = 0.0, 0, 0
+    imu_mocap_update(
+        P, e.hC[j], e.hh[j], e.rows_imu, e.rows_mp, ip[EkfI.MOCAP_QUAT_ADR], e.H_att, e.himu[j], True, mocap_pos,
+        mocap_quat, e.R_imu, e.R_mocap, e.fp[EkfF.GATE_IMU], e.fp[EkfF.GATE_MOCAP], e.dx, st,
+    )  # fmt: skip
+    dp = np.empty(ne)  # the correction of the posterior, tangent
+    dm = np.zeros(ne)  # ... of the next prior
+    for r in range(ne):
+        dp[r] = e.dx[r] - e.hdx[j, r]
+    if e.hf[j] != 1.0:
+        _scale_P(e, e.hf[j])
+    if st[6] == 0:
+        dof_m = 6
+        nis_m = st[0] - (st[3] if st[5] == 0 else 0.0)  # the joint NIS less the IMU's: the sample's share
+    else:
+        rej_m = 1
+    cnt[CNT_REJ_MOCAP] = cnt[CNT_REJ_MOCAP] + 1 if st[6] != 0 else 0
+    if ip[EkfI.TIMEOUT_MOCAP] > 0 and cnt[CNT_REJ_MOCAP] >= ip[EkfI.TIMEOUT_MOCAP]:
+        _reopen(e, st[4], 6)
+        cnt[CNT_REJ_MOCAP] = 0
+    for i in range(s + 1, k + 1):  # the steps since, each from its stored prior
+        A = e.hA[(i - 1) % lat]
+        cov_predict_aug(P, A, e.Q, nx)
+        for r in range(nx):
+            v = 0.0
+            for c in range(ne):
+                v += A[r, c] * dp[c]
+            dm[r] = v
+        for r in range(nx, ne):
+            dm[r] = dp[r]
+        if i == k:
+            break
+        j = i % lat
+        e.hP[j] = P
+        C = e.hC[j]
+        h = e.hh[j]
+        for r in range(C.shape[0]):
+            v = 0.0
+            for c in range(ne):
+                v += C[r, c] * dm[c]
+            h[r] += v
+        if e.hk[j] != 0:
+            imu_mocap_update(
+                P, C, h, e.rows_imu, e.rows_mp, ip[EkfI.MOCAP_QUAT_ADR], e.H_att, e.himu[j], False, mocap_pos,
+                mocap_quat, e.R_imu, e.R_mocap, e.fp[EkfF.GATE_IMU], e.fp[EkfF.GATE_MOCAP], e.dx, st,
+            )  # fmt: skip
+            for r in range(ne):
+                dp[r] = dm[r] + e.dx[r] - e.hdx[j, r]
+            e.hdx[j] = e.dx
+        else:
+            dp[:] = dm
+        if e.hf[j] != 1.0:
+            _scale_P(e, e.hf[j])
+    # the current prior, corrected; MuJoCo at it (the linearization and this step's IMU update follow)
+    state_add(e.mptr, e.x, dm, nq, nv)
+    for r in range(nx, ne):
+        e.dist[r - nx] += dm[r]
+    set_state(e.qpos, e.qvel, e.act, e.x)
+    ekf_prior_sensors(e)
+    return nis_m, dof_m, rej_m
 
 
 @njit

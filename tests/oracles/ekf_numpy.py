@@ -1,4 +1,8 @@
-"""NumPy oracle of the EKF measurement update (production: :func:`quadmj.estimation.stages.ekf_update`)."""
+"""NumPy oracles of the EKF measurement update (production: :func:`quadmj.estimation.stages.ekf_update`).
+
+:func:`update_reference` is the update of a current measurement; :class:`DelayedFusionReference` the update with
+late motion capture fused at its own time (production: ``stages._update_late`` and ``stages._fuse_late``).
+"""
 
 from __future__ import annotations
 
@@ -25,8 +29,6 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
     if ekf.suite == SensorSuite.IMU_MOCAP:
         if not meas.has_imu:
             return UpdateStats(np.nan, 0, 0)
-        C = ekf.pack.C  # vehicle columns from mjd_transitionFD, parameter columns analytic
-        groups.append(("imu", C[ekf.rows_imu], meas.imu - ekf.h_pred[ekf.rows_imu], ekf.R_imu, ekf.gate_imu))
         has_mocap = meas.has_mocap
         if has_mocap:
             last_p, last_q = ekf.pack.last_mp, ekf.pack.last_mq
@@ -34,40 +36,18 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
                 has_mocap, stale = False, 1
             else:
                 last_p[:], last_q[:] = meas.mocap_pos, meas.mocap_quat
-        if has_mocap:
-            H = np.vstack([C[ekf.rows_mp], ekf.H_att])
-            nu = np.empty(6)
-            nu[:3] = meas.mocap_pos - ekf.h_pred[ekf.rows_mp]
-            nu[3:] = quat_log(_quat_conj_mul(ekf.h_pred[ekf.sl_mq], meas.mocap_quat))
-            groups.append(("mocap", H, nu, ekf.R_mocap, ekf.gate_mocap))
+        # C: vehicle columns from mjd_transitionFD, parameter columns analytic
+        groups = _imu_mocap_groups(ekf, ekf.pack.C, ekf.h_pred, meas.imu,
+                                   (meas.mocap_pos, meas.mocap_quat) if has_mocap else None)  # fmt: skip
     elif meas.has_full:
         groups.append(("full", ekf.pack.H_full, ekf.plant.diff(meas.full, ekf.x), ekf.R_full, ekf.gate_full))
     else:
         return UpdateStats(np.nan, 0, 0)
-    accepted, rejected, group_nis, group_rej = [], 0, {}, {}
-    for name, H, nu, R, gate in groups:
-        S = H @ P @ H.T + R
-        nis = float(nu @ np.linalg.solve(S, nu))
-        group_nis[name] = nis
-        group_rej[name] = not np.isfinite(nis) or nis > gate
-        if group_rej[name]:
-            rejected += 1
-            continue
-        accepted.append((H, nu, R))
+    dx, nis, dof, group_nis, group_rej = _fuse_groups(P, groups)
+    rejected = sum(group_rej.values())
     cnt[stages.CNT_STALE] += stale
     cnt[stages.CNT_REJECTED] += rejected + stale
-    nis, dof = np.nan, 0
-    if accepted:
-        H = np.vstack([a[0] for a in accepted])
-        nu = np.concatenate([a[1] for a in accepted])
-        R = _blockdiag([a[2] for a in accepted])
-        PHt = P @ H.T
-        S = H @ PHt + R
-        K = np.linalg.solve(S, PHt.T).T
-        nis, dof = float(nu @ np.linalg.solve(S, nu)), len(nu)
-        P_new = P - K @ S @ K.T
-        P[:] = 0.5 * (P_new + P_new.T)  # in place: the compiled stages hold this array
-        dx = K @ nu
+    if dof:
         nx = ekf.plant.nx
         ekf.plant.add(ekf.x, dx[:nx], out=ekf.x)
         ekf.dist += dx[nx:]
@@ -85,6 +65,155 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
                 cnt[stages.CNT_GATE_RESETS] += 1
                 cnt[c] = 0
     return UpdateStats(nis, dof, rejected + stale)
+
+
+def _fuse_groups(P: np.ndarray, groups: list) -> tuple[np.ndarray, float, int, dict, dict]:
+    """Gate each group ``(name, H, nu, R, gate)`` on its own NIS, fuse the accepted ones in one update (P in place).
+
+    Returns the correction ``dx`` (zero when nothing was accepted), the fused NIS (NaN then) and its degrees of
+    freedom, and each group's NIS against the prior and whether it was rejected.
+    """
+    accepted, group_nis, group_rej = [], {}, {}
+    for name, H, nu, R, gate in groups:
+        S = H @ P @ H.T + R
+        nis = float(nu @ np.linalg.solve(S, nu))
+        group_nis[name] = nis
+        group_rej[name] = not np.isfinite(nis) or nis > gate
+        if not group_rej[name]:
+            accepted.append((H, nu, R))
+    if not accepted:
+        return np.zeros(P.shape[0]), np.nan, 0, group_nis, group_rej
+    H = np.vstack([a[0] for a in accepted])
+    nu = np.concatenate([a[1] for a in accepted])
+    R = _blockdiag([a[2] for a in accepted])
+    PHt = P @ H.T
+    S = H @ PHt + R
+    K = np.linalg.solve(S, PHt.T).T
+    P_new = P - K @ S @ K.T
+    P[:] = 0.5 * (P_new + P_new.T)  # in place: the compiled stages hold this array
+    return K @ nu, float(nu @ np.linalg.solve(S, nu)), len(nu), group_nis, group_rej
+
+
+def _imu_mocap_groups(ekf: EKF, C: np.ndarray, h_pred: np.ndarray, imu: np.ndarray, mocap: tuple | None) -> list:
+    """The IMU group (and the motion capture's, ``mocap = (pos, quat)``) of the imu-mocap suite at a prior."""
+    groups = [("imu", C[ekf.rows_imu], imu - h_pred[ekf.rows_imu], ekf.R_imu, ekf.gate_imu)]
+    if mocap is not None:
+        nu = np.empty(6)
+        nu[:3] = mocap[0] - h_pred[ekf.rows_mp]
+        nu[3:] = quat_log(_quat_conj_mul(h_pred[ekf.sl_mq], mocap[1]))
+        groups.append(("mocap", np.vstack([C[ekf.rows_mp], ekf.H_att]), nu, ekf.R_mocap, ekf.gate_mocap))
+    return groups
+
+
+class DelayedFusionReference:
+    """Late motion capture fused at its own time, in NumPy: the oracle of the compiled delayed-fusion update.
+
+    Drives an :class:`EKF` built *without* delayed fusion (its compiled stages only linearize and predict) and
+    keeps its own history of the last ``latency`` steps in Python. A sample delivered at step ``k`` was taken at
+    ``s = k - latency``: the prior covariance of step ``s`` is restored and the sample fused with that step's IMU
+    reading; the change of the posterior is carried to step ``k`` through the stored Jacobians (the covariance
+    exactly, the mean to first order), each step's stored IMU reading re-fused; then step ``k``'s IMU reading.
+    The IMU's gate-timeout inflations are replayed where they happened; the motion capture's gate counts at the
+    sample's step. Call :meth:`update` and :meth:`predict` once per control step, in order.
+    """
+
+    def __init__(self, ekf: EKF, latency: int) -> None:
+        assert ekf.latency == 0 and latency > 0
+        self.ekf, self.lat, self.k = ekf, latency, 0
+        self.hist: dict[int, dict] = {}
+
+    def update(self, meas: Measurement) -> UpdateStats:
+        """The step's update: a late sample (if any) at its own step, then this step's IMU reading."""
+        e, k, lat = self.ekf, self.k, self.lat
+        cnt, ip = e.pack.cnt, e.pack.ip
+        stale = 0
+        has_mocap = meas.has_mocap
+        if has_mocap:
+            last_p, last_q = e.pack.last_mp, e.pack.last_mq
+            if np.array_equal(meas.mocap_pos, last_p) and np.array_equal(meas.mocap_quat, last_q):
+                has_mocap, stale = False, 1
+            else:
+                last_p[:], last_q[:] = meas.mocap_pos, meas.mocap_quat
+        share = (0.0, 0, 0)
+        if has_mocap and k >= lat and self.hist[k - lat]["has_imu"]:
+            share = self._fuse_late(meas.mocap_pos.copy(), meas.mocap_quat.copy())
+        stages.ekf_linearize(e.pack)
+        h = {"P": e.P.copy(), "h": e.h_pred.copy(), "C": e.pack.C.copy(), "A": e.A.copy(), "imu": meas.imu.copy(),
+             "has_imu": meas.has_imu, "dx": np.zeros(e.nx_filter), "f": 1.0}  # fmt: skip
+        self.hist[k] = h
+        self.hist.pop(k - lat, None)
+        self.k += 1
+        cnt[stages.CNT_STALE] += stale
+        if not meas.has_imu:
+            cnt[stages.CNT_REJECTED] += share[2] + stale
+            return UpdateStats(share[0] if share[1] else np.nan, share[1], share[2] + stale)
+        groups = _imu_mocap_groups(e, e.pack.C, e.h_pred, meas.imu, None)
+        dx, nis, dof, group_nis, group_rej = _fuse_groups(e.P, groups)
+        nx = e.plant.nx
+        e.plant.add(e.x, dx[:nx], out=e.x)
+        e.dist += dx[nx:]
+        h["dx"] = dx
+        rejected = int(group_rej["imu"]) + share[2] + stale
+        cnt[stages.CNT_REJECTED] += rejected
+        c = stages.CNT_REJ_IMU
+        cnt[c] = cnt[c] + 1 if group_rej["imu"] else 0
+        if ip[stages.EkfI.TIMEOUT_IMU] > 0 and cnt[c] >= ip[stages.EkfI.TIMEOUT_IMU]:
+            g = group_nis["imu"]
+            if np.isfinite(g) and g > 6:
+                h["f"] = g / 6
+                e.P[:] *= h["f"]
+            cnt[stages.CNT_GATE_RESETS] += 1
+            cnt[c] = 0
+        dof_all = dof + share[1]
+        nis_all = (nis if dof else 0.0) + share[0] if dof_all else np.nan
+        return UpdateStats(nis_all, dof_all, rejected)
+
+    def predict(self, u: np.ndarray) -> None:
+        """The filter's prediction (compiled: MuJoCo's mean and ``P <- A P A' + Q``)."""
+        self.ekf.predict(u)
+
+    def _fuse_late(self, pos: np.ndarray, quat: np.ndarray) -> tuple[float, int, int]:
+        e, k, lat = self.ekf, self.k, self.lat
+        cnt, ip = e.pack.cnt, e.pack.ip
+        nx = e.plant.nx
+        s = k - lat
+        hs = self.hist[s]
+        P = hs["P"].copy()
+        dx, nis, dof, group_nis, group_rej = _fuse_groups(P, _imu_mocap_groups(e, hs["C"], hs["h"], hs["imu"],
+                                                                               (pos, quat)))  # fmt: skip
+        dp = dx - hs["dx"]
+        P *= hs["f"]
+        share = (nis - (0.0 if group_rej["imu"] else group_nis["imu"]), 6, 0) if not group_rej["mocap"] else (0.0, 0, 1)
+        c = stages.CNT_REJ_MOCAP
+        cnt[c] = cnt[c] + 1 if group_rej["mocap"] else 0
+        if ip[stages.EkfI.TIMEOUT_MOCAP] > 0 and cnt[c] >= ip[stages.EkfI.TIMEOUT_MOCAP]:
+            g = group_nis["mocap"]
+            if np.isfinite(g) and g > 6:
+                P *= g / 6
+            cnt[stages.CNT_GATE_RESETS] += 1
+            cnt[c] = 0
+        for i in range(s + 1, k + 1):
+            A = self.hist[i - 1]["A"]
+            P = A @ P @ A.T + e.Q
+            P = 0.5 * (P + P.T)
+            dm = A @ dp
+            if i == k:
+                break
+            hi = self.hist[i]
+            hi["P"] = P.copy()
+            hi["h"] = hi["h"] + hi["C"] @ dm
+            dp = dm
+            if hi["has_imu"]:
+                dx, *_ = _fuse_groups(P, _imu_mocap_groups(e, hi["C"], hi["h"], hi["imu"], None))
+                dp = dm + dx - hi["dx"]
+                hi["dx"] = dx
+            P *= hi["f"]
+        e.plant.add(e.x, dm[:nx], out=e.x)
+        e.dist += dm[nx:]
+        e.P[:] = P
+        e.plant.set_state(e.d, e.x)
+        stages.ekf_prior_sensors(e.pack)  # the current prior's sensor outputs (MuJoCo's forward pass)
+        return share
 
 
 def _blockdiag(blocks: list[np.ndarray]) -> np.ndarray:

@@ -158,6 +158,14 @@ def test_physics_step_that_does_not_divide_the_control_step(capsys, tmp_path, h)
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("latency", ["0.003", "0.0105"])
+def test_mocap_latency_between_two_control_steps(capsys, tmp_path, latency) -> None:
+    """A late sample is fused at the step it was taken: a latency between two control steps is refused, not rounded."""
+    pattern = rf"sensors\.mocap_latency = {latency} s is not a whole number of control steps of 0\.002 s"
+    one_line_exit_2(capsys, [*FLY, "--set", f"sensors.mocap_latency={latency}", "--out", str(tmp_path / "r")], pattern)
+    assert not (tmp_path / "r").exists()
+
+
 # ---------------------------------------------------------------------------------------------- infeasible problems
 def test_infeasible_guidance_problem(capsys, tmp_path) -> None:
     """50 m in 1 s: the planner says why (and the minimum time) and writes no plan."""
@@ -408,6 +416,7 @@ def test_every_config_entry_declares_its_range() -> None:
         ("ekf.q_scale=-1", r"ekf\.q_scale must be >= 0, got -1\.0"),
         ("run.diverge_distance=-1", r"run\.diverge_distance must be > 0 m, got -1\.0"),
         ("ekf.gate_timeout=-0.5", r"ekf\.gate_timeout must be >= 0 s, got -0\.5"),
+        ("sensors.mocap_latency=0.2", r"sensors\.mocap_latency must be in \[0, 0\.1\] s, got 0\.2"),
         ("lqr.input_max_frac=0", r"lqr\.input_max_frac must be > 0, got 0\.0"),
         ("lqr.pos_max=0", r"lqr\.pos_max must be > 0 m, got 0\.0"),
         ("ekf.sigma0=1e20", r"ekf\.sigma0 must be in \(0, 1e\+06\], got 1e\+20"),

@@ -97,12 +97,18 @@ def test_changing_one_sigma_leaves_the_other_sources_draws_alone(os4) -> None:
 )
 def test_one_stream_per_source_in_flight(entry, same, differs) -> None:
     """At step 0 the truth is the reference's first state in both flights, so each sample is truth + its own
-    source's noise: only the channel whose sigma changed may differ."""
+    source's noise: only the channel whose sigma changed may differ. (The motion capture's sample of step 0 is
+    logged where it reaches the EKF, ``sensors.mocap_latency`` later.)"""
     a = fresh_flight("hover", *SHORT)
     b = fresh_flight("hover", *SHORT, entry)
+    late = int(round(a.meta["config"]["sensors"]["mocap_latency"] / a.meta["dt"]))
+
+    def row(sl: slice) -> int:  # the row of a channel's step-0 sample
+        return late if sl.start >= 6 else 0
+
     for sl in same:
-        assert np.array_equal(a.log["meas"][0, sl], b.log["meas"][0, sl]), sl
-    assert np.all(a.log["meas"][0, differs] != b.log["meas"][0, differs])
+        assert np.array_equal(a.log["meas"][row(sl), sl], b.log["meas"][row(sl), sl]), sl
+    assert np.all(a.log["meas"][row(differs), differs] != b.log["meas"][row(differs), differs])
 
 
 def test_mujoco_checkpoint_resumes_bit_identically(os4) -> None:

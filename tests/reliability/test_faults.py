@@ -67,6 +67,12 @@ def k_at(f: Flight, t: float) -> int:
     return int(np.searchsorted(f.log["t"], t - 1e-9))
 
 
+def late(f: Flight) -> int:
+    """Steps from a motion-capture sample's time to its log row (the step it reaches the EKF: sensors.mocap_latency)."""
+    cfg = f.task.cfg
+    return int(round(cfg.sensors.mocap_latency / cfg.run.control_dt))
+
+
 def assert_changed_from(f: Flight, b: Flight, onset: float = ONSET, min_shift: float = 1e-4) -> None:
     """The fault acted: truth identical to the baseline before the onset, and moved by > min_shift [m] after."""
     k = k_at(f, onset)
@@ -143,8 +149,9 @@ def test_mocap_dropout_half_a_second(base) -> None:
     """
     f = fly_fault("dropout@2.0+0.5")
     k0, k1 = k_at(f, 2.0), k_at(f, 2.5)
-    assert np.isnan(f.log["meas"][k0:k1, 6:9]).all()  # no motion-capture sample in the gap
-    assert np.isfinite(base.log["meas"][k0:k1:5, 6:9]).all()
+    d0, d1 = k0 + late(f), k1 + late(f)  # the samples of the gap would have arrived then
+    assert np.isnan(f.log["meas"][d0:d1, 6:9]).all()  # no motion-capture sample in the gap
+    assert np.isfinite(base.log["meas"][d0:d1:5, 6:9]).all()
     assert np.sqrt(f.log["P_diag"][k1 - 1, 0]) > 2 * np.sqrt(base.log["P_diag"][k1 - 1, 0])
     assert_changed_from(f, base)
     assert_survives(f, peak_max=0.01, recovery_max=0.0)
@@ -160,7 +167,7 @@ def test_mocap_stuck_reading_is_gated(base) -> None:
     would readmit the frozen sample after 0.1 s and drag the estimate away.)
     """
     f = fly_fault("stuck@2.0+0.5")
-    k0, k1 = k_at(f, 2.0), k_at(f, 2.5)
+    k0, k1 = k_at(f, 2.0) + late(f), k_at(f, 2.5) + late(f)  # the stuck samples' arrivals
     stuck = f.log["meas"][k0:k1:5, 6:9]
     assert (stuck == stuck[0]).all()  # the reading really froze
     assert f.log["rejected"][k0:k1].sum() >= 40
@@ -174,7 +181,7 @@ def test_one_metre_glitch_is_rejected_and_harmless(base) -> None:
     Unharmed: the peak error after the glitch within 1 mm of the baseline's, the estimate error within 10 %.
     """
     f = fly_fault("glitch@2.0:1,0,0")
-    k = k_at(f, 2.0)
+    k = k_at(f, 2.0) + late(f)  # the glitched sample's arrival
     assert f.log["meas"][k, 6] - base.log["meas"][k, 6] == pytest.approx(1.0)  # the glitch was delivered
     assert f.log["rejected"][k] >= 1 and base.log["rejected"][k] == 0
     assert f.metrics["nis_rejected"] >= 1 and f.metrics["nis_rejected"] > base.metrics["nis_rejected"]

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from oracles.ekf_numpy import update_reference
+from oracles.ekf_numpy import DelayedFusionReference, update_reference
 
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
 from quadmj.estimation import EKF, quat_log
 from quadmj.plant import Plant
 from quadmj.sensors import Measurement
+
+# Motion-capture samples that are current (sensors.mocap_latency 0): the update of a sample taken this step.
+ON_TIME = SensorConfig(mocap_latency=0.0)
 
 
 def _full_meas(plant: Plant, s: np.ndarray) -> Measurement:
@@ -60,7 +63,7 @@ def test_ekf_on_a_linear_plant_equals_the_kalman_filter(os4_paper: Plant, distur
 
 
 def test_nis_gate_rejects_a_one_metre_glitch(os4: Plant) -> None:
-    sensors = SensorConfig()
+    sensors = ON_TIME
     s0 = os4.hover_state([0, 0, 1.0])
     ekf = EKF(os4, s0, sensors, NoiseConfig(), EKFConfig(), dt=0.002)
     d = os4.make_data(s0)
@@ -97,7 +100,7 @@ def test_compiled_update_matches_the_numpy_specification(os4: Plant, states: dic
     """
     import mujoco
 
-    sensors = SensorConfig()
+    sensors = ON_TIME
     s0 = os4.hover_state([0.3, -0.2, 1.0], yaw=0.5)
     cfg = EKFConfig(**states)
     a = EKF(os4, s0, sensors, NoiseConfig(), cfg, dt=0.002)
@@ -195,7 +198,7 @@ def test_stale_samples_and_gate_timeout_match_the_numpy_oracle(os4: Plant) -> No
 
     from quadmj.estimation import stages
 
-    sensors = SensorConfig()
+    sensors = ON_TIME
     s0 = os4.hover_state([0.0, 0.0, 1.0])
     cfg = EKFConfig(gate_timeout=0.03)  # 3 motion-capture samples at 100 Hz
     a = EKF(os4, s0, sensors, NoiseConfig(), cfg, dt=0.002)
@@ -220,3 +223,127 @@ def test_stale_samples_and_gate_timeout_match_the_numpy_oracle(os4: Plant) -> No
     assert a.stale_total == 1
     assert a.gate_resets >= 1
     assert a.pack.cnt[stages.CNT_REJECTED] >= 4
+
+
+# ---------------------------------------------------------------------------------------------- late motion capture
+def _recorded_flight(plant: Plant, n: int, speed: float, seed: int) -> tuple[list, list, list, list]:
+    """IMU readings, motion-capture samples and commands of an open-loop flight from hover moving at ``speed``
+    [m/s] along x (sensor noise at the shipped sigmas; commands hover plus 0.01 N noise)."""
+    import mujoco
+
+    rng = np.random.default_rng(seed)
+    dx = np.zeros(plant.nx)
+    dx[6] = speed
+    d = plant.make_data(plant.add(plant.hover_state([0, 0, 1.0]), dx))
+    sl = plant.sensor_slices
+    imus, pos, quats, us = [], [], [], []
+    for _ in range(n):
+        mujoco.mj_forward(plant.model, d)
+        sd = d.sensordata
+        imus.append(np.r_[sd[sl["gyro"]], sd[sl["accel"]]] + rng.normal(scale=[0.01] * 3 + [0.05] * 3))
+        pos.append(sd[sl["mocap_pos"]] + rng.normal(scale=0.0035, size=3))
+        quats.append(sd[sl["mocap_quat"]].copy())
+        us.append(plant.hover_ctrl + rng.normal(scale=0.01, size=plant.nu))
+        d.ctrl[:] = us[-1]
+        mujoco.mj_step(plant.model, d)
+    return imus, pos, quats, us
+
+
+@pytest.mark.parametrize("latency", [3, 10])
+@pytest.mark.parametrize("aero", [False, True], ids=["no drag, constant Jacobians", "drag, Jacobians every step"])
+def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> None:
+    """A filter given each motion-capture sample ``latency`` steps late ends where an on-time filter is.
+
+    At a step ``k`` the late filter has fused the samples taken up to ``k - latency``; an on-time filter fed the
+    same IMU readings, commands and those samples (each at the step it was taken) is the specification. Without
+    drag and with one Jacobian for the whole flight the filter is linear except for MuJoCo's mean, so the late
+    filter's first-order re-propagation must agree to second order (measured 7e-9 m) and its covariance to the
+    bit; with drag and a fresh Jacobian every step the stored Jacobians are a correction of millimetres stale
+    (measured 7e-6 m). A filter that fuses each late sample as if it were current (``ekf.delayed_fusion`` off)
+    trails the vehicle by the distance flown in the latency, 0.5 m/s x 6-20 ms: 3-9 mm.
+    """
+    plant = Plant.from_path("os4", aero=aero)
+    dt, every, n = plant.timestep, 5, 200
+    imus, pos, quats, us = _recorded_flight(plant, n, 0.5, seed=1)
+    x0 = plant.add(plant.hover_state([0, 0, 1.0]), np.r_[np.zeros(6), 0.5, np.zeros(plant.nx - 7)])
+    opts = {"nis_gate": 1.0, "jacobian_every": 1 if aero else 1_000_000, "sigma0": 1e-5}
+    late_cfg = SensorConfig(mocap_latency=latency * dt)
+
+    def meas(k: int, s: int | None) -> Measurement:  # IMU of step k, the sample taken at s (None: no sample)
+        j = k if s is None else s
+        return Measurement(True, s is not None, False, imus[k].copy(), pos[j].copy(), quats[j].copy(),
+                           np.zeros(plant.ns))  # fmt: skip
+
+    def on_time(k_end: int) -> EKF:
+        b = EKF(plant, x0, ON_TIME, NoiseConfig(), EKFConfig(**opts), dt=dt)
+        for k in range(k_end + 1):
+            b.update(meas(k, k if k % every == 0 and k <= k_end - latency else None))
+            if k < k_end:
+                b.predict(us[k])
+        return b
+
+    late = EKF(plant, x0, late_cfg, NoiseConfig(), EKFConfig(**opts), dt=dt)
+    naive = EKF(plant, x0, late_cfg, NoiseConfig(), EKFConfig(**opts, delayed_fusion=False), dt=dt)
+    assert (late.latency, naive.latency) == (latency, 0)
+    err_late, err_naive, err_P = 0.0, 0.0, 0.0
+    for k in range(n):
+        s = k - latency if k >= latency and (k - latency) % every == 0 else None
+        late.update(meas(k, s))
+        naive.update(meas(k, s))
+        if k > 50 and k % 37 == 0:
+            ref = on_time(k)
+            err_late = max(err_late, np.abs(plant.diff(late.x, ref.x)[:3]).max())
+            err_naive = max(err_naive, np.abs(plant.diff(naive.x, ref.x)[:3]).max())
+            err_P = max(err_P, np.abs(late.P - ref.P).max() / np.abs(ref.P).max())
+        late.predict(us[k])
+        naive.predict(us[k])
+    assert err_late <= (2e-5 if aero else 1e-7)
+    assert err_P <= (1e-3 if aero else 1e-12)
+    assert err_naive >= 0.5 * 0.5 * latency * dt  # at least half the distance flown in the latency
+
+
+def test_delayed_fusion_matches_the_numpy_oracle(os4: Plant) -> None:
+    """The compiled delayed fusion, step by step against ``tests/oracles/ekf_numpy.DelayedFusionReference``.
+
+    Every branch the loop can take: 7 steps of latency with a sample every 5 (two samples in flight at once), the
+    disturbance and IMU-bias states, a repeated (stale) sample, two motion-capture samples 5 cm off (rejected: the
+    motion capture's gate timeout, 2 samples at ``gate_timeout`` 0.02 s, reopens it at the sample's step), and
+    accelerometer readings 1 m/s^2 off for 11 steps until the IMU's timeout (10 steps) inflates P at the current
+    step — an inflation the later re-propagations must replay. Both filters must agree on every counter, NIS, the
+    state and P at every step.
+    """
+    lat, every, n = 7, 5, 130
+    dt = os4.timestep
+    imus, pos, quats, us = _recorded_flight(os4, n, 0.3, seed=2)
+    for k in (60, 65):
+        pos[k] = pos[k] + [0.05, 0.0, 0.0]  # rejected samples: the second reopens the gate (at step 65)
+    pos[40] = pos[35]  # sample 40 repeats sample 35: stale
+    quats[40] = quats[35]
+    for k in range(95, 106):
+        imus[k] = imus[k] + [0, 0, 0, 1.0, 0, 0]  # IMU rejected: its timeout fires at step 104
+    x0 = os4.add(os4.hover_state([0, 0, 1.0]), np.r_[np.zeros(6), 0.3, np.zeros(os4.nx - 7)])
+    cfg = EKFConfig(gate_timeout=0.02, disturbance=True, imu_bias=True, sigma0=1e-5)
+    a = EKF(os4, x0, SensorConfig(mocap_latency=lat * dt), NoiseConfig(), cfg, dt=dt)
+    ref = DelayedFusionReference(EKF(os4, x0, ON_TIME, NoiseConfig(), cfg, dt=dt), lat)
+    b = ref.ekf
+    assert a.latency == lat
+    for k in range(n):
+        s = k - lat
+        has = s >= 0 and s % every == 0
+        j = s if has else k
+        meas = Measurement(True, has, False, imus[k].copy(), pos[j].copy(), quats[j].copy(), np.zeros(os4.ns))
+        st_a = a.update(meas)
+        st_b = ref.update(meas)
+        assert (st_a.dof, st_a.rejected) == (st_b.dof, st_b.rejected), k
+        np.testing.assert_allclose(st_a.nis, st_b.nis, rtol=1e-7, equal_nan=True, err_msg=str(k))
+        np.testing.assert_array_equal(a.pack.cnt, b.pack.cnt)
+        # P's entries span 1e-20 .. 3e-3: compared as a whole. The two updates round differently and 28 states with
+        # weakly observable biases amplify it (1e-8 after the gates' inflations); a stored Jacobian one step off
+        # would differ by ~1e-4.
+        assert np.abs(a.P - b.P).max() <= 1e-7 * np.abs(b.P).max(), k
+        np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-7, err_msg=str(k))
+        np.testing.assert_allclose(a.dist, b.dist, atol=1e-7, err_msg=str(k))
+        a.predict(us[k])
+        ref.predict(us[k])
+    assert a.stale_total == 1
+    assert a.gate_resets >= 2  # the motion capture's (at a late sample's step, on its arrival) and the IMU's (step 104)

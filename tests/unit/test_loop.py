@@ -7,6 +7,8 @@ their Python classes. The compiled loop must reproduce it: same MuJoCo, same noi
 
 from __future__ import annotations
 
+from collections import deque
+
 import mujoco
 import numpy as np
 import pytest
@@ -32,6 +34,8 @@ def _python_loop(setup) -> dict:
     xf = d.xfrc_applied[truth.body_id]
     mocap_on = cfg.sensors.suite == SensorSuite.IMU_MOCAP
     stuck_pos, stuck_quat = np.full(3, np.nan), np.full(4, np.nan)
+    lat = int(round(cfg.sensors.mocap_latency / cfg.run.control_dt)) if mocap_on else 0
+    in_transit: deque = deque()  # motion-capture samples taken and not yet delivered: (step taken, pos, quat)
     log = {"state": np.empty((N, plant.ns)), "est": np.empty((N, plant.ns)), "ctrl": np.empty((N, nu)),
            "nis": np.empty(N), "rejected": np.empty(N), "P": np.empty((N, ekf.nx_filter, ekf.nx_filter)),
            "dist": np.empty((N, len(ekf.dist)))}  # fmt: skip
@@ -56,6 +60,12 @@ def _python_loop(setup) -> dict:
                     meas.mocap_pos += np.asarray(cfg.faults.mocap_glitch)
                     faults.glitch_used()
                 stuck_pos[:], stuck_quat[:] = meas.mocap_pos, meas.mocap_quat
+        if lat > 0:  # the sample taken now (faults and all) travels; the one taken lat steps ago arrives
+            if meas.has_mocap:
+                in_transit.append((k, meas.mocap_pos.copy(), meas.mocap_quat.copy()))
+            meas.has_mocap = bool(in_transit) and in_transit[0][0] == k - lat
+            if meas.has_mocap:
+                _, meas.mocap_pos[:], meas.mocap_quat[:] = in_transit.popleft()
         st = ekf.update(meas)
         u = ctrl(k, ekf.x).copy()
         d.ctrl[:] = np.clip(u + un[k], truth.thrust_min, truth.thrust_max)
@@ -90,13 +100,36 @@ CASES = {
         "run.duration=1.0", "sensors.suite='full'", "run.aero=false", "ekf.disturbance=true",
     ],
     "full state, no drag": ["run.duration=1.0", "sensors.suite='full'", "run.aero=false"],
-    "two physics steps per control step": ["run.duration=1.0", "run.control_dt=0.004", "sensors.mocap_rate=50"],
+    "two physics steps per control step": [
+        "run.duration=1.0", "run.control_dt=0.004", "sensors.mocap_rate=50", "sensors.mocap_latency=0.0",
+    ],
+}  # fmt: skip
+# The cases above fly the default sensors.mocap_latency (late samples fused at their own time). Current samples
+# (latency 0); 20 ms with every fault (the stuck and glitched samples travel too, the gate timeouts fire); the
+# parameter states off the mocap grid (3 steps); two physics steps per control step; fused on arrival
+# (ekf.delayed_fusion off).
+CASES |= {
+    "imu-mocap with faults, current motion capture": [*CASES["imu-mocap with faults"], "sensors.mocap_latency=0.0"],
+    "imu-mocap with faults, 20 ms mocap latency": [*CASES["imu-mocap with faults"], "sensors.mocap_latency=0.02"],
+    "imu-mocap, disturbance and IMU bias states, 6 ms mocap latency": [
+        *CASES["imu-mocap, disturbance and IMU bias states, biased IMU"], "faults.rotor_start=0.2",
+        "faults.rotor_scale=0.8", "sensors.mocap_latency=0.006",
+    ],
+    "two physics steps per control step, 12 ms mocap latency": [
+        *CASES["two physics steps per control step"], "sensors.mocap_latency=0.012",
+    ],
+    "imu-mocap, 10 ms mocap latency fused on arrival": [
+        "run.duration=1.0", "sensors.mocap_latency=0.01", "ekf.delayed_fusion=false",
+    ],
 }  # fmt: skip
 
 
 # Segments of 0.37 s: the faults' tables, the mocap's stuck sample, the noise draws, the integral state and the
 # gains cross segment boundaries (the glitch and the stuck reading sit astride them).
+# With late motion capture the delay line and the filter's history cross them too.
 SEGMENTED = {"imu-mocap with faults, 0.37 s segments": ("imu-mocap with faults", 0.37),
+             "imu-mocap with faults, 20 ms mocap latency, 0.37 s segments":
+                 ("imu-mocap with faults, 20 ms mocap latency", 0.37),
              "full state, no drag, 0.37 s segments": ("full state, no drag", 0.37)}  # fmt: skip
 
 
