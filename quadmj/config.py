@@ -223,7 +223,8 @@ class SensorConfig:
     mocap_att_sigma_deg: float = num(0.5, ge=0, unit="deg")  # [deg]
     # age of a motion-capture sample when the estimator receives it [s] (exposure, processing, network: 5-20 ms in
     # real systems); a whole number of control steps; the EKF fuses it at its own time (quadmj.estimation.stages).
-    mocap_latency: float = num(0.0, ge=0, le=0.1, unit="s")
+    # The default, 10 ms, is one period of the default 100 Hz motion capture (it allows the same control rates).
+    mocap_latency: float = num(0.01, ge=0, le=0.1, unit="s")
     gyro_sigma: float = num(0.01, ge=0, unit="rad/s")  # [rad/s]
     accel_sigma: float = num(0.05, ge=0, unit="m/s^2")  # [m/s^2]
     gyro_bias: tuple[float, float, float] = num((0.0, 0.0, 0.0), unit="rad/s")  # constant bias [rad/s]

@@ -260,7 +260,7 @@ def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> Non
     filter's first-order re-propagation must agree to second order (measured 7e-9 m) and its covariance to the
     bit; with drag and a fresh Jacobian every step the stored Jacobians are a correction of millimetres stale
     (measured 7e-6 m). A filter that fuses each late sample as if it were current (``ekf.delayed_fusion`` off)
-    trails the vehicle by the distance flown in the latency, 0.5 m/s x 6-20 ms: 3-9 mm.
+    trails the vehicle by the distance flown in the latency, 0.5 m/s x 6-20 ms: 3-10 mm.
     """
     plant = Plant.from_path("os4", aero=aero)
     dt, every, n = plant.timestep, 5, 200
