@@ -38,6 +38,7 @@ COMPILED: tuple[str, ...] = (
     "sensors.py",
     "loop.py",
     "faults.py",
+    "guidance/ipm_algebra.py",
     "guidance/ipm.py",
     "guidance/fast.py",
 )
