@@ -33,7 +33,7 @@ from quadmj.plant.compiled import inverse_rows
 
 __all__ = [
     "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
-    "hover",
+    "hover", "ramped",
 ]  # fmt: skip
 
 # Shortest box of the angular-acceleration smoothing [s] (the motor time constant when it is longer).
@@ -139,6 +139,29 @@ def helix(
     return fn
 
 
+def ramped(fn: FlatFn, ramp_time: float) -> FlatFn:
+    """``fn`` started from rest: flown along the same path on the warped clock ``phi(t)``.
+
+    ``phi' = s(t / T)`` with the smoothstep ``s(x) = 10 x^3 - 15 x^4 + 6 x^5`` (0 before the start, 1 after
+    ``T = ramp_time``), so ``phi = T (2.5 x^4 - 3 x^5 + x^6)`` on the ramp and ``phi = t - T / 2`` after it: the
+    vehicle starts at rest at ``fn``'s first point (velocity and acceleration zero) and is on ``fn``'s path at
+    full speed, half a ramp behind its clock, from ``T`` on. ``v = fn_v(phi) phi'`` and
+    ``a = fn_a(phi) phi'^2 + fn_v(phi) phi''``.
+    """
+    T = float(ramp_time)
+
+    def warped(t: np.ndarray):
+        x = np.clip(np.asarray(t, dtype=float) / T, 0.0, 1.0)
+        after = t > T
+        phi = np.where(after, t - 0.5 * T, T * (2.5 * x**4 - 3 * x**5 + x**6))
+        d1 = np.where(after, 1.0, 10 * x**3 - 15 * x**4 + 6 * x**5)
+        d2 = np.where(after | (t < 0), 0.0, (30 * x**2 - 60 * x**3 + 30 * x**4) / T)
+        p, v, a = fn(phi)
+        return p, v * d1[:, None], a * (d1**2)[:, None] + v * d2[:, None]
+
+    return warped
+
+
 def flat_outputs(cfg: ReferenceConfig, plan: object | None = None) -> FlatOutputs:
     """The flat-output source described by a ``[reference]`` config (``plan`` for kind plan/minsnap)."""
     kind = cfg.kind
@@ -150,6 +173,8 @@ def flat_outputs(cfg: ReferenceConfig, plan: object | None = None) -> FlatOutput
         params = {"start": list(cfg.position), "goal": list(cfg.goal), "move_time": cfg.move_time}
     elif kind == ReferenceKind.HELIX:
         fn = helix(cfg.center, cfg.radius, cfg.period, cfg.climb_rate, cfg.height, cfg.climb_period)
+        if cfg.ramp_time > 0:
+            fn = ramped(fn, cfg.ramp_time)
         params = {
             "center": list(cfg.center),
             "radius": cfg.radius,
@@ -157,6 +182,7 @@ def flat_outputs(cfg: ReferenceConfig, plan: object | None = None) -> FlatOutput
             "climb_rate": cfg.climb_rate,
             "height": cfg.height,
             "climb_period": cfg.climb_period,
+            "ramp_time": cfg.ramp_time,
         }
     elif kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP):
         if plan is None or not hasattr(plan, "sample"):

@@ -201,3 +201,42 @@ def test_the_feed_follows_a_replaced_reference(os4: Plant) -> None:
         for seg in rest:
             np.testing.assert_array_equal(seg.ref.state[:, os4.qpos_adr : os4.qpos_adr + 3],
                                           np.tile([0.5, 0.0, 1.2], (len(seg.ref.t), 1)))  # fmt: skip
+
+
+def test_a_ramped_helix_starts_at_rest_and_joins_the_path() -> None:
+    """reference.ramp_time: at rest at the helix's first point, derivatives consistent on the warped clock, and on the
+    helix at full speed, half a ramp behind, once the ramp is over."""
+    from quadmj.reference import helix, ramped
+
+    base = helix((0.0, 0.0), 2.0, 20.0, 0.05, 1.0)
+    T = 4.0
+    fn = ramped(base, T)
+    p, v, a = fn(np.array([-0.004, 0.0]))
+    np.testing.assert_allclose(p, base(np.zeros(2))[0], atol=1e-15)
+    np.testing.assert_allclose(v, 0.0, atol=1e-15)
+    np.testing.assert_allclose(a, 0.0, atol=1e-15)
+    t = np.linspace(0.01, 7.99, 3000)
+    h = 1e-5
+    pp, vp, _ = fn(t + h)
+    pm, vm, _ = fn(t - h)
+    _, v0, a0 = fn(t)
+    np.testing.assert_allclose((pp - pm) / (2 * h), v0, atol=1e-7)
+    np.testing.assert_allclose((vp - vm) / (2 * h), a0, atol=1e-6)
+    late = t > T
+    bp, bv, ba = base(t[late] - T / 2)
+    np.testing.assert_allclose(fn(t[late])[0], bp, atol=1e-12)
+    np.testing.assert_allclose(fn(t[late])[1], bv, atol=1e-12)
+
+
+def test_a_ramped_helix_flies() -> None:
+    """Helix A from rest over a 4 s ramp: the reference starts at rest and the flight tracks it within 5 mm."""
+    from quadmj.sim import fly, prepare
+
+    cfg = load_scenario("helix-a", overrides=["run.duration=12", "reference.ramp_time=4.0"])
+    plant = Plant.from_path(cfg.run.model)
+    setup = prepare(plant, cfg)
+    nq = plant.model.nq
+    np.testing.assert_allclose(setup.first.ref.state[0, nq : nq + 3], 0.0, atol=1e-12)  # at rest
+    assert np.abs(setup.first.ref.state[0, nq + 3 : nq + 6]).max() < 1e-3  # rates from the smoothed attitude
+    res = fly(setup)
+    assert res.status == "ok" and res.metrics["pos_rmse_m"] < 0.005
