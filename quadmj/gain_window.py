@@ -41,7 +41,7 @@ from quadmj.lqr import bryson_weights, dare_gain, riccati_backward, riccati_ode
 from quadmj.plant import Plant
 from quadmj.reference import Reference, ReferenceSource
 
-__all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds"]
+__all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_references"]
 
 
 @dataclass(frozen=True)
@@ -161,7 +161,7 @@ class GainWindow:
                 self._clear()
             elif k_from < self._c1:
                 keep = k_from - self._c0
-                ref = _concat(self._refs)
+                ref = join_references(self._refs)
                 self._refs = [_rows(ref, 0, keep)]
                 self._A, self._B = self._A[:keep], self._B[:keep]
                 self._c1 = k_from
@@ -173,7 +173,7 @@ class GainWindow:
             self._c0 = self._c1 = k0
         if k0 > self._c0:
             drop = k0 - self._c0
-            ref = _concat(self._refs)
+            ref = join_references(self._refs)
             self._refs = [_rows(ref, drop, len(ref.t))] if drop < len(ref.t) else []
             self._A, self._B = self._A[drop:], self._B[drop:]
             self._c0 = k0
@@ -216,14 +216,14 @@ class GainWindow:
                     self._L_full = self._gains(0, n)
                 rows = slice(k0, k1)
                 L = self._L_full[rows]
-                ref = _rows(_concat(self._refs), k0, k1)
+                ref = _rows(join_references(self._refs), k0, k1)
                 A, B = self._A[rows], self._B[rows]
                 end = n
             else:
                 end = min(n, k1 + int(self.window_steps))
                 self._extend(k0, end)
                 L = self._gains(k0, end)[: k1 - k0]
-                ref = _rows(_concat(self._refs), 0, k1 - k0)
+                ref = _rows(join_references(self._refs), 0, k1 - k0)
                 A, B = self._A[: k1 - k0], self._B[: k1 - k0]
             idx = np.arange(0, k1 - k0, 10)
             Az, Bz = self._augment(A[idx], B[idx])
@@ -283,8 +283,8 @@ def _rows(ref: Reference, i0: int, i1: int) -> Reference:
     )  # fmt: skip
 
 
-def _concat(refs: Sequence[Reference]) -> Reference:
-    """One reference from consecutive row blocks (kept as one block afterwards by the callers)."""
+def join_references(refs: Sequence[Reference]) -> Reference:
+    """One reference from consecutive row blocks (a single block is returned as it is)."""
     if len(refs) == 1:
         return refs[0]
     r0 = refs[0]

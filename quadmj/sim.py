@@ -41,7 +41,7 @@ from quadmj.config import Horizon, ReferenceKind, ScenarioConfig, SensorSuite, t
 from quadmj.errors import ConfigError, DivergenceError, QuadmjError
 from quadmj.estimation import EKF, process_sigmas
 from quadmj.faults import FaultSchedule
-from quadmj.gain_window import GainWindow, Segment, SegmentFeed, segment_bounds
+from quadmj.gain_window import GainWindow, Segment, SegmentFeed, join_references, segment_bounds
 from quadmj.jitcache import table
 from quadmj.linearize import check_controllable
 from quadmj.loop import DIV_BADQACC, DIV_NONFINITE, DIV_OK, LogPack, TruthI, TruthPack, fly_chunk
@@ -50,7 +50,7 @@ from quadmj.metrics import MetricsAccumulator
 from quadmj.mjc import timers_off
 from quadmj.plant import Plant
 from quadmj.plant.compiled import state_diff_rows
-from quadmj.reference import Reference, ReferenceSource, flat_outputs
+from quadmj.reference import ReferenceSource, flat_outputs
 from quadmj.runlog import RunDir, git_commit, versions
 from quadmj.sensors import NoiseStreams, SensorI, SensorModel, SensorPack, SuiteCode
 from quadmj.telemetry import Frame, Observer
@@ -166,14 +166,9 @@ class FlightSetup:
 
 def _whole(window: GainWindow, bounds: list) -> Segment:
     segs = [window.segment(a, b) for a, b in bounds]
-    ref = segs[0].ref if len(segs) == 1 else Reference(
-        t=np.concatenate([g.ref.t for g in segs]), dt=segs[0].ref.dt,
-        state=np.concatenate([g.ref.state for g in segs]), u=np.concatenate([g.ref.u for g in segs]),
-        acc=np.concatenate([g.ref.acc for g in segs]), tilt=np.concatenate([g.ref.tilt for g in segs]),
-        kind=segs[0].ref.kind, params=segs[0].ref.params, residual=max(g.ref.residual for g in segs),
-    )  # fmt: skip
-    return Segment(0, window.n, ref, np.concatenate([g.L for g in segs]), segs[-1].window_end,
-                   np.concatenate([g.spectral_radius for g in segs]), sum(g.compute_s for g in segs))  # fmt: skip
+    return Segment(0, window.n, join_references([g.ref for g in segs]), np.concatenate([g.L for g in segs]),
+                   segs[-1].window_end, np.concatenate([g.spectral_radius for g in segs]),
+                   sum(g.compute_s for g in segs))  # fmt: skip
 
 
 @dataclass
