@@ -139,7 +139,7 @@ class GainWindow:
 
     def _clear(self) -> None:
         self._c0 = self._c1 = 0  # cached rows: steps c0 .. c1-1
-        self._refs: list[Reference] = []
+        self._ref: Reference | None = None  # their reference rows, one block
         self._A = np.empty((0, self.plant.nx, self.plant.nx))
         self._B = np.empty((0, self.plant.nx, self.plant.nu))
         self._L_full: np.ndarray | None = None  # the full horizon's gains, once computed
@@ -161,8 +161,7 @@ class GainWindow:
                 self._clear()
             elif k_from < self._c1:
                 keep = k_from - self._c0
-                ref = join_references(self._refs)
-                self._refs = [_rows(ref, 0, keep)]
+                self._ref = _rows(self._ref, 0, keep)
                 self._A, self._B = self._A[:keep], self._B[:keep]
                 self._c1 = k_from
 
@@ -173,14 +172,13 @@ class GainWindow:
             self._c0 = self._c1 = k0
         if k0 > self._c0:
             drop = k0 - self._c0
-            ref = join_references(self._refs)
-            self._refs = [_rows(ref, drop, len(ref.t))] if drop < len(ref.t) else []
+            self._ref = _rows(self._ref, drop, len(self._ref.t)) if drop < len(self._ref.t) else None
             self._A, self._B = self._A[drop:], self._B[drop:]
             self._c0 = k0
         if e > self._c1:
             new = self.source.window(self._c1, e)
             A, B = self._linearize(new)
-            self._refs.append(new)
+            self._ref = new if self._ref is None else join_references([self._ref, new])
             self._A = np.concatenate([self._A, A]) if len(self._A) else A
             self._B = np.concatenate([self._B, B]) if len(self._B) else B
             self._c1 = e
@@ -216,14 +214,14 @@ class GainWindow:
                     self._L_full = self._gains(0, n)
                 rows = slice(k0, k1)
                 L = self._L_full[rows]
-                ref = _rows(join_references(self._refs), k0, k1)
+                ref = _rows(self._ref, k0, k1)
                 A, B = self._A[rows], self._B[rows]
                 end = n
             else:
                 end = min(n, k1 + int(self.window_steps))
                 self._extend(k0, end)
                 L = self._gains(k0, end)[: k1 - k0]
-                ref = _rows(join_references(self._refs), 0, k1 - k0)
+                ref = _rows(self._ref, 0, k1 - k0)
                 A, B = self._A[: k1 - k0], self._B[: k1 - k0]
             idx = np.arange(0, k1 - k0, 10)
             Az, Bz = self._augment(A[idx], B[idx])

@@ -501,8 +501,8 @@ def fly(
     seg_max = max(b - a for a, b in bounds)
     if run_dir is not None:
         check_disk(run_dir.path, N, log_bytes_per_step(plant))
-    if keep_log:
-        check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)  # every row is kept in memory: refuse first
+    if keep_log and not setup.window.full:  # every row is kept in memory: refuse first (prepare checked "full")
+        check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)
     parts = flight_parts(setup, n_first=bounds[0][1] - bounds[0][0])
     sensors, truth, d, faults, ekf, ctrl = parts.sensors, parts.truth, parts.d, parts.faults, parts.ekf, parts.ctrl
     stuck = (np.full(3, np.nan), np.full(4, np.nan))  # the mocap's last sample (a stuck reading repeats it)
