@@ -32,6 +32,7 @@ __all__ = [
     "LQRConfig",
     "EKFConfig",
     "FaultConfig",
+    "GuidanceConfig",
     "ScenarioConfig",
     "load_scenario",
     "scenario_names",
@@ -324,6 +325,25 @@ class FaultConfig:
 
 
 @dataclass(frozen=True)
+class GuidanceConfig:
+    """Guidance in the loop: convex re-planning in flight from the estimate (flights of a plan: ``fly convex``)."""
+
+    replan_hz: float = num(0.0, ge=0, unit="Hz")  # re-plans per second from the EKF's estimate [Hz]; 0: never
+    replan_nodes: int = num(50, ge=4, le=400)  # intervals of each re-plan (the whole remaining time)
+    # time-to-go below which re-planning stops and the last plan is flown out to its goal, then held [s]
+    replan_floor_s: float = num(0.3, gt=0, unit="s")
+    # from the estimate a re-plan starts from to the step its plan takes over [s]; the re-plan is computed on a
+    # worker thread (the second core) meanwhile. -1: one re-plan period; 0: at once, in the loop's thread
+    replan_latency_s: float = num(-1.0, ge=-1, unit="s")
+    # gain recursion beyond each re-plan's rows [s] (terminal cost: the DARE there), see quadmj.guidance.inflight
+    replan_window_s: float = num(0.2, gt=0, le=10.0, unit="s")
+    replan_lin_every: int = num(10, ge=1, le=1000)  # linearize MuJoCo at every n-th row of a re-plan, interpolate
+    # the thrust a re-plan starts from: "plan" (the plan in force's, the feed-forward commanded: smooth) or
+    # "estimate" (the estimated rotor thrust along the estimated attitude, feedback and its noise included)
+    replan_thrust: str = text("plan", choices=("plan", "estimate"))
+
+
+@dataclass(frozen=True)
 class ScenarioConfig:
     """One flight: every parameter of a run (recorded whole in meta.json)."""
 
@@ -335,6 +355,7 @@ class ScenarioConfig:
     lqr: LQRConfig = field(default_factory=LQRConfig)
     ekf: EKFConfig = field(default_factory=EKFConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
 
     def __post_init__(self) -> None:
         # Every entry against its declared range (the field's metadata), then what ties entries together.
@@ -349,6 +370,23 @@ class ScenarioConfig:
                 f"run.duration = {r.duration:g} s is shorter than two control steps "
                 f"(run.control_dt = {r.control_dt:g} s)"
             )
+        gd = self.guidance
+        if gd.replan_hz > 0:
+            if gd.replan_hz * r.control_dt > 1.0 + 1e-9:
+                raise ConfigError(
+                    f"guidance.replan_hz = {gd.replan_hz:g} Hz is above the control rate "
+                    f"({1.0 / r.control_dt:g} Hz): a re-plan per control step at most"
+                )
+            period = max(1, round(1.0 / (gd.replan_hz * r.control_dt))) * r.control_dt
+            if gd.replan_latency_s > period + 1e-12:
+                raise ConfigError(
+                    f"guidance.replan_latency_s = {gd.replan_latency_s:g} s is longer than the re-plan period "
+                    f"({period:g} s): a re-plan must take over before the next one starts"
+                )
+            if -1.0 < gd.replan_latency_s < 0:
+                raise ConfigError(
+                    f"guidance.replan_latency_s must be -1 (one period) or >= 0, got {gd.replan_latency_s:g}"
+                )
         # A finite sigma whose variance overflows (1e200) would crash the EKF's covariance instead.
         for sec in ("sensors", "noise", "ekf"):
             for f in dataclasses.fields(getattr(self, sec)):
@@ -358,11 +396,11 @@ class ScenarioConfig:
                     raise ConfigError(f"{sec}.{f.name} = {v:g} is too large: its variance overflows")
 
 
-SECTIONS = ("run", "reference", "sensors", "noise", "lqr", "ekf", "faults")  # the dataclass-valued fields
+SECTIONS = ("run", "reference", "sensors", "noise", "lqr", "ekf", "faults", "guidance")  # the dataclass-valued fields
 _FIELDS = {
     cls: {f.name: f for f in dataclasses.fields(cls)}
     for cls in (ScenarioConfig, RunConfig, ReferenceConfig, SensorConfig, NoiseConfig, LQRConfig, EKFConfig,
-                FaultConfig)
+                FaultConfig, GuidanceConfig)
 }  # fmt: skip
 
 

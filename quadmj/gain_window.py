@@ -103,14 +103,21 @@ class GainWindow:
         Computed segments are kept for re-use while they fit in this many bytes [B].
     progress : callable, optional
         ``progress(k, n)`` during long linearizations (the full schedule's).
+    lin_every : int
+        Linearize MuJoCo at every ``lin_every``-th reference row (and the last of each batch) and interpolate
+        ``(A_k, B_k)`` linearly between (1: every row, exact). In-flight re-planning uses 10: the gains then
+        differ by ~5e-4 relative from every row's (README, "Re-planning in flight").
     """
 
     def __init__(
         self, plant: Plant, source: ReferenceSource, cfg: LQRConfig, nsub: int, window_steps: int | None,
-        memo_bytes: float = 0.0, progress=None,
+        memo_bytes: float = 0.0, progress=None, lin_every: int = 1,
     ) -> None:  # fmt: skip
         if window_steps is not None and window_steps < 1:
             raise ConfigError(f"the gain window must span at least one control step, got {window_steps}")
+        if lin_every < 1:
+            raise ConfigError(f"lin_every must be >= 1, got {lin_every}")
+        self.lin_every = int(lin_every)
         self.plant, self.source, self.cfg, self.nsub = plant, source, cfg, int(nsub)
         self.window_steps = window_steps
         self.dt = source.dt
@@ -189,6 +196,8 @@ class GainWindow:
         The linearization is a function of the row's state and feed-forward alone, so the re-use is exact.
         """
         st, u = ref.state, ref.u
+        if self.lin_every > 1 and len(st) > 2:
+            return self._linearize_sparse(st, u)
         new = np.ones(len(st), dtype=bool)
         new[1:] = np.any(st[1:] != st[:-1], axis=1) | np.any(u[1:] != u[:-1], axis=1)
         if new.all():
@@ -197,6 +206,19 @@ class GainWindow:
         A1, B1 = self._lin.along(st[idx], u[idx], self.nsub, self._progress)
         src = np.cumsum(new) - 1  # each row's distinct row
         return A1[src], B1[src]
+
+    def _linearize_sparse(self, st: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(A_k, B_k) at every ``lin_every``-th row and the last, linear in between (the rows' order)."""
+        n, m = len(st), self.lin_every
+        idx = np.unique(np.r_[np.arange(0, n, m), n - 1])
+        A1, B1 = self._lin.along(st[idx], u[idx], self.nsub, self._progress)
+        seg = np.searchsorted(idx, np.arange(n), side="right") - 1  # the linearized row at or before each row
+        seg = np.minimum(seg, len(idx) - 2)
+        lo, hi = idx[seg], idx[seg + 1]
+        s = ((np.arange(n) - lo) / (hi - lo))[:, None, None]
+        A = A1[seg] + s * (A1[seg + 1] - A1[seg])
+        B = B1[seg] + s * (B1[seg + 1] - B1[seg])
+        return A, B
 
     def segment(self, k0: int, k1: int) -> Segment:
         """Reference rows and gains of steps ``k0 .. k1-1`` (``k1 - k0 >= 1``)."""

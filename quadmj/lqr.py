@@ -38,6 +38,7 @@ __all__ = [
     "riccati_recursion",
     "riccati_ode",
     "dare_gain",
+    "dare_doubling",
     "augment_integral",
     "riccati_backward",
     "TrackingController",
@@ -198,10 +199,60 @@ def riccati_ode(
 
 
 def dare_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Infinite-horizon discrete LQR: ``(L, P)`` with ``du = L dx`` from the DARE."""
-    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    """Infinite-horizon discrete LQR: ``(L, P)`` with ``du = L dx`` from the DARE.
+
+    Solved by the structure-preserving doubling algorithm (:func:`dare_doubling`, compiled, ~10x faster than
+    SciPy's Schur method at these sizes); SciPy's ``solve_discrete_are`` when doubling does not converge.
+    """
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float)
+    Q = np.ascontiguousarray(Q, dtype=float)
+    R = np.ascontiguousarray(R, dtype=float)
+    P = np.empty_like(Q)
+    if dare_doubling(A, B, Q, R, DARE_RTOL, DARE_MAX_ITER, P) < 0:
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     L = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return L, P
+
+
+DARE_RTOL = 1e-13  # doubling stops when the cost-to-go changes by less than this, relative (quadratic convergence)
+DARE_MAX_ITER = 64  # doubling covers 2^k steps of the recursion per iteration: 64 is far beyond any horizon
+
+
+@njit(nogil=True)
+def dare_doubling(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rtol: float, max_iter: int,
+                  P: np.ndarray) -> int:  # fmt: skip
+    """The DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA`` by structured doubling; returns iterations or -1.
+
+    ``A_{j+1} = A_j W^-1 A_j``, ``G_{j+1} = G_j + A_j W^-1 G_j A_j'``, ``H_{j+1} = H_j + A_j' H_j W^-1 A_j``
+    with ``W = I + G_j H_j``, from ``A_0 = A``, ``G_0 = B R^-1 B'``, ``H_0 = Q``: ``H_j`` is the cost-to-go of
+    ``2^j`` steps of the Riccati recursion (seed eq. 15) from zero, so it converges quadratically to the
+    stabilizing solution when ``(A, B)`` is stabilizable and ``(A, Q)`` detectable (Chu, Fan, Lin & Wang
+    2004). -1: no convergence (or a non-finite iterate) within ``max_iter``.
+    """
+    n = A.shape[0]
+    Ak = A.copy()
+    G = B @ np.linalg.solve(R, np.ascontiguousarray(B.T))
+    G = 0.5 * (G + G.T)
+    H = Q.copy()
+    eye = np.eye(n)
+    for it in range(max_iter):
+        W = eye + G @ H
+        X = np.linalg.solve(W, Ak)  # W^-1 A
+        Y = np.linalg.solve(W, G)  # W^-1 G
+        Hn = H + Ak.T @ (H @ X)
+        Hn = 0.5 * (Hn + Hn.T)
+        G = G + Ak @ (Y @ Ak.T)
+        G = 0.5 * (G + G.T)
+        Ak = Ak @ X
+        if not np.all(np.isfinite(Hn)):
+            return -1
+        diff = np.abs(Hn - H).max()
+        H = Hn
+        if diff <= rtol * np.abs(H).max():
+            P[:, :] = H
+            return it + 1
+    return -1
 
 
 class TrackingController:

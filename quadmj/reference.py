@@ -19,6 +19,7 @@ A reference the airframe cannot fly is refused before flight, naming the limit a
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -29,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.plant import Plant, _skew
-from quadmj.plant.compiled import inverse_rows
+from quadmj.plant.compiled import inverse_rows, mat_to_quat_rows, rates_rows
 
 __all__ = [
     "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
@@ -264,13 +265,16 @@ def _attitude(force: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 
 def _rates(Rm: np.ndarray, h: float) -> np.ndarray:
     """Body rates (N, 3) by central differences of the rotations on a grid of step h (ends one-sided)."""
-    rot = Rotation.from_matrix(Rm)
     w = np.empty((len(Rm), 3))
-    rel = rot[:-2].inv() * rot[2:]
-    w[1:-1] = rel.as_rotvec() / (2 * h)
-    w[0] = (rot[0].inv() * rot[1]).as_rotvec() / h
-    w[-1] = (rot[-2].inv() * rot[-1]).as_rotvec() / h
+    rates_rows(np.ascontiguousarray(Rm), float(h), w)
     return w
+
+
+def _quats(Rm: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4), (w, x, y, z), of rotation matrices (N, 3, 3)."""
+    q = np.empty((len(Rm), 4))
+    mat_to_quat_rows(np.ascontiguousarray(Rm), q)
+    return q
 
 
 def _refuse_contact(m: mujoco.MjModel, d: mujoco.MjData, t: float, at: np.ndarray) -> None:
@@ -389,6 +393,17 @@ class ReferenceSource:
             return np.unwrap(raw)
         return np.full(len(tt), flat.yaw)
 
+    def replaced(self, flat: FlatOutputs, own_data: bool = False) -> ReferenceSource:
+        """The same flight grid along other flat outputs (a re-plan), keeping the take-off heading ``yaw0``.
+
+        ``own_data``: a MuJoCo data of its own (for a source used on another thread than this one's).
+        """
+        out = copy.copy(self)
+        out.flat = flat
+        if own_data:
+            out._data = mujoco.MjData(self.plant.model)
+        return out
+
     def positions(self, times: np.ndarray) -> np.ndarray:
         """(len(times), 3) the requested body-origin path [m, world] at ``times`` [s] (the flat source's)."""
         return self.flat.fn(np.asarray(times, dtype=float))[0]
@@ -444,7 +459,7 @@ class ReferenceSource:
                 for _pass in range(2):
                     pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
                     alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
-            quat = Rotation.from_matrix(Rm).as_quat(scalar_first=True)
+            quat = _quats(Rm)
             if has_offset:
                 r_w = Rm @ c
                 w_w = np.einsum("nij,nj->ni", Rm, w)

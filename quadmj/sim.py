@@ -50,7 +50,7 @@ from quadmj.metrics import MetricsAccumulator
 from quadmj.mjc import timers_off
 from quadmj.plant import Plant
 from quadmj.plant.compiled import state_diff_rows
-from quadmj.reference import ReferenceSource, flat_outputs
+from quadmj.reference import Reference, ReferenceSource, flat_outputs
 from quadmj.runlog import RunDir, git_commit, versions
 from quadmj.sensors import NoiseStreams, SensorI, SensorModel, SensorPack, SuiteCode
 from quadmj.telemetry import Frame, Observer
@@ -138,6 +138,8 @@ class FlightSetup:
         The guidance plan flown, if any (anything with ``to_dict()``).
     setup_time_s : float
         Wall time of the set-up [s].
+    guide : InFlightGuidance or None
+        In-flight re-planning (``guidance.replan_hz > 0``): the flight's segments then start at take-over steps.
     """
 
     plant: Plant
@@ -149,6 +151,7 @@ class FlightSetup:
     nsub: int
     plan: object | None = None
     setup_time_s: float = 0.0
+    guide: object | None = None  # quadmj.guidance.inflight.InFlightGuidance when the flight re-plans
 
     @property
     def n(self) -> int:
@@ -219,9 +222,29 @@ def prepare(
                         progress=cb)  # fmt: skip
     # A short first segment: the work before take-off is small, and the worker is ahead from the start.
     seg, seg0 = (max(1, int(round(s / dt))) for s in (SEGMENT_S, FIRST_SEGMENT_S))
+    guide = _guide(plant, cfg, source, plan, nsub) if cfg.guidance.replan_hz > 0 else None
+    if guide is not None:  # segments start at take-over steps (offset + j period), so a take-over never straddles two
+        o, P = guide.period + guide.latency, guide.period
+        seg0 = o + P * max(0, -(-(seg0 - o) // P))
+        seg = P * max(1, round(seg / P))
     bounds = segment_bounds(source.n, seg, first=seg0)
     first = window.segment(*bounds[0])
-    return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0)
+    return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0, guide)
+
+
+def _guide(plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: object | None, nsub: int):
+    """The in-flight re-planner of a plan flight (``guidance.replan_hz > 0``), or a ConfigError saying why not."""
+    from quadmj.guidance.inflight import InFlightGuidance
+    from quadmj.guidance.limits import Limits
+    from quadmj.guidance.plan import Plan
+
+    if cfg.reference.kind != ReferenceKind.PLAN or not isinstance(plan, Plan):
+        raise ConfigError("guidance.replan_hz > 0 re-plans a convex plan in flight: fly it with quadmj fly convex")
+    if plan.objective not in ("energy", "fuel"):
+        raise ConfigError(f"guidance.replan_hz re-plans energy and fuel plans, not {plan.objective!r}")
+    if getattr(plan, "obstacles", None):
+        raise ConfigError("guidance.replan_hz: re-planning around keep-out zones is not supported yet")
+    return InFlightGuidance(plant, cfg, source, plan, Limits.for_flight(plant), nsub)
 
 
 _CHUNK = 250  # control steps per compiled stretch (0.5 s at 500 Hz): Ctrl-C and progress stay responsive
@@ -471,6 +494,65 @@ def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: flo
     return c
 
 
+GOAL_CHECK_S = 0.5  # goal_err_m: distance from the goal this long after the plan's deadline [s]
+
+
+def _goal_metrics(setup: FlightSetup, pos: np.ndarray, n_rows: int) -> dict:
+    """``goal_err_m``: the true position's distance from the plan's goal at its deadline + GOAL_CHECK_S."""
+    plan, guide = setup.plan, setup.guide
+    goal = np.asarray(plan.r[-1], dtype=float)
+    deadline = float(guide.t_goal if guide is not None else plan.tf)
+    k = int(round((deadline + GOAL_CHECK_S) / setup.source.dt))
+    err = float(np.linalg.norm(pos[k] - goal)) if k < n_rows and np.all(np.isfinite(pos[k])) else None
+    final = float(np.linalg.norm(pos[n_rows - 1] - goal)) if n_rows else None
+    return {"goal_err_m": err, "goal_check_s": deadline + GOAL_CHECK_S, "final_goal_err_m": final}
+
+
+def _owned(seg: Segment) -> Segment:
+    """A segment with its own row arrays (take-overs write into them; the window's cache stays as it was)."""
+    r = seg.ref
+    ref = Reference(t=r.t.copy(), dt=r.dt, state=r.state.copy(), u=r.u.copy(), acc=r.acc.copy(), tilt=r.tilt.copy(),
+                    kind=r.kind, params=r.params, residual=r.residual)  # fmt: skip
+    return Segment(seg.k0, seg.k1, ref, seg.L.copy(), seg.window_end, seg.spectral_radius, seg.compute_s)
+
+
+def _blank(setup: FlightSetup, k0: int, k1: int) -> Segment:
+    """A segment whose rows are all to come from take-overs (NaN until written)."""
+    p, n, dt = setup.plant, k1 - k0, setup.source.dt
+    nz = p.nx + (3 if setup.cfg.lqr.integral else 0)
+    ref = Reference(t=dt * np.arange(k0, k1), dt=dt, state=np.full((n, p.ns), np.nan), u=np.full((n, p.nu), np.nan),
+                    acc=np.full((n, 3), np.nan), tilt=np.full(n, np.nan), kind=setup.source.flat.kind,
+                    params=setup.source.flat.params, residual=0.0)  # fmt: skip
+    return Segment(k0, k1, ref, np.full((n, p.nu, nz), np.nan), k1, np.zeros(1), 0.0)
+
+
+def _write_rows(seg: Segment, src: Segment) -> None:
+    """Copy ``src``'s rows and gains into ``seg`` (in place: the compiled loop's views see them)."""
+    j0, j1 = src.k0 - seg.k0, src.k1 - seg.k0
+    if not (0 <= j0 < j1 <= seg.k1 - seg.k0):
+        raise ValueError(f"take-over rows {src.k0}..{src.k1} outside the segment {seg.k0}..{seg.k1}")
+    seg.ref.state[j0:j1] = src.ref.state
+    seg.ref.u[j0:j1] = src.ref.u
+    seg.ref.acc[j0:j1] = src.ref.acc
+    seg.ref.tilt[j0:j1] = src.ref.tilt
+    seg.L[j0:j1] = src.L
+
+
+def _replan_event(to, log, observers: Sequence[Observer]) -> None:
+    """A take-over to ``replans.jsonl`` (with its plan) and to the observers that listen (``replan``)."""
+    import json
+
+    ev = to.event
+    if log is not None:
+        rec = {**ev, "plan": to.plan.to_dict() if to.plan is not None else None}
+        log.write(json.dumps(rec, default=float) + "\n")
+        log.flush()
+    for ob in observers:
+        fn = getattr(ob, "replan", None)
+        if fn is not None:
+            fn(ev, to.plan, to.t_start)
+
+
 def fly(
     setup: FlightSetup,
     observers: Sequence[Observer] = (),
@@ -546,10 +628,18 @@ def fly(
     v_pos, v_quat = S[:, qa : qa + 3], S[:, qa + 3 : qa + 7]
     v_pos_est, v_quat_est = E[:, qa : qa + 3], E[:, qa + 3 : qa + 7]
     v_P, nan = P_hist[:, :3, :3], float("nan")
-    feed = SegmentFeed(setup.window, bounds, ahead=2, threaded=cfg.lqr.window_thread and len(bounds) > 1,
-                       first=setup.first)  # fmt: skip
-    seg = setup.first
+    guide = setup.guide
+    # Re-planning: segments are filled by take-overs while it lasts (no feed), then come from the window again.
+    feed = (SegmentFeed(setup.window, bounds, ahead=2, threaded=cfg.lqr.window_thread and len(bounds) > 1,
+                        first=setup.first) if guide is None else None)  # fmt: skip
+    feeds: list[SegmentFeed] = [] if feed is None else [feed]
+    guide_done = guide is None
+    replan_log = None
+    if guide is not None and run_dir is not None:
+        replan_log = open(run_dir.path / "replans.jsonl", "w", encoding="utf-8")  # noqa: SIM115 - closed below
+    seg = _owned(setup.first) if guide is not None else setup.first
     m_done = 0  # rows of the current segment flown
+    pos_goal = np.full((N, 3), np.nan) if setup.plan is not None and hasattr(setup.plan, "r") else None
 
     def flush() -> None:
         nonlocal energy, n_rows
@@ -560,6 +650,8 @@ def fly(
         if writer is not None:
             writer.append(c)
         acc.add(c)
+        if pos_goal is not None:
+            pos_goal[seg.k0 : seg.k0 + m_done] = c["state"][:, qa : qa + 3]
         n_rows += m_done
         if keep_log:
             kept.append(c)
@@ -572,12 +664,15 @@ def fly(
         with timers_off():  # MuJoCo profiling clock reads: ~25 % of a step here, never read
             for i_seg in range(len(bounds)):
                 if i_seg > 0:
-                    seg = feed.get()
+                    if feed is not None:
+                        seg = feed.get() if guide is None else _owned(feed.get())
+                    else:  # re-planning: every row of this segment comes from take-overs
+                        seg = _blank(setup, *bounds[i_seg])
                     parts.draw(seg.k1 - seg.k0)
                     ctrl.load(seg)
                     packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise,
                                    parts.u_noise, lg, stuck)  # fmt: skip
-                else:
+                elif feed is not None:
                     feed.get()  # the first segment (prepared)
                 rho_max = max(rho_max, float(seg.spectral_radius.max()))
                 resid_max = max(resid_max, seg.ref.residual)
@@ -585,7 +680,29 @@ def fly(
                 m_done = 0
                 k = k0
                 while k < seg.k1:
+                    if not guide_done and guide.next_stop(k) == k:
+                        to, done = guide.at_step(k, ekf.x, ctrl.u)
+                        if to is not None:
+                            _write_rows(seg, to.seg)
+                            rho_max = max(rho_max, float(to.seg.spectral_radius.max()))
+                            resid_max = max(resid_max, to.seg.ref.residual)
+                            _replan_event(to, replan_log, observers)
+                        if done:  # the plan in force is flown out: rows from the window again
+                            guide_done = True
+                            k_w = to.seg.k1 if to is not None else k
+                            if k_w < seg.k1:
+                                _write_rows(seg, guide.rest(k_w, seg.k1))
+                            guide.close()
+                            if i_seg + 1 < len(bounds):
+                                setup.window.replace(seg.k1, setup.source.replaced(guide.flat_in_force()))
+                                feed = SegmentFeed(setup.window, bounds[i_seg + 1 :], ahead=2,
+                                                   threaded=cfg.lqr.window_thread)  # fmt: skip
+                                feeds.append(feed)
                     k_end = min(seg.k1, k + chunk)
+                    if not guide_done:
+                        nxt = guide.next_stop(k + 1)
+                        if nxt is not None and nxt < k_end:
+                            k_end = nxt
                     if k < rotor_k < k_end:
                         k_end = rotor_k
                     if k == rotor_k:
@@ -635,7 +752,12 @@ def fly(
         status, error = Status.CRASHED, f"{type(exc).__name__}: {exc}"
         crash = exc
     finally:
-        feed.close()
+        for f in feeds:
+            f.close()
+        if guide is not None:
+            guide.close()
+        if replan_log is not None:
+            replan_log.close()
     wall = time.perf_counter() - wall0
     try:
         flush()  # the rows of an unfinished segment (a divergence, Ctrl-C)
@@ -655,8 +777,12 @@ def fly(
     metrics["setup_time_s"] = setup.setup_time_s
     metrics["first_step_s"] = first_step_s
     steps = max(n_rows, 1)
-    metrics["window_us_per_step"] = feed.compute_s / steps * 1e6
-    metrics["window_wait_s"] = feed.wait_s
+    metrics["window_us_per_step"] = sum(f.compute_s for f in feeds) / steps * 1e6
+    metrics["window_wait_s"] = sum(f.wait_s for f in feeds)
+    if pos_goal is not None:
+        metrics.update(_goal_metrics(setup, pos_goal, n_rows))
+    if guide is not None:
+        metrics.update(guide.metrics())
     metrics["gain_max_spectral_radius"] = rho_max
     metrics["reference_residual"] = resid_max
     metrics["peak_rss_MB"] = peak_rss_mb()

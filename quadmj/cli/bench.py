@@ -17,8 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``bench`` subcommand."""
     p = sub.add_parser("bench", help="measure loop cost, MuJoCo cost and their ratio in one run (+ guidance, viewers)")
     p.add_argument("--json", action="store_true", help="print JSON (one flat object of every key)")
-    p.add_argument("--duration", type=float, default=None,
-                   help=f"seconds of helix A to fly per measurement of {' and '.join(TIMED)} (default {DURATION:g})")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help=f"seconds of helix A to fly per measurement of {' and '.join(TIMED)} (default {DURATION:g})",
+    )
     p.add_argument("--only", choices=SECTIONS, action="append", default=None, help="run only these sections")
     p.set_defaults(func=run)
 

@@ -88,6 +88,8 @@ def plan_config(args: argparse.Namespace, tf: float, label: str, fault: FaultSpe
         "run.settle_time=0.0",
         *(fault.overrides if fault is not None else ()),
     ]
+    if getattr(args, "replan", None) is not None:
+        extra.append(f"guidance.replan_hz={args.replan!r}")
     return replace(scenario_from_args(None, args, extra), name=label)
 
 
@@ -126,6 +128,13 @@ def fly_convex(args: argparse.Namespace) -> int:
     objective = args.objective if args.objective is not None else "energy"  # an empty --objective is refused
     if objective not in FLIGHT_OBJECTIVES:
         raise ConfigError(f"--objective {objective!r}: choose energy, fuel, seed-fuel or minsnap")
+    if args.replan is not None:
+        if not (math.isfinite(args.replan) and args.replan > 0):
+            raise ConfigError(f"--replan must be a rate > 0 Hz, got {args.replan:g}")
+        if objective not in ("energy", "fuel"):
+            raise ConfigError(f"--replan re-plans energy and fuel plans (--objective {objective} is flown as planned)")
+        if args.obstacle:
+            raise ConfigError("--replan with --obstacle: re-planning around keep-out zones is not supported yet")
     fault = flight_fault(args)
     # The flight's config is refused before the plan is solved, and the plan is made for the airframe flown.
     cfg = plan_config(args, tf, f"convex-{objective}", fault)
@@ -146,6 +155,16 @@ def fly_convex(args: argparse.Namespace) -> int:
     print(summary_table(res, fault))
     print(f"  planned (open-loop) energy      {_open_loop_energy(plant, plan, tf):.1f} J")
     print(f"  measured energy during the move {_move_energy(res, tf):.1f} J")
+    m = res.metrics
+    if m.get("goal_err_m") is not None:
+        print(f"  goal error at t_f + 0.5 s       {1000 * m['goal_err_m']:.1f} mm")
+    if m.get("replans") is not None:
+        print(
+            f"  re-plans {m['replans']} at {m['replan_hz']:g} Hz (latency {1000 * m['replan_latency_s']:.0f} ms): "
+            f"{m['replan_free_tf']} free-t_f, {m['replan_holds']} held, {m['replan_fallback_clarabel']} by Clarabel; "
+            f"{m['replan_ms_median'] or 0:.2f} ms median, {m['replan_ms_max'] or 0:.2f} ms max (solve "
+            f"{m['replan_solve_ms_median'] or 0:.2f} ms median); loop waited {m['replan_wait_s']:.3f} s"
+        )
     print(f"run directory: {res.run_dir.path}")
     after_flight(vopts, ob, res.run_dir.path)
     return 0

@@ -25,7 +25,7 @@ from quadmj.runlog import check_out_dir
 
 __all__ = ["register", "run", "CONVEX_OPTIONS"]
 
-CONVEX_OPTIONS = ("start", "goal", "tf", "objective", "obstacle")  # accepted by `fly convex` only
+CONVEX_OPTIONS = ("start", "goal", "tf", "objective", "obstacle", "replan")  # accepted by `fly convex` only
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tf", type=float, default=None, help="convex: final time [s]")
     p.add_argument("--objective", default=None, help="convex: energy | fuel | seed-fuel")
     p.add_argument("--obstacle", action="append", default=[], help="convex: sphere:X,Y,Z,R or cylinder:X,Y,R")
+    p.add_argument(
+        "--replan",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="convex: re-plan in flight from the estimate HZ times a second (guidance.replan_hz)",
+    )
     p.set_defaults(func=run)
 
 

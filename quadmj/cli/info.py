@@ -127,8 +127,10 @@ def run(args: argparse.Namespace) -> int:
     lines.append("mixer        rows [F_z, tau_x, tau_y, tau_z] per unit of each control")
     for row, name in zip(desc["mixer"], ("F_z", "tau_x", "tau_y", "tau_z"), strict=True):
         lines.append(f"             {name:<6} " + "  ".join(f"{v:+.5g}" for v in row))
-    lines.append(f"hover trim   {np.round(desc['hover_thrust_N'], 5).tolist()} N (controls "
-                 f"{np.round(desc['hover_ctrl'], 5).tolist()})")
+    lines.append(
+        f"hover trim   {np.round(desc['hover_thrust_N'], 5).tolist()} N (controls "
+        f"{np.round(desc['hover_ctrl'], 5).tolist()})"
+    )
     lines.append(f"controllable {desc['controllable']}: {desc['controllability']}")
     print("\n".join(lines))
     return 0

@@ -116,8 +116,12 @@ def add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="flight length [s]")
     p.add_argument("--sensors", choices=[s.value for s in SensorSuite], default=None, help="measurement suite")
     p.add_argument("--paper", action="store_true", help="the seed's setting: no drag, full-state measurement")
-    p.add_argument("--config", action="append", default=None,
-                   help="a TOML file of overrides (same sections as the scenarios); repeatable, applied in order")
+    p.add_argument(
+        "--config",
+        action="append",
+        default=None,
+        help="a TOML file of overrides (same sections as the scenarios); repeatable, applied in order",
+    )
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override one entry, e.g. lqr.pos_max=0.01"
     )

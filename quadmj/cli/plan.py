@@ -48,8 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="MJCF path or shipped airframe name; default the shipped airframe")
     p.add_argument("--mass", type=float, help="mass [kg], instead of --model (needs --thrust-max)")
     p.add_argument("--thrust-max", type=float, help="total thrust limit [N], with --mass")
-    p.add_argument("--thrust-min", type=float, default=None, help="total thrust lower limit [N], with --mass "
-                   "(default 0)")
+    p.add_argument(
+        "--thrust-min", type=float, default=None, help="total thrust lower limit [N], with --mass (default 0)"
+    )
     p.add_argument("--tilt-max", type=float, default=DEFAULT_TILT_MAX_DEG,
                    help=f"tilt limit [deg] (default {DEFAULT_TILT_MAX_DEG:g})")  # fmt: skip
     p.add_argument("--speed-max", type=float, default=DEFAULT_SPEED_MAX,

@@ -228,6 +228,8 @@ def _golden(cost, costs: dict[float, float], lo: float, hi: float, rtol: float, 
 def _parabolic_step(costs: dict[float, float], cost, lo: float, hi: float) -> None:
     """One evaluation at the vertex of the parabola through the best point and its two neighbours."""
     pts = sorted((t, f) for t, f in costs.items() if math.isfinite(f))
+    if len(pts) < 3:  # no interior best to fit (none at all when every point was infeasible)
+        return
     k = min(range(len(pts)), key=lambda i: pts[i][1])
     if k == 0 or k == len(pts) - 1:
         return

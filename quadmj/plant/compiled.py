@@ -25,6 +25,8 @@ __all__ = [
     "get_state",
     "apply_drag",
     "inverse_rows",
+    "mat_to_quat_rows",
+    "rates_rows",
 ]
 
 
@@ -229,3 +231,58 @@ def inverse_rows(
         mjc.mj_inverse(mptr, dptr)
         for i in range(nv):
             out[k, i] = qfrc_inverse[i]
+
+
+@njit
+def mat_to_quat_rows(Rm: np.ndarray, out: np.ndarray) -> None:
+    """Unit quaternions (N, 4) (w, x, y, z) of rotation matrices (N, 3, 3), body to world.
+
+    Shepperd's method with the largest of ``(R00, R11, R22, trace)`` choosing the branch, which fixes the
+    sign: that branch's component is positive (the rule of SciPy's ``Rotation.from_matrix``, so a reference
+    keeps the sign convention it always had).
+    """
+    for k in range(Rm.shape[0]):
+        r = Rm[k]
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        i = 0
+        best = r[0, 0]
+        if r[1, 1] > best:
+            i, best = 1, r[1, 1]
+        if r[2, 2] > best:
+            i, best = 2, r[2, 2]
+        if tr > best:
+            i = 3
+        if i == 3:
+            w, x, y, z = 1.0 + tr, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+        elif i == 0:
+            w, x, y, z = r[2, 1] - r[1, 2], 1.0 + 2.0 * r[0, 0] - tr, r[1, 0] + r[0, 1], r[2, 0] + r[0, 2]
+        elif i == 1:
+            w, x, y, z = r[0, 2] - r[2, 0], r[1, 0] + r[0, 1], 1.0 + 2.0 * r[1, 1] - tr, r[2, 1] + r[1, 2]
+        else:
+            w, x, y, z = r[1, 0] - r[0, 1], r[2, 0] + r[0, 2], r[2, 1] + r[1, 2], 1.0 + 2.0 * r[2, 2] - tr
+        n = np.sqrt(w * w + x * x + y * y + z * z)
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = w / n, x / n, y / n, z / n
+
+
+@njit
+def _rotvec_between(Ra: np.ndarray, Rb: np.ndarray, out: np.ndarray, j: int, scale: float) -> None:
+    """``out[j] = scale * log(Ra' Rb)`` (a body-frame rotation vector [rad]) for rotations under pi."""
+    m = Ra.T @ Rb
+    vx, vy, vz = 0.5 * (m[2, 1] - m[1, 2]), 0.5 * (m[0, 2] - m[2, 0]), 0.5 * (m[1, 0] - m[0, 1])
+    s = np.sqrt(vx * vx + vy * vy + vz * vz)  # sin(angle)
+    c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)  # cos(angle)
+    f = np.arctan2(s, c) / s if s > 1e-300 else 1.0  # angle / sin(angle), -> 1 at 0
+    out[j, 0], out[j, 1], out[j, 2] = scale * f * vx, scale * f * vy, scale * f * vz
+
+
+@njit
+def rates_rows(Rm: np.ndarray, h: float, out: np.ndarray) -> None:
+    """Body rates (N, 3) [rad/s] by central differences of rotations (N, 3, 3) on a grid of step ``h`` [s].
+
+    ``w_k = log(R_{k-1}' R_{k+1}) / 2h``; the two ends one-sided (``N >= 2``).
+    """
+    n = Rm.shape[0]
+    for k in range(1, n - 1):
+        _rotvec_between(Rm[k - 1], Rm[k + 1], out, k, 0.5 / h)
+    _rotvec_between(Rm[0], Rm[1], out, 0, 1.0 / h)
+    _rotvec_between(Rm[n - 2], Rm[n - 1], out, n - 1, 1.0 / h)

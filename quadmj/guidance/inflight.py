@@ -1,0 +1,390 @@
+"""Guidance in the loop: the convex plan re-solved in flight from the EKF's estimate, flown by the TVLQR.
+
+The seed's reason for convex guidance is that it is solved reliably and fast enough to run on board. Here a
+plan flight (``quadmj fly convex --replan HZ``, ``guidance.replan_hz``) re-plans at a fixed rate:
+
+1. **From the estimate, never the truth.** At a re-plan step ``k`` the estimate gives the position and
+   velocity the new plan starts from, and the thrust the vehicle is producing: the estimate's attitude times
+   the body force of its rotor states (or of the last command, for actuators without dynamics), so the plan's
+   first knot is what the vehicle is doing and the feed-forward does not jump. The thrust-change row continues
+   from the current plan's jerk at that time (:meth:`~quadmj.guidance.fast.Replanner.solve`'s ``j0``).
+2. **Shrinking horizon with a floor.** The goal and its deadline stay those of the flight's plan; each re-plan
+   covers the time left. Once less than ``guidance.replan_floor_s`` is left, re-planning stops: the last plan is
+   flown out to the goal and the goal is held (a plan ends in hover).
+3. **Fallbacks, said in the log.** An infeasible re-plan (the vehicle cannot make it in the time left, or the
+   estimate breaks a limit) falls back to a free-final-time re-plan (the deadline moves to the best ``t_f``),
+   and when that fails too, to holding: the current plan is kept. Each re-plan's outcome is an event
+   (``replans.jsonl`` in the run directory, and the viewers' status line).
+4. **On the second core, with a stated latency.** A re-plan is computed on a worker thread while the loop flies
+   on (the compiled loop releases the GIL): the solve, the reference rows of the new plan (flatness and
+   ``mj_inverse``, :class:`~quadmj.reference.ReferenceSource`) and their TVLQR gains. Its plan takes over
+   ``guidance.replan_latency_s`` after the estimate it started from (default one re-plan period, 50 ms at 20 Hz:
+   the time a vehicle would give its computer), always at the same step, so a flight is reproducible whatever
+   the machine's speed. With latency 0 it is computed in the loop's thread and takes over at once.
+5. **Gains along the new plan.** The gains of the re-plan's rows come from the backward Riccati recursion (seed
+   eqs. 13-15) over those rows plus ``guidance.replan_window_s`` beyond, with the DARE at the window's end as
+   terminal cost (solved by doubling, :func:`quadmj.lqr.dare_doubling`), MuJoCo linearized at every
+   ``guidance.replan_lin_every``-th row and interpolated (:class:`~quadmj.gain_window.GainWindow`). The README
+   ("Re-planning in flight") gives what each choice costs in gains and in tracking.
+
+Between re-plans the loop flies the rows it was given; the plan in force is continued in the backward
+direction by its first interval's cubic, so the rows near a take-over see one smooth plan.
+
+Frames and units: world, z up; m, m/s, m/s², N, s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from quadmj.config import ScenarioConfig
+from quadmj.errors import GuidanceError
+from quadmj.gain_window import GainWindow, Segment
+from quadmj.guidance.fast import Replanner
+from quadmj.guidance.limits import Limits
+from quadmj.guidance.plan import Plan
+from quadmj.plant import Plant
+from quadmj.reference import FlatOutputs, ReferenceSource
+
+__all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate_thrust_acc", "EARLIEST_MAX_FACTOR"]
+
+EARLIEST_MAX_FACTOR = 4.0  # the free-final-time fallback looks up to this many times the time left
+
+
+class ReplanStatus(StrEnum):
+    """What a re-plan did."""
+
+    REPLAN = "replan"  # re-solved to the goal at its deadline
+    FREE_TF = "free_tf"  # the deadline could not be met: re-solved with the best final time (the deadline moved)
+    HOLD = "hold"  # no plan found: the current plan is kept
+
+
+@dataclass(frozen=True)
+class Takeover:
+    """A computed re-plan, ready to be flown from step ``k_apply``.
+
+    Attributes
+    ----------
+    k_estimate, k_apply : int
+        The step of the estimate it started from, and the step its rows start.
+    seg : Segment
+        Reference rows and TVLQR gains of steps ``k_apply .. seg.k1 - 1``.
+    plan : Plan or None
+        The new plan (its times from ``t_start``), None when holding.
+    t_start : float
+        Flight time of the plan's ``t = 0`` [s].
+    event : dict
+        JSON-ready record of the re-plan (``replans.jsonl``).
+    """
+
+    k_estimate: int
+    k_apply: int
+    seg: Segment
+    plan: Plan | None
+    t_start: float
+    event: dict
+
+
+class PlanFlat:
+    """The flat outputs (position, velocity, acceleration) of a plan started at flight time ``t0``.
+
+    Before ``t0`` the plan is continued backward by its first interval's cubic (same position, velocity,
+    acceleration and jerk at ``t0``), so reference rows near the take-over are computed on one smooth curve;
+    after the plan's ``t_f`` it coasts at its final velocity (at rest at the goal), as :meth:`Plan.sample`.
+    """
+
+    def __init__(self, plan: Plan, t0: float) -> None:
+        self.plan, self.t0 = plan, float(t0)
+        p, v, a, j = plan.sample(np.zeros(1))
+        self._p0, self._v0, self._a0, self._j0 = p[0], v[0], a[0], j[0]
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(n, 3) position [m], velocity [m/s] and acceleration [m/s²] at flight times ``t`` [s], world frame."""
+        tau = np.asarray(t, dtype=float) - self.t0
+        p, v, a, _ = self.plan.sample(tau)
+        before = tau < 0
+        if np.any(before):
+            s = tau[before][:, None]
+            p[before] = self._p0 + self._v0 * s + self._a0 * s**2 / 2 + self._j0 * s**3 / 6
+            v[before] = self._v0 + self._a0 * s + self._j0 * s**2 / 2
+            a[before] = self._a0 + self._j0 * s
+        return p, v, a
+
+
+def estimate_thrust_acc(plant: Plant, x_hat: np.ndarray, u_last: np.ndarray) -> np.ndarray:
+    """``T/m + g`` [m/s², world] of the thrust the estimate says the vehicle produces.
+
+    The body force of the actuators (their estimated activations where lagged, else the last command; the
+    airframe's wrench map) rotated by the estimated attitude. Rotor drag and the fluid model are not in it: the
+    plan's thrust is the rotors'.
+    """
+    qa = plant.qpos_adr
+    force = plant.wrench_map[:3] @ plant.ctrl_force(x_hat, u_last) + plant.wrench_bias[:3]
+    w, x, y, z = x_hat[qa + 3 : qa + 7] / np.linalg.norm(x_hat[qa + 3 : qa + 7])
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+    return R @ force / plant.mass + plant.gravity
+
+
+def _project_acc(lim: Limits, a0: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``a0`` moved into the plan's thrust cone (magnitude and tilt limits), and whether it had to move."""
+    T = lim.mass * (a0 - lim.g)
+    tn = float(np.linalg.norm(T))
+    lo, hi = lim.thrust_min * (1 + 1e-6), lim.thrust_max * (1 - 1e-6)
+    moved = False
+    if tn < 1e-9:
+        return lim.g * 0.0 + np.array([0.0, 0.0, lo / lim.mass]) + lim.g, True
+    cos_t = T[2] / tn
+    if cos_t < lim.cos_tilt + 1e-9:
+        horiz = np.hypot(T[0], T[1])
+        hdir = T[:2] / horiz if horiz > 0 else np.array([1.0, 0.0])
+        c = lim.cos_tilt + 1e-6
+        s = math.sqrt(max(0.0, 1 - c * c))
+        T = tn * np.array([s * hdir[0], s * hdir[1], c])
+        moved = True
+    if tn < lo or tn > hi:
+        T = T * (min(max(tn, lo), hi) / tn)
+        moved = True
+    return T / lim.mass + lim.g, moved
+
+
+class InFlightGuidance:
+    """Re-plans a plan flight from the estimate at ``guidance.replan_hz`` (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model.
+    cfg : ScenarioConfig
+        The flight (``guidance`` section; ``lqr`` for the gains).
+    source : ReferenceSource
+        The flight's reference source (its grid; re-plans get their own copies).
+    plan : Plan
+        The plan flown from take-off (``t = 0`` at take-off): its goal, final velocity and ``t_f`` are the
+        mission's.
+    limits : Limits
+        The limits re-plans respect (:meth:`Limits.for_flight`, as the first plan's).
+    nsub : int
+        Physics steps per control step.
+    """
+
+    def __init__(self, plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: Plan, limits: Limits,
+                 nsub: int) -> None:  # fmt: skip
+        g = cfg.guidance
+        if g.replan_hz <= 0:
+            raise GuidanceError("in-flight guidance needs guidance.replan_hz > 0")
+        self.plant, self.cfg, self.nsub = plant, cfg, nsub
+        self.dt = source.dt
+        self.n = source.n
+        self.period = max(1, int(round(1.0 / (g.replan_hz * self.dt))))
+        self.latency = self.period if g.replan_latency_s < 0 else int(round(g.replan_latency_s / self.dt))
+        self.floor_s = float(g.replan_floor_s)
+        self.thrust_from_estimate = g.replan_thrust == "estimate"
+        self.limits = limits
+        self.goal = np.array(plan.r[-1], dtype=float)
+        self.vf = np.array(plan.v[-1], dtype=float)
+        self.t_goal = float(plan.tf)  # the deadline [s, flight time]
+        self.plan, self.t_plan = plan, 0.0  # the plan in force and its start
+        self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
+        # Re-plans compute their rows on their own source (own MjData: they run on the worker thread).
+        self._flat0 = source.flat
+        self.source = source.replaced(self._flat(plan, 0.0), own_data=True)
+        self.window = GainWindow(plant, self.source, cfg.lqr, nsub, max(1, int(round(g.replan_window_s / self.dt))),
+                                 lin_every=g.replan_lin_every)  # fmt: skip
+        self.active = True
+        self.next_submit = self.period  # the first re-plan one period after take-off
+        self.events: list[dict] = []
+        self.job_ms: list[float] = []
+        self.solve_ms: list[float] = []
+        self.wait_s = 0.0
+        self._future: Future | None = None
+        self._inline: Takeover | None = None
+        self.k_apply: int | None = None
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="quadmj-replan") if self.latency > 0 else None
+
+    # -- what the loop asks ------------------------------------------------------------------------
+
+    def _flat(self, plan: Plan, t0: float) -> FlatOutputs:
+        f = self._flat0
+        return FlatOutputs(fn=PlanFlat(plan, t0), kind=f.kind, params=f.params, yaw_policy=f.yaw_policy, yaw=f.yaw)
+
+    def next_stop(self, k: int) -> int | None:
+        """The next step at or after ``k`` where the loop must call :meth:`at_step` (None: none left)."""
+        steps = []
+        if self.k_apply is not None:
+            steps.append(self.k_apply)
+        if self.active:
+            steps.append(self.next_submit)
+        steps = [s for s in steps if s >= k]
+        return min(steps) if steps else None
+
+    def at_step(self, k: int, x_hat: np.ndarray, u_last: np.ndarray) -> tuple[Takeover | None, bool]:
+        """At a stop: collect the re-plan due now, then start the next one (or end re-planning).
+
+        ``x_hat`` is the estimate at step ``k`` (the prior before its measurement), ``u_last`` the last command.
+
+        Returns
+        -------
+        takeover : Takeover or None
+            The re-plan to fly from step ``k`` (its rows ``k .. takeover.seg.k1 - 1``).
+        done : bool
+            True once re-planning is over (no re-plan pending or due): the rows after the last take-over's
+            follow the plan in force (:meth:`rest`).
+        """
+        out = None
+        if self.k_apply is not None and k == self.k_apply:
+            out = self._collect()
+        if self.active and k == self.next_submit:
+            if self.t_goal - k * self.dt < self.floor_s or k + self.latency >= self.n:
+                self.active = False
+            else:
+                self.next_submit = k + self.period
+                self._submit(k, np.array(x_hat, dtype=float), np.array(u_last, dtype=float))
+                if self.latency == 0:
+                    out = self._collect()  # at once (a collect and a submit never share a step otherwise)
+        return out, (not self.active and self.k_apply is None)
+
+    def close(self) -> None:
+        """Stop the worker (idempotent)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    # -- a re-plan ---------------------------------------------------------------------------------
+
+    def _submit(self, k: int, x_hat: np.ndarray, u_last: np.ndarray) -> None:
+        self.k_apply = k + self.latency
+        if self._pool is None:
+            self._inline = self._job(k, x_hat, u_last)
+        else:
+            self._future = self._pool.submit(self._job, k, x_hat, u_last)
+
+    def _collect(self) -> Takeover:
+        if self._pool is None:
+            out = self._inline
+        else:
+            tic = time.perf_counter()
+            out = self._future.result()  # re-raises the job's exception in the loop's thread
+            self.wait_s += time.perf_counter() - tic
+            self._future = None
+        self._inline = None
+        self.k_apply = None
+        # The take-over: from now on this is the plan in force (the next job continues its jerk).
+        if out.plan is not None:
+            self.plan, self.t_plan = out.plan, out.t_start
+        self.events.append(out.event)
+        self.job_ms.append(out.event["job_ms"])
+        if out.event.get("solve_ms") is not None:
+            self.solve_ms.append(out.event["solve_ms"])
+        return out
+
+    def _job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray) -> Takeover:
+        tic = time.perf_counter()
+        p, lim = self.plant, self.limits
+        qa, nq, da = p.qpos_adr, p.model.nq, p.dof_adr
+        t = k * self.dt
+        r0 = x_hat[qa : qa + 3].copy()
+        v0 = x_hat[nq + da : nq + da + 3].copy()  # free joint: world-frame linear velocity
+        tau = t - self.t_plan
+        _, _, a_ref, j_ref = self.plan.sample(np.array([tau]))
+        j0 = j_ref[0] if tau < self.plan.tf else np.zeros(3)
+        a_est = estimate_thrust_acc(p, x_hat, u_last)
+        # The thrust the new plan starts from: the plan in force's (the feed-forward being commanded), or the
+        # estimate's (feedback included) with guidance.replan_thrust = "estimate".
+        a_start = a_est if self.thrust_from_estimate else a_ref[0]
+        a0, projected = _project_acc(lim, a_start)
+        tf_left = self.t_goal - t
+        event: dict = {"t": t, "k": k, "k_apply": k + self.latency, "start": r0.tolist(), "v0": v0.tolist(),
+                       "a0": a0.tolist(), "a0_projected": projected, "a_est": a_est.tolist(),
+                       "goal": self.goal.tolist(), "tf_left": tf_left}  # fmt: skip
+        plan, status, solver, reason, iters, solve_ms = None, ReplanStatus.REPLAN, "", "", 0, None
+        try:
+            rp = self.replanner.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, warm_start=True)
+            plan, solver, reason, iters, solve_ms = rp.plan, rp.solver.value, rp.fallback, rp.iterations, rp.ms
+        except GuidanceError as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+            t1 = time.perf_counter()
+            plan = self._earliest(r0, v0, a0, j0, tf_left)
+            solve_ms = (time.perf_counter() - t1) * 1e3
+            if plan is not None:
+                status, solver = ReplanStatus.FREE_TF, "free_tf"
+                self.t_goal = t + float(plan.tf)  # the deadline moves to the earliest reachable one
+            else:
+                status = ReplanStatus.HOLD
+                reason += f"; no plan with t_f up to {EARLIEST_MAX_FACTOR:g}x the time left"
+        k_apply = k + self.latency
+        k_end = min(self.n, k_apply + self.period)
+        t2 = time.perf_counter()
+        if plan is not None:
+            self.window.replace(k_apply, self.source.replaced(self._flat(plan, t)))
+        seg = self.window.segment(k_apply, k_end)  # holding: along the plan in force (the window's source)
+        event["gains_ms"] = (time.perf_counter() - t2) * 1e3
+        event.update(status=status.value, solver=solver, reason=reason, iterations=iters, solve_ms=solve_ms,
+                     t_goal=self.t_goal, tf=None if plan is None else float(plan.tf),
+                     job_ms=(time.perf_counter() - tic) * 1e3)  # fmt: skip
+        return Takeover(k, k_apply, seg, plan, t, event)
+
+    def _earliest(self, r0, v0, a0, j0, tf_left: float) -> Plan | None:
+        """The plan of the earliest feasible final time above ``tf_left`` (free final time, fast path only).
+
+        A ladder ``tf_left * 1.25^i`` finds a feasible ``t_f``, then bisection between it and the last infeasible
+        one to 2 % (about 8 solves of ~1 ms). The earliest, not the energy optimum: the deadline moves as little
+        as the vehicle allows.
+        """
+        lo, hi, best = max(tf_left, self.floor_s), None, None
+        f = lo
+        while f <= EARLIEST_MAX_FACTOR * lo:
+            f *= 1.25
+            try:
+                best = self.replanner.solve(r0, v0, a0, self.goal, f, self.vf, j0=j0, fallback=False).plan
+                hi = f
+                break
+            except GuidanceError:
+                lo = f
+        if best is None:
+            return None
+        while hi - lo > 0.02 * hi:
+            mid = 0.5 * (lo + hi)
+            try:
+                best = self.replanner.solve(r0, v0, a0, self.goal, mid, self.vf, j0=j0, fallback=False).plan
+                hi = mid
+            except GuidanceError:
+                lo = mid
+        return best
+
+    def flat_in_force(self) -> FlatOutputs:
+        """The flat outputs of the plan in force (flight time)."""
+        return self._flat(self.plan, self.t_plan)
+
+    def rest(self, k0: int, k1: int) -> Segment:
+        """Rows and gains of ``k0 .. k1-1`` along the plan in force (after the last re-plan), in the caller's thread."""
+        return self.window.segment(k0, k1)
+
+    def metrics(self) -> dict:
+        """``replans`` (re-plans flown), their outcomes and times [ms]."""
+        st = [e["status"] for e in self.events]
+        job = np.array(self.job_ms) if self.job_ms else np.zeros(0)
+        sol = np.array(self.solve_ms) if self.solve_ms else np.zeros(0)
+        return {
+            "replans": len(self.events),
+            "replan_free_tf": st.count(ReplanStatus.FREE_TF.value),
+            "replan_holds": st.count(ReplanStatus.HOLD.value),
+            "replan_fallback_clarabel": sum(1 for e in self.events if e.get("solver") == "clarabel"),
+            "replan_ms_max": float(job.max()) if len(job) else None,
+            "replan_ms_median": float(np.median(job)) if len(job) else None,
+            "replan_solve_ms_max": float(sol.max()) if len(sol) else None,
+            "replan_solve_ms_median": float(np.median(sol)) if len(sol) else None,
+            "replan_wait_s": self.wait_s,
+            "replan_hz": self.cfg.guidance.replan_hz,
+            "replan_latency_s": self.latency * self.dt,
+            "goal_deadline_s": self.t_goal,
+        }
