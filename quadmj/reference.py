@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.plant import Plant, _skew
-from quadmj.plant.compiled import inverse_rows, mat_to_quat_rows, rates_rows
+from quadmj.plant.compiled import attitude_rows, box_twice_rows, inverse_rows, mat_to_quat_rows, rates_rows
 
 __all__ = [
     "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
@@ -252,15 +252,10 @@ class Reference:
 
 def _attitude(force: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Rotation matrices (N, 3, 3) with z_B along ``force`` and x_B in the vertical plane of heading ``yaw``."""
-    z = force / np.linalg.norm(force, axis=1, keepdims=True)
-    xc = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
-    y = np.cross(z, xc)
-    ny = np.linalg.norm(y, axis=1, keepdims=True)
-    if np.any(ny < 1e-9):
+    Rm = np.empty((len(force), 3, 3))
+    if not attitude_rows(np.ascontiguousarray(force, dtype=float), np.ascontiguousarray(yaw, dtype=float), Rm):
         raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
-    y = y / ny
-    x = np.cross(y, z)
-    return np.stack([x, y, z], axis=2)
+    return Rm
 
 
 def _rates(Rm: np.ndarray, h: float) -> np.ndarray:
@@ -454,11 +449,10 @@ class ReferenceSource:
             Rm = _attitude(F, yaw)
             w = _rates(Rm, dt)
             alpha = np.gradient(w, dt, axis=0)
-            if win > 1:
-                kern = np.ones(win) / win
-                for _pass in range(2):
-                    pad = np.pad(alpha, ((win // 2, win // 2), (0, 0)), mode="edge")
-                    alpha = np.stack([np.convolve(pad[:, i], kern, mode="valid") for i in range(3)], axis=1)
+            if win > 1:  # two passes of a box of win samples, edges padded (a triangle of two time constants)
+                smooth = np.empty_like(alpha)
+                box_twice_rows(np.ascontiguousarray(alpha), win, smooth)
+                alpha = smooth
             quat = _quats(Rm)
             if has_offset:
                 r_w = Rm @ c

@@ -681,7 +681,7 @@ def fly(
                 k = k0
                 while k < seg.k1:
                     if not guide_done and guide.next_stop(k) == k:
-                        to, done = guide.at_step(k, ekf.x, ctrl.u)
+                        to, done = guide.at_step(k, ekf.x, ctrl.u, seg.ref.state[k - k0])
                         if to is not None:
                             _write_rows(seg, to.seg)
                             rho_max = max(rho_max, float(to.seg.spectral_radius.max()))

@@ -227,10 +227,11 @@ class InFlightGuidance:
         steps = [s for s in steps if s >= k]
         return min(steps) if steps else None
 
-    def at_step(self, k: int, x_hat: np.ndarray, u_last: np.ndarray) -> tuple[Takeover | None, bool]:
+    def at_step(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> tuple[Takeover | None, bool]:
         """At a stop: collect the re-plan due now, then start the next one (or end re-planning).
 
-        ``x_hat`` is the estimate at step ``k`` (the prior before its measurement), ``u_last`` the last command.
+        ``x_hat`` is the estimate at step ``k`` (the prior before its measurement), ``u_last`` the last command,
+        ``x_ref`` the reference row of step ``k`` (full states).
 
         Returns
         -------
@@ -243,12 +244,14 @@ class InFlightGuidance:
         out = None
         if self.k_apply is not None and k == self.k_apply:
             out = self._collect()
+        if out is not None:  # the reference row of step k is the take-over's first (the caller's is the old one)
+            x_ref = out.seg.ref.state[0]
         if self.active and k == self.next_submit:
             if self.t_goal - k * self.dt < self.floor_s or k + self.latency >= self.n:
                 self.active = False
             else:
                 self.next_submit = k + self.period
-                self._submit(k, np.array(x_hat, dtype=float), np.array(u_last, dtype=float))
+                self._submit(k, *(np.array(a, dtype=float) for a in (x_hat, u_last, x_ref)))
                 if self.latency == 0:
                     out = self._collect()  # at once (a collect and a submit never share a step otherwise)
         return out, (not self.active and self.k_apply is None)
@@ -261,12 +264,12 @@ class InFlightGuidance:
 
     # -- a re-plan ---------------------------------------------------------------------------------
 
-    def _submit(self, k: int, x_hat: np.ndarray, u_last: np.ndarray) -> None:
+    def _submit(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> None:
         self.k_apply = k + self.latency
         if self._pool is None:
-            self._inline = self._job(k, x_hat, u_last)
+            self._inline = self._job(k, x_hat, u_last, x_ref)
         else:
-            self._future = self._pool.submit(self._job, k, x_hat, u_last)
+            self._future = self._pool.submit(self._job, k, x_hat, u_last, x_ref)
 
     def _collect(self) -> Takeover:
         if self._pool is None:
@@ -287,25 +290,31 @@ class InFlightGuidance:
             self.solve_ms.append(out.event["solve_ms"])
         return out
 
-    def _job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray) -> Takeover:
+    def _job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> Takeover:
         tic = time.perf_counter()
         p, lim = self.plant, self.limits
         qa, nq, da = p.qpos_adr, p.model.nq, p.dof_adr
-        t = k * self.dt
-        r0 = x_hat[qa : qa + 3].copy()
-        v0 = x_hat[nq + da : nq + da + 3].copy()  # free joint: world-frame linear velocity
-        tau = t - self.t_plan
-        _, _, a_ref, j_ref = self.plan.sample(np.array([tau]))
-        j0 = j_ref[0] if tau < self.plan.tf else np.zeros(3)
+        t, k_apply = k * self.dt, k + self.latency
+        t_a = k_apply * self.dt  # the new plan's t = 0: the step it takes over
+        # Where the vehicle will be when the plan takes over: the plan in force there, plus the estimate's
+        # deviation from the reference now (held over the latency; with latency 0, the estimate itself).
+        _, _, a_now, _ = self.plan.sample(np.array([t - self.t_plan]))
+        pa, va, aa, ja = (x[0] for x in self.plan.sample(np.array([t_a - self.t_plan])))
+        dp = x_hat[qa : qa + 3] - x_ref[qa : qa + 3]
+        dv = x_hat[nq + da : nq + da + 3] - x_ref[nq + da : nq + da + 3]  # free joint: world-frame velocity
+        r0, v0 = pa + dp, va + dv
+        j0 = ja if t_a - self.t_plan < self.plan.tf else np.zeros(3)
         a_est = estimate_thrust_acc(p, x_hat, u_last)
-        # The thrust the new plan starts from: the plan in force's (the feed-forward being commanded), or the
-        # estimate's (feedback included) with guidance.replan_thrust = "estimate".
-        a_start = a_est if self.thrust_from_estimate else a_ref[0]
+        # The thrust the new plan starts from: the plan in force's at the take-over (the feed-forward then
+        # commanded), or, with guidance.replan_thrust = "estimate", the estimate's now (feedback included)
+        # carried over the latency by the plan's change.
+        a_start = (a_est + (aa - a_now[0])) if self.thrust_from_estimate else aa
         a0, projected = _project_acc(lim, a_start)
-        tf_left = self.t_goal - t
-        event: dict = {"t": t, "k": k, "k_apply": k + self.latency, "start": r0.tolist(), "v0": v0.tolist(),
+        tf_left = self.t_goal - t_a
+        event: dict = {"t": t, "k": k, "k_apply": k_apply, "t_apply": t_a, "start": r0.tolist(), "v0": v0.tolist(),
                        "a0": a0.tolist(), "a0_projected": projected, "a_est": a_est.tolist(),
-                       "goal": self.goal.tolist(), "tf_left": tf_left}  # fmt: skip
+                       "deviation_m": float(np.linalg.norm(dp)), "goal": self.goal.tolist(),
+                       "tf_left": tf_left}  # fmt: skip
         plan, status, solver, reason, iters, solve_ms = None, ReplanStatus.REPLAN, "", "", 0, None
         try:
             rp = self.replanner.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, warm_start=True)
@@ -317,21 +326,20 @@ class InFlightGuidance:
             solve_ms = (time.perf_counter() - t1) * 1e3
             if plan is not None:
                 status, solver = ReplanStatus.FREE_TF, "free_tf"
-                self.t_goal = t + float(plan.tf)  # the deadline moves to the earliest reachable one
+                self.t_goal = t_a + float(plan.tf)  # the deadline moves to the earliest reachable one
             else:
                 status = ReplanStatus.HOLD
                 reason += f"; no plan with t_f up to {EARLIEST_MAX_FACTOR:g}x the time left"
-        k_apply = k + self.latency
         k_end = min(self.n, k_apply + self.period)
         t2 = time.perf_counter()
         if plan is not None:
-            self.window.replace(k_apply, self.source.replaced(self._flat(plan, t)))
+            self.window.replace(k_apply, self.source.replaced(self._flat(plan, t_a)))
         seg = self.window.segment(k_apply, k_end)  # holding: along the plan in force (the window's source)
         event["gains_ms"] = (time.perf_counter() - t2) * 1e3
         event.update(status=status.value, solver=solver, reason=reason, iterations=iters, solve_ms=solve_ms,
                      t_goal=self.t_goal, tf=None if plan is None else float(plan.tf),
                      job_ms=(time.perf_counter() - tic) * 1e3)  # fmt: skip
-        return Takeover(k, k_apply, seg, plan, t, event)
+        return Takeover(k, k_apply, seg, plan, t_a, event)
 
     def _earliest(self, r0, v0, a0, j0, tf_left: float) -> Plan | None:
         """The plan of the earliest feasible final time above ``tf_left`` (free final time, fast path only).
@@ -341,9 +349,9 @@ class InFlightGuidance:
         as the vehicle allows.
         """
         lo, hi, best = max(tf_left, self.floor_s), None, None
-        f = lo
-        while f <= EARLIEST_MAX_FACTOR * lo:
-            f *= 1.25
+        f, f_max = lo, EARLIEST_MAX_FACTOR * lo
+        while f < f_max:
+            f = min(1.25 * f, f_max)
             try:
                 best = self.replanner.solve(r0, v0, a0, self.goal, f, self.vf, j0=j0, fallback=False).plan
                 hi = f

@@ -27,6 +27,8 @@ __all__ = [
     "inverse_rows",
     "mat_to_quat_rows",
     "rates_rows",
+    "attitude_rows",
+    "box_twice_rows",
 ]
 
 
@@ -286,3 +288,48 @@ def rates_rows(Rm: np.ndarray, h: float, out: np.ndarray) -> None:
         _rotvec_between(Rm[k - 1], Rm[k + 1], out, k, 0.5 / h)
     _rotvec_between(Rm[0], Rm[1], out, 0, 1.0 / h)
     _rotvec_between(Rm[n - 2], Rm[n - 1], out, n - 1, 1.0 / h)
+
+
+@njit
+def attitude_rows(force: np.ndarray, yaw: np.ndarray, out: np.ndarray) -> bool:
+    """Rotations (N, 3, 3) with ``z_B`` along ``force`` (N, 3) and ``x_B`` in the vertical plane of ``yaw`` (N,).
+
+    ``y_B = z_B x c / |z_B x c|`` with ``c = (cos yaw, sin yaw, 0)``, ``x_B = y_B x z_B``; columns of ``out``.
+    False (and ``out`` partly written) when the thrust is horizontal along the heading (attitude undefined).
+    """
+    for k in range(force.shape[0]):
+        fx, fy, fz = force[k, 0], force[k, 1], force[k, 2]
+        nf = np.sqrt(fx * fx + fy * fy + fz * fz)
+        zx, zy, zz = fx / nf, fy / nf, fz / nf
+        cx, cy = np.cos(yaw[k]), np.sin(yaw[k])
+        yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx  # z x (cx, cy, 0)
+        ny = np.sqrt(yx * yx + yy * yy + yz * yz)
+        if ny < 1e-9:
+            return False
+        yx, yy, yz = yx / ny, yy / ny, yz / ny
+        xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # y x z
+        out[k, 0, 0], out[k, 1, 0], out[k, 2, 0] = xx, xy, xz
+        out[k, 0, 1], out[k, 1, 1], out[k, 2, 1] = yx, yy, yz
+        out[k, 0, 2], out[k, 1, 2], out[k, 2, 2] = zx, zy, zz
+    return True
+
+
+@njit
+def box_twice_rows(x: np.ndarray, win: int, out: np.ndarray) -> None:
+    """Two passes of a centred box of ``win`` (odd) samples along axis 0, the ends padded with the edge rows.
+
+    The same sums as ``np.convolve(np.pad(x, win // 2, mode="edge"), ones(win) / win, "valid")`` twice.
+    """
+    n, m = x.shape
+    h = win // 2
+    tmp = np.empty((n, m))
+    src = x
+    for p in range(2):
+        dst = tmp if p == 0 else out
+        for j in range(m):
+            for k in range(n):
+                s = 0.0
+                for i in range(k - h, k + h + 1):
+                    s += src[min(max(i, 0), n - 1), j]
+                dst[k, j] = s / win
+        src = tmp
