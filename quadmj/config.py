@@ -333,7 +333,8 @@ class GuidanceConfig:
     # time-to-go below which re-planning stops and the last plan is flown out to its goal, then held [s]
     replan_floor_s: float = num(0.3, gt=0, unit="s")
     # from the estimate a re-plan starts from to the step its plan takes over [s]; the re-plan is computed on a
-    # worker thread (the second core) meanwhile. -1: one re-plan period; 0: at once, in the loop's thread
+    # worker thread (the second core) meanwhile. -1 (or the period itself): one re-plan period, the only value
+    # supported (shorter ones let the re-plans absorb the tracking error: see quadmj.guidance.inflight)
     replan_latency_s: float = num(-1.0, ge=-1, unit="s")
     # gain recursion beyond each re-plan's rows [s] (terminal cost: the DARE there), see quadmj.guidance.inflight
     replan_window_s: float = num(0.2, gt=0, le=10.0, unit="s")
@@ -383,9 +384,12 @@ class ScenarioConfig:
                     f"guidance.replan_latency_s = {gd.replan_latency_s:g} s is longer than the re-plan period "
                     f"({period:g} s): a re-plan must take over before the next one starts"
                 )
-            if -1.0 < gd.replan_latency_s < 0:
+            if gd.replan_latency_s != -1.0 and abs(gd.replan_latency_s - period) > 1e-9:
+                # Measured: at 0 the re-planned reference absorbs each tracking error and the flight drifts off
+                # (50 mm RMSE where one period gives 1.6 mm); other latencies are not tested.
                 raise ConfigError(
-                    f"guidance.replan_latency_s must be -1 (one period) or >= 0, got {gd.replan_latency_s:g}"
+                    f"guidance.replan_latency_s = {gd.replan_latency_s:g} s: only one re-plan period ({period:g} s, "
+                    "or -1) is supported; a shorter latency lets the re-plans absorb the tracking error"
                 )
         # A finite sigma whose variance overflows (1e200) would crash the EKF's covariance instead.
         for sec in ("sensors", "noise", "ekf"):
