@@ -171,6 +171,37 @@ def bench_sweep(n_flights: int = 12, duration: float = 4.0, scenario: str = "hov
     }
 
 
+def bench_replan_flight(hz: float = 20.0) -> dict:
+    """``rtf_replan20``: a convex flight re-planned at ``hz`` (headless), beside the same plan flown as planned.
+
+    The move is 0,0,1 -> 5,2,1.5 in 3 s on os4 (+ 1.5 s hold); both flights in this run, same seed. Also the
+    re-plans' wall time (median and max, from the estimate to rows and gains ready) and tracking.
+    """
+    from quadmj.cli.convex import flight_plan
+    from quadmj.config import GuidanceConfig, ReferenceConfig, ReferenceKind, RunConfig, ScenarioConfig
+    from quadmj.plant import Plant
+    from quadmj.sim import fly, prepare
+
+    plant = Plant.from_path("os4")
+    plan = flight_plan(plant, [0.0, 0.0, 1.0], [5.0, 2.0, 1.5], 3.0)
+
+    def cfg(rate: float) -> ScenarioConfig:
+        return ScenarioConfig(run=RunConfig(duration=4.5, settle_time=0.0), reference=ReferenceConfig(
+            kind=ReferenceKind.PLAN), guidance=GuidanceConfig(replan_hz=rate))  # fmt: skip
+
+    fly(prepare(plant, cfg(hz), plan), keep_log=False)  # warm: caches loaded, solvers built
+    off = fly(prepare(plant, cfg(0.0), plan), keep_log=False).metrics
+    m = fly(prepare(plant, cfg(hz), plan), keep_log=False).metrics
+    return {
+        f"rtf_replan{hz:g}": m["rtf"], "rtf_replan_offline": off["rtf"],
+        "replan_flight_ms_median": m["replan_ms_median"],
+        "replan_flight_ms_max": m["replan_ms_max"], "replan_flight_wait_s": m["replan_wait_s"],
+        "replan_flight_rmse_mm": 1e3 * m["pos_rmse_m"], "offline_flight_rmse_mm": 1e3 * off["pos_rmse_m"],
+        "replan_flight_energy_vs_offline": m["energy_J"] / off["energy_J"] - 1.0,
+        "replan_flight_goal_err_mm": None if m["goal_err_m"] is None else 1e3 * m["goal_err_m"],
+    }  # fmt: skip
+
+
 def bench_all(duration: float = 20.0, sections: tuple[str, ...] = ("loop", "guidance", "viewers", "sweep")) -> dict:
     """Every requested benchmark section available in this installation: ``{"sections": {name: {key: value}}}``."""
     out: dict = {}
@@ -183,7 +214,7 @@ def bench_all(duration: float = 20.0, sections: tuple[str, ...] = ("loop", "guid
             pass
         else:
             # The offline planners, then re-planning in flight (replan_ms_n50, replan_ms_n100, ..._cvxpy).
-            out["guidance"] = {**bench_guidance(), **bench_replan()}
+            out["guidance"] = {**bench_guidance(), **bench_replan(), **bench_replan_flight()}
     if "viewers" in sections:
         try:
             from quadmj.viz.bench import bench_viz
