@@ -372,6 +372,7 @@ class ReferenceSource:
         # Reach of one row's dependence on its neighbours: per fixed-point iteration, the rates (1) and their
         # gradient (1) and the two smoothing passes (win // 2 each); then the lag inversion (1). Plus margin.
         self.halo = self.iterations * (2 + 2 * (self.win // 2)) + 8
+        self.halo_right = self.halo  # samples after a window's last row (a re-plan's source shortens it)
         # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
         self.yaw0 = float(self._yaw(dt * np.arange(-2, 3))[2])
         self._data = mujoco.MjData(plant.model)
@@ -388,15 +389,19 @@ class ReferenceSource:
             return np.unwrap(raw)
         return np.full(len(tt), flat.yaw)
 
-    def replaced(self, flat: FlatOutputs, own_data: bool = False) -> ReferenceSource:
+    def replaced(self, flat: FlatOutputs, own_data: bool = False, halo_right: int | None = None) -> ReferenceSource:
         """The same flight grid along other flat outputs (a re-plan), keeping the take-off heading ``yaw0``.
 
         ``own_data``: a MuJoCo data of its own (for a source used on another thread than this one's).
+        ``halo_right``: samples computed after a window's last row (default :attr:`halo`); fewer make the last
+        ``halo - halo_right`` rows of a window approximate (a re-plan's rows beyond its period only feed gains).
         """
         out = copy.copy(self)
         out.flat = flat
         if own_data:
             out._data = mujoco.MjData(self.plant.model)
+        if halo_right is not None:
+            out.halo_right = int(max(2, min(halo_right, self.halo)))
         return out
 
     def positions(self, times: np.ndarray) -> np.ndarray:
@@ -421,7 +426,7 @@ class ReferenceSource:
         # Grid samples a .. b-1 (step numbers): the flight's own grid is -2 .. n+1 (two padding samples at each
         # end make every central difference two-sided); a window keeps `halo` samples beyond its rows.
         a = max(-2, k0 - self.halo)
-        b = min(n + 2, k1 + self.halo)
+        b = min(n + 2, k1 + self.halo_right)
         tt = dt * np.arange(a, b)
         p, v, acc = flat.fn(tt)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(acc))):

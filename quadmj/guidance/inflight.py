@@ -44,7 +44,7 @@ from enum import StrEnum
 import numpy as np
 
 from quadmj.config import ScenarioConfig
-from quadmj.errors import GuidanceError
+from quadmj.errors import GuidanceError, InfeasibleReference
 from quadmj.gain_window import GainWindow, Segment
 from quadmj.guidance.fast import Replanner
 from quadmj.guidance.limits import Limits
@@ -55,6 +55,7 @@ from quadmj.reference import FlatOutputs, ReferenceSource
 __all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate_thrust_acc", "EARLIEST_MAX_FACTOR"]
 
 EARLIEST_MAX_FACTOR = 4.0  # the free-final-time fallback looks up to this many times the time left
+MIN_NODES = 6  # the fewest knots of a re-plan (the thrust-change rows need a few)
 
 
 class ReplanStatus(StrEnum):
@@ -195,11 +196,16 @@ class InFlightGuidance:
         self.t_goal = float(plan.tf)  # the deadline [s, flight time]
         self.plan, self.t_plan = plan, 0.0  # the plan in force and its start
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
+        self.nodes = int(g.replan_nodes)
+        self.h0 = float(plan.tf) / plan.nodes  # the first plan's knot spacing [s]: re-plans keep at least it
+        self._replanners = {self.nodes: self.replanner}
         # Re-plans compute their rows on their own source (own MjData: they run on the worker thread).
         self._flat0 = source.flat
-        self.source = source.replaced(self._flat(plan, 0.0), own_data=True)
-        self.window = GainWindow(plant, self.source, cfg.lqr, nsub, max(1, int(round(g.replan_window_s / self.dt))),
-                                 lin_every=g.replan_lin_every)  # fmt: skip
+        # The window's tail beyond the flown rows is their right halo: the source computes only what the tail
+        # does not already cover, so the flown rows are exact and only the tail's last rows (gains) approximate.
+        w_steps = max(1, int(round(g.replan_window_s / self.dt)))
+        self.source = source.replaced(self._flat(plan, 0.0), own_data=True, halo_right=source.halo - w_steps)
+        self.window = GainWindow(plant, self.source, cfg.lqr, nsub, w_steps, lin_every=g.replan_lin_every)
         self.active = True
         self.next_submit = self.period  # the first re-plan one period after take-off
         self.events: list[dict] = []
@@ -316,32 +322,65 @@ class InFlightGuidance:
                        "deviation_m": float(np.linalg.norm(dp)), "goal": self.goal.tolist(),
                        "tf_left": tf_left}  # fmt: skip
         plan, status, solver, reason, iters, solve_ms = None, ReplanStatus.REPLAN, "", "", 0, None
-        try:
-            rp = self.replanner.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, warm_start=True)
-            plan, solver, reason, iters, solve_ms = rp.plan, rp.solver.value, rp.fallback, rp.iterations, rp.ms
+        new_goal_t = None
+        rp_n = self._replanner_for(tf_left)
+        t1 = time.perf_counter()
+        try:  # the fast path at the deadline
+            rp = rp_n.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, warm_start=True, fallback=False)
+            plan, solver, iters = rp.plan, rp.solver.value, rp.iterations
         except GuidanceError as exc:
             reason = f"{type(exc).__name__}: {exc}"
-            t1 = time.perf_counter()
-            plan = self._earliest(r0, v0, a0, j0, tf_left)
-            solve_ms = (time.perf_counter() - t1) * 1e3
+            plan = self._earliest(rp_n, r0, v0, a0, j0, tf_left)  # free final time, fast path
             if plan is not None:
                 status, solver = ReplanStatus.FREE_TF, "free_tf"
-                self.t_goal = t_a + float(plan.tf)  # the deadline moves to the earliest reachable one
-            else:
-                status = ReplanStatus.HOLD
-                reason += f"; no plan with t_f up to {EARLIEST_MAX_FACTOR:g}x the time left"
+                new_goal_t = t_a + float(plan.tf)  # the deadline moves to the earliest reachable one
+            else:  # last: cvxpy + Clarabel at the deadline (a limit the fast problem screens out may be active)
+                try:
+                    rp = self.replanner.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, explain=False)
+                    plan, solver, iters = rp.plan, rp.solver.value, rp.iterations
+                except GuidanceError as exc2:
+                    status = ReplanStatus.HOLD
+                    reason += (f"; no plan with t_f up to {EARLIEST_MAX_FACTOR:g}x the time left; Clarabel: "
+                               f"{type(exc2).__name__}: {exc2}")  # fmt: skip
+        solve_ms = (time.perf_counter() - t1) * 1e3
+        event["nodes"] = rp_n.nodes
         k_end = min(self.n, k_apply + self.period)
         t2 = time.perf_counter()
+        seg = None
         if plan is not None:
+            in_force = self.window.source
             self.window.replace(k_apply, self.source.replaced(self._flat(plan, t_a)))
-        seg = self.window.segment(k_apply, k_end)  # holding: along the plan in force (the window's source)
+            try:
+                seg = self.window.segment(k_apply, k_end)
+            except InfeasibleReference as exc:  # the airframe cannot fly the new plan's rows: keep the old plan
+                status, plan = ReplanStatus.HOLD, None
+                reason = (reason + "; " if reason else "") + f"new plan's reference refused: {exc}"
+                self.window.replace(k_apply, in_force)
+        if seg is None:
+            seg = self.window.segment(k_apply, k_end)  # holding: along the plan in force
+        elif new_goal_t is not None:
+            self.t_goal = new_goal_t
         event["gains_ms"] = (time.perf_counter() - t2) * 1e3
         event.update(status=status.value, solver=solver, reason=reason, iterations=iters, solve_ms=solve_ms,
                      t_goal=self.t_goal, tf=None if plan is None else float(plan.tf),
                      job_ms=(time.perf_counter() - tic) * 1e3)  # fmt: skip
         return Takeover(k, k_apply, seg, plan, t_a, event)
 
-    def _earliest(self, r0, v0, a0, j0, tf_left: float) -> Plan | None:
+    def _replanner_for(self, tf_left: float) -> Replanner:
+        """The re-planner whose knots are no closer than the first plan's (fewer knots as the horizon shrinks).
+
+        With a bounded thrust change the plan's thrust may bend by ``snap_max h`` at each knot: on finer knots a
+        plan that was feasible on the first plan's grid can become infeasible (measured: the first plan's own
+        tail, re-solved on 50 knots with 1 s to go). Re-planners of fewer knots are built on first use (cheap:
+        no cvxpy); the Clarabel fallback is the full one's.
+        """
+        n = int(min(self.nodes, max(MIN_NODES, math.floor(tf_left / self.h0 + 1e-9))))
+        rp = self._replanners.get(n)
+        if rp is None:
+            rp = self._replanners[n] = Replanner(self.limits, nodes=n, objective=self.replanner.objective, warm=False)
+        return rp
+
+    def _earliest(self, rp: Replanner, r0, v0, a0, j0, tf_left: float) -> Plan | None:
         """The plan of the earliest feasible final time above ``tf_left`` (free final time, fast path only).
 
         A ladder ``tf_left * 1.25^i`` finds a feasible ``t_f``, then bisection between it and the last infeasible
@@ -353,7 +392,7 @@ class InFlightGuidance:
         while f < f_max:
             f = min(1.25 * f, f_max)
             try:
-                best = self.replanner.solve(r0, v0, a0, self.goal, f, self.vf, j0=j0, fallback=False).plan
+                best = rp.solve(r0, v0, a0, self.goal, f, self.vf, j0=j0, fallback=False).plan
                 hi = f
                 break
             except GuidanceError:
@@ -363,7 +402,7 @@ class InFlightGuidance:
         while hi - lo > 0.02 * hi:
             mid = 0.5 * (lo + hi)
             try:
-                best = self.replanner.solve(r0, v0, a0, self.goal, mid, self.vf, j0=j0, fallback=False).plan
+                best = rp.solve(r0, v0, a0, self.goal, mid, self.vf, j0=j0, fallback=False).plan
                 hi = mid
             except GuidanceError:
                 lo = mid
