@@ -342,6 +342,12 @@ class GuidanceConfig:
     # the thrust a re-plan starts from: "plan" (the plan in force's, the feed-forward commanded: smooth) or
     # "estimate" (the estimated rotor thrust along the estimated attitude, feedback and its noise included)
     replan_thrust: str = text("plan", choices=("plan", "estimate"))
+    # a scenario's plan (reference.kind = "plan": from reference.position to reference.goal in reference.move_time)
+    objective: str = text("energy", choices=("energy", "fuel"))
+    # the goal moves at this flight time [s] to goal_change, due goal_change_tf later (-1: never; needs re-planning)
+    goal_change_time: float = num(-1.0, unit="s")
+    goal_change: tuple[float, float, float] = num((0.0, 0.0, 1.0), unit="m")  # the moved goal [m, world]
+    goal_change_tf: float = num(2.0, gt=0, unit="s")  # time allowed to reach the moved goal [s]
 
 
 @dataclass(frozen=True)
@@ -372,6 +378,19 @@ class ScenarioConfig:
                 f"(run.control_dt = {r.control_dt:g} s)"
             )
         gd = self.guidance
+        if gd.goal_change_time >= 0:
+            if gd.replan_hz <= 0:
+                raise ConfigError(
+                    "guidance.goal_change_time: a moved goal is flown by re-planning (set guidance.replan_hz)"
+                )
+            # the change is applied at the first re-plan tick at or after goal_change_time, taking over one
+            # period later: up to two periods after it
+            end = gd.goal_change_time + 2.0 / gd.replan_hz + gd.goal_change_tf + 0.5
+            if end > r.duration + 1e-9:
+                raise ConfigError(
+                    f"guidance.goal_change_time + 2 re-plan periods + goal_change_tf + 0.5 s = {end:g} s is beyond "
+                    f"run.duration = {r.duration:g} s: the flight would end before the moved goal is checked"
+                )
         if gd.replan_hz > 0:
             if gd.replan_hz * r.control_dt > 1.0 + 1e-9:
                 raise ConfigError(

@@ -207,8 +207,10 @@ def prepare(
     full = cfg.lqr.horizon == Horizon.FULL
     if full:  # the whole schedule is held in memory: refuse before work
         check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)
-    if cfg.reference.kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP) and plan is None:
-        raise ConfigError(f"reference kind {cfg.reference.kind.value!r} needs a plan (quadmj fly convex builds one)")
+    if cfg.reference.kind == ReferenceKind.PLAN and plan is None:  # a scenario's plan: from its config
+        plan = scenario_plan(plant, cfg)
+    if cfg.reference.kind == ReferenceKind.MINSNAP and plan is None:
+        raise ConfigError("reference kind 'minsnap' needs a plan (quadmj fly convex --objective minsnap builds one)")
     flat = flat_outputs(cfg.reference, plan)
     dt = cfg.run.control_dt
     source = ReferenceSource(plant, flat, cfg.run.duration, dt, cfg.reference.tilt_max_deg)
@@ -230,6 +232,23 @@ def prepare(
     bounds = segment_bounds(source.n, seg, first=seg0)
     first = window.segment(*bounds[0])
     return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0, guide)
+
+
+def scenario_plan(plant: Plant, cfg: ScenarioConfig):
+    """The convex plan of a scenario with ``reference.kind = "plan"``.
+
+    From ``reference.position`` to ``reference.goal`` in ``reference.move_time``, objective ``guidance.objective``,
+    at the limits the LQG can follow (:meth:`~quadmj.guidance.limits.Limits.for_flight`), as ``fly convex`` plans.
+    """
+    from quadmj.cli.convex import flight_plan
+
+    ref = cfg.reference
+    if ref.move_time + 0.5 > cfg.run.duration + 1e-9:
+        raise ConfigError(
+            f"reference.move_time = {ref.move_time:g} s: run.duration = {cfg.run.duration:g} s must leave 0.5 s after "
+            "it (the goal is checked then)"
+        )
+    return flight_plan(plant, np.array(ref.position), np.array(ref.goal), ref.move_time, cfg.guidance.objective)
 
 
 def _guide(plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: object | None, nsub: int):
@@ -497,10 +516,13 @@ def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: flo
 GOAL_CHECK_S = 0.5  # goal_err_m: distance from the goal this long after the plan's deadline [s]
 
 
-def _goal_metrics(setup: FlightSetup, pos: np.ndarray, n_rows: int) -> dict:
-    """``goal_err_m``: the true position's distance from the plan's goal at its deadline + GOAL_CHECK_S."""
-    plan, guide = setup.plan, setup.guide
-    goal = np.asarray(plan.r[-1], dtype=float)
+def _goal_metrics(setup: FlightSetup, guide, pos: np.ndarray, n_rows: int) -> dict:
+    """``goal_err_m``: the true position's distance from the goal at its deadline + GOAL_CHECK_S.
+
+    The goal and deadline are the plan's, or the re-planner's at the end (a moved goal, a moved deadline).
+    """
+    plan = setup.plan
+    goal = np.asarray(plan.r[-1] if guide is None else guide.goal, dtype=float)
     deadline = float(guide.t_goal if guide is not None else plan.tf)
     k = int(round((deadline + GOAL_CHECK_S) / setup.source.dt))
     err = float(np.linalg.norm(pos[k] - goal)) if k < n_rows and np.all(np.isfinite(pos[k])) else None
@@ -628,7 +650,12 @@ def fly(
     v_pos, v_quat = S[:, qa : qa + 3], S[:, qa + 3 : qa + 7]
     v_pos_est, v_quat_est = E[:, qa : qa + 3], E[:, qa + 3 : qa + 7]
     v_P, nan = P_hist[:, :3, :3], float("nan")
-    guide = setup.guide
+    guide = setup.guide.fresh() if setup.guide is not None else None  # per flight: a sweep re-uses the setup
+    if guide is not None:  # a viewer that moves the goal (a drag) gets the re-planner; re-planning then lasts
+        for ob in observers:
+            attach = getattr(ob, "attach_guidance", None)
+            if attach is not None and attach(guide):
+                guide.interactive = True
     # Re-planning: segments are filled by take-overs while it lasts (no feed), then come from the window again.
     feed = (SegmentFeed(setup.window, bounds, ahead=2, threaded=cfg.lqr.window_thread and len(bounds) > 1,
                         first=setup.first) if guide is None else None)  # fmt: skip
@@ -686,7 +713,8 @@ def fly(
                             _write_rows(seg, to.seg)
                             rho_max = max(rho_max, float(to.seg.spectral_radius.max()))
                             resid_max = max(resid_max, to.seg.ref.residual)
-                            _replan_event(to, replan_log, observers)
+                            if to.event["status"] != "idle":
+                                _replan_event(to, replan_log, observers)
                         if done:  # the plan in force is flown out: rows from the window again
                             guide_done = True
                             k_w = to.seg.k1 if to is not None else k
@@ -780,7 +808,7 @@ def fly(
     metrics["window_us_per_step"] = sum(f.compute_s for f in feeds) / steps * 1e6
     metrics["window_wait_s"] = sum(f.wait_s for f in feeds)
     if pos_goal is not None:
-        metrics.update(_goal_metrics(setup, pos_goal, n_rows))
+        metrics.update(_goal_metrics(setup, guide, pos_goal, n_rows))
     if guide is not None:
         metrics.update(guide.metrics())
     metrics["gain_max_spectral_radius"] = rho_max

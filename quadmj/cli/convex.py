@@ -155,16 +155,6 @@ def fly_convex(args: argparse.Namespace) -> int:
     print(summary_table(res, fault))
     print(f"  planned (open-loop) energy      {_open_loop_energy(plant, plan, tf):.1f} J")
     print(f"  measured energy during the move {_move_energy(res, tf):.1f} J")
-    m = res.metrics
-    if m.get("goal_err_m") is not None:
-        print(f"  goal error at t_f + 0.5 s       {1000 * m['goal_err_m']:.1f} mm")
-    if m.get("replans") is not None:
-        print(
-            f"  re-plans {m['replans']} at {m['replan_hz']:g} Hz (latency {1000 * m['replan_latency_s']:.0f} ms): "
-            f"{m['replan_free_tf']} free-t_f, {m['replan_holds']} held, {m['replan_fallback_clarabel']} by Clarabel; "
-            f"{m['replan_ms_median'] or 0:.2f} ms median, {m['replan_ms_max'] or 0:.2f} ms max (solve "
-            f"{m['replan_solve_ms_median'] or 0:.2f} ms median); loop waited {m['replan_wait_s']:.3f} s"
-        )
     print(f"run directory: {res.run_dir.path}")
     after_flight(vopts, ob, res.run_dir.path)
     return 0

@@ -230,8 +230,25 @@ def summary_table(result: FlightResult, fault: FaultSpec | None = None) -> str:
     ]
     if _window(m) != "after settle":
         rows.append(("statistics", m["stats_window"]))  # say why they are not "after settle"
+    if m.get("goal_err_m") is not None:  # a plan flight
+        moved = f", goal moved {m['goal_changes']}x" if m.get("goal_changes") else ""
+        rows.append((f"goal error at t_f + 0.5 s{moved}", mm("goal_err_m")))
     w = max(len(r[0]) for r in rows)
-    return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
+    out = "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
+    if m.get("replans") is not None:
+        out += "\n" + replan_line(m)
+    return out
+
+
+def replan_line(m: dict) -> str:
+    """One line on a re-planned flight's re-plans: count, outcomes and times."""
+    return (
+        f"  re-plans {m['replans']} at {m['replan_hz']:g} Hz (latency {1000 * m['replan_latency_s']:.0f} ms): "
+        f"{m['replan_free_tf']} free-t_f, {m['replan_holds']} held, {m['replan_fallback_clarabel']} by Clarabel; "
+        f"{m['replan_ms_median'] or 0:.2f} ms median, {m['replan_ms_max'] or 0:.2f} ms max (solve "
+        f"{m['replan_solve_ms_median'] or 0:.2f} ms median); deadline {m['goal_deadline_s']:.2f} s; "
+        f"loop waited {m['replan_wait_s']:.3f} s"
+    )
 
 
 def _fault_line(fault: FaultSpec) -> str:

@@ -8,6 +8,7 @@ applied on top of ``--set``, recorded in ``meta.json`` (``fault``) and named in 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from quadmj.cli.flight import after_flight, check_viewer, fly_scenario, start_viewer, summary_table
@@ -25,7 +26,7 @@ from quadmj.runlog import check_out_dir
 
 __all__ = ["register", "run", "CONVEX_OPTIONS"]
 
-CONVEX_OPTIONS = ("start", "goal", "tf", "objective", "obstacle", "replan")  # accepted by `fly convex` only
+CONVEX_OPTIONS = ("start", "goal", "tf", "objective", "obstacle")  # accepted by `fly convex` only
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="HZ",
-        help="convex: re-plan in flight from the estimate HZ times a second (guidance.replan_hz)",
+        help="re-plan in flight from the estimate HZ times a second (guidance.replan_hz): fly convex, or a scenario "
+        "of a plan (reference.kind = plan; 0 flies its plan as planned)",
     )
     p.set_defaults(func=run)
 
@@ -69,7 +71,15 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{', '.join(given)}: option(s) of `quadmj fly convex`, not of a scenario flight "
                           f"({args.scenario}); a scenario's reference is set in its [reference] section")  # fmt: skip
     fault = flight_fault(args)  # the sweep's language; its overrides go on top of --set
-    cfg = scenario_from_args(args.scenario, args, fault.overrides if fault else ())
+    extra = list(fault.overrides) if fault else []
+    if args.replan is not None:
+        if not (math.isfinite(args.replan) and args.replan >= 0):
+            raise ConfigError(f"--replan must be a rate >= 0 Hz (0: no re-planning), got {args.replan:g}")
+        extra.append(f"guidance.replan_hz={args.replan!r}")
+    cfg = scenario_from_args(args.scenario, args, extra)
+    if args.replan and cfg.reference.kind != ReferenceKind.PLAN:
+        raise ConfigError(f"--replan re-plans a convex plan: {args.scenario} flies a {cfg.reference.kind.value} "
+                          "reference (quadmj fly convex, or a scenario with reference.kind = \"plan\")")  # fmt: skip
     if fault is not None:
         fault.check_within(cfg.run.duration)
     check_out_dir(args.out)
@@ -82,8 +92,8 @@ def run(args: argparse.Namespace) -> int:
             else:
                 print(f"{sec} = {vals!r}")
         return 0
-    if cfg.reference.kind in (ReferenceKind.PLAN, ReferenceKind.MINSNAP):
-        raise ConfigError("plan references are flown with `quadmj fly convex` (or `quadmj compare`)")
+    if cfg.reference.kind == ReferenceKind.MINSNAP:
+        raise ConfigError("minimum-snap references are flown with `quadmj fly convex --objective minsnap`")
     progress = Progress(args.quiet)
     ob = start_viewer(vopts)
     try:

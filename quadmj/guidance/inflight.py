@@ -35,7 +35,9 @@ Frames and units: world, z up; m, m/s, m/s², N, s.
 
 from __future__ import annotations
 
+import copy
 import math
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -64,6 +66,7 @@ class ReplanStatus(StrEnum):
     REPLAN = "replan"  # re-solved to the goal at its deadline
     FREE_TF = "free_tf"  # the deadline could not be met: re-solved with the best final time (the deadline moved)
     HOLD = "hold"  # no plan found: the current plan is kept
+    IDLE = "idle"  # past the floor, waiting for a goal change: the rows of the plan in force (not a re-plan)
 
 
 @dataclass(frozen=True)
@@ -195,6 +198,14 @@ class InFlightGuidance:
         self.vf = np.array(plan.v[-1], dtype=float)
         self.t_goal = float(plan.tf)  # the deadline [s, flight time]
         self.plan, self.t_plan = plan, 0.0  # the plan in force and its start
+        self.plan0, self.goal0, self.t_goal0 = plan, self.goal.copy(), self.t_goal
+        # A moved goal: guidance.goal_change_* (at a flight time) or request_goal (a viewer's drag, any thread).
+        self._lock = threading.Lock()
+        self._pending: tuple[np.ndarray, float | None] | None = None
+        self.goal_changes = 0
+        self._scheduled_done = False
+        self.interactive = False  # a viewer may move the goal: re-planning never ends before the flight
+        self.idle_ticks = 0
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
         self.nodes = int(g.replan_nodes)
         self.h0 = float(plan.tf) / plan.nodes  # the first plan's knot spacing [s]: re-plans keep at least it
@@ -216,6 +227,28 @@ class InFlightGuidance:
         self._inline: Takeover | None = None
         self.k_apply: int | None = None
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="quadmj-replan") if self.latency > 0 else None
+
+    def fresh(self) -> InFlightGuidance:
+        """A re-planner for a new flight of the same setup (a sweep's next seed).
+
+        The built solvers are shared (their warm starts cleared, so every flight's re-plans are the same
+        function of its estimates); everything else is new.
+        """
+        out = copy.copy(self)
+        for rp in self._replanners.values():
+            rp._last_x.clear()
+        out.goal, out.vf, out.t_goal = self.goal0.copy(), self.vf.copy(), self.t_goal0
+        out.plan, out.t_plan = self.plan0, 0.0
+        out.source = self.source.replaced(self._flat(self.plan0, 0.0), own_data=True)
+        out.window = GainWindow(self.plant, out.source, self.cfg.lqr, self.nsub, self.window.window_steps,
+                                lin_every=self.window.lin_every)  # fmt: skip
+        out.active, out.next_submit = True, self.period
+        out.events, out.job_ms, out.solve_ms, out.wait_s = [], [], [], 0.0
+        out._future = out._inline = out.k_apply = None
+        out._lock, out._pending, out.goal_changes, out.idle_ticks = threading.Lock(), None, 0, 0
+        out._scheduled_done = False
+        out._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="quadmj-replan") if self.latency > 0 else None
+        return out
 
     # -- what the loop asks ------------------------------------------------------------------------
 
@@ -253,14 +286,58 @@ class InFlightGuidance:
         if out is not None:  # the reference row of step k is the take-over's first (the caller's is the old one)
             x_ref = out.seg.ref.state[0]
         if self.active and k == self.next_submit:
-            if self.t_goal - k * self.dt < self.floor_s or k + self.latency >= self.n:
+            moved = self._take_goal(k)
+            idle = self.t_goal - (k + self.latency) * self.dt < self.floor_s
+            if k + self.latency >= self.n or (idle and not self._may_move(k)):
                 self.active = False
             else:
                 self.next_submit = k + self.period
-                self._submit(k, *(np.array(a, dtype=float) for a in (x_hat, u_last, x_ref)))
+                self._submit(k, *(np.array(a, dtype=float) for a in (x_hat, u_last, x_ref)), idle=idle and not moved)
                 if self.latency == 0:
                     out = self._collect()  # at once (a collect and a submit never share a step otherwise)
         return out, (not self.active and self.k_apply is None)
+
+    def request_goal(self, goal: np.ndarray, tf: float | None = None) -> None:
+        """Move the goal (thread-safe; a viewer's drag): the next re-plan flies to ``goal`` [m, world].
+
+        ``tf`` [s] is the time allowed from that re-plan's take-over (None: ``guidance.goal_change_tf``); when the
+        vehicle cannot make it, the free-final-time fallback finds the earliest time it can.
+        """
+        g = np.asarray(goal, dtype=float).reshape(3)
+        if not np.all(np.isfinite(g)):
+            raise GuidanceError(f"a goal must be finite, got {g.tolist()}")
+        if tf is not None and not (math.isfinite(tf) and tf > 0):
+            raise GuidanceError(f"a goal's time must be > 0 s, got {tf!r}")
+        with self._lock:
+            self._pending = (g, tf)
+
+    def _may_move(self, k: int) -> bool:
+        """Whether the goal may still move (keep ticking past the floor)."""
+        with self._lock:
+            if self._pending is not None:
+                return True
+        if self.interactive:
+            return True
+        gd = self.cfg.guidance
+        return not self._scheduled_done and gd.goal_change_time >= 0 and k * self.dt < gd.goal_change_time
+
+    def _take_goal(self, k: int) -> bool:
+        """Apply a pending goal change at the submit of step ``k`` (the job reads the goal and deadline)."""
+        gd = self.cfg.guidance
+        with self._lock:
+            pend, self._pending = self._pending, None
+        if not self._scheduled_done and 0 <= gd.goal_change_time <= k * self.dt:
+            self._scheduled_done = True
+            if pend is None:  # a viewer's request at the same tick wins
+                pend = (np.array(gd.goal_change, dtype=float), None)
+        if pend is None:
+            return False
+        goal, tf = pend
+        self.goal = goal
+        self.vf = np.zeros(3)  # hover at the moved goal
+        self.t_goal = (k + self.latency) * self.dt + (gd.goal_change_tf if tf is None else float(tf))
+        self.goal_changes += 1
+        return True
 
     def close(self) -> None:
         """Stop the worker (idempotent)."""
@@ -270,12 +347,13 @@ class InFlightGuidance:
 
     # -- a re-plan ---------------------------------------------------------------------------------
 
-    def _submit(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> None:
+    def _submit(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray, idle: bool = False) -> None:
         self.k_apply = k + self.latency
+        job = self._idle_job if idle else self._job
         if self._pool is None:
-            self._inline = self._job(k, x_hat, u_last, x_ref)
+            self._inline = job(k, x_hat, u_last, x_ref)
         else:
-            self._future = self._pool.submit(self._job, k, x_hat, u_last, x_ref)
+            self._future = self._pool.submit(job, k, x_hat, u_last, x_ref)
 
     def _collect(self) -> Takeover:
         if self._pool is None:
@@ -290,6 +368,9 @@ class InFlightGuidance:
         # The take-over: from now on this is the plan in force (the next job continues its jerk).
         if out.plan is not None:
             self.plan, self.t_plan = out.plan, out.t_start
+        if out.event["status"] == ReplanStatus.IDLE.value:
+            self.idle_ticks += 1
+            return out
         self.events.append(out.event)
         self.job_ms.append(out.event["job_ms"])
         if out.event.get("solve_ms") is not None:
@@ -366,6 +447,15 @@ class InFlightGuidance:
                      job_ms=(time.perf_counter() - tic) * 1e3)  # fmt: skip
         return Takeover(k, k_apply, seg, plan, t_a, event)
 
+    def _idle_job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> Takeover:
+        """Past the floor while the goal may still move: the next period's rows along the plan in force."""
+        tic = time.perf_counter()
+        k_apply = k + self.latency
+        seg = self.window.segment(k_apply, min(self.n, k_apply + self.period))
+        event = {"t": k * self.dt, "k": k, "k_apply": k_apply, "status": ReplanStatus.IDLE.value,
+                 "job_ms": (time.perf_counter() - tic) * 1e3}  # fmt: skip
+        return Takeover(k, k_apply, seg, None, k_apply * self.dt, event)
+
     def _replanner_for(self, tf_left: float) -> Replanner:
         """The re-planner whose knots are no closer than the first plan's (fewer knots as the horizon shrinks).
 
@@ -434,4 +524,5 @@ class InFlightGuidance:
             "replan_hz": self.cfg.guidance.replan_hz,
             "replan_latency_s": self.latency * self.dt,
             "goal_deadline_s": self.t_goal,
+            "goal_changes": self.goal_changes,
         }

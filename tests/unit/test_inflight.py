@@ -167,3 +167,64 @@ def test_infeasible_replan_falls_back_and_says_so(os4: Plant, plan) -> None:
         assert to.seg.k0 == 500 + g.period and np.all(np.isfinite(to.seg.L))
     finally:
         g.close()
+
+
+def test_goal_change_config_is_checked() -> None:
+    """A moved goal needs re-planning, and the flight must last until it is checked."""
+    with pytest.raises(ConfigError, match="re-planning"):
+        _cfg(0.0, goal_change_time=1.0)
+    with pytest.raises(ConfigError, match="beyond run.duration"):
+        _cfg(20.0, goal_change_time=2.0, goal_change_tf=2.0)  # 2 + 0.1 + 2 + 0.5 > 4.5
+    _cfg(20.0, goal_change_time=1.0, goal_change_tf=2.0)
+
+
+def test_scheduled_goal_change_is_flown_to_the_new_goal(os4: Plant, plan) -> None:
+    """guidance.goal_change_*: the re-plans after the change fly to the moved goal, reached within 1 cm.
+
+    The goal is checked 0.5 s after the moved deadline (goal_err_m measures the moved goal, not the first).
+    """
+    from quadmj.sim import fly, prepare
+
+    new = (2.0, 1.0, 1.2)
+    setup = prepare(os4, _cfg(20.0, goal_change_time=1.0, goal_change=new, goal_change_tf=2.5), plan)
+    m = fly(setup, keep_log=False).metrics
+    assert m["status"] == "ok" and m["goal_changes"] == 1
+    assert m["goal_err_m"] is not None and m["goal_err_m"] <= 0.01
+    # The deadline moved with the goal: at least goal_change_tf after the change's take-over.
+    assert m["goal_deadline_s"] >= 1.0 + 0.05 + 2.5 - 1e-9
+    assert np.linalg.norm(np.array(new) - plan.r[-1]) > 3.0  # it really is another goal
+
+
+def test_request_goal_is_checked_and_keeps_replanning_alive(os4: Plant, plan) -> None:
+    """A viewer's goal request: refused when not finite; while interactive, ticks past the floor are idle
+    (rows of the plan in force, not counted as re-plans) and a request then starts real re-plans again."""
+    from quadmj.errors import GuidanceError
+    from quadmj.guidance.inflight import InFlightGuidance
+    from quadmj.guidance.limits import Limits
+
+    src = ReferenceSource(os4, flat_outputs(ReferenceConfig(kind=ReferenceKind.PLAN), plan), 4.5, DT, 60.0)
+    g = InFlightGuidance(os4, _cfg(20.0), src, plan, Limits.for_flight(os4), 1).fresh()
+    try:
+        with pytest.raises(GuidanceError, match="finite"):
+            g.request_goal([np.nan, 0.0, 1.0])
+        with pytest.raises(GuidanceError, match="> 0"):
+            g.request_goal([1.0, 0.0, 1.0], tf=0.0)
+        g.interactive = True
+        k = int(round(3.2 / DT)) // g.period * g.period  # past the deadline: idle ticks
+        g.next_submit = k
+        row = src.window(k, k + 1)
+        to, done = g.at_step(k, row.state[0], row.u[0], row.state[0])
+        assert not done and g.k_apply == k + g.period
+        to, done = g.at_step(k + g.period, row.state[0], row.u[0], row.state[0])
+        assert to is not None and to.event["status"] == "idle" and to.plan is None and not done
+        assert g.metrics()["replans"] == 0 and g.idle_ticks == 1
+        assert to.seg.k0 == k + g.period and to.seg.k1 == k + 2 * g.period
+        g.request_goal([5.0, 2.5, 1.5], tf=1.5)  # 0.5 m from where it hovers
+        to, _ = g.at_step(k + 2 * g.period, row.state[0], row.u[0], row.state[0])  # collects the idle tick
+        assert to.event["status"] == "idle"
+        to, _ = g.at_step(k + 3 * g.period, row.state[0], row.u[0], row.state[0])
+        assert to.event["status"] in ("replan", "free_tf") and to.plan is not None
+        assert np.allclose(to.event["goal"], [5.0, 2.5, 1.5]) and g.goal_changes == 1
+        assert g.metrics()["replans"] == 1
+    finally:
+        g.close()
