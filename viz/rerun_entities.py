@@ -13,8 +13,10 @@ Entities (all in the world frame, z up, metres; one time line, ``sim_time``)
 ``world/thrust_total``     Arrows3D per step, the total thrust vector from the centre of mass
 ``world/estimate``         Points3D per step: the EKF position
 ``world/estimate/cov``     Ellipsoids3D per step: its 3σ position-covariance ellipsoid
-``world/plan/path``        static, the convex plan's knots (when the run flew one)
-``world/plan/thrust``      static, its thrust vectors as red quivers (the seed's Fig. 13a)
+``world/plan/path``        the convex plan's knots (when the run flew one): static, or, when the flight
+                           re-planned, the first plan at t = 0 and every re-plan at its take-over time
+``world/plan/thrust``      its thrust vectors as red quivers (the seed's Fig. 13a), as ``world/plan/path``
+``run/replan``             a re-planned flight: each re-plan's outcome (TextLog at its take-over time)
 ``plots/pos_err_mm``       x, y, z tracking error ``pos - pos_ref`` [mm]
 ``plots/est_err_mm``       x, y, z estimation error ``pos_est - pos`` [mm]
 ``plots/est_3sigma_mm``    x, y, z 3σ of the EKF position covariance [mm]
@@ -103,8 +105,60 @@ def blueprint() -> Any:
     )
 
 
-def log_static(rec: Any, af: Airframe, ref: np.ndarray | None, plan: dict | None, text: str | None) -> None:
-    """Everything that does not change during a flight: axes, airframe meshes, reference, plan, series styles."""
+def plan_scale(plan: Any) -> float:
+    """Metres of quiver per newton of a plan's thrust (its largest thrust draws 12 % of its extent)."""
+    r = np.asarray(plan["r"], dtype=float)
+    T = np.asarray(plan["thrust"], dtype=float)
+    extent = float(max(np.ptp(r, axis=0).max(), 0.5))
+    return 0.12 * extent / (float(np.max(np.linalg.norm(T, axis=1))) or 1.0)
+
+
+def log_plan(rec: Any, r: Any, thrust: Any, scale: float, t: float | None) -> None:
+    """A plan's path, knots and thrust quivers (``scale`` [m/N]): static when ``t`` is None, else at ``t`` [s]."""
+    import rerun as rr
+
+    r = np.asarray(r, dtype=float)
+    T = np.asarray(thrust, dtype=float)
+    static = t is None
+    if not static:
+        rec.set_time("sim_time", duration=float(t))
+    rec.log("world/plan/path", rr.LineStrips3D([r], colors=[40, 170, 80], radii=0.004), static=static)
+    rec.log("world/plan/knots", rr.Points3D(r, colors=[40, 170, 80], radii=0.012), static=static)
+    rec.log("world/plan/thrust", rr.Arrows3D(origins=r, vectors=T * scale, colors=[220, 20, 20], radii=0.004),
+            static=static)  # fmt: skip
+
+
+def replan_text(event: dict) -> str:
+    """One line on a re-plan (``replans.jsonl``'s event): outcome, solver, times."""
+    st = str(event.get("status", "?"))
+    line = f"re-plan at {float(event.get('t_apply', 0.0)):.2f} s: {st}"
+    if event.get("solver"):
+        line += f" ({event['solver']}, {float(event.get('job_ms') or 0.0):.1f} ms)"
+    if st == "free_tf":
+        line += f", deadline moved to {float(event['t_goal']):.2f} s"
+    if event.get("reason"):
+        line += f"; {event['reason']}"
+    return line
+
+
+def log_replan(rec: Any, event: dict, plan: Any, scale: float) -> None:
+    """A re-plan at its take-over time ``event["t_apply"]`` [s]: its plan (when not holding) and its outcome."""
+    import rerun as rr
+
+    t = float(event["t_apply"])
+    if plan is not None:
+        log_plan(rec, plan["r"], plan["thrust"], scale, t)
+    rec.set_time("sim_time", duration=t)
+    level = rr.TextLogLevel.WARN if event.get("status") in ("hold", "free_tf") else rr.TextLogLevel.INFO
+    rec.log("run/replan", rr.TextLog(replan_text(event), level=level))
+
+
+def log_static(rec: Any, af: Airframe, ref: np.ndarray | None, plan: dict | None, text: str | None,
+               replanned: bool = False) -> None:  # fmt: skip
+    """Everything that does not change during a flight: axes, airframe meshes, reference, plan, series styles.
+
+    ``replanned``: the flight re-planned, so the plan is logged at t = 0 (re-plans replace it in time).
+    """
     import rerun as rr
 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -124,18 +178,10 @@ def log_static(rec: Any, af: Airframe, ref: np.ndarray | None, plan: dict | None
         )
     if ref is not None and len(ref) >= 2:
         rec.log("world/reference", rr.LineStrips3D([resample(ref)], colors=[255, 140, 0], radii=0.006), static=True)
-    if plan is not None:
-        r = np.asarray(plan["r"], dtype=float)
-        T = np.asarray(plan["thrust"], dtype=float)
-        extent = float(max(np.ptp(r, axis=0).max(), 0.5))
-        Tmax = float(np.max(np.linalg.norm(T, axis=1))) or 1.0
-        rec.log("world/plan/path", rr.LineStrips3D([r], colors=[40, 170, 80], radii=0.004), static=True)
-        rec.log("world/plan/knots", rr.Points3D(r, colors=[40, 170, 80], radii=0.012), static=True)
-        rec.log(
-            "world/plan/thrust",
-            rr.Arrows3D(origins=r, vectors=T * (0.12 * extent / Tmax), colors=[220, 20, 20], radii=0.004),
-            static=True,
-        )
+    if plan is not None and not replanned:
+        log_plan(rec, plan["r"], plan["thrust"], plan_scale(plan), None)
+    elif plan is not None:  # the first plan at t = 0; each re-plan replaces it at its time (log_replan)
+        log_plan(rec, plan["r"], plan["thrust"], plan_scale(plan), 0.0)
     rec.log("world/thrust", rr.Arrows3D.from_fields(colors=[[230, 50, 40]], radii=[0.006]), static=True)
     rec.log("world/thrust_total", rr.Arrows3D.from_fields(colors=[[200, 0, 160]], radii=[0.01]), static=True)
     rec.log("world/estimate", rr.Points3D.from_fields(colors=[[120, 200, 255]], radii=[0.015]), static=True)

@@ -37,7 +37,7 @@ from quadmj.errors import ConfigError
 from quadmj.telemetry import Frame
 from quadmj.viz.options import START_TIMEOUT_S, Endpoint, check_port, check_speed, free_port_from, resolve
 from quadmj.viz.pacing import Pacer
-from quadmj.viz.rerun_entities import APP_ID, blueprint, log_static, log_steps, summary_text
+from quadmj.viz.rerun_entities import APP_ID, blueprint, log_replan, log_static, log_steps, plan_scale, summary_text
 from quadmj.viz.scene import Airframe, airframe
 
 __all__ = ["RerunLiveObserver", "rerun_executable"]
@@ -233,6 +233,7 @@ class RerunLiveObserver:
         self._flush_dt = 1.0 / flush_hz
         self._last_flush = time.perf_counter()
         self._af: Airframe | None = None
+        self._plan_scale: float | None = None  # m/N of the first plan's quivers (re-plans keep it)
         self.n_flights = 0
         self.n_updates = 0
         if open_browser:
@@ -275,13 +276,24 @@ class RerunLiveObserver:
         self._pacer.reset()
         self._af = airframe(info.get("model", "os4"))
         ref = info.get("reference_path")
+        guidance = (info.get("config") or {}).get("guidance") or {}
+        plan = info.get("plan")
+        self._plan_scale = None if plan is None else plan_scale(plan)
         log_static(
             rec,
             self._af,
             None if ref is None else np.asarray(ref, dtype=float).reshape(-1, 3),
-            info.get("plan"),
+            plan,
             summary_text(info, None),
+            replanned=float(guidance.get("replan_hz", 0.0) or 0.0) > 0,
         )
+
+    def replan(self, event: dict, plan: Any, t_start: float) -> None:
+        """A re-plan took over at flight time ``t_start`` [s]: log its plan (``world/plan``) and outcome then."""
+        if self._closed or self._rec is None or self._plan_scale is None:
+            return
+        d = None if plan is None else {"r": plan.r, "thrust": plan.thrust}
+        log_replan(self._rec, {**event, "t_apply": t_start}, d, self._plan_scale)
 
     def update(self, frame: Frame) -> None:
         """Buffer one step (paced to real time × speed); send the buffer as one column batch every ``1/flush_hz`` s."""

@@ -32,8 +32,10 @@ from quadmj.viz.rerun_entities import (
     ENTITIES,
     MAX_STATIC_POINTS,
     blueprint,
+    log_replan,
     log_static,
     log_steps,
+    plan_scale,
     resample,
     summary_text,
     to_xyzw,
@@ -56,6 +58,24 @@ def _send(rec, af, batch: list[dict[str, np.ndarray]]) -> None:
     """Send the steps of some log chunks as one column batch, and flush them to the file before reading on."""
     log_steps(rec, af, {k: np.concatenate([b[k] for b in batch]) for k in batch[0]})
     rec.flush()  # the sink's queue stays one batch long
+
+
+def _replans(run_dir: Path) -> list[dict]:
+    """The re-plans of a run (``replans.jsonl``; a line cut short by a kill is left out), in take-over order."""
+    import json
+
+    f = Path(run_dir) / "replans.jsonl"
+    if not f.is_file():
+        return []
+    out = []
+    for line in f.read_text(encoding="utf-8").splitlines():
+        try:
+            ev = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(ev, dict) and "t_apply" in ev:
+            out.append(ev)
+    return out
 
 
 def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
@@ -99,7 +119,12 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
     rec = rr.RecordingStream(APP_ID, recording_id=f"{run.path.name}", send_properties=False)
     rec.save(tmp, default_blueprint=blueprint())
     try:
-        log_static(rec, af, run.pos_ref, run.plan, summary_text(run.meta, run.metrics))
+        events = _replans(run.path)
+        log_static(rec, af, run.pos_ref, run.plan, summary_text(run.meta, run.metrics), replanned=bool(events))
+        if events and run.plan is not None:
+            scale = plan_scale(run.plan)
+            for ev in events:
+                log_replan(rec, ev, ev.get("plan"), scale)
         rec.log("world/trail", rr.LineStrips3D([resample(run.pos)], colors=[30, 90, 220], radii=0.005), static=True)
         left = run.n_logged  # chunks a flight still writing commits after this count are left out
         batch: list[dict[str, np.ndarray]] = []

@@ -55,6 +55,7 @@ from quadmj.viz.options import SPEED_MIN, START_TIMEOUT_S, Endpoint, check_port,
 from quadmj.viz.pacing import Pacer
 from quadmj.viz.viser_gui import ViewerControls
 from quadmj.viz.viser_scene import (
+    COLOR_GOAL,
     COLOR_PLAN,
     COLOR_PLAN_THRUST,
     COLOR_REFERENCE,
@@ -65,7 +66,7 @@ from quadmj.viz.viser_scene import (
 )
 
 __all__ = ["ViserObserver", "replay", "TRAIL_CHUNK", "sample_path", "COLOR_REFERENCE", "COLOR_TRAIL", "COLOR_PLAN",
-           "COLOR_PLAN_THRUST"]  # fmt: skip
+           "COLOR_PLAN_THRUST", "COLOR_GOAL"]  # fmt: skip
 
 _TRAIL_DT = 0.01  # flight time between trail samples [s]
 REPLAY_MAX_ROWS = 200_000  # steps a replay reads of a longer log (strided; memory ~1 kB per step)
@@ -242,6 +243,11 @@ class ViserObserver(ViewerControls, SceneLayers):
         self._last_draw = self._last_gui = -np.inf
         self._status = "flying" if self.mode == "live" else "replaying"
         self._ref_static = False
+        self.n_replans = 0
+        self._replan_note = ""
+        self._first_goal = None
+        self._dragging = False
+        self.goal_requests: list[np.ndarray] = []
 
         model, plan = self._draw_scene(info)
         self._show_flight(info, model, plan)
@@ -270,6 +276,69 @@ class ViserObserver(ViewerControls, SceneLayers):
             self._last_draw = now
             if self._server.get_clients():  # nobody watching: keep the state, send nothing
                 self._draw(now=now)
+
+    def replan(self, event: dict, plan: Any, t_start: float) -> None:
+        """A re-plan took over at flight time ``t_start`` [s] (:mod:`quadmj.guidance.inflight`).
+
+        Its plan (path and thrust quivers) is drawn at the next redraw, and the readout says what it did (a free
+        final time, a hold).
+        """
+        self.n_replans += 1
+        st = str(event.get("status", ""))
+        if plan is not None:
+            self._new_plan = (np.asarray(plan.r, dtype=float), np.asarray(plan.thrust, dtype=float))
+        note = f"re-plan {self.n_replans} at {t_start:.2f} s: {st}"
+        if st == "free_tf":
+            note += f", deadline moved to {float(event['t_goal']):.2f} s"
+        elif st == "hold":
+            note += " (no plan: the last one is kept)"
+        self._replan_note = note
+        goal = event.get("goal")
+        if goal is not None and self._goal_gizmo is not None and not self._dragging:
+            self._goal_gizmo.position = tuple(float(g) for g in goal)
+        if plan is None or not self._scene_ready:
+            return
+        if self._ref_static and self._first_goal is not None and goal is not None and np.linalg.norm(
+            np.asarray(goal, dtype=float) - self._first_goal
+        ) > 1e-9:  # the goal moved: the first plan's path is no longer the reference; it grows from the frames
+            self._drop_ref_path = True
+            self._ref_static = False
+
+    def attach_guidance(self, guide: Any) -> bool:
+        """A re-planned live flight gets a draggable goal (a transform gizmo at ``guide.goal``).
+
+        On release the vehicle re-plans from its estimate to where it was dropped
+        (:meth:`quadmj.guidance.inflight.InFlightGuidance.request_goal`).
+
+        Returns True (the flight keeps re-planning to its end, so a goal dropped after the first deadline is
+        flown too) in live mode; a replay has no re-planner (False).
+        """
+        if self.mode != "live" or self._closed:
+            return False
+        scene = self._server.scene
+        goal = np.asarray(guide.goal, dtype=float)
+        self._first_goal = goal.copy()
+        size = float(max(0.25 * self._extent, 0.3))
+        g = scene.add_transform_controls("/goal", scale=size, disable_rotations=True, position=tuple(goal),
+                                         depth_test=False)  # fmt: skip
+        scene.add_icosphere("/goal/marker", radius=0.04 * size, color=COLOR_GOAL)
+        self._goal_gizmo = g
+        self._dragging = False
+        self._legend.content += " · yellow ball with arrows: the goal (drag it: the vehicle re-plans to it)"
+
+        @g.on_drag_start
+        def _(_event: Any) -> None:
+            self._dragging = True
+
+        @g.on_drag_end
+        def _(_event: Any) -> None:
+            self._dragging = False
+            p = np.asarray(g.position, dtype=float)
+            guide.request_goal(p)
+            self.goal_requests.append(p.copy())
+            self._replan_note = f"goal moved to ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m: re-planning"
+
+        return True
 
     def finish(self, status: str) -> None:
         """Draw the last state and show the final status."""

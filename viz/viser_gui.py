@@ -227,4 +227,4 @@ class ViewerControls:
             f"| energy | {energy} |\n"
             f"| total thrust | {float(np.sum(f.thrust)):.2f} N |\n"
             f"| NIS · NEES | {nis} · {nees} |\n"
-        )
+        ) + (f"\n{self._replan_note}\n" if getattr(self, "_replan_note", "") else "")

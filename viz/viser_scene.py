@@ -21,7 +21,7 @@ import numpy as np
 from quadmj.viz.scene import Airframe, airframe, mat_to_quat, quat_to_mat
 
 __all__ = ["SceneLayers", "TRAIL_CHUNK", "sample_path", "COLOR_REFERENCE", "COLOR_TRAIL", "COLOR_GHOST", "COLOR_COV",
-           "COLOR_ROTOR_THRUST", "COLOR_TOTAL_THRUST", "COLOR_PLAN", "COLOR_PLAN_THRUST"]  # fmt: skip
+           "COLOR_ROTOR_THRUST", "COLOR_TOTAL_THRUST", "COLOR_PLAN", "COLOR_PLAN_THRUST", "COLOR_GOAL"]  # fmt: skip
 
 TRAIL_CHUNK = 256  # points per trail line object; a full chunk is frozen
 _MAX_REF_POINTS = 2000  # the reference line is resampled to at most this many points
@@ -36,6 +36,7 @@ COLOR_ROTOR_THRUST = (230, 50, 40)
 COLOR_TOTAL_THRUST = (200, 0, 160)
 COLOR_PLAN = (40, 170, 80)
 COLOR_PLAN_THRUST = (220, 20, 20)  # red quivers, as the seed's Fig. 13a
+COLOR_GOAL = (250, 200, 0)  # the draggable goal's marker
 
 
 def sample_path(points: Any, max_points: int = _MAX_REF_POINTS) -> np.ndarray:
@@ -170,24 +171,22 @@ class SceneLayers:
                                        head_radius=0.03, head_length=0.06)  # fmt: skip
 
         # Reference: the whole path when given, else it grows from the frames like the trail.
+        self._ref_path = None
         step = max(extent / 2000.0, 1e-3)
         if ref is not None and len(ref) >= 2:
-            scene.add_line_segments("/reference/path", _segments(ref), COLOR_REFERENCE, thickness=3.0,
-                                    thickness_units="screen")  # fmt: skip
+            self._ref_path = scene.add_line_segments("/reference/path", _segments(ref), COLOR_REFERENCE, thickness=3.0,
+                                                     thickness_units="screen")  # fmt: skip
             self._ref_static = True
         self._ref_trail = _Trail(scene, "/reference", COLOR_REFERENCE, 3.0, step)
         self._trail = _Trail(scene, "/trail", COLOR_TRAIL, 3.0, step)
 
         # A convex plan: its knots and red thrust quivers (the seed's Fig. 13a).
+        self._tmax_plan = None
+        self._new_plan = None
+        self._goal_gizmo = None
+        self._drop_ref_path = False
         if plan is not None:
-            r = np.asarray(plan["r"], dtype=float)
-            T = np.asarray(plan["thrust"], dtype=float)
-            scene.add_line_segments("/plan/path", _segments(r), COLOR_PLAN, thickness=2.0, thickness_units="screen")
-            idx = np.unique(np.linspace(0, len(r) - 1, min(len(r), _MAX_PLAN_QUIVERS)).round().astype(int))
-            Tmax = float(np.max(np.linalg.norm(T, axis=1))) or 1.0
-            q = np.stack([r[idx], r[idx] + T[idx] * (0.12 * extent / Tmax)], axis=1)
-            scene.add_arrows("/plan/thrust", q, COLOR_PLAN_THRUST, shaft_radius=0.006, head_radius=0.015,
-                             head_length=0.03)  # fmt: skip
+            self._show_plan(np.asarray(plan["r"], dtype=float), np.asarray(plan["thrust"], dtype=float))
 
         # Camera: look at the path from a raised three-quarter view.
         eye = center + np.array([0.7, -0.95, 0.6]) * extent
@@ -197,12 +196,33 @@ class SceneLayers:
             cam.up = (0.0, 0.0, 1.0)
         return model, plan
 
+    def _show_plan(self, r: np.ndarray, T: np.ndarray) -> None:
+        """Draw a plan's path (knots ``r`` [m, world]) and thrust quivers (``T`` [N, world]), replacing any drawn.
+
+        The quivers keep the first plan's scale (a re-plan's arrows compare with the first plan's).
+        """
+        scene = self._server.scene
+        scene.add_line_segments("/plan/path", _segments(r), COLOR_PLAN, thickness=2.0, thickness_units="screen")
+        idx = np.unique(np.linspace(0, len(r) - 1, min(len(r), _MAX_PLAN_QUIVERS)).round().astype(int))
+        if self._tmax_plan is None:
+            self._tmax_plan = float(np.max(np.linalg.norm(T, axis=1))) or 1.0
+        q = np.stack([r[idx], r[idx] + T[idx] * (0.12 * self._extent / self._tmax_plan)], axis=1)
+        scene.add_arrows("/plan/thrust", q, COLOR_PLAN_THRUST, shaft_radius=0.006, head_radius=0.015,
+                         head_length=0.03)  # fmt: skip
+
     def _draw_locked(self, now: float | None, force: bool) -> None:
         f = self._frame
         if f is None or not self._scene_ready or self._closed:
             return
         now = time.perf_counter() if now is None else now
         self._last_draw = now
+        new_plan, self._new_plan = self._new_plan, None
+        if new_plan is not None:  # a re-plan took over: its path and quivers at once
+            with self._server.atomic():
+                self._show_plan(*new_plan)
+        if self._drop_ref_path and self._ref_path is not None:  # the goal moved: the first plan's path goes
+            self._ref_path.remove()
+            self._ref_path = None
         with self._server.atomic():
             self._quad.position = f.pos
             self._quad.wxyz = f.quat

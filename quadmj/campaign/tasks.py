@@ -18,7 +18,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quadmj.budget import MAX_SWEEP_FLIGHTS, check_flight, human_bytes, sweep_bytes
-from quadmj.config import SEED_MAX, ScenarioConfig, SensorSuite, apply_overrides, from_dict, load_scenario, to_dict
+from quadmj.config import (
+    SEED_MAX,
+    ReferenceKind,
+    ScenarioConfig,
+    SensorSuite,
+    apply_overrides,
+    from_dict,
+    load_scenario,
+    to_dict,
+)
 from quadmj.errors import ConfigError
 from quadmj.faults import FaultSchedule
 from quadmj.faultspec import FaultSpec
@@ -288,7 +297,12 @@ def preflight(tasks: Sequence[FlightTask]) -> None:
         substeps(plant, cfg.run.control_dt, cfg.run.timestep)
         key = setup_key(cfg)
         if key not in refs:
-            build_reference(plant, flat_outputs(cfg.reference), cfg.run.duration, cfg.run.control_dt,
+            plan = None
+            if cfg.reference.kind == ReferenceKind.PLAN:  # a scenario's convex plan (built as prepare builds it)
+                from quadmj.sim import scenario_plan
+
+                plan = scenario_plan(plant, cfg)
+            build_reference(plant, flat_outputs(cfg.reference, plan), cfg.run.duration, cfg.run.control_dt,
                             cfg.reference.tilt_max_deg)  # fmt: skip
             refs.add(key)
         FaultSchedule(cfg.faults, plant.copy(), cfg.run.control_dt)
@@ -296,9 +310,10 @@ def preflight(tasks: Sequence[FlightTask]) -> None:
 
 
 def setup_key(cfg: ScenarioConfig) -> str:
-    """What the reference and the gain schedule depend on (not the seed, sensors, noise, EKF or faults)."""
+    """What the reference, the gain schedule and the re-planner depend on (not the seed, sensors, noise or EKF)."""
     r = cfg.run
-    return json.dumps([r.model, r.aero, r.duration, r.control_dt, to_dict(cfg.reference), to_dict(cfg.lqr)])
+    return json.dumps([r.model, r.aero, r.duration, r.control_dt, to_dict(cfg.reference), to_dict(cfg.lqr),
+                       to_dict(cfg.guidance)])  # fmt: skip
 
 
 def one_line(exc: BaseException) -> str:

@@ -76,6 +76,16 @@ def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy",
     return make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
 
 
+def hold_after(args: argparse.Namespace) -> float:
+    """Seconds of hover at the goal after ``t_f`` (``--hold``, default :data:`HOLD_AFTER_S`), checked."""
+    hold = getattr(args, "hold", None)
+    if hold is None:
+        return HOLD_AFTER_S
+    if not (math.isfinite(hold) and hold >= 0.5):
+        raise ConfigError(f"--hold must be >= 0.5 s (the goal is checked 0.5 s after t_f), got {hold:g}")
+    return float(hold)
+
+
 def plan_config(args: argparse.Namespace, tf: float, label: str, fault: FaultSpec | None = None) -> ScenarioConfig:
     """The flight of a plan: the shared flight options, the plan as reference, ``tf + HOLD_AFTER_S`` long.
 
@@ -84,7 +94,7 @@ def plan_config(args: argparse.Namespace, tf: float, label: str, fault: FaultSpe
     """
     extra = [
         'reference.kind="plan"',
-        f"run.duration={tf + HOLD_AFTER_S}",
+        f"run.duration={tf + hold_after(args)}",
         "run.settle_time=0.0",
         *(fault.overrides if fault is not None else ()),
     ]
@@ -128,6 +138,7 @@ def fly_convex(args: argparse.Namespace) -> int:
     objective = args.objective if args.objective is not None else "energy"  # an empty --objective is refused
     if objective not in FLIGHT_OBJECTIVES:
         raise ConfigError(f"--objective {objective!r}: choose energy, fuel, seed-fuel or minsnap")
+    hold_after(args)  # a bad --hold is refused before any planning
     if args.replan is not None:
         if not (math.isfinite(args.replan) and args.replan > 0):
             raise ConfigError(f"--replan must be a rate > 0 Hz, got {args.replan:g}")
@@ -183,7 +194,8 @@ def refuse_fixed_entries(args: argparse.Namespace, command: str) -> None:
         Naming the option and what sets the entry instead.
     """
     if args.duration is not None:
-        raise ConfigError(f"--duration does not apply to {command}: the flight lasts --tf + {HOLD_AFTER_S:g} s")
+        raise ConfigError(f"--duration does not apply to {command}: the flight lasts --tf + {HOLD_AFTER_S:g} s "
+                          "(fly convex: + --hold)")  # fmt: skip
     for item in args.set:
         key = item.split("=", 1)[0].strip()
         if key in FIXED_ENTRIES:

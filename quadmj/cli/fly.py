@@ -26,7 +26,7 @@ from quadmj.runlog import check_out_dir
 
 __all__ = ["register", "run", "CONVEX_OPTIONS"]
 
-CONVEX_OPTIONS = ("start", "goal", "tf", "objective", "obstacle")  # accepted by `fly convex` only
+CONVEX_OPTIONS = ("start", "goal", "tf", "objective", "obstacle", "hold")  # accepted by `fly convex` only
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goal", default=None, help="convex: goal position X,Y,Z [m]")
     p.add_argument("--tf", type=float, default=None, help="convex: final time [s]")
     p.add_argument("--objective", default=None, help="convex: energy | fuel | seed-fuel")
+    p.add_argument("--hold", type=float, default=None, metavar="S",
+                   help="convex: hover at the goal S seconds after t_f (default 1.5; longer to drag the goal in the "
+                   "viewer with --replan)")  # fmt: skip
     p.add_argument("--obstacle", action="append", default=[], help="convex: sphere:X,Y,Z,R or cylinder:X,Y,R")
     p.add_argument(
         "--replan",

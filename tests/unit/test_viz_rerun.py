@@ -284,3 +284,32 @@ def test_rrd_memory_does_not_grow_with_the_flight(tmp_path):
             assert _read(rd / "flight.rrd", with_cols=False)["world/quad"]["rows"] == 250_000
     extra_log = 80 * 2500 * 104 * 8  # bytes of the 80 more chunks' arrays (104 float64 per step): 166 MB
     assert grow[100] - grow[20] < 0.25 * extra_log, grow
+
+
+def test_a_replanned_flight_records_every_replan_at_its_time(tmp_path):
+    """``world/plan`` of a re-planned run: the first plan at t = 0, then each re-plan that brought a plan at its
+    take-over time (temporal, not static, so the viewer shows the plan in force); ``run/replan`` one line each."""
+    import json
+
+    from quadmj.cli import main
+
+    out = tmp_path / "replan"
+    assert main(["fly", "convex", "--start=0,0,1", "--goal=2,1,1.5", "--tf", "2", "--replan", "10", "--out",
+                 str(out), "--quiet", "--no-rrd"]) == 0  # fmt: skip
+    events = [json.loads(line) for line in (out / "replans.jsonl").read_text().splitlines()]
+    with_plan = [e for e in events if e["plan"] is not None]
+    assert len(events) >= 10 and with_plan
+    import pyarrow as pa
+    import rerun.chunk as rc
+
+    path = write_rrd(out)
+    rec = _read(path, with_cols=False)
+    assert rec["world/plan/path"]["static"] == 0
+    assert rec["world/plan/path"]["rows"] == 1 + len(with_plan)
+    assert rec["run/replan"]["rows"] == len(events)
+    times = []
+    for ch in rc.RrdReader(path).stream():
+        if ch.entity_path.lstrip("/") == "world/plan/path":
+            col = ch.to_record_batch().column("sim_time").cast(pa.int64())
+            times += [v * 1e-9 for v in col.to_pylist()]
+    assert np.allclose(np.sort(times), np.sort([0.0] + [e["t_apply"] for e in with_plan]), atol=1e-6)
