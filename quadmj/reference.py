@@ -525,7 +525,10 @@ class ReferenceSource:
         tilt = np.arccos(np.clip(Rm[rows, 2, 2], -1.0, 1.0))
         t = tt[rows]
 
-        _check_limits(plant, t, U, T, tilt, self.tilt_max_deg, self.margin)
+        # Limits are checked on exact rows: with a short right halo (a re-plan's) the last halo - halo_right rows
+        # are approximate (they only feed gains), and their errors are not the plan's.
+        n_ok = max(0, (k1 - k0) - (self.halo - self.halo_right))
+        _check_limits(plant, t[:n_ok], U[:n_ok], T[:n_ok], tilt[:n_ok], self.tilt_max_deg, self.margin)
         return Reference(
             t=t, dt=dt, state=state, u=U, acc=a_o[rows].copy(), tilt=tilt, kind=flat.kind, params=flat.params,
             residual=residual,

@@ -325,3 +325,102 @@ def test_a_live_convex_flight_shows_its_plan_and_thrust_quivers(tmp_path):
     if os.environ.get("QUADMJ_UPDATE_DOCS") == "1":
         Image.fromarray(shot.astype(np.uint8)).save(DOCS_CONVEX_SHOT, optimize=True)
         assert DOCS_CONVEX_SHOT.stat().st_size < 300_000
+
+
+# A msgpack encoder for the few types a viser client message holds (maps, strings, float arrays), and a second
+# connection of the page to its viser server sending what the gizmo sends when a user drags and drops it.
+_DRAG_GOAL = """(async () => {
+  const [name, pos, proto] = %s;
+  const enc = [];
+  const u8 = b => enc.push(b & 255);
+  const str = s => { const b = new TextEncoder().encode(s);
+    if (b.length < 32) u8(0xa0 | b.length); else { u8(0xd9); u8(b.length); } b.forEach(u8); };
+  const f64 = x => { const d = new DataView(new ArrayBuffer(8)); d.setFloat64(0, x); u8(0xcb);
+    for (let i = 0; i < 8; i++) u8(d.getUint8(i)); };
+  const val = v => typeof v === "string" ? str(v) : Array.isArray(v) ? (u8(0x90 | v.length), v.forEach(val)) : f64(v);
+  const pack = o => { enc.length = 0; const k = Object.keys(o); u8(0x80 | k.length);
+    k.forEach(key => { str(key); val(o[key]); }); return new Uint8Array(enc); };
+  const ws = new WebSocket(location.href.replace(/^http/, "ws"), [proto]);
+  ws.binaryType = "arraybuffer";
+  await new Promise((ok, bad) => { ws.onopen = ok; ws.onerror = bad; });
+  ws.send(pack({type: "TransformControlsDragStartMessage", name, owner: ""}));
+  ws.send(pack({type: "TransformControlsUpdateMessage", name, wxyz: [1, 0, 0, 0], position: pos, owner: ""}));
+  ws.send(pack({type: "TransformControlsDragEndMessage", name, owner: ""}));
+  await new Promise(r => setTimeout(r, 500));
+  ws.close();
+  return true;
+})()"""
+
+
+def test_a_goal_dragged_in_the_browser_is_flown_to(tmp_path):
+    """``fly convex --replan 20 --viewer viser``: the page shows the draggable goal; a drop sent from the page
+    (the messages viser's gizmo sends on a drag) re-plans from the estimate, the new plan is drawn at once and
+    the vehicle arrives at the dropped goal (goal_err_m, measured from the moved goal, within 1 cm)."""
+    import threading
+
+    import viser
+
+    from quadmj.cli import build_parser
+    from quadmj.cli.convex import flight_plan, plan_config
+    from quadmj.cli.flight import fly_scenario
+
+    tf = 2.5
+    args = build_parser().parse_args(["fly", "convex", "--tf", str(tf), "--replan", "20", "--hold", "6"])
+    plant = Plant.from_path("os4")
+    plan = flight_plan(plant, np.array([0.0, 0.0, 1.0]), np.array([2.0, 1.0, 1.5]), tf)
+    cfg = plan_config(args, tf, "convex-energy")
+    obs = ViserObserver(port=0, realtime=True, speed=1.0, scenarios=[])
+    hold = _PauseAt(obs, 3.0)  # after the first plan's arrival: the goal is dropped while it hovers
+    box: dict = {}
+
+    def flight() -> None:
+        try:
+            box["result"] = fly_scenario(cfg, str(tmp_path / "run"), [hold, obs], plan=plan, rrd=False)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            box["error"] = exc
+
+    th = threading.Thread(target=flight, daemon=True)
+    th.start()
+    browser = None
+    new_goal = [1.0, -1.0, 1.2]
+    try:
+        t_end = time.monotonic() + 240
+        while not (obs.paused and obs._frame_drawn is not None) and th.is_alive() and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert obs.paused and obs._goal_gizmo is not None, box
+        assert np.allclose(obs._goal_gizmo.position, [2.0, 1.0, 1.5], atol=1e-6)
+        browser = Browser(tmp_path / "profile")
+        browser.call("Page.navigate", url=obs.url)
+        text = browser.wait_text("drag it")
+        assert "drag it" in text  # the legend names the draggable goal
+        before = obs.n_replans
+        sent = browser.call("Runtime.evaluate", expression=_DRAG_GOAL % json.dumps(["/goal", new_goal,
+                            f"viser-v{viser.__version__}"]), awaitPromise=True, returnByValue=True)  # fmt: skip
+        assert sent["result"].get("value") is True, sent
+        t_end = time.monotonic() + 10
+        while not obs.goal_requests and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert obs.goal_requests and np.allclose(obs.goal_requests[0], new_goal)
+        obs.set_paused(False)
+        # The re-plan to the dropped goal takes over one period later; the page shows its note.
+        t_end = time.monotonic() + 30
+        while obs.n_replans == before and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert obs.n_replans > before
+        obs.set_paused(True)
+        text = browser.wait_text("re-plan")
+        assert "re-plan" in text
+        browser.js("document.querySelector('.mantine-Notification-closeButton')?.click()")
+        _keep(browser.settled_screenshot(), tmp_path / "goal_dragged.png")
+    finally:
+        if browser is not None:
+            browser.close()
+        obs.speed = 10.0
+        obs.set_paused(False)
+        th.join(120)
+        obs.close()
+    assert "error" not in box, box.get("error")
+    m = box["result"].metrics
+    assert m["status"] == "ok" and m["goal_changes"] == 1
+    assert m["goal_err_m"] is not None and m["goal_err_m"] <= 0.01, m["goal_err_m"]
+    assert m["goal_deadline_s"] > 3.0  # the moved goal's deadline, after the drop
