@@ -181,6 +181,9 @@ class ViserObserver(ViewerControls, SceneLayers):
         self._lock = threading.Lock()
         self._draw_lock = threading.Lock()
         self.requested_scenario: str | None = None
+        # Set by the CLI, which flies a picked scenario in this page (quadmj.cli.flight.after_flight); a library
+        # caller's viewer only records the pick.
+        self.flies_picks = False
         self._run_options: dict[str, Path] = {}
         self._unreadable: dict[str, str] = {}
         self._unreadable_note = ""
@@ -375,6 +378,10 @@ class ViserObserver(ViewerControls, SceneLayers):
             self._draw_locked(now, force)
 
 
+class _FlyNext(Exception):
+    """Ends a replay's playback: the user picked a scenario to fly (``replay(until_fly=True)``)."""
+
+
 def _refuse_share(*_args: Any, **_kwargs: Any) -> None:
     """Stands in for viser's share-URL request: no public tunnel to a viewer bound to loopback."""
     return None
@@ -404,6 +411,7 @@ def replay(
     on_ready: Callable[[ViserObserver], None] | None = None,
     hold_s: float = 3.0,
     observer: ViserObserver | None = None,
+    until_fly: bool = False,
 ) -> ViserObserver:
     """Serve a finished run in the browser until ``timeout`` [s] or Ctrl-C.
 
@@ -431,6 +439,9 @@ def replay(
     observer : ViserObserver or None
         A live flight's viewer to continue in (its page stays connected); it is switched to replay mode
         and closed on return like one this function starts.
+    until_fly : bool
+        Return, the observer still serving, when the user picks a scenario to fly (``Fly``; the caller flies
+        :meth:`ViserObserver.take_flight` in it).
 
     Returns
     -------
@@ -458,6 +469,7 @@ def replay(
         on_ready(obs)
     done = threading.Event()
     error: list[BaseException] = []
+    fly_asked = threading.Event()
 
     def play() -> None:
         nonlocal run
@@ -485,6 +497,8 @@ def replay(
                         if req is not None and _apply(req):
                             break
                         time.sleep(0.05)
+        except _FlyNext:
+            pass
         except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
             error.append(exc)
         finally:
@@ -494,6 +508,11 @@ def replay(
         """Act on a request; True when playback starts over (a restart, or another run)."""
         # "restart" needs nothing: the outer loop starts the run over.
         nonlocal run
+        if isinstance(req, tuple) and req[0] == "fly":
+            if until_fly:
+                fly_asked.set()
+                raise _FlyNext
+            return False
         if isinstance(req, tuple) and req[0] == "switch":
             try:
                 run = load_run(req[1], max_rows=REPLAY_MAX_ROWS)
@@ -508,7 +527,8 @@ def replay(
     try:
         done.wait(timeout)
     finally:
-        obs.close()
+        if not fly_asked.is_set():
+            obs.close()
         th.join(5.0)
     if error and not isinstance(error[0], KeyboardInterrupt):
         raise error[0]

@@ -22,6 +22,7 @@ from quadmj.viz.options import SPEED_MIN
 __all__ = ["ViewerControls"]
 
 _UNREADABLE = " (unreadable)"  # suffix of a picker entry whose run cannot be read
+_FLY_NONE = "(pick a scenario to fly)"
 
 
 class ViewerControls:
@@ -47,6 +48,10 @@ class ViewerControls:
             )
             self._dd_scenario = gui.add_dropdown("Scenario", options=["(none)"], initial_value="(none)")
             self._note = gui.add_markdown(self._picker_note())
+            # A replay's picker lists runs; flying a scenario from a replay is this one (hidden in live mode,
+            # where the Scenario picker itself flies the pick).
+            self._dd_fly = gui.add_dropdown("Fly", options=[_FLY_NONE], initial_value=_FLY_NONE,
+                                            visible=self.mode == "replay")  # fmt: skip
         with gui.add_folder("Layers"):
             self._layers = {
                 "/quad": gui.add_checkbox("Airframe", True),
@@ -83,22 +88,34 @@ class ViewerControls:
             if event.client is not None:
                 self._on_pick(str(self._dd_scenario.value))
 
+        @self._dd_fly.on_update
+        def _(event: Any) -> None:
+            v = str(self._dd_fly.value)
+            if event.client is not None and v != _FLY_NONE:
+                self._queue_flight(v)
+
         for group, box in self._layers.items():
             box.on_update(lambda _e, g=group, b=box: self._set_visible(g, bool(b.value)))
 
     def _picker_note(self) -> str:
         if self.mode == "replay":
             note = "Pick another run of this `runs/` folder to replay it."
+            if self.flies_picks:
+                note += " **Fly** flies a scenario here."
             if self._unreadable_note:
                 note += f"  \n{self._unreadable_note}"
             return note
-        if self._scenarios == []:  # a flight that is not a scenario (fly convex, compare): nothing to pick
-            return "Live flight."
-        pick = f" Selected **{self.requested_scenario}**." if self.requested_scenario else ""
-        return (
-            f"Live flight: the picker only records a choice.{pick} A new flight starts with "
-            f"`quadmj fly {self.requested_scenario or 'SCENARIO'} --viewer viser`."
-        )
+        if not self.flies_picks:  # a viewer nobody will fly a pick for (a library caller's)
+            if self._scenarios == []:
+                return "Live flight."
+            pick = f" Selected **{self.requested_scenario}**." if self.requested_scenario else ""
+            return (
+                f"Live flight: this viewer only records a choice.{pick} A new flight starts with "
+                f"`quadmj fly {self.requested_scenario or 'SCENARIO'} --viewer viser`."
+            )
+        if self.requested_scenario:
+            return f"Live flight. Next: **{self.requested_scenario}**, flown here when this flight ends."
+        return "Live flight. Pick a scenario to fly it here when this flight ends."
 
     def _on_pick(self, value: str) -> None:
         if value == "(none)":
@@ -113,8 +130,21 @@ class ViewerControls:
             elif name in self._run_options and name != self._current_option:
                 self._post(("switch", self._run_options[name]))
         elif value != self._current_option:
-            self.requested_scenario = value
-            self._note.content = self._picker_note()
+            self._queue_flight(value)
+
+    def _queue_flight(self, name: str) -> None:
+        """A scenario to fly next in this page: at the end of a live flight, at once from a replay."""
+        with self._lock:
+            self.requested_scenario = name
+        if self.mode == "replay" and self.flies_picks:
+            self._post(("fly", name))
+        self._note.content = self._picker_note()
+
+    def take_flight(self) -> str | None:
+        """Pop the scenario the user picked to fly next (None: none)."""
+        with self._lock:
+            name, self.requested_scenario = self.requested_scenario, None
+        return name
 
     def _post(self, request: Any) -> None:
         with self._lock:
@@ -173,6 +203,10 @@ class ViewerControls:
             raise ConfigError(f"viewer mode must be 'live' or 'replay', got {mode!r}")
         self.mode = mode
         self._btn_restart.disabled = mode != "replay"
+        self._dd_fly.visible = mode == "replay" and self.flies_picks
+        if self._dd_fly.visible:
+            self._dd_fly.options = [_FLY_NONE, *self._scenario_list()]
+            self._dd_fly.value = _FLY_NONE
         self._note.content = self._picker_note()
 
     def _on_connect(self, _client: Any) -> None:
@@ -189,17 +223,9 @@ class ViewerControls:
         af = self.airframe
         scen = str(info.get("scenario") or "")
         if self.mode == "live":
-            names = self._scenarios
-            if names is None:
-                try:
-                    from quadmj.config import scenario_names
-
-                    names = list(scenario_names())
-                except Exception:  # the picker is a convenience; a broken scenario dir must not stop a flight
-                    names = []
+            names = self._scenario_list()
             opts = ([scen] if scen else []) + [n for n in names if n != scen]
             self._current_option = scen
-            self.requested_scenario = None
             self._note.content = self._picker_note()
             self._dd_scenario.options = opts or ["(none)"]
             self._dd_scenario.value = self._dd_scenario.options[0]
@@ -210,6 +236,18 @@ class ViewerControls:
             f"magenta: total thrust" + (" · green path with red quivers: convex plan" if plan is not None else "")
         )
         self._readout.content = self._readout_text(None)
+
+    def _scenario_list(self) -> list[str]:
+        """The scenarios the pickers offer (the observer's ``scenarios``, default the shipped ones)."""
+        names = self._scenarios
+        if names is None or (not names and self.flies_picks):
+            try:
+                from quadmj.config import scenario_names
+
+                names = list(scenario_names())
+            except Exception:  # the picker is a convenience; a broken scenario dir must not stop a flight
+                names = []
+        return list(names)
 
     def _readout_text(self, f: Frame | None) -> str:
         if f is None:

@@ -22,7 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from quadmj.cli.flight import after_flight, check_viewer, fly_scenario, preflight, start_viewer, summary_table
+from quadmj.cli.flight import (
+    after_flight,
+    check_viewer,
+    fly_scenario,
+    picked_flight,
+    preflight,
+    start_viewer,
+    summary_table,
+)
 from quadmj.cli.options import (
     Progress,
     add_flight_options,
@@ -154,7 +162,9 @@ def fly_convex(args: argparse.Namespace) -> int:
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     preflight(plant, cfg)
     plan = flight_plan(plant, start, goal, tf, objective, args.obstacle)
-    ob = start_viewer(vopts, scenarios=[])
+    ob = start_viewer(vopts)
+    if ob is not None and vopts.linger:
+        ob.flies_picks = True  # a scenario picked in the page is flown there (after_flight)
     try:
         res = _fly_plan(args, plant, plan, tf, f"convex-{objective}", args.out, args.quiet, [ob] if ob else [],
                         fault)  # fmt: skip
@@ -167,7 +177,7 @@ def fly_convex(args: argparse.Namespace) -> int:
     print(f"  planned (open-loop) energy      {_open_loop_energy(plant, plan, tf):.1f} J")
     print(f"  measured energy during the move {_move_energy(res, tf):.1f} J")
     print(f"run directory: {res.run_dir.path}")
-    after_flight(vopts, ob, res.run_dir.path)
+    after_flight(vopts, ob, res.run_dir.path, picked_flight(args, rrd=not args.no_rrd))
     return 0
 
 

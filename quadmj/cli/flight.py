@@ -33,6 +33,7 @@ __all__ = [
     "check_viewer",
     "start_viewer",
     "after_flight",
+    "picked_flight",
     "preflight",
     "fly_scenario",
     "fly_setup",
@@ -82,9 +83,13 @@ def start_viewer(vopts, scenarios: list[str] | None = None):
     return ob
 
 
-def after_flight(vopts, ob, run_dir: Path) -> None:
+def after_flight(vopts, ob, run_dir: Path, next_flight=None) -> None:
     """After the flight: keep ``ob`` serving until Ctrl-C (viser replays ``run_dir``), unless ``--no-linger``; close it.
 
+    With viser and ``next_flight`` (``next_flight(name, ob) -> Path``: fly scenario ``name`` in ``ob``, return
+    its run directory), a scenario picked in the page is flown there: one picked during a live flight when it
+    ends, one picked in a replay (``Fly``) at once; then its run is replayed. A pick that cannot fly (a
+    :class:`~quadmj.errors.QuadmjError`) is one line on stderr, and the last run plays on.
     A Ctrl-C here ends the command normally (exit 0): it is how a lingering viewer is meant to stop.
     """
     if ob is None:
@@ -97,8 +102,21 @@ def after_flight(vopts, ob, run_dir: Path) -> None:
         if vopts.viewer == ViewerKind.VISER:
             from quadmj.viz.viser_app import replay
 
-            print(f"flight done; replaying it at {ob.url} (Ctrl-C to quit)", flush=True)
-            replay(run_dir, observer=ob)  # the same server and page: the address stays valid
+            ob.flies_picks = next_flight is not None
+            while True:
+                name = ob.take_flight() if next_flight is not None else None
+                if name is None:
+                    print(f"flight done; replaying it at {ob.url} (Ctrl-C to quit)", flush=True)
+                    replay(run_dir, observer=ob, until_fly=next_flight is not None)  # same server and page
+                    name = ob.take_flight() if next_flight is not None and not ob._closed else None
+                    if name is None:
+                        break
+                print(f"flying {name} in the viewer at {ob.url}", flush=True)
+                ob.set_mode("live")
+                try:
+                    run_dir = next_flight(name, ob)
+                except QuadmjError as exc:
+                    print(f"quadmj: error: {name}: {exc}", file=sys.stderr, flush=True)
         else:
             print(f"flight done; the Rerun viewer keeps serving it at {ob.url} (Ctrl-C to quit)", flush=True)
             ob.wait()
@@ -106,6 +124,31 @@ def after_flight(vopts, ob, run_dir: Path) -> None:
         pass
     finally:
         ob.close()
+
+
+def picked_flight(args: argparse.Namespace, rrd: bool = True):
+    """``next_flight`` for :func:`after_flight`: fly a scenario picked in the viewer, in it.
+
+    The pick is flown with the command's airframe, seed, sensors, ``--paper``, ``--config`` and ``--set`` (not
+    its ``--duration``, ``--fault`` or convex options: those belong to the first flight), into a new run
+    directory of the default ``runs/`` folder; its summary is printed as a flight's.
+    """
+    import copy
+
+    from quadmj.cli.options import scenario_from_args
+
+    base = copy.copy(args)
+    base.duration = None
+
+    def fly_next(name: str, ob) -> Path:
+        cfg = scenario_from_args(name, base)
+        res = fly_scenario(cfg, None, [ob], Progress(True), rrd=rrd)
+        print(f"{cfg.name}: {cfg.reference.kind.value}, {cfg.run.duration:g} s")
+        print(summary_table(res))
+        print(f"run directory: {res.run_dir.path}", flush=True)
+        return res.run_dir.path
+
+    return fly_next
 
 
 def preflight(plant: Plant, cfg: ScenarioConfig) -> None:

@@ -11,7 +11,7 @@ import argparse
 import math
 from pathlib import Path
 
-from quadmj.cli.flight import after_flight, check_viewer, fly_scenario, start_viewer, summary_table
+from quadmj.cli.flight import after_flight, check_viewer, fly_scenario, picked_flight, start_viewer, summary_table
 from quadmj.cli.options import (
     Progress,
     add_fault_option,
@@ -99,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("minimum-snap references are flown with `quadmj fly convex --objective minsnap`")
     progress = Progress(args.quiet)
     ob = start_viewer(vopts)
+    if ob is not None and vopts.linger:
+        ob.flies_picks = True  # a scenario picked in the page is flown there (after_flight)
     try:
         meta = fault_meta(args.fault[0], fault) if fault else None
         result = fly_scenario(cfg, args.out, [ob] if ob else [], progress, rrd=not args.no_rrd, meta=meta)
@@ -110,5 +112,5 @@ def run(args: argparse.Namespace) -> int:
           f"{cfg.run.duration:g} s at {1 / cfg.run.control_dt:g} Hz, sensors {cfg.sensors.suite.value}")  # fmt: skip
     print(summary_table(result, fault))
     print(f"run directory: {result.run_dir.path}")
-    after_flight(vopts, ob, result.run_dir.path)
+    after_flight(vopts, ob, result.run_dir.path, picked_flight(args, rrd=not args.no_rrd))
     return 0

@@ -323,3 +323,57 @@ def test_picking_an_unreadable_run_keeps_the_current_one_playing(runs_folder):
     # Played on from where it was (a restart would go back to t = 0), however fast the refusal came.
     assert obs._current_option == "c_last" and obs.n_updates > k and obs._frame.t >= t_pick > 0
     th.join(10)
+
+
+def test_a_scenario_picked_in_the_page_is_flown_there(runs_folder):
+    """With the CLI's after_flight: a pick during the live flight flies when it ends; a pick in the replay
+    (Fly) ends the replay, keeps the page's server, and flies; then that flight's run replays. A pick that
+    cannot fly is one line and the previous run plays on."""
+    from types import SimpleNamespace
+
+    from quadmj.cli.flight import after_flight
+    from quadmj.errors import ConfigError
+    from quadmj.viz.options import ViewerKind
+
+    good, _, _ = runs_folder
+    obs = ViserObserver(port=0, realtime=False, scenarios=["hover", "helix-a"])
+    obs.flies_picks = True
+    obs.start(dict(_replay_info(load_run(good["a_first"])), scenario="hover"))
+    obs._on_pick("helix-a")  # during the live flight
+    assert "Next: **helix-a**" in obs._note.content and obs.take_request() is None
+    flown: list[str] = []
+
+    def next_flight(name, ob):
+        assert ob is obs and ob.mode == "live"
+        flown.append(name)
+        if name == "broken":
+            raise ConfigError("cannot fly that")
+        return good["c_last"] if name == "helix-a" else good["b_asked"]
+
+    vopts = SimpleNamespace(linger=True, viewer=ViewerKind.VISER)
+    th = threading.Thread(target=after_flight, args=(vopts, obs, good["a_first"], next_flight), daemon=True)
+    th.start()
+    try:
+        t_end = time.monotonic() + 10
+        while not (flown and obs.mode == "replay") and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert flown == ["helix-a"] and obs.mode == "replay" and obs._dd_fly.visible
+        assert "hover" in obs._dd_fly.options
+        obs._queue_flight("broken")  # the Fly picker in the replay: at once
+        t_end = time.monotonic() + 10
+        while len(flown) < 2 and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert flown == ["helix-a", "broken"]
+        t_end = time.monotonic() + 10
+        while obs.mode != "replay" and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert obs.mode == "replay" and not obs._closed  # the last good run replays on
+        obs._queue_flight("hover")
+        t_end = time.monotonic() + 10
+        while len(flown) < 3 and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert flown == ["helix-a", "broken", "hover"]
+    finally:
+        obs.close()
+        th.join(10)
+    assert not th.is_alive()
