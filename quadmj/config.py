@@ -348,6 +348,12 @@ class GuidanceConfig:
     goal_change_time: float = num(-1.0, unit="s")
     goal_change: tuple[float, float, float] = num((0.0, 0.0, 1.0), unit="m")  # the moved goal [m, world]
     goal_change_tf: float = num(2.0, gt=0, unit="s")  # time allowed to reach the moved goal [s]
+    # keep-out zones of the world (quadmj plan's language: sphere:X,Y,Z,R, sphere:X,Y,Z,R@T:VX,VY,VZ moving from
+    # T s, cylinder:X,Y,R): the plan avoids them as seen at take-off, re-plans (SCvx) as seen at each re-plan
+    obstacles: tuple[str, ...] = field(default=())
+    # the plans of a flight keep this much farther from each keep-out than its radius [m] (room for the tracking
+    # error: the zone itself is what the vehicle must not enter, min_clearance_m)
+    keepout_margin: float = num(0.05, ge=0, unit="m")
 
 
 @dataclass(frozen=True)
@@ -378,6 +384,15 @@ class ScenarioConfig:
                 f"(run.control_dt = {r.control_dt:g} s)"
             )
         gd = self.guidance
+        if gd.obstacles:
+            from quadmj.errors import GuidanceError
+            from quadmj.guidance.obstacles import parse_obstacle
+
+            for i, spec in enumerate(gd.obstacles):
+                try:
+                    parse_obstacle(spec)
+                except GuidanceError as exc:
+                    raise ConfigError(f"guidance.obstacles[{i}]: {exc}") from None
         if gd.goal_change_time >= 0:
             if gd.replan_hz <= 0:
                 raise ConfigError(
@@ -454,6 +469,10 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
+    if origin is tuple and get_args(typ)[-1] is Ellipsis:  # a list of strings (e.g. keep-out specs)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} must be a list of strings, got {value!r}")
+        return tuple(_coerce(v, get_args(typ)[0], f"{where}[{i}]") for i, v in enumerate(value))
     if origin is tuple:
         args = get_args(typ)
         if not isinstance(value, list | tuple) or len(value) != len(args):

@@ -248,7 +248,9 @@ def scenario_plan(plant: Plant, cfg: ScenarioConfig):
             f"reference.move_time = {ref.move_time:g} s: run.duration = {cfg.run.duration:g} s must leave 0.5 s after "
             "it (the goal is checked then)"
         )
-    return flight_plan(plant, np.array(ref.position), np.array(ref.goal), ref.move_time, cfg.guidance.objective)
+    g = cfg.guidance
+    return flight_plan(plant, np.array(ref.position), np.array(ref.goal), ref.move_time, g.objective, g.obstacles,
+                       g.keepout_margin)  # fmt: skip
 
 
 def _guide(plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: object | None, nsub: int):
@@ -261,8 +263,9 @@ def _guide(plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: obj
         raise ConfigError("guidance.replan_hz > 0 re-plans a convex plan in flight: fly it with quadmj fly convex")
     if plan.objective not in ("energy", "fuel"):
         raise ConfigError(f"guidance.replan_hz re-plans energy and fuel plans, not {plan.objective!r}")
-    if getattr(plan, "obstacles", None):
-        raise ConfigError("guidance.replan_hz: re-planning around keep-out zones is not supported yet")
+    if getattr(plan, "obstacles", None) and not cfg.guidance.obstacles:
+        raise ConfigError("guidance.replan_hz: the plan avoids keep-out zones; name them in guidance.obstacles so "
+                          "that re-plans avoid them too")  # fmt: skip
     return InFlightGuidance(plant, cfg, source, plan, Limits.for_flight(plant), nsub)
 
 
@@ -514,6 +517,27 @@ def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: flo
 
 
 GOAL_CHECK_S = 0.5  # goal_err_m: distance from the goal this long after the plan's deadline [s]
+
+
+def _clearance_metrics(cfg: ScenarioConfig, pos: np.ndarray, dt: float) -> dict:
+    """``min_clearance_m``: the true body origin's least distance from the world's keep-outs [m].
+
+    The keep-outs are ``guidance.obstacles`` (a moving sphere where it is at each step); negative: the body origin
+    entered one (``keepout_entered``).
+    """
+    from quadmj.guidance.obstacles import MovingSphere, parse_obstacle
+
+    ok = np.all(np.isfinite(pos), axis=1)
+    p, t = pos[ok], dt * np.flatnonzero(ok)
+    best, when = np.inf, None
+    for spec in cfg.guidance.obstacles:
+        o = parse_obstacle(spec)
+        c = o.clearance_at(p, t) if isinstance(o, MovingSphere) else o.clearance(p)
+        if len(c) and float(c.min()) < best:
+            best, when = float(c.min()), float(t[int(np.argmin(c))])
+    if when is None:
+        return {"min_clearance_m": None, "min_clearance_t_s": None, "keepout_entered": None}
+    return {"min_clearance_m": best, "min_clearance_t_s": when, "keepout_entered": bool(best < 0)}
 
 
 def _goal_metrics(setup: FlightSetup, guide, pos: np.ndarray, n_rows: int) -> dict:
@@ -809,6 +833,8 @@ def fly(
     metrics["window_wait_s"] = sum(f.wait_s for f in feeds)
     if pos_goal is not None:
         metrics.update(_goal_metrics(setup, guide, pos_goal, n_rows))
+        if cfg.guidance.obstacles:
+            metrics.update(_clearance_metrics(cfg, pos_goal[:n_rows], cfg.run.control_dt))
     if guide is not None:
         metrics.update(guide.metrics())
     metrics["gain_max_spectral_radius"] = rho_max

@@ -17,6 +17,7 @@ Entities (all in the world frame, z up, metres; one time line, ``sim_time``)
                            re-planned, the first plan at t = 0 and every re-plan at its take-over time
 ``world/plan/thrust``      its thrust vectors as red quivers (the seed's Fig. 13a), as ``world/plan/path``
 ``run/replan``             a re-planned flight: each re-plan's outcome (TextLog at its take-over time)
+``world/keepout/<i>``      keep-out zones (``guidance.obstacles``): static, or a moving sphere per step
 ``plots/pos_err_mm``       x, y, z tracking error ``pos - pos_ref`` [mm]
 ``plots/est_err_mm``       x, y, z estimation error ``pos_est - pos`` [mm]
 ``plots/est_3sigma_mm``    x, y, z 3σ of the EKF position covariance [mm]
@@ -31,7 +32,7 @@ that converts.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -204,6 +205,45 @@ def log_static(rec: Any, af: Airframe, ref: np.ndarray | None, plan: dict | None
     rec.log("plots/nis", rr.SeriesLines(names=["NIS"]), static=True)
     if text:
         rec.log("run/summary", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def keepouts(info: Mapping[str, Any]) -> list:
+    """The world's keep-out zones of a flight (meta.json's ``config.guidance.obstacles``), parsed; [] without."""
+    from quadmj.errors import GuidanceError
+    from quadmj.guidance.obstacles import parse_obstacle
+
+    out = []
+    for spec in ((info.get("config") or {}).get("guidance") or {}).get("obstacles") or ():
+        try:
+            out.append(parse_obstacle(str(spec)))
+        except GuidanceError:  # another version's spec: not drawn
+            pass
+    return out
+
+
+def log_keepouts(rec: Any, zones: Sequence[Any], t: np.ndarray | None) -> None:
+    """Keep-out zones: a static sphere or cylinder once (``t`` None), a moving sphere at times ``t`` [s]."""
+    import rerun as rr
+
+    from quadmj.guidance.obstacles import Cylinder, MovingSphere, Sphere
+
+    for i, o in enumerate(zones):
+        ent = f"world/keepout/{i}"
+        if isinstance(o, MovingSphere):
+            if t is None or len(t) == 0:
+                continue
+            tt = np.asarray(t, dtype=float)[:: max(1, len(t) // 50)]  # ~50 poses per batch
+            rec.send_columns(ent, [rr.TimeColumn("sim_time", duration=tt)], rr.Ellipsoids3D.columns(
+                centers=o.center_at(tt), half_sizes=np.full((len(tt), 3), o.radius)))  # fmt: skip
+        elif t is None and isinstance(o, Sphere):
+            rec.log(ent, rr.Ellipsoids3D(centers=[o.center], half_sizes=[[o.radius] * 3], colors=[230, 60, 60],
+                                         fill_mode=rr.components.FillMode.Solid), static=True)  # fmt: skip
+        elif t is None and isinstance(o, Cylinder):
+            rec.log(ent, rr.Cylinders3D(lengths=[6.0], radii=[o.radius], centers=[[o.x, o.y, 3.0]],
+                                        colors=[230, 60, 60]), static=True)  # fmt: skip
+        if t is None and isinstance(o, MovingSphere):  # its style, once
+            rec.log(ent, rr.Ellipsoids3D.from_fields(colors=[[230, 60, 60]], fill_mode=rr.components.FillMode.Solid),
+                    static=True)  # fmt: skip
 
 
 def log_steps(rec: Any, af: Airframe, arr: dict[str, np.ndarray]) -> None:

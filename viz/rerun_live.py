@@ -37,7 +37,17 @@ from quadmj.errors import ConfigError
 from quadmj.telemetry import Frame
 from quadmj.viz.options import START_TIMEOUT_S, Endpoint, check_port, check_speed, free_port_from, resolve
 from quadmj.viz.pacing import Pacer
-from quadmj.viz.rerun_entities import APP_ID, blueprint, log_replan, log_static, log_steps, plan_scale, summary_text
+from quadmj.viz.rerun_entities import (
+    APP_ID,
+    blueprint,
+    keepouts,
+    log_keepouts,
+    log_replan,
+    log_static,
+    log_steps,
+    plan_scale,
+    summary_text,
+)
 from quadmj.viz.scene import Airframe, airframe
 
 __all__ = ["RerunLiveObserver", "rerun_executable"]
@@ -234,6 +244,7 @@ class RerunLiveObserver:
         self._last_flush = time.perf_counter()
         self._af: Airframe | None = None
         self._plan_scale: float | None = None  # m/N of the first plan's quivers (re-plans keep it)
+        self._zones: list = []  # the flight's keep-out zones
         self.n_flights = 0
         self.n_updates = 0
         if open_browser:
@@ -287,6 +298,8 @@ class RerunLiveObserver:
             summary_text(info, None),
             replanned=float(guidance.get("replan_hz", 0.0) or 0.0) > 0,
         )
+        self._zones = keepouts(info)
+        log_keepouts(rec, self._zones, None)
 
     def replan(self, event: dict, plan: Any, t_start: float) -> None:
         """A re-plan took over at flight time ``t_start`` [s]: log its plan (``world/plan``) and outcome then."""
@@ -328,6 +341,7 @@ class RerunLiveObserver:
             "nees": np.array([f.nees for f in b]),
         }
         log_steps(self._rec, self._af, arr)
+        log_keepouts(self._rec, self._zones, arr["t"])
         if len(self._trail) >= 2:
             # The trail in chunks: a full chunk is logged once as static, only the live chunk is re-sent.
             strip = rr.LineStrips3D([np.array(self._trail)], colors=[30, 90, 220], radii=0.005)

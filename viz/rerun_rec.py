@@ -32,6 +32,8 @@ from quadmj.viz.rerun_entities import (
     ENTITIES,
     MAX_STATIC_POINTS,
     blueprint,
+    keepouts,
+    log_keepouts,
     log_replan,
     log_static,
     log_steps,
@@ -54,9 +56,11 @@ _STEP_ARRAYS = ("t", "state", "est", "ref", "P_pos", "thrust", "energy", "nis", 
 _BATCH_ROWS = 10_000
 
 
-def _send(rec, af, batch: list[dict[str, np.ndarray]]) -> None:
+def _send(rec, af, batch: list[dict[str, np.ndarray]], zones=()) -> None:
     """Send the steps of some log chunks as one column batch, and flush them to the file before reading on."""
-    log_steps(rec, af, {k: np.concatenate([b[k] for b in batch]) for k in batch[0]})
+    arr = {k: np.concatenate([b[k] for b in batch]) for k in batch[0]}
+    log_steps(rec, af, arr)
+    log_keepouts(rec, zones, arr["t"])
     rec.flush()  # the sink's queue stays one batch long
 
 
@@ -119,6 +123,8 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
     rec = rr.RecordingStream(APP_ID, recording_id=f"{run.path.name}", send_properties=False)
     rec.save(tmp, default_blueprint=blueprint())
     try:
+        zones = keepouts(run.meta)
+        log_keepouts(rec, zones, None)
         events = _replans(run.path)
         log_static(rec, af, run.pos_ref, run.plan, summary_text(run.meta, run.metrics), replanned=bool(events))
         if events and run.plan is not None:
@@ -148,10 +154,10 @@ def write_rrd(run_dir: str | os.PathLike, path: str | os.PathLike | None = None)
             })  # fmt: skip
             left -= m
             if sum(len(b["t"]) for b in batch) >= _BATCH_ROWS or left <= 0:
-                _send(rec, af, batch)
+                _send(rec, af, batch, zones)
                 batch = []
         if batch:
-            _send(rec, af, batch)
+            _send(rec, af, batch, zones)
     finally:
         rec.disconnect()
     os.replace(tmp, out)

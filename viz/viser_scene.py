@@ -37,6 +37,7 @@ COLOR_TOTAL_THRUST = (200, 0, 160)
 COLOR_PLAN = (40, 170, 80)
 COLOR_PLAN_THRUST = (220, 20, 20)  # red quivers, as the seed's Fig. 13a
 COLOR_GOAL = (250, 200, 0)  # the draggable goal's marker
+COLOR_KEEPOUT = (230, 60, 60)  # keep-out zones (translucent)
 
 
 def sample_path(points: Any, max_points: int = _MAX_REF_POINTS) -> np.ndarray:
@@ -173,12 +174,21 @@ class SceneLayers:
         # Reference: the whole path when given, else it grows from the frames like the trail.
         self._ref_path = None
         step = max(extent / 2000.0, 1e-3)
-        if ref is not None and len(ref) >= 2:
+        guidance = (info.get("config") or {}).get("guidance") or {}
+        replanned = float(guidance.get("replan_hz", 0.0) or 0.0) > 0
+        # A re-planned flight's reference is the plan in force's: it grows from the frames (the first plan's
+        # path would show where the vehicle no longer goes).
+        if ref is not None and len(ref) >= 2 and not replanned:
             self._ref_path = scene.add_line_segments("/reference/path", _segments(ref), COLOR_REFERENCE, thickness=3.0,
                                                      thickness_units="screen")  # fmt: skip
             self._ref_static = True
         self._ref_trail = _Trail(scene, "/reference", COLOR_REFERENCE, 3.0, step)
         self._trail = _Trail(scene, "/trail", COLOR_TRAIL, 3.0, step)
+
+        # Keep-out zones of the world (guidance.obstacles): translucent red; a moving sphere follows the flight time.
+        self._moving: list[tuple[Any, Any]] = []
+        for i, spec in enumerate(guidance.get("obstacles") or ()):
+            self._add_zone(i, spec)
 
         # A convex plan: its knots and red thrust quivers (the seed's Fig. 13a).
         self._tmax_plan = None
@@ -195,6 +205,35 @@ class SceneLayers:
             cam.look_at = tuple(center)
             cam.up = (0.0, 0.0, 1.0)
         return model, plan
+
+    def _add_zone(self, i: int, spec: str) -> None:
+        """Draw keep-out ``spec`` (:func:`quadmj.guidance.obstacles.parse_obstacle`) under ``/plan/keepout``."""
+        from quadmj.errors import GuidanceError
+        from quadmj.guidance.obstacles import Cylinder, MovingSphere, Sphere, parse_obstacle
+
+        try:
+            o = parse_obstacle(str(spec))
+        except GuidanceError:  # meta.json of another version: the zone is not drawn, the flight is
+            return
+        scene = self._server.scene
+        name = f"/plan/keepout/{i}"
+        if isinstance(o, Sphere | MovingSphere):
+            sph = o.sphere if isinstance(o, MovingSphere) else o
+            h = scene.add_icosphere(name, radius=sph.radius, color=COLOR_KEEPOUT, opacity=0.35, subdivisions=3,
+                                    position=tuple(sph.center), cast_shadow=False)  # fmt: skip
+            if isinstance(o, MovingSphere):
+                self._moving.append((h, o))
+        elif isinstance(o, Cylinder):
+            height = max(3.0, 1.5 * self._extent)
+            n = 48
+            ang = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+            ring = np.stack([o.x + o.radius * np.cos(ang), o.y + o.radius * np.sin(ang)], axis=1)
+            verts = np.concatenate([np.c_[ring, np.zeros(n)], np.c_[ring, np.full(n, height)]])
+            j = np.arange(n)
+            k = (j + 1) % n
+            faces = np.concatenate([np.stack([j, k, j + n], 1), np.stack([k, k + n, j + n], 1)])
+            scene.add_mesh_simple(name, verts.astype(np.float32), faces.astype(np.uint32), color=COLOR_KEEPOUT,
+                                  opacity=0.35, side="double", cast_shadow=False)  # fmt: skip
 
     def _show_plan(self, r: np.ndarray, T: np.ndarray) -> None:
         """Draw a plan's path (knots ``r`` [m, world]) and thrust quivers (``T`` [N, world]), replacing any drawn.
@@ -224,6 +263,8 @@ class SceneLayers:
             self._ref_path.remove()
             self._ref_path = None
         with self._server.atomic():
+            for h, o in self._moving:  # a moving keep-out where it is at this frame's time
+                h.position = tuple(o.center_at(np.array([f.t]))[0])
             self._quad.position = f.pos
             self._quad.wxyz = f.quat
             self._ghost.position = f.pos_est

@@ -45,7 +45,7 @@ from quadmj.errors import ConfigError, InfeasibleReference, RunLogError
 from quadmj.faultspec import FaultSpec
 from quadmj.guidance.defaults import DEFAULT_NODES
 from quadmj.guidance.limits import Limits
-from quadmj.guidance.obstacles import parse_obstacle
+from quadmj.guidance.obstacles import parse_obstacle, planner_zone
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, check_out_dir, default_runs_dir, dumps
 
@@ -56,6 +56,7 @@ DEFAULT_GOAL = "9.2,0,1"
 DEFAULT_TF = 3.0
 HOLD_AFTER_S = 1.5  # hover at the goal after t_f, so the metrics see the arrival settle
 COMPARED = ("energy", "fuel", "minsnap")  # quadmj compare's plans, each in its own run directory
+KEEPOUT_MARGIN_M = 0.05  # guidance.keepout_margin's default [m]
 SCVX_NODES = 40  # intervals of a plan around keep-out zones (SCvx re-solves the cone program until it converges)
 
 
@@ -63,13 +64,15 @@ def _vec(name: str, text: str | None, default: str) -> np.ndarray:
     return parse_vec3(name, text if text is not None else default)
 
 
-def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy", obstacles=()):
+def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy", obstacles=(),
+                margin: float = KEEPOUT_MARGIN_M):  # fmt: skip
     """The plan the LQG will fly on ``plant``: :func:`quadmj.cli.planner.make_plan` with flyable limits.
 
     The limits are :meth:`Limits.for_flight` (checked for every objective: the airframe must have the
     headroom to follow a plan), except for ``seed-fuel``, the seed's Problem 4 with its own limits
     (:meth:`Limits.from_plant`). ``obstacles`` are ``sphere:``/``cylinder:`` specs, solved by SCvx on
-    :data:`SCVX_NODES` intervals; ``minsnap``, the closed-form baseline, has no keep-out zones and refuses them.
+    :data:`SCVX_NODES` intervals, each widened by ``margin`` [m] (``guidance.keepout_margin``: room for the
+    tracking error); ``minsnap``, the closed-form baseline, has no keep-out zones and refuses them.
     """
     flyable = Limits.for_flight(plant)
     if objective == "minsnap":
@@ -79,7 +82,7 @@ def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy",
                 "(--obstacle is solved for the energy and fuel objectives)"
             )
         return make_plan(objective, flyable, start, goal, tf)
-    obs = [parse_obstacle(o) for o in obstacles]
+    obs = [planner_zone(parse_obstacle(o), margin=margin) for o in obstacles]  # a moving sphere as at take-off
     lim = Limits.from_plant(plant) if objective == "seed-fuel" else flyable
     return make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
 
@@ -108,6 +111,8 @@ def plan_config(args: argparse.Namespace, tf: float, label: str, fault: FaultSpe
     ]
     if getattr(args, "replan", None) is not None:
         extra.append(f"guidance.replan_hz={args.replan!r}")
+    if getattr(args, "obstacle", None):  # the world's keep-outs: for re-plans and the clearance metric
+        extra.append("guidance.obstacles=" + json.dumps(list(args.obstacle)))
     return replace(scenario_from_args(None, args, extra), name=label)
 
 
@@ -152,8 +157,6 @@ def fly_convex(args: argparse.Namespace) -> int:
             raise ConfigError(f"--replan must be a rate > 0 Hz, got {args.replan:g}")
         if objective not in ("energy", "fuel"):
             raise ConfigError(f"--replan re-plans energy and fuel plans (--objective {objective} is flown as planned)")
-        if args.obstacle:
-            raise ConfigError("--replan with --obstacle: re-planning around keep-out zones is not supported yet")
     fault = flight_fault(args)
     # The flight's config is refused before the plan is solved, and the plan is made for the airframe flown.
     cfg = plan_config(args, tf, f"convex-{objective}", fault)
@@ -161,7 +164,7 @@ def fly_convex(args: argparse.Namespace) -> int:
         fault.check_within(cfg.run.duration)
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     preflight(plant, cfg)
-    plan = flight_plan(plant, start, goal, tf, objective, args.obstacle)
+    plan = flight_plan(plant, start, goal, tf, objective, args.obstacle, cfg.guidance.keepout_margin)
     ob = start_viewer(vopts)
     if ob is not None and vopts.linger:
         ob.flies_picks = True  # a scenario picked in the page is flown there (after_flight)

@@ -50,7 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=float, default=None, metavar="S",
                    help="convex: hover at the goal S seconds after t_f (default 1.5; longer to drag the goal in the "
                    "viewer with --replan)")  # fmt: skip
-    p.add_argument("--obstacle", action="append", default=[], help="convex: sphere:X,Y,Z,R or cylinder:X,Y,R")
+    p.add_argument("--obstacle", action="append", default=[],
+                   help="convex: sphere:X,Y,Z,R, sphere:X,Y,Z,R@T:VX,VY,VZ (moving from T s) or cylinder:X,Y,R; "
+                   "with --replan, re-plans avoid it by SCvx where it is seen then")  # fmt: skip
     p.add_argument(
         "--replan",
         type=float,

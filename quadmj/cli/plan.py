@@ -16,7 +16,7 @@ from quadmj.errors import ConfigError, GuidanceError
 from quadmj.guidance.defaults import ALPHA_MIN, DEFAULT_ALPHA, DEFAULT_NODES
 from quadmj.guidance.free_tf import plan_free_tf
 from quadmj.guidance.limits import DEFAULT_SPEED_MAX, DEFAULT_TILT_MAX_DEG, Limits
-from quadmj.guidance.obstacles import parse_obstacle
+from quadmj.guidance.obstacles import parse_obstacle, planner_zone
 from quadmj.guidance.plan import Plan
 from quadmj.runlog import check_out_dir, check_out_file
 
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         _check_codegen(args)
     if args.tf is not None and not (math.isfinite(args.tf) and args.tf > 0):
         raise ConfigError(f"--tf must be a finite time > 0 s, got {args.tf}")
-    obstacles = [parse_obstacle(s) for s in args.obstacle]
+    obstacles = [planner_zone(parse_obstacle(s)) for s in args.obstacle]  # a moving sphere as at t = 0
     try:
         lim = _limits(args)
     except GuidanceError as exc:

@@ -58,6 +58,8 @@ __all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate
 
 EARLIEST_MAX_FACTOR = 4.0  # the free-final-time fallback looks up to this many times the time left
 MIN_NODES = 6  # the fewest knots of a re-plan (the thrust-change rows need a few)
+SCVX_REPLAN_NODES = 30  # knots of an SCvx re-plan around keep-outs (fewer as the horizon shrinks)
+SCVX_NODE_STEPS = (30, 24, 18, 12)  # the knot counts SCvx re-plans use above MIN_NODES (each built once)
 
 
 class ReplanStatus(StrEnum):
@@ -206,6 +208,11 @@ class InFlightGuidance:
         self._scheduled_done = False
         self.interactive = False  # a viewer may move the goal: re-planning never ends before the flight
         self.idle_ticks = 0
+        # Keep-out zones of the world: every re-plan is then SCvx around them as seen at the estimate's time.
+        from quadmj.guidance.obstacles import parse_obstacle
+
+        self.world_obstacles = tuple(parse_obstacle(o) for o in g.obstacles)
+        self._scvx: dict[int, object] = {}
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
         self.nodes = int(g.replan_nodes)
         self.h0 = float(plan.tf) / plan.nodes  # the first plan's knot spacing [s]: re-plans keep at least it
@@ -406,25 +413,13 @@ class InFlightGuidance:
         new_goal_t = None
         rp_n = self._replanner_for(tf_left)
         t1 = time.perf_counter()
-        try:  # the fast path at the deadline
-            rp = rp_n.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, warm_start=True, fallback=False)
-            plan, solver, iters = rp.plan, rp.solver.value, rp.iterations
-        except GuidanceError as exc:
-            reason = f"{type(exc).__name__}: {exc}"
-            plan = self._earliest(rp_n, r0, v0, a0, j0, tf_left)  # free final time, fast path
-            if plan is not None:
-                status, solver = ReplanStatus.FREE_TF, "free_tf"
-                new_goal_t = t_a + float(plan.tf)  # the deadline moves to the earliest reachable one
-            else:  # last: cvxpy + Clarabel at the deadline (a limit the fast problem screens out may be active)
-                try:
-                    rp = self.replanner.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, explain=False)
-                    plan, solver, iters = rp.plan, rp.solver.value, rp.iterations
-                except GuidanceError as exc2:
-                    status = ReplanStatus.HOLD
-                    reason += (f"; no plan with t_f up to {EARLIEST_MAX_FACTOR:g}x the time left; Clarabel: "
-                               f"{type(exc2).__name__}: {exc2}")  # fmt: skip
+        if self.world_obstacles:
+            plan, status, solver, reason, iters, new_goal_t = self._scvx_job(t, t_a, r0, v0, a0, j0, tf_left)
+            event["zones"] = [z.to_dict() for z in self._zones]
+        else:
+            plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)
         solve_ms = (time.perf_counter() - t1) * 1e3
-        event["nodes"] = rp_n.nodes
+        event["nodes"] = rp_n.nodes if not self.world_obstacles else (plan.nodes if plan is not None else None)
         k_end = min(self.n, k_apply + self.period)
         t2 = time.perf_counter()
         seg = None
@@ -446,6 +441,63 @@ class InFlightGuidance:
                      t_goal=self.t_goal, tf=None if plan is None else float(plan.tf),
                      job_ms=(time.perf_counter() - tic) * 1e3)  # fmt: skip
         return Takeover(k, k_apply, seg, plan, t_a, event)
+
+    def _convex_job(self, rp_n: Replanner, t_a: float, r0, v0, a0, j0, tf_left: float):
+        """The fast convex re-plan, its fallbacks (earliest t_f, Clarabel) or a hold.
+
+        Returns (plan or None, status, solver, reason, iterations, the new deadline or None).
+        """
+        plan, status, solver, reason, iters, new_goal_t = None, ReplanStatus.REPLAN, "", "", 0, None
+        try:  # the fast path at the deadline
+            rp = rp_n.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, warm_start=True, fallback=False)
+            plan, solver, iters = rp.plan, rp.solver.value, rp.iterations
+        except GuidanceError as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+            plan = self._earliest(rp_n, r0, v0, a0, j0, tf_left)  # free final time, fast path
+            if plan is not None:
+                status, solver = ReplanStatus.FREE_TF, "free_tf"
+                new_goal_t = t_a + float(plan.tf)  # the deadline moves to the earliest reachable one
+            else:  # last: cvxpy + Clarabel at the deadline (a limit the fast problem screens out may be active)
+                try:
+                    rp = self.replanner.solve(r0, v0, a0, self.goal, tf_left, self.vf, j0=j0, explain=False)
+                    plan, solver, iters = rp.plan, rp.solver.value, rp.iterations
+                except GuidanceError as exc2:
+                    status = ReplanStatus.HOLD
+                    reason += (f"; no plan with t_f up to {EARLIEST_MAX_FACTOR:g}x the time left; Clarabel: "
+                               f"{type(exc2).__name__}: {exc2}")  # fmt: skip
+        return plan, status, solver, reason, iters, new_goal_t
+
+    def _scvx_job(self, t: float, t_a: float, r0, v0, a0, j0, tf_left: float):
+        """SCvx around the keep-outs as seen at flight time ``t``, warm-started from the plan in force.
+
+        A moving sphere is predicted at its velocity then. When the deadline cannot be met, at 1.25x and 1.5x the
+        time left (the deadline moves), else a hold. Returns as :meth:`_convex_job`.
+        """
+        from quadmj.guidance.obstacles import planner_zone
+        from quadmj.guidance.scvx import ScvxPlanner
+
+        margin = self.cfg.guidance.keepout_margin
+        self._zones = tuple(planner_zone(o, t, t_a, margin) for o in self.world_obstacles)
+        n = int(min(SCVX_REPLAN_NODES, max(MIN_NODES, math.floor(tf_left / self.h0 + 1e-9))))
+        n = max(q for q in SCVX_NODE_STEPS if q <= n) if n >= SCVX_NODE_STEPS[-1] else n  # few distinct builds
+        sc = self._scvx.get(n)
+        if sc is None:
+            sc = self._scvx[n] = ScvxPlanner(self.limits, self._zones, nodes=n, objective=self.plan.objective,
+                                             pin_a0=True)  # fmt: skip
+        sc.obstacles = self._zones  # same zones, where they are seen now (the subproblem's parameters)
+        guess = self.plan if self.t_plan + self.plan.tf >= t_a + 1e-9 else None
+        reasons = []
+        for factor in (1.0, 1.25, 1.5):
+            try:
+                plan = sc.solve(r0, self.goal, factor * tf_left, v0, self.vf, explain=False, a0=a0, j0=j0,
+                                guess=guess)  # fmt: skip
+            except GuidanceError as exc:
+                reasons.append(f"t_f {factor * tf_left:.3g} s: {type(exc).__name__}: {exc}")
+                continue
+            if factor == 1.0:
+                return plan, ReplanStatus.REPLAN, "scvx", "; ".join(reasons), len(sc.history), None
+            return plan, ReplanStatus.FREE_TF, "scvx", "; ".join(reasons), len(sc.history), t_a + float(plan.tf)
+        return None, ReplanStatus.HOLD, "scvx", "; ".join(reasons), 0, None
 
     def _idle_job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> Takeover:
         """Past the floor while the goal may still move: the next period's rows along the plan in force."""

@@ -1,4 +1,10 @@
-"""Keep-out zones for guidance: spheres and vertical (infinite) cylinders, world frame, z up."""
+"""Keep-out zones for guidance: spheres and vertical (infinite) cylinders, world frame, z up.
+
+A planner's sphere may move at a constant velocity (its centre at plan time ``t`` is ``center + velocity t``):
+SCvx then keeps each checkpoint of the path out of the sphere where it is at that checkpoint's time. A
+:class:`MovingSphere` is a sphere of the *world* that starts moving at a flight time; a re-planner sees it at
+its current position and velocity and predicts it at constant velocity (:meth:`MovingSphere.seen`).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,7 @@ import numpy as np
 
 from quadmj.errors import GuidanceError
 
-__all__ = ["Sphere", "Cylinder", "Obstacle", "obstacle_from_dict", "parse_obstacle"]
+__all__ = ["Sphere", "Cylinder", "MovingSphere", "Obstacle", "obstacle_from_dict", "parse_obstacle", "planner_zone"]
 
 
 def _finite(name: str, x: Any) -> float:
@@ -37,6 +43,7 @@ class Sphere:
 
     center: tuple[float, float, float]
     radius: float
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s]: the centre at plan time t is center + v t
 
     def __post_init__(self) -> None:
         c = tuple(_finite("sphere center", x) for x in np.asarray(self.center, dtype=object).reshape(-1))
@@ -45,12 +52,30 @@ class Sphere:
         r = _finite("sphere radius", self.radius)
         if r <= 0:
             raise GuidanceError(f"sphere radius must be > 0, got {r}")
+        v = tuple(_finite("sphere velocity", x) for x in np.asarray(self.velocity, dtype=object).reshape(-1))
+        if len(v) != 3:
+            raise GuidanceError(f"sphere velocity must be 3 numbers, got {len(v)}")
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "radius", r)
+        object.__setattr__(self, "velocity", v)
 
-    def clearance(self, r: np.ndarray) -> np.ndarray:
-        """Signed distance of points ``r`` (n, 3) [m] to the surface; negative inside."""
-        return np.linalg.norm(np.asarray(r, float) - np.array(self.center), axis=-1) - self.radius
+    @property
+    def moving(self) -> bool:
+        """True when the sphere has a velocity."""
+        return any(x != 0.0 for x in self.velocity)
+
+    def anchor_at(self, t: np.ndarray) -> np.ndarray:
+        """(n, 3) centre [m] at plan times ``t`` (n,) [s]."""
+        t = np.asarray(t, dtype=float).reshape(-1, 1)
+        return np.array(self.center) + t * np.array(self.velocity)
+
+    def clearance(self, r: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+        """Signed distance of points ``r`` (n, 3) [m] to the surface; negative inside.
+
+        ``t`` (n,) [s]: the plan times of the points (a moving sphere is where it is then); None: at t = 0.
+        """
+        c = np.array(self.center) if t is None or not self.moving else self.anchor_at(t).reshape(np.shape(r))
+        return np.linalg.norm(np.asarray(r, float) - c, axis=-1) - self.radius
 
     def axes(self) -> np.ndarray:
         """(3,) mask of the world axes the keep-out distance depends on."""
@@ -62,12 +87,16 @@ class Sphere:
         return np.array(self.center)
 
     def to_dict(self) -> dict:
-        """JSON form."""
-        return {"kind": "sphere", "center": list(self.center), "radius": self.radius}
+        """JSON form (``velocity`` only when moving)."""
+        d = {"kind": "sphere", "center": list(self.center), "radius": self.radius}
+        if self.moving:
+            d["velocity"] = list(self.velocity)
+        return d
 
     def __str__(self) -> str:
         x, y, z = self.center
-        return f"sphere at ({x:g}, {y:g}, {z:g}) m, radius {self.radius:g} m"
+        moving = " moving at ({:g}, {:g}, {:g}) m/s".format(*self.velocity) if self.moving else ""
+        return f"sphere at ({x:g}, {y:g}, {z:g}) m, radius {self.radius:g} m{moving}"
 
 
 @dataclass(frozen=True)
@@ -94,10 +123,16 @@ class Cylinder:
             raise GuidanceError(f"cylinder radius must be > 0, got {r}")
         object.__setattr__(self, "radius", r)
 
-    def clearance(self, r: np.ndarray) -> np.ndarray:
-        """Signed horizontal distance of points ``r`` (n, 3) [m] to the surface; negative inside."""
+    def clearance(self, r: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+        """Signed horizontal distance of points ``r`` (n, 3) [m] to the surface; negative inside (``t``: unused)."""
         r = np.asarray(r, float)
         return np.hypot(r[..., 0] - self.x, r[..., 1] - self.y) - self.radius
+
+    moving = False
+
+    def anchor_at(self, t: np.ndarray) -> np.ndarray:
+        """(n, 3) the anchor at plan times ``t`` (n,) [s] (a cylinder does not move)."""
+        return np.broadcast_to(self.anchor, (np.asarray(t).size, 3)).copy()
 
     def axes(self) -> np.ndarray:
         """(3,) mask of the world axes the keep-out distance depends on."""
@@ -116,7 +151,81 @@ class Cylinder:
         return f"cylinder at ({self.x:g}, {self.y:g}) m, radius {self.radius:g} m"
 
 
+@dataclass(frozen=True)
+class MovingSphere:
+    """A sphere of the world that moves at constant velocity from a flight time on.
+
+    It stays at ``sphere.center`` until flight time ``t_move`` [s], then moves at ``velocity`` [m/s] (world
+    frame). Planners get :meth:`seen`: the sphere as observed at a flight time, predicted at constant velocity.
+    """
+
+    sphere: Sphere
+    velocity: tuple[float, float, float]
+    t_move: float
+
+    def __post_init__(self) -> None:
+        v = tuple(_finite("sphere velocity", x) for x in np.asarray(self.velocity, dtype=object).reshape(-1))
+        if len(v) != 3:
+            raise GuidanceError(f"sphere velocity must be 3 numbers, got {len(v)}")
+        t = _finite("sphere start time", self.t_move)
+        if t < 0:
+            raise GuidanceError(f"a sphere's start time must be >= 0 s, got {t}")
+        object.__setattr__(self, "velocity", v)
+        object.__setattr__(self, "t_move", t)
+
+    @property
+    def radius(self) -> float:
+        """Radius [m]."""
+        return self.sphere.radius
+
+    def center_at(self, t: np.ndarray) -> np.ndarray:
+        """(n, 3) centre [m] at flight times ``t`` (n,) [s]."""
+        t = np.asarray(t, dtype=float).reshape(-1, 1)
+        return np.array(self.sphere.center) + np.maximum(t - self.t_move, 0.0) * np.array(self.velocity)
+
+    def velocity_at(self, t: float) -> np.ndarray:
+        """(3,) velocity [m/s] at flight time ``t`` [s]."""
+        return np.array(self.velocity) if t >= self.t_move else np.zeros(3)
+
+    def clearance_at(self, r: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Signed distance [m] of points ``r`` (n, 3) at flight times ``t`` (n,) to the surface; negative inside."""
+        return np.linalg.norm(np.asarray(r, float) - self.center_at(t), axis=-1) - self.radius
+
+    def seen(self, t_seen: float, t0: float) -> Sphere:
+        """The planner's sphere: observed at flight time ``t_seen``, predicted at constant velocity.
+
+        Its plan time 0 is flight time ``t0``.
+        """
+        v = self.velocity_at(t_seen)
+        c = self.center_at(np.array([t_seen]))[0] + v * (t0 - t_seen)
+        return Sphere(tuple(c), self.radius, tuple(v))
+
+    def to_dict(self) -> dict:
+        """JSON form."""
+        return {"kind": "moving_sphere", "center": list(self.sphere.center), "radius": self.radius,
+                "velocity": list(self.velocity), "t_move": self.t_move}  # fmt: skip
+
+    def __str__(self) -> str:
+        x, y, z = self.sphere.center
+        vx, vy, vz = self.velocity
+        return (f"sphere at ({x:g}, {y:g}, {z:g}) m, radius {self.radius:g} m, moving at ({vx:g}, {vy:g}, {vz:g}) "
+                f"m/s from t = {self.t_move:g} s")  # fmt: skip
+
+
 Obstacle = Sphere | Cylinder
+
+
+def planner_zone(o: Obstacle | MovingSphere, t_seen: float = 0.0, t0: float = 0.0, margin: float = 0.0) -> Obstacle:
+    """The keep-out zone a planner uses for a world obstacle seen at flight time ``t_seen`` (plan t = 0 at ``t0``).
+
+    ``margin`` [m] widens it (room for the tracking error: the world's zone is what the vehicle must not enter).
+    """
+    z = o.seen(t_seen, t0) if isinstance(o, MovingSphere) else o
+    if margin <= 0:
+        return z
+    if isinstance(z, Sphere):
+        return Sphere(z.center, z.radius + margin, z.velocity)
+    return Cylinder(z.x, z.y, z.radius + margin)
 
 
 def obstacle_from_dict(d: dict) -> Obstacle:
@@ -127,15 +236,32 @@ def obstacle_from_dict(d: dict) -> Obstacle:
     keys = {"sphere": {"kind", "center", "radius"}, "cylinder": {"kind", "x", "y", "radius"}}
     if kind not in keys:
         raise GuidanceError(f"unknown obstacle kind {kind!r}; valid: sphere, cylinder")
-    if set(d) != keys[kind]:
+    if set(d) != keys[kind] and not (kind == "sphere" and set(d) == keys[kind] | {"velocity"}):
         raise GuidanceError(f"{kind} needs exactly the keys {sorted(keys[kind])}, got {sorted(d)}")
     if kind == "sphere":
-        return Sphere(tuple(d["center"]), d["radius"])
+        return Sphere(tuple(d["center"]), d["radius"], tuple(d.get("velocity", (0.0, 0.0, 0.0))))
     return Cylinder(d["x"], d["y"], d["radius"])
 
 
-def parse_obstacle(text: str) -> Obstacle:
-    """Parse ``sphere:X,Y,Z,R`` or ``cylinder:X,Y,R`` (metres, world frame)."""
+def parse_obstacle(text: str) -> Obstacle | MovingSphere:
+    """Parse a keep-out zone (metres, world frame).
+
+    ``sphere:X,Y,Z,R``, ``sphere:X,Y,Z,R@T:VX,VY,VZ`` (moving at V m/s from flight time T s: a
+    :class:`MovingSphere`) or ``cylinder:X,Y,R``.
+    """
+    head, at, motion = text.partition("@")
+    if at:
+        zone = parse_obstacle(head)
+        t_txt, colon, v_txt = motion.partition(":")
+        if not isinstance(zone, Sphere) or not colon:
+            raise GuidanceError(f"obstacle {text!r}: expected sphere:X,Y,Z,R@T:VX,VY,VZ (only spheres move)")
+        try:
+            t_move, vel = float(t_txt), [float(x) for x in v_txt.split(",")]
+        except ValueError as exc:
+            raise GuidanceError(f"obstacle {text!r}: numbers expected in @T:VX,VY,VZ") from exc
+        if len(vel) != 3:
+            raise GuidanceError(f"obstacle {text!r}: the velocity needs 3 numbers, got {len(vel)}")
+        return MovingSphere(zone, tuple(vel), t_move)
     kind, _, rest = text.partition(":")
     try:
         nums = [float(s) for s in rest.split(",")] if rest else []

@@ -88,16 +88,17 @@ def min_clearance(plan: Plan, obstacles: Sequence[Obstacle], per_interval: int =
     t = np.linspace(0.0, plan.tf, plan.nodes * per_interval + 1)
     pos = plan.sample(t)[0]
     out = []
-    for o in obstacles:
-        c = o.clearance(pos)
+    for o in obstacles:  # a moving sphere is measured where it is at each sample's time
+        c = o.clearance(pos, t)
         i = np.flatnonzero((c[1:-1] <= c[:-2]) & (c[1:-1] <= c[2:])) + 1
         lo, hi = t[np.maximum(i - 1, 0)], t[np.minimum(i + 1, t.size - 1)]
         for _ in range(40):  # golden-section, all candidates at once: the bracket shrinks 0.618^40
             a = hi - GOLDEN * (hi - lo)
             b = lo + GOLDEN * (hi - lo)
-            left = o.clearance(plan.sample(a)[0]) < o.clearance(plan.sample(b)[0])
+            left = o.clearance(plan.sample(a)[0], a) < o.clearance(plan.sample(b)[0], b)
             hi, lo = np.where(left, b, hi), np.where(left, lo, a)
-        refined = o.clearance(plan.sample(0.5 * (lo + hi))[0]) if i.size else np.array([np.inf])
+        mid = 0.5 * (lo + hi)
+        refined = o.clearance(plan.sample(mid)[0], mid) if i.size else np.array([np.inf])
         out.append(float(min(c.min(), refined.min())))
     return np.array(out)
 
@@ -219,31 +220,46 @@ class ScvxPlanner:
         self.sub = self._screen
         self.history: list[ScvxStep] = []
         self.margins = np.zeros(len(obstacles))  # [m], widened by between-knot fix-ups
+        self._t_cp = self._checkpoint_times(1.0)  # checkpoint plan times [s] of the flight being solved
         self.fixups = 0
 
     # -- linearization -----------------------------------------------------------------------------
 
     def _linearize(self, pts: np.ndarray) -> None:
-        """Set the half-space parameters about the iterate's checkpoints ``pts`` (2N+1, 3)."""
+        """Set the half-space parameters about the iterate's checkpoints ``pts`` (2N+1, 3).
+
+        A moving sphere's half-space at a checkpoint is about its centre at that checkpoint's time.
+        """
         for j, o in enumerate(self.obstacles):
-            d = (pts - o.anchor) * o.axes()
+            anchor = o.anchor_at(self._t_cp) if o.moving else o.anchor
+            d = (pts - anchor) * o.axes()
             n = np.linalg.norm(d, axis=1, keepdims=True)
             fallback = _perpendicular(pts[self.nodes] - pts[0]) * o.axes()
             nhat = np.where(n > 1e-9, d / np.maximum(n, 1e-300), fallback / np.linalg.norm(fallback))
             self.sub.p_A[j].value = nhat
-            self.sub.p_b[j].value = o.radius + self.margins[j] + nhat @ o.anchor
+            off = np.sum(nhat * anchor, axis=1) if o.moving else nhat @ o.anchor
+            self.sub.p_b[j].value = o.radius + self.margins[j] + off
 
     def _violation(self, r: np.ndarray) -> float:
         """Σ_j Σ_k max(0, R_j + margin_j - d_j(r_k)) [m]: the true keep-out violation at the checkpoints."""
-        return float(sum(np.maximum(0.0, self.margins[j] - o.clearance(r)).sum() for j, o in enumerate(self.obstacles)))
+        return float(sum(np.maximum(0.0, self.margins[j] - o.clearance(r, self._t_cp)).sum()
+                         for j, o in enumerate(self.obstacles)))  # fmt: skip
 
-    def initial_guess(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Straight line from start to goal, bent sideways where it passes near a centre or axis."""
+    def _checkpoint_times(self, tf: float) -> np.ndarray:
+        """(2N+1,) plan times [s] of the checkpoints: the knots, then the interval midpoints."""
+        h = tf / self.nodes
+        return np.concatenate([h * np.arange(self.nodes + 1), h * (np.arange(self.nodes) + 0.5)])
+
+    def initial_guess(self, start: np.ndarray, goal: np.ndarray, tf: float = 1.0) -> np.ndarray:
+        """Straight line from start to goal, bent sideways where it passes near a centre or axis.
+
+        A moving sphere is taken where it is when the line, flown in ``tf`` [s], passes.
+        """
         s = np.linspace(0.0, 1.0, self.nodes + 1)[:, None]
         line = start + s * (goal - start)
         bend = _perpendicular(goal - start)
         for o in self.obstacles:
-            if float(o.clearance(line).min()) + o.radius < 0.05 * o.radius:
+            if float(o.clearance(line, s[:, 0] * tf).min()) + o.radius < 0.05 * o.radius:
                 line = line + 0.2 * o.radius * np.sin(np.pi * s) * bend
         return line
 
@@ -308,9 +324,10 @@ class ScvxPlanner:
         if why:
             raise GuidanceInfeasible(f"{self.objective.value} plan around obstacles is infeasible: {why}")
         for o in self.obstacles:
-            for name, p in (("start", a), ("goal", b)):
-                if float(o.clearance(p[None])[0]) <= 0:
-                    raise GuidanceInfeasible(f"the {name} {p.tolist()} lies inside the keep-out {o}")
+            for name, p, when in (("start", a, 0.0), ("goal", b, tf)):
+                if float(o.clearance(p[None], np.array([when]))[0]) <= 0:
+                    at = f" at t = {when:g} s" if o.moving else ""
+                    raise GuidanceInfeasible(f"the {name} {p.tolist()} lies inside the keep-out {o}{at}")
         # First margin: the sagitta of a half-interval chord at 1.5x the mean speed along the line.
         half_chord = 0.75 * float(np.linalg.norm(b - a)) / N
         first = [half_chord**2 / (8 * o.radius) if self.margin is None else self.margin for o in self.obstacles]
@@ -318,12 +335,13 @@ class ScvxPlanner:
         self.sub = self._screen
         self.sub.set_flight((*bc, rate), tf)
         self.history = []
+        self._t_cp = self._checkpoint_times(tf)
         if guess is not None:
             shift = max(0.0, guess.tf - tf)
             rbar = guess.sample(np.linspace(0.0, tf, N + 1) + shift)[0]
             rbar[0], rbar[-1] = a, b
         else:
-            rbar = self.initial_guess(a, b)
+            rbar = self.initial_guess(a, b, tf)
         pts = np.vstack([rbar, 0.5 * (rbar[:-1] + rbar[1:])])
         eta = max(2.0 * max(o.radius for o in self.obstacles) + 1.0, float(np.linalg.norm(b - a)))
         eta_max = 10.0 * (float(np.linalg.norm(b - a)) + eta)
