@@ -240,7 +240,7 @@ def scenario_plan(plant: Plant, cfg: ScenarioConfig):
     From ``reference.position`` to ``reference.goal`` in ``reference.move_time``, objective ``guidance.objective``,
     at the limits the LQG can follow (:meth:`~quadmj.guidance.limits.Limits.for_flight`), as ``fly convex`` plans.
     """
-    from quadmj.cli.convex import flight_plan
+    from quadmj.cli.planner import flight_plan
 
     ref = cfg.reference
     if ref.move_time + 0.5 > cfg.run.duration + 1e-9:

@@ -39,13 +39,10 @@ from quadmj.cli.options import (
     parse_vec3,
     scenario_from_args,
 )
-from quadmj.cli.planner import FLIGHT_OBJECTIVES, make_plan
+from quadmj.cli.planner import FLIGHT_OBJECTIVES, flight_plan
 from quadmj.config import ScenarioConfig
 from quadmj.errors import ConfigError, InfeasibleReference, RunLogError
 from quadmj.faultspec import FaultSpec
-from quadmj.guidance.defaults import DEFAULT_NODES
-from quadmj.guidance.limits import Limits
-from quadmj.guidance.obstacles import parse_obstacle, planner_zone
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, check_out_dir, default_runs_dir, dumps
 
@@ -56,35 +53,10 @@ DEFAULT_GOAL = "9.2,0,1"
 DEFAULT_TF = 3.0
 HOLD_AFTER_S = 1.5  # hover at the goal after t_f, so the metrics see the arrival settle
 COMPARED = ("energy", "fuel", "minsnap")  # quadmj compare's plans, each in its own run directory
-KEEPOUT_MARGIN_M = 0.05  # guidance.keepout_margin's default [m]
-SCVX_NODES = 40  # intervals of a plan around keep-out zones (SCvx re-solves the cone program until it converges)
 
 
 def _vec(name: str, text: str | None, default: str) -> np.ndarray:
     return parse_vec3(name, text if text is not None else default)
-
-
-def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy", obstacles=(),
-                margin: float = KEEPOUT_MARGIN_M):  # fmt: skip
-    """The plan the LQG will fly on ``plant``: :func:`quadmj.cli.planner.make_plan` with flyable limits.
-
-    The limits are :meth:`Limits.for_flight` (checked for every objective: the airframe must have the
-    headroom to follow a plan), except for ``seed-fuel``, the seed's Problem 4 with its own limits
-    (:meth:`Limits.from_plant`). ``obstacles`` are ``sphere:``/``cylinder:`` specs, solved by SCvx on
-    :data:`SCVX_NODES` intervals, each widened by ``margin`` [m] (``guidance.keepout_margin``: room for the
-    tracking error); ``minsnap``, the closed-form baseline, has no keep-out zones and refuses them.
-    """
-    flyable = Limits.for_flight(plant)
-    if objective == "minsnap":
-        if obstacles:
-            raise ConfigError(
-                "--objective minsnap is the closed-form minimum-snap polynomial: it has no keep-out zones "
-                "(--obstacle is solved for the energy and fuel objectives)"
-            )
-        return make_plan(objective, flyable, start, goal, tf)
-    obs = [planner_zone(parse_obstacle(o), margin=margin) for o in obstacles]  # a moving sphere as at take-off
-    lim = Limits.from_plant(plant) if objective == "seed-fuel" else flyable
-    return make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
 
 
 def hold_after(args: argparse.Namespace) -> float:

@@ -26,13 +26,17 @@ if TYPE_CHECKING:  # the planners import cvxpy: loaded when a plan is made, not 
     from quadmj.guidance.plan import Plan
     from quadmj.guidance.scvx import ScvxPlanner
     from quadmj.guidance.seed_fuel import SeedFuelPlanner
+    from quadmj.plant import Plant
 
-__all__ = ["OBJECTIVES", "FLIGHT_OBJECTIVES", "make_planner", "make_plan"]
+__all__ = ["OBJECTIVES", "FLIGHT_OBJECTIVES", "make_planner", "make_plan", "flight_plan", "KEEPOUT_MARGIN_M",
+           "SCVX_NODES"]  # fmt: skip
 
 OBJECTIVES = ("energy", "fuel", "seed-fuel")  # solved by a cone program (quadmj plan --objective)
 FLIGHT_OBJECTIVES = (*OBJECTIVES, "minsnap")  # what quadmj fly convex --objective flies
 
 ZERO = (0.0, 0.0, 0.0)
+KEEPOUT_MARGIN_M = 0.05  # guidance.keepout_margin's default [m]
+SCVX_NODES = 40  # intervals of a plan around keep-out zones (SCvx re-solves the cone program until it converges)
 
 
 def make_planner(
@@ -105,3 +109,29 @@ def make_plan(
 
         return MinSnap([start, goal], tf, v0=v0, vf=vf)
     return make_planner(objective, limits, obstacles, nodes, hold, alpha).solve(start, goal, tf, v0, vf)
+
+
+def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy", obstacles=(),
+                margin: float = KEEPOUT_MARGIN_M):  # fmt: skip
+    """The plan the LQG will fly on ``plant``: :func:`quadmj.cli.planner.make_plan` with flyable limits.
+
+    The limits are :meth:`Limits.for_flight` (checked for every objective: the airframe must have the
+    headroom to follow a plan), except for ``seed-fuel``, the seed's Problem 4 with its own limits
+    (:meth:`Limits.from_plant`). ``obstacles`` are ``sphere:``/``cylinder:`` specs, solved by SCvx on
+    :data:`SCVX_NODES` intervals, each widened by ``margin`` [m] (``guidance.keepout_margin``: room for the
+    tracking error); ``minsnap``, the closed-form baseline, has no keep-out zones and refuses them.
+    """
+    from quadmj.guidance.limits import Limits
+    from quadmj.guidance.obstacles import parse_obstacle, planner_zone
+
+    flyable = Limits.for_flight(plant)
+    if objective == "minsnap":
+        if obstacles:
+            raise ConfigError(
+                "--objective minsnap is the closed-form minimum-snap polynomial: it has no keep-out zones "
+                "(--obstacle is solved for the energy and fuel objectives)"
+            )
+        return make_plan(objective, flyable, start, goal, tf)
+    obs = [planner_zone(parse_obstacle(o), margin=margin) for o in obstacles]  # a moving sphere as at take-off
+    lim = Limits.from_plant(plant) if objective == "seed-fuel" else flyable
+    return make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
