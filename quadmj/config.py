@@ -324,6 +324,13 @@ class FaultConfig:
     wind: tuple[float, float, float] = num((0.0, 0.0, 0.0), unit="m/s")  # steady wind [m/s]
 
 
+def _keepout(spec: str):
+    """A keep-out spec parsed (``guidance.obstacles``' items): :func:`quadmj.guidance.obstacles.parse_obstacle`."""
+    from quadmj.guidance.obstacles import parse_obstacle
+
+    return parse_obstacle(spec)
+
+
 @dataclass(frozen=True)
 class GuidanceConfig:
     """Guidance in the loop: convex re-planning in flight from the estimate (flights of a plan: ``fly convex``)."""
@@ -350,7 +357,7 @@ class GuidanceConfig:
     goal_change_tf: float = num(2.0, gt=0, unit="s")  # time allowed to reach the moved goal [s]
     # keep-out zones of the world (quadmj plan's language: sphere:X,Y,Z,R, sphere:X,Y,Z,R@T:VX,VY,VZ moving from
     # T s, cylinder:X,Y,R): the plan avoids them as seen at take-off, re-plans (SCvx) as seen at each re-plan
-    obstacles: tuple[str, ...] = field(default=())
+    obstacles: tuple[str, ...] = field(default=(), metadata={"parser": _keepout})
     # the plans of a flight keep this much farther from each keep-out than its radius [m] (room for the tracking
     # error: the zone itself is what the vehicle must not enter, min_clearance_m)
     keepout_margin: float = num(0.05, ge=0, unit="m")
@@ -386,11 +393,10 @@ class ScenarioConfig:
         gd = self.guidance
         if gd.obstacles:
             from quadmj.errors import GuidanceError
-            from quadmj.guidance.obstacles import parse_obstacle
 
             for i, spec in enumerate(gd.obstacles):
                 try:
-                    parse_obstacle(spec)
+                    _keepout(spec)
                 except GuidanceError as exc:
                     raise ConfigError(f"guidance.obstacles[{i}]: {exc}") from None
         if gd.goal_change_time >= 0:

@@ -354,9 +354,9 @@ def test_bad_fault_of_one_flight(capsys, tmp_path, argv, pattern) -> None:
 ], ids=[*FAULT_IDS, "after-the-end"])  # fmt: skip
 def test_bad_fault_of_a_convex_flight(capsys, tmp_path, argv, pattern, monkeypatch) -> None:
     """``quadmj fly convex --fault``: refused before the plan is solved (the flight lasts --tf + 1.5 s = 4.5 s)."""
-    import quadmj.cli.convex as cc
+    import quadmj.cli.planner as cp  # where fly convex's flight_plan plans
 
-    monkeypatch.setattr(cc, "make_plan", lambda *a, **k: pytest.fail("refused only after planning"))
+    monkeypatch.setattr(cp, "make_plan", lambda *a, **k: pytest.fail("refused only after planning"))
     one_line_exit_2(capsys, ["fly", "convex", "--quiet", "--no-rrd", "--out", str(tmp_path / "r"), *argv], pattern)
     assert not (tmp_path / "r").exists()
 
@@ -400,7 +400,9 @@ def test_every_config_entry_declares_its_range() -> None:
         cls = typing.get_type_hints(ScenarioConfig)[sec]
         for f in dataclasses.fields(cls):
             typ = typing.get_type_hints(cls)[f.name]
-            if typ in (int, float) or typing.get_origin(typ) is tuple:
+            if typing.get_origin(typ) is tuple and typing.get_args(typ)[-1] is Ellipsis:  # a list of specs
+                assert callable(f.metadata.get("parser")), f"{sec}.{f.name} has no parser for its items"
+            elif typ in (int, float) or typing.get_origin(typ) is tuple:
                 assert "range" in f.metadata, f"{sec}.{f.name} has no declared range"
             elif typ is str:
                 assert f.metadata.get("nonempty") or f.metadata.get("choices"), f"{sec}.{f.name} has no rule"
@@ -870,9 +872,9 @@ def test_bad_plan_options(capsys, tmp_path, argv, message) -> None:
     ],
 )
 def test_convex_flights_refuse_what_they_would_ignore(capsys, tmp_path, argv, message, monkeypatch) -> None:
-    import quadmj.cli.convex as cc
+    import quadmj.cli.planner as cp  # where fly convex's flight_plan plans
 
-    monkeypatch.setattr(cc, "make_plan", lambda *a, **k: pytest.fail("refused only after planning"))
+    monkeypatch.setattr(cp, "make_plan", lambda *a, **k: pytest.fail("refused only after planning"))
     one_line_exit_2(capsys, [*argv, "--quiet", "--out", str(tmp_path / "r")] if argv[0] == "fly" else
                     [*argv, "--out", str(tmp_path / "r")], message)  # fmt: skip
     assert not (tmp_path / "r").exists()
@@ -1047,3 +1049,32 @@ def test_an_interrupted_sweep_bar_ends_its_line() -> None:
     show(1, 1, {"ok": 1})
     show.end()  # a finished bar already ended its line
     assert done.getvalue().count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "pattern"),
+    [
+        (["fly", "convex", "--hold", "-1"], r"--hold must be >= 0\.5 s"),
+        (["fly", "convex", "--hold", "nan"], r"--hold must be >= 0\.5 s"),
+        (["fly", "helix-a", "--hold", "3"], r"--hold: option\(s\) of `quadmj fly convex`"),
+        (["fly", "convex-gust", "--replan", "-3"], r"--replan must be a rate >= 0 Hz"),
+        (["fly", "helix-a", "--replan", "20"], r"--replan re-plans a convex plan: helix-a flies a helix reference"),
+        (["fly", "convex", "--replan", "20", "--obstacle", "sphere:4,0,1,0.5@1:0,1"],
+         r"sphere:4,0,1,0\.5@1:0,1.*the velocity needs 3 numbers"),
+        (["fly", "convex", "--obstacle", "cylinder:4,0,0.5@1:0,1,0"], r"only spheres move"),
+        (["fly", "convex-gust", "--set", "guidance.goal_change_time=1", "--set", "guidance.replan_hz=0"],
+         r"a moved goal is flown by re-planning"),
+        (["fly", "convex-goal-move", "--set", "guidance.goal_change_tf=4"], r"is beyond run\.duration"),
+        (["fly", "convex-moving-sphere", "--set", 'guidance.obstacles=["box:1,2,3"]'],
+         r"guidance\.obstacles\[0\]: obstacle 'box:1,2,3'"),
+        (["fly", "convex-moving-sphere", "--set", "guidance.obstacles=3"], r"guidance\.obstacles must be a list"),
+        (["fly", "convex-gust", "--set", "guidance.keepout_margin=-0.1"], r"guidance\.keepout_margin must be >= 0"),
+    ],
+    ids=["hold-negative", "hold-nan", "hold-scenario", "replan-negative", "replan-helix", "moving-velocity",
+         "moving-cylinder", "goal-change-no-replan", "goal-change-too-late", "keepout-kind", "keepout-not-list",
+         "margin-negative"],
+)  # fmt: skip
+def test_bad_replanning_input_is_one_line(capsys, tmp_path, argv, pattern) -> None:
+    """Re-planning's options and keys (issue 15): refused in one line, exit 2, before a run directory exists."""
+    one_line_exit_2(capsys, [*argv, "--quiet", "--no-rrd", "--out", str(tmp_path / "r")], pattern)
+    assert not (tmp_path / "r").exists()
