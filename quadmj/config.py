@@ -343,8 +343,8 @@ class GuidanceConfig:
     # worker thread (the second core) meanwhile. -1 (or the period itself): one re-plan period, the only value
     # supported (shorter ones let the re-plans absorb the tracking error: see quadmj.guidance.inflight)
     replan_latency_s: float = num(-1.0, ge=-1, unit="s")
-    # gain recursion beyond each re-plan's rows [s] (terminal cost: the DARE there), see quadmj.guidance.inflight
-    replan_window_s: float = num(0.2, gt=0, le=10.0, unit="s")
+    # gain recursion beyond each re-plan's rows [s] (terminal cost: the DARE there); 0.05 s: README, "Re-planning"
+    replan_window_s: float = num(0.05, gt=0, le=10.0, unit="s")
     replan_lin_every: int = num(10, ge=1, le=1000)  # linearize MuJoCo at every n-th row of a re-plan, interpolate
     # the thrust a re-plan starts from: "plan" (the plan in force's, the feed-forward commanded: smooth) or
     # "estimate" (the estimated rotor thrust along the estimated attitude, feedback and its noise included)
