@@ -347,5 +347,14 @@ def format_campaign(rows: list[dict]) -> str:
          mm(r["pos_rmse_median_m"]))
         for r in rows
     ]  # fmt: skip
+    if any(r.get("goal_err_median_m") is not None for r in rows):  # plan flights: goal and energy
+        head = (*head, "goal err mm (med/max)", "energy J (med)")
+        body = [(*b, f"{mm(r.get('goal_err_median_m'))} / {mm(r.get('goal_err_max_m'))}",
+                 "-" if r.get("energy_median_J") is None else f"{r['energy_median_J']:.2f}")
+                for b, r in zip(body, rows, strict=True)]  # fmt: skip
+    if any(r.get("clearance_min_m") is not None for r in rows):  # keep-out zones
+        head = (*head, "clearance mm (min)", "entered")
+        body = [(*b, mm(r.get("clearance_min_m")), f"{r.get('keepout_entered', 0)}/{r['survived']}")
+                for b, r in zip(body, rows, strict=True)]  # fmt: skip
     w = [max(len(str(x[i])) for x in [head, *body]) for i in range(len(head))]
     return "\n".join("  ".join(str(c).ljust(w[i]) for i, c in enumerate(line)) for line in [head, *body])

@@ -204,6 +204,12 @@ def campaign_table(result: SweepResult) -> list[dict]:
             "recovery_median_s": _nanstat(recovered, np.median),
             "recovery_max_s": _nanstat(recovered, np.max),
             "pos_rmse_median_m": _nanstat(rmse, np.median),
+            # plan flights: the goal reached, the energy spent, the keep-outs kept (survivors)
+            "goal_err_median_m": _nanstat([s.metrics.get("goal_err_m") for s in ok], np.median),
+            "goal_err_max_m": _nanstat([s.metrics.get("goal_err_m") for s in ok], np.max),
+            "energy_median_J": _nanstat([s.metrics.get("energy_J") for s in ok], np.median),
+            "clearance_min_m": _nanstat([s.metrics.get("min_clearance_m") for s in ok], np.min),
+            "keepout_entered": sum(1 for s in ok if s.metrics.get("keepout_entered")),
             "statuses": {st: sum(1 for s in group if s.status == st) for st in sorted({s.status for s in group})},
         })  # fmt: skip
     return rows
