@@ -56,6 +56,7 @@ from quadmj.viz.pacing import Pacer
 from quadmj.viz.viser_gui import ViewerControls
 from quadmj.viz.viser_scene import (
     COLOR_GOAL,
+    COLOR_KEEPOUT,
     COLOR_PLAN,
     COLOR_PLAN_THRUST,
     COLOR_REFERENCE,
@@ -251,6 +252,9 @@ class ViserObserver(ViewerControls, SceneLayers):
         self._first_goal = None
         self._dragging = False
         self.goal_requests: list[np.ndarray] = []
+        self._guide = None
+        self.placed_zones: list = []  # keep-out spheres placed in the page (Sphere), in order
+        self._btn_zone.disabled = True
 
         model, plan = self._draw_scene(info)
         self._show_flight(info, model, plan)
@@ -327,7 +331,16 @@ class ViserObserver(ViewerControls, SceneLayers):
         scene.add_icosphere("/goal/marker", radius=0.04 * size, color=COLOR_GOAL)
         self._goal_gizmo = g
         self._dragging = False
+        self._guide = guide
         self._legend.content += " · yellow ball with arrows: the goal (drag it: the vehicle re-plans to it)"
+        self._btn_zone.disabled = False
+        if not getattr(self, "_zone_cb", False):  # the button outlives flights: one callback
+
+            @self._btn_zone.on_click
+            def _(_event: Any) -> None:
+                self.add_zone()
+
+            self._zone_cb = True
 
         @g.on_drag_start
         def _(_event: Any) -> None:
@@ -340,8 +353,43 @@ class ViserObserver(ViewerControls, SceneLayers):
             guide.request_goal(p)
             self.goal_requests.append(p.copy())
             self._replan_note = f"goal moved to ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m: re-planning"
+            self._draw(force=True)
 
         return True
+
+    def add_zone(self, center: Any = None, radius: float | None = None) -> None:
+        """Place a keep-out sphere (the Guidance folder's button); the flight's re-plans avoid it from the next on.
+
+        By default halfway from the vehicle to the goal, of the slider's radius [m]; it has a gizmo to move it.
+        """
+        from quadmj.guidance.obstacles import Sphere
+
+        guide = self._guide
+        if guide is None or self._closed:
+            return
+        if center is None:
+            here = self._frame.pos if self._frame is not None else guide.goal
+            center = 0.5 * (np.asarray(here, dtype=float) + np.asarray(guide.goal, dtype=float))
+        r = float(self._sld_zone.value if radius is None else radius)
+        i = len(self.placed_zones)
+        self.placed_zones.append(Sphere(tuple(float(c) for c in center), r))
+        scene = self._server.scene
+        g = scene.add_transform_controls(f"/plan/placed/{i}", scale=max(0.5, 2 * r), disable_rotations=True,
+                                         position=tuple(center), depth_test=False)  # fmt: skip
+        scene.add_icosphere(f"/plan/placed/{i}/zone", radius=r, color=COLOR_KEEPOUT, opacity=0.35, subdivisions=3,
+                            cast_shadow=False)  # fmt: skip
+
+        @g.on_drag_end
+        def _(_event: Any, i: int = i, g: Any = g) -> None:
+            old = self.placed_zones[i]
+            self.placed_zones[i] = Sphere(tuple(float(c) for c in g.position), old.radius)
+            guide.request_zones(self.placed_zones)
+            self._replan_note = f"keep-out {i + 1} moved: re-planning around it"
+            self._draw(force=True)
+
+        guide.request_zones(self.placed_zones)
+        self._replan_note = f"keep-out {i + 1} placed (radius {r:g} m): re-planning around it"
+        self._draw(force=True)  # the readout says so at once (also while paused)
 
     def finish(self, status: str) -> None:
         """Draw the last state and show the final status."""

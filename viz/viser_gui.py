@@ -52,6 +52,11 @@ class ViewerControls:
             # where the Scenario picker itself flies the pick).
             self._dd_fly = gui.add_dropdown("Fly", options=[_FLY_NONE], initial_value=_FLY_NONE,
                                             visible=self.mode == "replay")  # fmt: skip
+        with gui.add_folder("Guidance"):
+            # A re-planned live flight (attach_guidance): keep-out spheres placed here are avoided by its re-plans.
+            self._btn_zone = gui.add_button("Add keep-out sphere", disabled=True,
+                                            hint="a re-planned live flight re-plans around it (drag it to move it)")
+            self._sld_zone = gui.add_slider("Keep-out radius [m]", min=0.1, max=1.5, step=0.05, initial_value=0.3)
         with gui.add_folder("Layers"):
             self._layers = {
                 "/quad": gui.add_checkbox("Airframe", True),

@@ -21,7 +21,8 @@ import numpy as np
 from quadmj.viz.scene import Airframe, airframe, mat_to_quat, quat_to_mat
 
 __all__ = ["SceneLayers", "TRAIL_CHUNK", "sample_path", "COLOR_REFERENCE", "COLOR_TRAIL", "COLOR_GHOST", "COLOR_COV",
-           "COLOR_ROTOR_THRUST", "COLOR_TOTAL_THRUST", "COLOR_PLAN", "COLOR_PLAN_THRUST", "COLOR_GOAL"]  # fmt: skip
+           "COLOR_ROTOR_THRUST", "COLOR_TOTAL_THRUST", "COLOR_PLAN", "COLOR_PLAN_THRUST", "COLOR_GOAL",
+           "COLOR_KEEPOUT"]  # fmt: skip
 
 TRAIL_CHUNK = 256  # points per trail line object; a full chunk is frozen
 _MAX_REF_POINTS = 2000  # the reference line is resampled to at most this many points

@@ -211,8 +211,11 @@ class InFlightGuidance:
         # Keep-out zones of the world: every re-plan is then SCvx around them as seen at the estimate's time.
         from quadmj.guidance.obstacles import parse_obstacle
 
-        self.world_obstacles = tuple(parse_obstacle(o) for o in g.obstacles)
-        self._scvx: dict[int, object] = {}
+        self._cfg_obstacles = tuple(parse_obstacle(o) for o in g.obstacles)
+        self.world_obstacles = self._cfg_obstacles  # plus those placed in flight (request_zones)
+        self.placed_zones: tuple = ()
+        self._pending_zones = None
+        self._scvx: dict[tuple, object] = {}
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
         self.nodes = int(g.replan_nodes)
         self.h0 = float(plan.tf) / plan.nodes  # the first plan's knot spacing [s]: re-plans keep at least it
@@ -253,6 +256,7 @@ class InFlightGuidance:
         out.events, out.job_ms, out.solve_ms, out.wait_s = [], [], [], 0.0
         out._future = out._inline = out.k_apply = None
         out._lock, out._pending, out.goal_changes, out.idle_ticks = threading.Lock(), None, 0, 0
+        out.world_obstacles, out.placed_zones, out._pending_zones = self._cfg_obstacles, (), None
         out._scheduled_done = False
         out._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="quadmj-replan") if self.latency > 0 else None
         return out
@@ -294,6 +298,7 @@ class InFlightGuidance:
             x_ref = out.seg.ref.state[0]
         if self.active and k == self.next_submit:
             moved = self._take_goal(k)
+            self._take_zones()
             idle = self.t_goal - (k + self.latency) * self.dt < self.floor_s
             if k + self.latency >= self.n or (idle and not self._may_move(k)):
                 self.active = False
@@ -317,6 +322,29 @@ class InFlightGuidance:
             raise GuidanceError(f"a goal's time must be > 0 s, got {tf!r}")
         with self._lock:
             self._pending = (g, tf)
+
+    def request_zones(self, zones) -> None:
+        """Keep-out zones placed in flight (thread-safe; a viewer's).
+
+        With the config's, they are what the next re-plans avoid (by SCvx; each a
+        :class:`~quadmj.guidance.obstacles.Sphere`, ``Cylinder`` or ``MovingSphere``). Each call replaces the zones
+        of the last (an empty sequence removes them).
+        """
+        from quadmj.guidance.obstacles import Cylinder, MovingSphere, Sphere
+
+        zs = tuple(zones)
+        bad = [z for z in zs if not isinstance(z, Sphere | Cylinder | MovingSphere)]
+        if bad:
+            raise GuidanceError(f"a keep-out zone must be a Sphere, Cylinder or MovingSphere, got {bad[0]!r}")
+        with self._lock:
+            self._pending_zones = zs
+
+    def _take_zones(self) -> None:
+        with self._lock:
+            zs, self._pending_zones = self._pending_zones, None
+        if zs is not None:
+            self.placed_zones = zs
+            self.world_obstacles = self._cfg_obstacles + zs
 
     def _may_move(self, k: int) -> bool:
         """Whether the goal may still move (keep ticking past the floor)."""
@@ -480,9 +508,10 @@ class InFlightGuidance:
         self._zones = tuple(planner_zone(o, t, t_a, margin) for o in self.world_obstacles)
         n = int(min(SCVX_REPLAN_NODES, max(MIN_NODES, math.floor(tf_left / self.h0 + 1e-9))))
         n = max(q for q in SCVX_NODE_STEPS if q <= n) if n >= SCVX_NODE_STEPS[-1] else n  # few distinct builds
-        sc = self._scvx.get(n)
+        key = (n, tuple(type(z).__name__ for z in self._zones))  # a subproblem per knot count and zone kinds
+        sc = self._scvx.get(key)
         if sc is None:
-            sc = self._scvx[n] = ScvxPlanner(self.limits, self._zones, nodes=n, objective=self.plan.objective,
+            sc = self._scvx[key] = ScvxPlanner(self.limits, self._zones, nodes=n, objective=self.plan.objective,
                                              pin_a0=True)  # fmt: skip
         sc.obstacles = self._zones  # same zones, where they are seen now (the subproblem's parameters)
         guess = self.plan if self.t_plan + self.plan.tf >= t_a + 1e-9 else None

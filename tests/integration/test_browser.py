@@ -424,3 +424,73 @@ def test_a_goal_dragged_in_the_browser_is_flown_to(tmp_path):
     assert m["status"] == "ok" and m["goal_changes"] == 1
     assert m["goal_err_m"] is not None and m["goal_err_m"] <= 0.01, m["goal_err_m"]
     assert m["goal_deadline_s"] > 3.0  # the moved goal's deadline, after the drop
+
+
+def test_a_keepout_placed_in_the_browser_is_flown_around(tmp_path):
+    """A live re-planned flight: the page's "Add keep-out sphere" button (a real click) places a sphere on the
+    path, halfway to the goal; the re-plans after it are SCvx around it and the flown path stays out of it."""
+    import threading
+
+    from quadmj.cli import build_parser
+    from quadmj.cli.convex import plan_config
+    from quadmj.cli.flight import fly_scenario
+    from quadmj.cli.planner import flight_plan
+    from quadmj.guidance.obstacles import Sphere
+    from quadmj.runlog import load_run
+
+    tf = 3.0
+    args = build_parser().parse_args(["fly", "convex", "--tf", str(tf), "--replan", "20"])
+    plant = Plant.from_path("os4")
+    plan = flight_plan(plant, np.array([0.0, 0.0, 1.0]), np.array([3.0, 0.0, 1.0]), tf)
+    cfg = plan_config(args, tf, "convex-energy")
+    obs = ViserObserver(port=0, realtime=True, speed=1.0, scenarios=[])
+    hold = _PauseAt(obs, 0.3)
+    box: dict = {}
+
+    def flight() -> None:
+        try:
+            box["result"] = fly_scenario(cfg, str(tmp_path / "run"), [hold, obs], plan=plan, rrd=False)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            box["error"] = exc
+
+    th = threading.Thread(target=flight, daemon=True)
+    th.start()
+    browser = None
+    try:
+        t_end = time.monotonic() + 240
+        while not (obs.paused and obs._frame_drawn is not None) and th.is_alive() and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert obs.paused, box
+        browser = Browser(tmp_path / "profile")
+        browser.call("Page.navigate", url=obs.url)
+        browser.wait_text("Add keep-out sphere")
+        clicked = browser.js("""(() => { const b = [...document.querySelectorAll("button")].find(
+            e => e.textContent.trim() === "Add keep-out sphere"); if (!b || b.disabled) return false;
+            b.click(); return true; })()""")
+        assert clicked
+        t_end = time.monotonic() + 10
+        while not obs.placed_zones and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert len(obs.placed_zones) == 1
+        zone = obs.placed_zones[0]
+        assert zone.radius == pytest.approx(0.3) and abs(zone.center[0] - 1.5) < 0.1  # halfway, on the path
+        assert "keep-out 1 placed" in browser.wait_text("keep-out 1 placed")
+    finally:
+        if browser is not None:
+            browser.close()
+        obs.speed = 10.0
+        obs.set_paused(False)
+        th.join(120)
+        obs.close()
+    assert "error" not in box, box.get("error")
+    m = box["result"].metrics
+    assert m["status"] == "ok" and m["goal_err_m"] <= 0.01
+    events = [json.loads(x) for x in (tmp_path / "run" / "replans.jsonl").read_text().splitlines()]
+    after = [e for e in events if e.get("zones")]
+    assert after and all(e["solver"] == "scvx" for e in after)
+    t_first = min(e["t_apply"] for e in after)
+    run = load_run(tmp_path / "run")
+    flown = run.pos[run.t >= t_first]
+    assert Sphere(zone.center, zone.radius).clearance(flown).min() > 0.0  # the true path kept out
+    assert Sphere(zone.center, zone.radius).clearance(plan.sample(np.linspace(0, tf, 301))[0]).min() < 0  # the
+    # first plan went through it
