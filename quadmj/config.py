@@ -303,6 +303,9 @@ class EKFConfig:
     # fuse a late motion-capture sample at the step it was taken (re-propagating the steps since); false fuses it
     # as if it were current (a filter that ignores sensors.mocap_latency: for comparison)
     delayed_fusion: bool = True
+    # watch each rotor's effectiveness in the wrench the IMU measures (quadmj.estimation.rotor_monitor): a rotor
+    # found lost ends the flight with status rotor_lost when the others cannot control the vehicle
+    rotor_monitor: bool = True
 
 
 @dataclass(frozen=True)

@@ -61,5 +61,9 @@ class DivergenceError(QuadmjError, RuntimeError):
     """The simulation diverged (NaN/inf state, MuJoCo warning or fly-away); the partial log is kept."""
 
 
+class RotorLost(DivergenceError):
+    """A rotor stopped giving thrust (found by the rotor monitor) and the others cannot control the vehicle."""
+
+
 class RunLogError(QuadmjError, ValueError):
     """A run directory or its files are missing, truncated or unreadable."""

@@ -34,6 +34,7 @@ COMPILED: tuple[str, ...] = (
     "linearize.py",
     "estimation/kalman.py",
     "estimation/stages.py",
+    "estimation/rotor_monitor.py",
     "lqr.py",
     "sensors.py",
     "loop.py",

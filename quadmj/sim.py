@@ -38,7 +38,7 @@ import numpy as np
 
 from quadmj.budget import check_disk, check_flight, log_bytes_per_step
 from quadmj.config import Horizon, ReferenceKind, ScenarioConfig, SensorSuite, to_dict
-from quadmj.errors import ConfigError, DivergenceError, QuadmjError
+from quadmj.errors import ConfigError, DivergenceError, QuadmjError, RotorLost
 from quadmj.estimation import EKF, process_sigmas
 from quadmj.faults import FaultSchedule
 from quadmj.gain_window import GainWindow, Segment, SegmentFeed, join_references, segment_bounds
@@ -68,6 +68,7 @@ class Status:
     CRASHED = "crashed"
     INTERRUPTED = "interrupted"
     ERROR = "error"  # a typed error during the flight (e.g. the reference refused ahead of the vehicle)
+    ROTOR_LOST = "rotor_lost"  # a rotor found lost (rotor monitor) that the others cannot make up for
 
 
 def peak_rss_mb() -> float:
@@ -584,6 +585,40 @@ def _write_rows(seg: Segment, src: Segment) -> None:
     seg.L[j0:j1] = src.L
 
 
+def rotor_drop_map(plant: Plant, rotor: int) -> np.ndarray:
+    """(nu, nu) re-allocation without rotor ``rotor`` (its index among :attr:`Plant.rotors`).
+
+    ``P u`` gives the same thrust and torques as ``u`` (:attr:`Plant.mixer` rows) from the other actuators, the
+    lost one commanded 0 (the least-norm controls that do).
+    """
+    M = plant.mixer
+    col = plant.rotors[rotor].actuator_id
+    Mr = M.copy()
+    Mr[:, col] = 0.0
+    return np.linalg.pinv(Mr) @ M
+
+
+def _without_rotor(seg: Segment, P: np.ndarray, plant: Plant, j0: int) -> Segment:
+    """A copy of ``seg`` whose rows ``j0..`` command ``P u``: the lost rotor's share re-allocated to the others.
+
+    Gains ``P L``, feed-forward ``P u_ref``, reference activations mapped alike (the flight goes on).
+    """
+    import dataclasses
+
+    L = seg.L.copy()
+    L[j0:] = np.einsum("ab,kbz->kaz", P, L[j0:])
+    u = seg.ref.u.copy()
+    u[j0:] = u[j0:] @ P.T
+    st = seg.ref.state.copy()
+    if plant.na:
+        a0 = plant.model.nq + plant.model.nv
+        full = np.zeros((len(st) - j0, plant.nu))
+        full[:, plant.act_ids] = st[j0:, a0:]
+        st[j0:, a0:] = (full @ P.T)[:, plant.act_ids]
+    ref = dataclasses.replace(seg.ref, u=np.ascontiguousarray(u), state=np.ascontiguousarray(st))
+    return dataclasses.replace(seg, L=np.ascontiguousarray(L), ref=ref)
+
+
 def _replan_event(to, log, observers: Sequence[Observer]) -> None:
     """A take-over to ``replans.jsonl`` (with its plan) and to the observers that listen (``replan``)."""
     import json
@@ -669,6 +704,14 @@ def fly(
     # fault events that edit the model, observers, progress and Ctrl-C. Observers get every step's frame, in
     # order, after each short stretch (50 ms of flight at 500 Hz; a compiled call costs ~30 µs to enter).
     chunk = _OBSERVED_CHUNK if observers else (_TIMED_CHUNK if timing else _CHUNK)
+    monitor = None
+    if cfg.ekf.rotor_monitor and len(plant.rotors) > 0:
+        from quadmj.estimation.rotor_monitor import RotorMonitor
+
+        monitor = RotorMonitor(plant, cfg.run.control_dt, imu=cfg.sensors.suite == SensorSuite.IMU_MOCAP)
+        chunk = min(chunk, monitor.window)  # a window is checked as soon as it is flown
+    rotor_loss = None
+    drop = None  # the re-allocation map after a rotor loss the others make up for
     rotor_k = faults.rotor_step
     # Views the observers' frames index (one cheap row view each per step).
     v_pos, v_quat = S[:, qa : qa + 3], S[:, qa + 3 : qa + 7]
@@ -720,6 +763,8 @@ def fly(
                     else:  # re-planning: every row of this segment comes from take-overs
                         seg = _blank(setup, *bounds[i_seg])
                     parts.draw(seg.k1 - seg.k0)
+                    if drop is not None:  # a rotor lost earlier: this segment re-allocated too
+                        seg = _without_rotor(seg, drop, plant, 0)
                     ctrl.load(seg)
                     packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise,
                                    parts.u_noise, lg, stuck)  # fmt: skip
@@ -730,6 +775,7 @@ def fly(
                 k0 = seg.k0
                 m_done = 0
                 k = k0
+                j_mon = 0  # the rotor monitor's next window starts at this row of the segment
                 while k < seg.k1:
                     if not guide_done and guide.next_stop(k) == k:
                         to, done = guide.at_step(k, ekf.x, ctrl.u, seg.ref.state[k - k0])
@@ -788,11 +834,32 @@ def fly(
                         raise DivergenceError(
                             f"tracking error {value:.2f} m exceeds run.diverge_distance = {diverge} m at t = {tk:.3f} s"
                         )
+                    if monitor is not None:
+                        while m_done - j_mon >= monitor.window:
+                            j1 = j_mon + monitor.window
+                            loss = monitor.check(seg.ref.t[j_mon:j1], E[j_mon:j1], C[j_mon:j1], lg.meas[j_mon:j1])
+                            j_mon = j1
+                            if loss is not None:
+                                rotor_loss = loss
+                                if not loss.flyable:
+                                    raise RotorLost(
+                                        f"rotor {loss.index} ({loss.name}) lost: its effectiveness in the measured "
+                                        f"wrench is {loss.effectiveness:.2f} (detected at t = {loss.t:.3f} s); "
+                                        "the other rotors cannot control the vehicle"
+                                    )
+                                # The others can: the allocation re-solved without it, from the next step on.
+                                drop = rotor_drop_map(plant, loss.index)
+                                seg = _without_rotor(seg, drop, plant, m_done)
+                                ct = packs[3]._replace(ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L)
+                                packs = (*packs[:3], ct, packs[4])
+                                ctrl.load(seg)
                     if progress is not None:
                         progress("flight", k_done, N)
                     k = k_done
                 flush()
                 m_done = 0
+    except RotorLost as exc:
+        status, error = Status.ROTOR_LOST, str(exc)
     except DivergenceError as exc:
         status, error = Status.DIVERGED, str(exc)
     except KeyboardInterrupt:
@@ -837,6 +904,12 @@ def fly(
             metrics.update(_clearance_metrics(cfg, pos_goal[:n_rows], cfg.run.control_dt))
     if guide is not None:
         metrics.update(guide.metrics())
+    if rotor_loss is not None:  # the monitor's verdict, and how long after the scheduled rotor fault (truth)
+        fc = cfg.faults
+        onset = fc.rotor_start if fc.rotor_start >= 0 and fc.rotor_index == rotor_loss.index else None
+        metrics.update(rotor_lost_index=rotor_loss.index, rotor_lost_name=rotor_loss.name,
+                       rotor_lost_detected_s=rotor_loss.t, rotor_lost_effectiveness=rotor_loss.effectiveness,
+                       rotor_lost_delay_s=None if onset is None else rotor_loss.t - onset)  # fmt: skip
     metrics["gain_max_spectral_radius"] = rho_max
     metrics["reference_residual"] = resid_max
     metrics["peak_rss_MB"] = peak_rss_mb()
@@ -846,9 +919,9 @@ def fly(
     for ob in observers:
         ob.finish(status)
     result = FlightResult(log=log, metrics=metrics, status=status, run_dir=run_dir, meta=meta)
-    if status == Status.DIVERGED and raise_on_divergence:
+    if status in (Status.DIVERGED, Status.ROTOR_LOST) and raise_on_divergence:
         where = f" (partial log in {run_dir.path})" if run_dir is not None else ""
-        raise DivergenceError(f"{error}{where}")
+        raise (RotorLost if status == Status.ROTOR_LOST else DivergenceError)(f"{error}{where}")
     if status in (Status.CRASHED, Status.ERROR):
         raise crash
     if status == Status.INTERRUPTED:

@@ -1,0 +1,248 @@
+"""Rotor-loss detection: each rotor's effectiveness from the wrench the IMU measures (issue 13, item 5).
+
+A dead rotor is not in the EKF's 16 states: its prediction keeps the rotor's commanded thrust, and the
+innovation gates may then reject the measurements that would show the loss, so the estimate coasts on the
+model (measured: with rotor 0 at 0 % from t = 2 s on os4, the estimate's own wrench residual stays consistent
+with all four rotors until the vehicle tumbles). What shows the loss at once is the wrench the vehicle really
+gets. Over a window of control steps the monitor compares
+
+- **measured**: the body force ``m f`` (the accelerometer's specific force ``f``: thrust and drag, no gravity)
+  and the body torque ``J alpha + omega x J omega`` (the gyro's rates ``omega`` and their central difference
+  ``alpha``), less the rotor drag the model predicts at the estimate's velocity;
+- **predicted**: the rotors' wrench ``W diag(s) T + b`` (:attr:`Plant.wrench_map`, :attr:`Plant.wrench_bias`)
+  at the forces the actuators are asked for ``T`` (the estimate's rotor states, or the commands),
+
+and solves for each rotor's effectiveness ``s`` by least squares (force rows scaled by 1/m, torque rows by the
+inertia's scale). Healthy rotors read 0.9-1.13 over the shipped fault campaign (gusts, wind, IMU biases, mocap
+faults; helix B, os4), a rotor at 65 % reads 0.61; a rotor at 0 % reads 0.0 ± 0.03 in the first 50 ms window
+after it fails. A rotor is **lost** when its effectiveness stays below :data:`LOST_BELOW` for
+:data:`CONFIRM` windows in a row while it is being asked for a real thrust (above :data:`ASKED_MIN` of its
+range: a rotor commanded near zero says nothing) and every other asked rotor reads in :data:`OTHERS_OK` (a
+diverging flight, where every column is garbage, is not a rotor loss).
+
+With the full-state suite (the seed's: no IMU) the measured wrench comes from the measured state instead: the
+body rates and the central difference of the world velocity.
+
+Frames and units: body frame for the wrench (force [N], torque [N m] about the centre of mass), world for
+velocities; seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadmj.jitcache import njit
+from quadmj.plant import Plant
+
+__all__ = ["RotorMonitor", "RotorLoss", "LOST_BELOW", "CONFIRM", "WINDOW_S"]
+
+WINDOW_S = 0.05  # a check's window of control steps [s]
+STRIDE_S = 0.01  # central-difference half-width for the angular acceleration [s]
+LOST_BELOW = 0.3  # effectiveness below which a rotor is taken for lost
+CONFIRM = 2  # consecutive windows
+ASKED_MIN = 0.1  # a rotor says something only when asked for this fraction of its thrust range
+OTHERS_OK = (0.5, 1.6)  # the other asked rotors' effectiveness for the verdict to stand
+
+
+@dataclass(frozen=True)
+class RotorLoss:
+    """A rotor found lost.
+
+    Its index among :attr:`Plant.rotors`, name, the time the monitor decided [s], its effectiveness in the window
+    that decided, and whether the other actuators can still control the vehicle (thrust and three torques).
+    """
+
+    index: int
+    name: str
+    t: float
+    effectiveness: float
+    flyable: bool
+
+
+class RotorMonitor:
+    """Per-rotor effectiveness from the measured wrench, window by window (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model (its rotors, wrench map, inertia, mass, rotor drag).
+    dt : float
+        Control step [s].
+    imu : bool
+        The measurement vector starts with the gyro [rad/s] and accelerometer [m/s^2] (imu-mocap suite);
+        False: it is the full state (the seed's suite).
+    """
+
+    def __init__(self, plant: Plant, dt: float, imu: bool) -> None:
+        self.plant, self.dt, self.imu = plant, float(dt), bool(imu)
+        self.window = max(8, int(round(WINDOW_S / dt)))
+        self.stride = max(1, int(round(STRIDE_S / dt)))
+        m = plant.model
+        self.qa, self.da, self.nq = plant.qpos_adr, plant.dof_adr, m.nq
+        self.rotor_cols = np.array([r.actuator_id for r in plant.rotors], dtype=int)
+        W = plant.wrench_map  # about the centre of mass, body frame
+        self._other = np.setdiff1d(np.arange(plant.nu), self.rotor_cols).astype(np.int64)
+        self._W_rot = np.ascontiguousarray(W[:, self.rotor_cols], dtype=float)
+        self._W_other = np.ascontiguousarray(W[:, self._other], dtype=float)
+        self.rotor_cols = self.rotor_cols.astype(np.int64)
+        self._b = np.asarray(plant.wrench_bias, dtype=float)
+        self._J = np.ascontiguousarray(plant.inertia, dtype=float)
+        scale = np.r_[np.full(3, 1.0 / plant.mass), np.full(3, 1.0 / float(np.sqrt(np.diag(plant.inertia)).mean()))]
+        self._wts = scale
+        self._low = np.zeros(len(plant.rotors), dtype=int)  # consecutive low windows per rotor
+        self.lost: RotorLoss | None = None
+        self.last: np.ndarray | None = None  # the last window's effectiveness per rotor
+        # Can the vehicle be controlled without rotor i: the other actuators still span thrust and the 3 torques.
+        mix = plant.mixer
+        self._flyable = [bool(np.linalg.matrix_rank(np.delete(mix, col, axis=1)) >= 4) for col in self.rotor_cols]
+
+    def check(self, t: np.ndarray, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> RotorLoss | None:
+        """Check one window of rows; the loss the first time one is confirmed, else None.
+
+        Rows: times ``t`` (n,) [s], estimates ``est`` (n, ns), commands ``ctrl`` (n, nu), measurements ``meas``
+        (n, m).
+        """
+        s = self.effectiveness(est, ctrl, meas)
+        if s is None or self.lost is not None:
+            return None
+        self.last = s
+        p = self.plant
+        thrust = p.rotor_thrust(p.ctrl_force(est, ctrl))  # (n, n_rotors) [N]: what each rotor is asked for
+        lo, hi = p.thrust_min, p.thrust_max
+        asked = thrust.mean(axis=0) > lo + ASKED_MIN * (hi - lo)
+        low = asked & (s < LOST_BELOW)
+        others = asked & ~low
+        ok_rest = bool(np.all((s[others] > OTHERS_OK[0]) & (s[others] < OTHERS_OK[1]))) and low.sum() == 1
+        self._low = np.where(low & ok_rest, self._low + 1, 0)
+        hit = np.flatnonzero(self._low >= CONFIRM)
+        if len(hit) == 0:
+            return None
+        i = int(hit[0])
+        self.lost = RotorLoss(i, p.rotors[i].name, float(t[-1]), float(s[i]), self._flyable[i])
+        return self.lost
+
+    def effectiveness(self, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> np.ndarray | None:
+        """(n_rotors,) least-squares effectiveness over the rows (None: too few rows, or a singular fit)."""
+        h = self.stride
+        if len(est) < 2 * h + 3:
+            return None
+        p = self.plant
+        force = p.ctrl_force(est, ctrl)
+        out = np.empty(len(self.rotor_cols))
+        ok = effectiveness_rows(
+            np.ascontiguousarray(est, dtype=float), np.ascontiguousarray(force, dtype=float),
+            np.ascontiguousarray(meas, dtype=float), self.qa, self.da, self.nq, self.imu, h, self.dt, p.mass,
+            self._J, np.ascontiguousarray(p.drag_matrix, dtype=float), self._W_rot, self._W_other, self._other,
+            self._b, self._wts, np.asarray(p.gravity, dtype=float), self.rotor_cols, out,
+        )  # fmt: skip
+        return out if ok else None
+
+
+@njit
+def effectiveness_rows(
+    est: np.ndarray, force: np.ndarray, meas: np.ndarray, qa: int, da: int, nq: int, imu: bool, h: int, dt: float,
+    mass: float, J: np.ndarray, drag: np.ndarray, W_rot: np.ndarray, W_other: np.ndarray, other: np.ndarray,
+    b: np.ndarray, wts: np.ndarray, g: np.ndarray, rotor_cols: np.ndarray, out: np.ndarray,
+) -> bool:  # fmt: skip
+    """Normal equations of ``W diag(s) T = measured wrench - b - other actuators`` over rows ``h .. n-h-1``.
+
+    Row k: the body force ``m f`` (IMU: the accelerometer's ``f``; else from the measured world velocity's central
+    difference and gravity) and torque ``J alpha + w x J w`` (``alpha``: central difference over ``h`` rows of
+    the gyro, or of the measured body rates), less the rotor drag ``drag @ [R^T v; w]`` at the estimate's
+    velocity; each of the 6 rows weighted by ``wts``. Writes ``s`` into ``out``; False when singular.
+    """
+    n = est.shape[0]
+    nr = rotor_cols.shape[0]
+    AtA = np.zeros((nr, nr))
+    Atb = np.zeros(nr)
+    need = np.zeros(6)
+    x = np.zeros(6)
+    R = np.zeros((3, 3))
+    w = np.zeros(3)
+    al = np.zeros(3)
+    f = np.zeros(3)
+    Jw = np.zeros(3)
+    col = np.zeros((6, nr))
+    for k in range(h, n - h):
+        qw, qx, qy, qz = est[k, qa + 3], est[k, qa + 4], est[k, qa + 5], est[k, qa + 6]
+        qn = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
+        R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+        R[0, 1] = 2 * (qx * qy - qw * qz)
+        R[0, 2] = 2 * (qx * qz + qw * qy)
+        R[1, 0] = 2 * (qx * qy + qw * qz)
+        R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+        R[1, 2] = 2 * (qy * qz - qw * qx)
+        R[2, 0] = 2 * (qx * qz - qw * qy)
+        R[2, 1] = 2 * (qy * qz + qw * qx)
+        R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+        for i in range(3):
+            if imu:
+                w[i] = meas[k, i]
+                al[i] = (meas[k + h, i] - meas[k - h, i]) / (2 * h * dt)
+                f[i] = mass * meas[k, 3 + i]
+            else:
+                w[i] = meas[k, nq + da + 3 + i]
+                al[i] = (meas[k + h, nq + da + 3 + i] - meas[k - h, nq + da + 3 + i]) / (2 * h * dt)
+        if not imu:  # body force from the world acceleration: R^T m (a - g)
+            for i in range(3):
+                s_ = 0.0
+                for j in range(3):
+                    a_j = (meas[k + h, nq + da + j] - meas[k - h, nq + da + j]) / (2 * h * dt)
+                    s_ += R[j, i] * mass * (a_j - g[j])
+                f[i] = s_
+        for i in range(3):  # the drag's input: body velocity (from the estimate) and rates
+            s_ = 0.0
+            for j in range(3):
+                s_ += R[j, i] * est[k, nq + da + j]
+            x[i] = s_
+            x[3 + i] = w[i]
+        for i in range(3):
+            s_ = 0.0
+            for j in range(3):
+                s_ += J[i, j] * w[j]
+            Jw[i] = s_
+        for i in range(6):
+            dr = 0.0
+            for j in range(6):
+                dr += drag[i, j] * x[j]
+            if i < 3:
+                need[i] = f[i] - dr - b[i]
+            else:
+                a3 = i - 3
+                tj = 0.0
+                for j in range(3):
+                    tj += J[a3, j] * al[j]
+                cr = w[(a3 + 1) % 3] * Jw[(a3 + 2) % 3] - w[(a3 + 2) % 3] * Jw[(a3 + 1) % 3]
+                need[i] = tj + cr - dr - b[i]
+            for j in range(other.shape[0]):
+                need[i] -= W_other[i, j] * force[k, other[j]]
+        for i in range(6):
+            for j in range(nr):
+                col[i, j] = W_rot[i, j] * force[k, rotor_cols[j]] * wts[i]
+            need[i] *= wts[i]
+        for a in range(nr):
+            for c in range(nr):
+                s_ = 0.0
+                for i in range(6):
+                    s_ += col[i, a] * col[i, c]
+                AtA[a, c] += s_
+            s_ = 0.0
+            for i in range(6):
+                s_ += col[i, a] * need[i]
+            Atb[a] += s_
+    scale = 0.0
+    for a in range(nr):
+        scale = max(scale, AtA[a, a])
+    if scale <= 0.0:
+        return False
+    for a in range(nr):
+        AtA[a, a] += 1e-12 * scale
+    sol = np.linalg.solve(AtA, Atb)
+    for a in range(nr):
+        if not np.isfinite(sol[a]):
+            return False
+        out[a] = sol[a]
+    return True

@@ -1,0 +1,51 @@
+"""Rotor loss (issue 13, item 5): the rotor monitor (quadmj.estimation.rotor_monitor) finds a rotor at 0 % from
+the wrench the IMU measures; on a quadrotor the flight then ends with status rotor_lost, its log written.
+
+Oracles: the fault's own onset (truth, known to the test only), and the campaign's other faults, none of which
+may be taken for a lost rotor.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from quadmj.cli import main
+from quadmj.config import load_scenario
+from quadmj.faultspec import CAMPAIGN, parse_fault
+from quadmj.plant import Plant
+from quadmj.runlog import load_run
+from quadmj.sim import fly, prepare
+
+
+@pytest.mark.parametrize(("spec", "suite"), [("rotor:0@2x0", []), ("rotor:2@1.5x0", ["--paper"])])
+def test_a_dead_rotor_on_a_quadrotor_ends_the_flight_rotor_lost(capsys, tmp_path, spec, suite) -> None:
+    """Detected within 0.2 s of the fault (IMU suite and the seed's full-state suite); one line, exit 2; the
+    run directory holds the log up to the detection and status rotor_lost (no divergence, no NaN)."""
+    out = tmp_path / "run"
+    code = main(["fly", "hover", "--duration", "5", "--fault", spec, "--out", str(out), "--quiet", "--no-rrd",
+                 *suite])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "lost: its effectiveness in the measured wrench" in err[0], err
+    m = json.loads((out / "metrics.json").read_text())
+    onset = parse_fault(spec).onset
+    assert m["status"] == "rotor_lost" and m["rotor_lost_index"] == int(spec[6])
+    assert 0.0 < m["rotor_lost_delay_s"] <= 0.2 and m["rotor_lost_detected_s"] == pytest.approx(onset + m[
+        "rotor_lost_delay_s"])  # fmt: skip
+    run = load_run(out)
+    assert run.status == "rotor_lost" and run.t[-1] >= m["rotor_lost_detected_s"] - 0.05
+    assert np.all(np.isfinite(run.pos)) and np.abs(run.pos - run.pos[0]).max() < 1.0  # ended before it fell far
+
+
+def test_no_fault_of_the_campaign_is_taken_for_a_lost_rotor(os4: Plant) -> None:
+    """Every single fault of the campaign (gusts, wind, IMU biases, mocap faults, weak rotors down to 65 %) on a
+    short helix B: no rotor found lost; the monitor's least effectiveness of an asked rotor stays above 0.5."""
+    for spec in CAMPAIGN:
+        f = parse_fault(spec)
+        over = [o.replace("=5.0", "=3.0") if "start=5.0" in o or "time=5.0" in o else o for o in f.overrides]
+        cfg = load_scenario("helix-b", overrides=["run.duration=6", "run.settle_time=1", *over])
+        m = fly(prepare(os4, cfg), keep_log=False, raise_on_divergence=False).metrics
+        assert m["status"] == "ok", (spec, m.get("error"))
+        assert "rotor_lost_index" not in m, spec
