@@ -176,7 +176,7 @@ def fly_chunk(
         # 3. control from the estimate
         kr = min(j, nref - 1)
         state_diff(e.mptr, e.x, ct.ref_state[kr], nq, nv, dxc)
-        lqr_control(ct.L[kr], ct.z, ct.u_ref[kr], ct.lo, ct.hi, nx, ct.dt, ct.int_clip, ct.integral, ct.u)
+        lqr_control(ct.L[kr], ct.z, ct.u_ref[kr], ct.lo, ct.hi, nx, ct.dt, ct.int_clip, ct.integral, ct.u, ct.coll)
         # 4. truth advances with noisy commands; the estimator predicts with what was sent
         for i in range(nu_):
             tr.ctrl[i] = min(max(ct.u[i] + tr.u_noise[j, i], tr.lo[i]), tr.hi[i])

@@ -281,6 +281,7 @@ class TrackingController:
         self._lo = plant.ctrl_min
         self._hi = plant.ctrl_max
         self.u = np.empty(plant.nu)
+        self.coll = np.zeros(plant.nu)  # desaturation direction (lqr_control): set after a rotor loss
         self.load(segment)
 
     def load(self, segment) -> None:
@@ -299,7 +300,7 @@ class TrackingController:
         self.plant.diff(x_hat, seg.ref.state[j], out=self._dx)
         lqr_control(
             seg.L[j], self.z, seg.ref.u[j], self._lo, self._hi, self.plant.nx, self.dt, self.int_clip, self.integral,
-            self.u,
+            self.u, self.coll,
         )  # fmt: skip
         return self.u
 
@@ -308,15 +309,26 @@ class TrackingController:
 @njit
 def lqr_control(
     L: np.ndarray, z: np.ndarray, u_ref: np.ndarray, lo: np.ndarray, hi: np.ndarray, nx: int, dt: float,
-    int_clip: float, integral: bool, u: np.ndarray,
+    int_clip: float, integral: bool, u: np.ndarray, coll: np.ndarray,
 ) -> None:  # fmt: skip
-    """``u = clip(u_ref + L z)``; then the position integral ``xi += dt dp`` (anti-windup clipped), in place."""
+    """``u = clip(u_ref + L z)``; then the position integral ``xi += dt dp`` (anti-windup clipped), in place.
+
+    ``coll`` (nu,): a collective direction in control space, or zeros. When not zero and a control would pass
+    its upper limit, the whole command first moves down along ``coll`` until none does (the torques keep their
+    differential: thrust gives way to attitude, as after a rotor loss).
+    """
     nu, nz = L.shape
     for i in range(nu):
         s = u_ref[i]
         for j in range(nz):
             s += L[i, j] * z[j]
-        u[i] = min(max(s, lo[i]), hi[i])
+        u[i] = s
+    lam = 0.0
+    for i in range(nu):
+        if coll[i] > 0.0:
+            lam = max(lam, (u[i] - hi[i]) / coll[i])
+    for i in range(nu):
+        u[i] = min(max(u[i] - lam * coll[i], lo[i]), hi[i])
     if integral:
         for i in range(3):
             v = z[nx + i] + dt * z[i]
@@ -336,3 +348,4 @@ class CtrlPack(NamedTuple):
     dt: float
     int_clip: float
     integral: bool
+    coll: np.ndarray

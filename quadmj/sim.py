@@ -330,7 +330,7 @@ def _packs(
     )  # fmt: skip
     ct = CtrlPack(
         ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L, z=ctrl.z, lo=ctrl._lo, hi=ctrl._hi, u=ctrl.u,
-        dt=float(ctrl.dt), int_clip=float(ctrl.int_clip), integral=bool(ctrl.integral),
+        dt=float(ctrl.dt), int_clip=float(ctrl.int_clip), integral=bool(ctrl.integral), coll=ctrl.coll,
     )  # fmt: skip
     for pack in (tr, ekf.pack, sn, ct, lg):
         for name, arr in zip(pack._fields, pack, strict=True):
@@ -849,6 +849,8 @@ def fly(
                                     )
                                 # The others can: the allocation re-solved without it, from the next step on.
                                 drop = rotor_drop_map(plant, loss.index)
+                                coll = np.maximum(drop @ plant.hover_ctrl, 0.0)  # the working rotors' collective
+                                ctrl.coll[:] = coll / max(float(coll.max()), 1e-12)
                                 seg = _without_rotor(seg, drop, plant, m_done)
                                 ct = packs[3]._replace(ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L)
                                 packs = (*packs[:3], ct, packs[4])

@@ -17,8 +17,9 @@ inertia's scale). Healthy rotors read 0.9-1.13 over the shipped fault campaign (
 faults; helix B, os4), a rotor at 65 % reads 0.61; a rotor at 0 % reads 0.0 ± 0.03 in the first 50 ms window
 after it fails. A rotor is **lost** when its effectiveness stays below :data:`LOST_BELOW` for
 :data:`CONFIRM` windows in a row while it is being asked for a real thrust (above :data:`ASKED_MIN` of its
-range: a rotor commanded near zero says nothing) and every other asked rotor reads in :data:`OTHERS_OK` (a
-diverging flight, where every column is garbage, is not a rotor loss).
+range: a rotor commanded near zero says nothing), every other asked rotor reads in :data:`OTHERS_OK`, and at
+most :data:`SATURATED_MAX` of the window's commands sit at a limit (a diverging flight, where every column is
+garbage and the commands saturate, is not a rotor loss).
 
 With the full-state suite (the seed's: no IMU) the measured wrench comes from the measured state instead: the
 body rates and the central difference of the world velocity.
@@ -44,6 +45,7 @@ LOST_BELOW = 0.3  # effectiveness below which a rotor is taken for lost
 CONFIRM = 2  # consecutive windows
 ASKED_MIN = 0.1  # a rotor says something only when asked for this fraction of its thrust range
 OTHERS_OK = (0.5, 1.6)  # the other asked rotors' effectiveness for the verdict to stand
+SATURATED_MAX = 0.1  # a window with more of its commands at a limit gives no verdict (a flight going wrong)
 
 
 @dataclass(frozen=True)
@@ -109,6 +111,13 @@ class RotorMonitor:
             return None
         self.last = s
         p = self.plant
+        # Commands at their limits: the controller is fighting something (or diverging), the fit says nothing.
+        # Measured: a 90 % rotor during a mocap outage, diverging, read one rotor below 0.3 only in windows
+        # with 75-95 % of the commands saturated; a rotor at 0 % is found before any command saturates.
+        sat = float(np.mean((ctrl >= p.ctrl_max - 1e-9) | (ctrl <= p.ctrl_min + 1e-9)))
+        if sat > SATURATED_MAX:
+            self._low[:] = 0
+            return None
         thrust = p.rotor_thrust(p.ctrl_force(est, ctrl))  # (n, n_rotors) [N]: what each rotor is asked for
         lo, hi = p.thrust_min, p.thrust_max
         asked = thrust.mean(axis=0) > lo + ASKED_MIN * (hi - lo)
@@ -235,6 +244,11 @@ def effectiveness_rows(
             Atb[a] += s_
     scale = 0.0
     for a in range(nr):
+        if not np.isfinite(Atb[a]):
+            return False  # a non-finite row (a flight diverging): no verdict
+        for c in range(nr):
+            if not np.isfinite(AtA[a, c]):
+                return False
         scale = max(scale, AtA[a, a])
     if scale <= 0.0:
         return False

@@ -207,7 +207,9 @@ def test_sweep_cli_end_to_end(tmp_path, capsys, dask_client) -> None:
     rows = {(r["fault"], r["seed"]): r for r in table}
     assert all(rows[("none", s)]["status"] == "ok" for s in range(3))
     lost = [rows[("rotor:0@0.5x0", s)] for s in range(3)]
-    assert all(r["status"] == "diverged" and "diverge_distance" in r["error"] for r in lost)
+    # A dead rotor on a quadrotor: found by the rotor monitor and ended as rotor_lost (it used to fly on until the
+    # tracking error passed run.diverge_distance)
+    assert all(r["status"] == "rotor_lost" and "lost: its effectiveness" in r["error"] for r in lost)
     meta = json.loads((out / "meta.json").read_text())
     assert meta["status"] == "ok" and meta["seeds"] == [0, 1, 2]
     arm = next(a for a in meta["faults"] if a["fault"] == "rotor:0@0.5x0")
