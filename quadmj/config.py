@@ -263,6 +263,8 @@ class LQRConfig:
     rotor_max_frac: float = num(1.0, gt=0)  # rotor-state deviation as a fraction of the thrust range
     input_max_frac: float = num(0.25, gt=0)  # input deviation as a fraction of the thrust range
     integral: bool = True  # integral action on position (removes the seed's steady z error)
+    # with ekf.disturbance: the learned wrench cancelled on the trim (feed-forward) instead of left to the integral
+    disturbance_ff: bool = True
     int_max: float = num(0.02, gt=0, unit="m s")  # [m s] Bryson scale of the position integral
     int_clip: float = num(0.5, ge=0, unit="m s")  # anti-windup clip on the integral [m s]
     riccati: Riccati = Riccati.DISCRETE

@@ -23,7 +23,7 @@ from quadmj import mjc
 from quadmj.estimation.stages import EkfPack, ekf_predict, ekf_update
 from quadmj.faults import MocapMode
 from quadmj.jitcache import njit
-from quadmj.lqr import CtrlPack, lqr_control
+from quadmj.lqr import CtrlPack, disturbance_ff, lqr_control
 from quadmj.plant.compiled import apply_drag, get_state, state_add, state_diff
 from quadmj.sensors import SensorI, SensorPack, SuiteCode, imu_mocap_measure, mocap_delay
 
@@ -176,7 +176,10 @@ def fly_chunk(
         # 3. control from the estimate
         kr = min(j, nref - 1)
         state_diff(e.mptr, e.x, ct.ref_state[kr], nq, nv, dxc)
-        lqr_control(ct.L[kr], ct.z, ct.u_ref[kr], ct.lo, ct.hi, nx, ct.dt, ct.int_clip, ct.integral, ct.u, ct.coll)
+        if ct.Kff.shape[1] == 6:  # the learned wrench fed forward on the trim (lqr.disturbance_ff)
+            disturbance_ff(ct.Kff, e.x[qa + 3 : qa + 7], e.dist, ct.u_ff)
+        lqr_control(ct.L[kr], ct.z, ct.u_ref[kr], ct.lo, ct.hi, nx, ct.dt, ct.int_clip, ct.integral, ct.u, ct.coll,
+                    ct.u_ff)  # fmt: skip
         # 4. truth advances with noisy commands; the estimator predicts with what was sent
         for i in range(nu_):
             tr.ctrl[i] = min(max(ct.u[i] + tr.u_noise[j, i], tr.lo[i]), tr.hi[i])

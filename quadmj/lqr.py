@@ -282,6 +282,9 @@ class TrackingController:
         self._hi = plant.ctrl_max
         self.u = np.empty(plant.nu)
         self.coll = np.zeros(plant.nu)  # desaturation direction (lqr_control): set after a rotor loss
+        # The learned wrench fed forward (set by the flight when the EKF estimates one): (nu, 6), else (nu, 0).
+        self.Kff = np.zeros((plant.nu, 0))
+        self.u_ff = np.zeros(plant.nu)
         self.load(segment)
 
     def load(self, segment) -> None:
@@ -293,14 +296,21 @@ class TrackingController:
         """Zero the integral."""
         self.z[:] = 0.0
 
-    def __call__(self, k: int, x_hat: np.ndarray) -> np.ndarray:
-        """Actuator controls at step ``k`` (within the loaded segment) from the estimate ``x_hat`` (full state)."""
+    def __call__(self, k: int, x_hat: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
+        """Actuator controls at step ``k`` (within the loaded segment) from the estimate ``x_hat`` (full state).
+
+        ``dist``: the filter's parameter states (its learned wrench first), fed forward when :attr:`Kff` is set.
+        """
         seg = self.segment
         j = min(k - seg.k0, len(seg.L) - 1)
         self.plant.diff(x_hat, seg.ref.state[j], out=self._dx)
+        if self.Kff.shape[1] == 6 and dist is not None:
+            qa = self.plant.qpos_adr
+            disturbance_ff(self.Kff, np.ascontiguousarray(x_hat[qa + 3 : qa + 7]), np.asarray(dist, dtype=float),
+                           self.u_ff)  # fmt: skip
         lqr_control(
             seg.L[j], self.z, seg.ref.u[j], self._lo, self._hi, self.plant.nx, self.dt, self.int_clip, self.integral,
-            self.u, self.coll,
+            self.u, self.coll, self.u_ff,
         )  # fmt: skip
         return self.u
 
@@ -309,9 +319,11 @@ class TrackingController:
 @njit
 def lqr_control(
     L: np.ndarray, z: np.ndarray, u_ref: np.ndarray, lo: np.ndarray, hi: np.ndarray, nx: int, dt: float,
-    int_clip: float, integral: bool, u: np.ndarray, coll: np.ndarray,
+    int_clip: float, integral: bool, u: np.ndarray, coll: np.ndarray, u_ff: np.ndarray,
 ) -> None:  # fmt: skip
-    """``u = clip(u_ref + L z)``; then the position integral ``xi += dt dp`` (anti-windup clipped), in place.
+    """``u = clip(u_ref + u_ff + L z)``; then the position integral ``xi += dt dp`` (anti-windup clipped), in place.
+
+    ``u_ff`` (nu,): a feed-forward on the trim (the learned disturbance cancelled: :func:`disturbance_ff`), or zeros.
 
     ``coll`` (nu,): a collective direction in control space, or zeros. When not zero and a control would pass
     its upper limit, the whole command first moves down along ``coll`` until none does (the torques keep their
@@ -319,7 +331,7 @@ def lqr_control(
     """
     nu, nz = L.shape
     for i in range(nu):
-        s = u_ref[i]
+        s = u_ref[i] + u_ff[i]
         for j in range(nz):
             s += L[i, j] * z[j]
         u[i] = s
@@ -333,6 +345,38 @@ def lqr_control(
         for i in range(3):
             v = z[nx + i] + dt * z[i]
             z[nx + i] = min(max(v, -int_clip), int_clip)
+
+
+@njit
+def disturbance_ff(Kff: np.ndarray, q: np.ndarray, d: np.ndarray, out: np.ndarray) -> None:
+    """The controls that cancel an estimated wrench ``d = [f_W; tau_B]`` at the CoM: ``Kff [-R^T f_W; -tau_B]``.
+
+    ``Kff`` (nu, 6): the least-norm inverse of the actuators' body wrench map (:attr:`Plant.wrench_map`, about the
+    CoM); ``q`` the estimate's attitude (w, x, y, z). What the actuators cannot give along the body (a
+    quadrotor's lateral force) is left to the feedback and the integral.
+    """
+    w, x, y, zq = q[0], q[1], q[2], q[3]
+    n = np.sqrt(w * w + x * x + y * y + zq * zq)
+    w, x, y, zq = w / n, x / n, y / n, zq / n
+    R = np.empty((3, 3))
+    R[0, 0] = 1 - 2 * (y * y + zq * zq)
+    R[0, 1] = 2 * (x * y - w * zq)
+    R[0, 2] = 2 * (x * zq + w * y)
+    R[1, 0] = 2 * (x * y + w * zq)
+    R[1, 1] = 1 - 2 * (x * x + zq * zq)
+    R[1, 2] = 2 * (y * zq - w * x)
+    R[2, 0] = 2 * (x * zq - w * y)
+    R[2, 1] = 2 * (y * zq + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+    b = np.empty(6)
+    for i in range(3):
+        b[i] = -(R[0, i] * d[0] + R[1, i] * d[1] + R[2, i] * d[2])
+        b[3 + i] = -d[3 + i]
+    for i in range(out.shape[0]):
+        s = 0.0
+        for j in range(6):
+            s += Kff[i, j] * b[j]
+        out[i] = s
 
 
 class CtrlPack(NamedTuple):
@@ -349,3 +393,5 @@ class CtrlPack(NamedTuple):
     int_clip: float
     integral: bool
     coll: np.ndarray
+    Kff: np.ndarray  # (nu, 6) the learned wrench fed forward (disturbance_ff), or (nu, 0): none
+    u_ff: np.ndarray  # (nu,) its controls this step

@@ -331,6 +331,7 @@ def _packs(
     ct = CtrlPack(
         ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L, z=ctrl.z, lo=ctrl._lo, hi=ctrl._hi, u=ctrl.u,
         dt=float(ctrl.dt), int_clip=float(ctrl.int_clip), integral=bool(ctrl.integral), coll=ctrl.coll,
+        Kff=ctrl.Kff, u_ff=ctrl.u_ff,
     )  # fmt: skip
     for pack in (tr, ekf.pack, sn, ct, lg):
         for name, arr in zip(pack._fields, pack, strict=True):
@@ -451,6 +452,8 @@ def flight_parts(setup: FlightSetup, n_first: int | None = None) -> FlightParts:
         x_hat0 = plant.add(x0, dx)
     ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub)
     ctrl = TrackingController(plant, setup.first, cfg.lqr.integral, cfg.lqr.int_clip)
+    if cfg.lqr.disturbance_ff and ekf.n_dist == 6:  # the learned wrench fed forward on the trim
+        ctrl.Kff = np.ascontiguousarray(np.linalg.pinv(plant.wrench_map))
 
     # --- noise, one stream per source. Force and torque disturbances are one world-frame wrench per step
     # (the torque noise is isotropic, so its world-frame draw has the body-frame distribution the EKF assumes).

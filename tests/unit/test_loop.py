@@ -67,7 +67,7 @@ def _python_loop(setup) -> dict:
             if meas.has_mocap:
                 _, meas.mocap_pos[:], meas.mocap_quat[:] = in_transit.popleft()
         st = ekf.update(meas)
-        u = ctrl(k, ekf.x).copy()
+        u = ctrl(k, ekf.x, ekf.dist).copy()
         d.ctrl[:] = np.clip(u + un[k], truth.thrust_min, truth.thrust_max)
         mujoco.mj_forwardSkip(tm, d, mujoco.mjtStage.mjSTAGE_VEL, 1)
         truth.get_state(d, log["state"][k])
