@@ -41,7 +41,8 @@ from quadmj.lqr import bryson_weights, dare_gain, riccati_backward, riccati_ode
 from quadmj.plant import Plant
 from quadmj.reference import Reference, ReferenceSource
 
-__all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_references"]
+__all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_references", "owned", "blank_segment",
+           "write_rows", "remap_controls"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -423,3 +424,52 @@ class SegmentFeed:
                     break
             self._thread.join(timeout=30)
             self._thread = None
+
+
+def owned(seg: Segment) -> Segment:
+    """A segment with its own row arrays (take-overs write into them; the window's cache stays as it was)."""
+    r = seg.ref
+    ref = Reference(t=r.t.copy(), dt=r.dt, state=r.state.copy(), u=r.u.copy(), acc=r.acc.copy(), tilt=r.tilt.copy(),
+                    kind=r.kind, params=r.params, residual=r.residual)  # fmt: skip
+    return Segment(seg.k0, seg.k1, ref, seg.L.copy(), seg.window_end, seg.spectral_radius, seg.compute_s)
+
+
+def blank_segment(plant: Plant, source: ReferenceSource, integral: bool, k0: int, k1: int) -> Segment:
+    """A segment of steps ``k0 .. k1-1`` whose rows are all to come from elsewhere (NaN until written)."""
+    n, dt = k1 - k0, source.dt
+    nz = plant.nx + (3 if integral else 0)
+    ref = Reference(t=dt * np.arange(k0, k1), dt=dt, state=np.full((n, plant.ns), np.nan),
+                    u=np.full((n, plant.nu), np.nan), acc=np.full((n, 3), np.nan), tilt=np.full(n, np.nan),
+                    kind=source.flat.kind, params=source.flat.params, residual=0.0)  # fmt: skip
+    return Segment(k0, k1, ref, np.full((n, plant.nu, nz), np.nan), k1, np.zeros(1), 0.0)
+
+
+def write_rows(seg: Segment, src: Segment) -> None:
+    """Copy ``src``'s rows and gains into ``seg`` (in place: the compiled loop's views see them)."""
+    j0, j1 = src.k0 - seg.k0, src.k1 - seg.k0
+    if not (0 <= j0 < j1 <= seg.k1 - seg.k0):
+        raise ValueError(f"take-over rows {src.k0}..{src.k1} outside the segment {seg.k0}..{seg.k1}")
+    seg.ref.state[j0:j1] = src.ref.state
+    seg.ref.u[j0:j1] = src.ref.u
+    seg.ref.acc[j0:j1] = src.ref.acc
+    seg.ref.tilt[j0:j1] = src.ref.tilt
+    seg.L[j0:j1] = src.L
+
+
+def remap_controls(seg: Segment, P: np.ndarray, plant: Plant, j0: int) -> Segment:
+    """A copy of ``seg`` whose rows ``j0..`` command ``P u`` (a re-allocation, e.g. without a lost rotor).
+
+    Gains ``P L``, feed-forward ``P u_ref``, the reference activations mapped alike.
+    """
+    L = seg.L.copy()
+    L[j0:] = np.einsum("ab,kbz->kaz", P, L[j0:])
+    u = seg.ref.u.copy()
+    u[j0:] = u[j0:] @ P.T
+    st = seg.ref.state.copy()
+    if plant.na:
+        a0 = plant.model.nq + plant.model.nv
+        full = np.zeros((len(st) - j0, plant.nu))
+        full[:, plant.act_ids] = st[j0:, a0:]
+        st[j0:, a0:] = (full @ P.T)[:, plant.act_ids]
+    ref = dataclasses.replace(seg.ref, u=np.ascontiguousarray(u), state=np.ascontiguousarray(st))
+    return dataclasses.replace(seg, L=np.ascontiguousarray(L), ref=ref)

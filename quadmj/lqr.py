@@ -32,6 +32,7 @@ from quadmj.config import LQRConfig
 from quadmj.errors import ConfigError
 from quadmj.jitcache import njit
 from quadmj.plant import Plant
+from quadmj.plant.compiled import quat_to_mat
 
 __all__ = [
     "bryson_weights",
@@ -355,19 +356,8 @@ def disturbance_ff(Kff: np.ndarray, q: np.ndarray, d: np.ndarray, out: np.ndarra
     CoM); ``q`` the estimate's attitude (w, x, y, z). What the actuators cannot give along the body (a
     quadrotor's lateral force) is left to the feedback and the integral.
     """
-    w, x, y, zq = q[0], q[1], q[2], q[3]
-    n = np.sqrt(w * w + x * x + y * y + zq * zq)
-    w, x, y, zq = w / n, x / n, y / n, zq / n
     R = np.empty((3, 3))
-    R[0, 0] = 1 - 2 * (y * y + zq * zq)
-    R[0, 1] = 2 * (x * y - w * zq)
-    R[0, 2] = 2 * (x * zq + w * y)
-    R[1, 0] = 2 * (x * y + w * zq)
-    R[1, 1] = 1 - 2 * (x * x + zq * zq)
-    R[1, 2] = 2 * (y * zq - w * x)
-    R[2, 0] = 2 * (x * zq - w * y)
-    R[2, 1] = 2 * (y * zq + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
+    quat_to_mat(q, R)  # the estimate's quaternion is kept unit by the filter
     b = np.empty(6)
     for i in range(3):
         b[i] = -(R[0, i] * d[0] + R[1, i] * d[1] + R[2, i] * d[2])

@@ -41,7 +41,17 @@ from quadmj.config import Horizon, ReferenceKind, ScenarioConfig, SensorSuite, t
 from quadmj.errors import ConfigError, DivergenceError, QuadmjError, RotorLost
 from quadmj.estimation import EKF, process_sigmas
 from quadmj.faults import FaultSchedule
-from quadmj.gain_window import GainWindow, Segment, SegmentFeed, join_references, segment_bounds
+from quadmj.gain_window import (
+    GainWindow,
+    Segment,
+    SegmentFeed,
+    blank_segment,
+    join_references,
+    owned,
+    remap_controls,
+    segment_bounds,
+    write_rows,
+)
 from quadmj.jitcache import table
 from quadmj.linearize import check_controllable
 from quadmj.loop import DIV_BADQACC, DIV_NONFINITE, DIV_OK, LogPack, TruthI, TruthPack, fly_chunk
@@ -50,7 +60,7 @@ from quadmj.metrics import MetricsAccumulator
 from quadmj.mjc import timers_off
 from quadmj.plant import Plant
 from quadmj.plant.compiled import state_diff_rows
-from quadmj.reference import Reference, ReferenceSource, flat_outputs
+from quadmj.reference import ReferenceSource, flat_outputs
 from quadmj.runlog import RunDir, git_commit, versions
 from quadmj.sensors import NoiseStreams, SensorI, SensorModel, SensorPack, SuiteCode
 from quadmj.telemetry import Frame, Observer
@@ -209,6 +219,8 @@ def prepare(
     if full:  # the whole schedule is held in memory: refuse before work
         check_flight(cfg.run.duration, cfg.run.control_dt, plant.nx)
     if cfg.reference.kind == ReferenceKind.PLAN and plan is None:  # a scenario's plan: from its config
+        from quadmj.cli.planner import scenario_plan
+
         plan = scenario_plan(plant, cfg)
     if cfg.reference.kind == ReferenceKind.MINSNAP and plan is None:
         raise ConfigError("reference kind 'minsnap' needs a plan (quadmj fly convex --objective minsnap builds one)")
@@ -225,7 +237,11 @@ def prepare(
                         progress=cb)  # fmt: skip
     # A short first segment: the work before take-off is small, and the worker is ahead from the start.
     seg, seg0 = (max(1, int(round(s / dt))) for s in (SEGMENT_S, FIRST_SEGMENT_S))
-    guide = _guide(plant, cfg, source, plan, nsub) if cfg.guidance.replan_hz > 0 else None
+    guide = None
+    if cfg.guidance.replan_hz > 0:
+        from quadmj.guidance.inflight import InFlightGuidance
+
+        guide = InFlightGuidance.for_flight(plant, cfg, source, plan, nsub)
     if guide is not None:  # segments start at take-over steps (offset + j period), so a take-over never straddles two
         o, P = guide.period + guide.latency, guide.period
         seg0 = o + P * max(0, -(-(seg0 - o) // P))
@@ -233,41 +249,6 @@ def prepare(
     bounds = segment_bounds(source.n, seg, first=seg0)
     first = window.segment(*bounds[0])
     return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0, guide)
-
-
-def scenario_plan(plant: Plant, cfg: ScenarioConfig):
-    """The convex plan of a scenario with ``reference.kind = "plan"``.
-
-    From ``reference.position`` to ``reference.goal`` in ``reference.move_time``, objective ``guidance.objective``,
-    at the limits the LQG can follow (:meth:`~quadmj.guidance.limits.Limits.for_flight`), as ``fly convex`` plans.
-    """
-    from quadmj.cli.planner import flight_plan
-
-    ref = cfg.reference
-    if ref.move_time + 0.5 > cfg.run.duration + 1e-9:
-        raise ConfigError(
-            f"reference.move_time = {ref.move_time:g} s: run.duration = {cfg.run.duration:g} s must leave 0.5 s after "
-            "it (the goal is checked then)"
-        )
-    g = cfg.guidance
-    return flight_plan(plant, np.array(ref.position), np.array(ref.goal), ref.move_time, g.objective, g.obstacles,
-                       g.keepout_margin)  # fmt: skip
-
-
-def _guide(plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: object | None, nsub: int):
-    """The in-flight re-planner of a plan flight (``guidance.replan_hz > 0``), or a ConfigError saying why not."""
-    from quadmj.guidance.inflight import InFlightGuidance
-    from quadmj.guidance.limits import Limits
-    from quadmj.guidance.plan import Plan
-
-    if cfg.reference.kind != ReferenceKind.PLAN or not isinstance(plan, Plan):
-        raise ConfigError("guidance.replan_hz > 0 re-plans a convex plan in flight: fly it with quadmj fly convex")
-    if plan.objective not in ("energy", "fuel"):
-        raise ConfigError(f"guidance.replan_hz re-plans energy and fuel plans, not {plan.objective!r}")
-    if getattr(plan, "obstacles", None) and not cfg.guidance.obstacles:
-        raise ConfigError("guidance.replan_hz: the plan avoids keep-out zones; name them in guidance.obstacles so "
-                          "that re-plans avoid them too")  # fmt: skip
-    return InFlightGuidance(plant, cfg, source, plan, Limits.for_flight(plant), nsub)
 
 
 _CHUNK = 250  # control steps per compiled stretch (0.5 s at 500 Hz): Ctrl-C and progress stay responsive
@@ -520,123 +501,6 @@ def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: flo
     return c
 
 
-GOAL_CHECK_S = 0.5  # goal_err_m: distance from the goal this long after the plan's deadline [s]
-
-
-def _clearance_metrics(cfg: ScenarioConfig, pos: np.ndarray, dt: float) -> dict:
-    """``min_clearance_m``: the true body origin's least distance from the world's keep-outs [m].
-
-    The keep-outs are ``guidance.obstacles`` (a moving sphere where it is at each step); negative: the body origin
-    entered one (``keepout_entered``).
-    """
-    from quadmj.guidance.obstacles import MovingSphere, parse_obstacle
-
-    ok = np.all(np.isfinite(pos), axis=1)
-    p, t = pos[ok], dt * np.flatnonzero(ok)
-    best, when = np.inf, None
-    for spec in cfg.guidance.obstacles:
-        o = parse_obstacle(spec)
-        c = o.clearance_at(p, t) if isinstance(o, MovingSphere) else o.clearance(p)
-        if len(c) and float(c.min()) < best:
-            best, when = float(c.min()), float(t[int(np.argmin(c))])
-    if when is None:
-        return {"min_clearance_m": None, "min_clearance_t_s": None, "keepout_entered": None}
-    return {"min_clearance_m": best, "min_clearance_t_s": when, "keepout_entered": bool(best < 0)}
-
-
-def _goal_metrics(setup: FlightSetup, guide, pos: np.ndarray, n_rows: int) -> dict:
-    """``goal_err_m``: the true position's distance from the goal at its deadline + GOAL_CHECK_S.
-
-    The goal and deadline are the plan's, or the re-planner's at the end (a moved goal, a moved deadline).
-    """
-    plan = setup.plan
-    goal = np.asarray(plan.r[-1] if guide is None else guide.goal, dtype=float)
-    deadline = float(guide.t_goal if guide is not None else plan.tf)
-    k = int(round((deadline + GOAL_CHECK_S) / setup.source.dt))
-    err = float(np.linalg.norm(pos[k] - goal)) if k < n_rows and np.all(np.isfinite(pos[k])) else None
-    final = float(np.linalg.norm(pos[n_rows - 1] - goal)) if n_rows else None
-    return {"goal_err_m": err, "goal_check_s": deadline + GOAL_CHECK_S, "final_goal_err_m": final}
-
-
-def _owned(seg: Segment) -> Segment:
-    """A segment with its own row arrays (take-overs write into them; the window's cache stays as it was)."""
-    r = seg.ref
-    ref = Reference(t=r.t.copy(), dt=r.dt, state=r.state.copy(), u=r.u.copy(), acc=r.acc.copy(), tilt=r.tilt.copy(),
-                    kind=r.kind, params=r.params, residual=r.residual)  # fmt: skip
-    return Segment(seg.k0, seg.k1, ref, seg.L.copy(), seg.window_end, seg.spectral_radius, seg.compute_s)
-
-
-def _blank(setup: FlightSetup, k0: int, k1: int) -> Segment:
-    """A segment whose rows are all to come from take-overs (NaN until written)."""
-    p, n, dt = setup.plant, k1 - k0, setup.source.dt
-    nz = p.nx + (3 if setup.cfg.lqr.integral else 0)
-    ref = Reference(t=dt * np.arange(k0, k1), dt=dt, state=np.full((n, p.ns), np.nan), u=np.full((n, p.nu), np.nan),
-                    acc=np.full((n, 3), np.nan), tilt=np.full(n, np.nan), kind=setup.source.flat.kind,
-                    params=setup.source.flat.params, residual=0.0)  # fmt: skip
-    return Segment(k0, k1, ref, np.full((n, p.nu, nz), np.nan), k1, np.zeros(1), 0.0)
-
-
-def _write_rows(seg: Segment, src: Segment) -> None:
-    """Copy ``src``'s rows and gains into ``seg`` (in place: the compiled loop's views see them)."""
-    j0, j1 = src.k0 - seg.k0, src.k1 - seg.k0
-    if not (0 <= j0 < j1 <= seg.k1 - seg.k0):
-        raise ValueError(f"take-over rows {src.k0}..{src.k1} outside the segment {seg.k0}..{seg.k1}")
-    seg.ref.state[j0:j1] = src.ref.state
-    seg.ref.u[j0:j1] = src.ref.u
-    seg.ref.acc[j0:j1] = src.ref.acc
-    seg.ref.tilt[j0:j1] = src.ref.tilt
-    seg.L[j0:j1] = src.L
-
-
-def rotor_drop_map(plant: Plant, rotor: int) -> np.ndarray:
-    """(nu, nu) re-allocation without rotor ``rotor`` (its index among :attr:`Plant.rotors`).
-
-    ``P u`` gives the same thrust and torques as ``u`` (:attr:`Plant.mixer` rows) from the other actuators, the
-    lost one commanded 0 (the least-norm controls that do).
-    """
-    M = plant.mixer
-    col = plant.rotors[rotor].actuator_id
-    Mr = M.copy()
-    Mr[:, col] = 0.0
-    return np.linalg.pinv(Mr) @ M
-
-
-def _without_rotor(seg: Segment, P: np.ndarray, plant: Plant, j0: int) -> Segment:
-    """A copy of ``seg`` whose rows ``j0..`` command ``P u``: the lost rotor's share re-allocated to the others.
-
-    Gains ``P L``, feed-forward ``P u_ref``, reference activations mapped alike (the flight goes on).
-    """
-    import dataclasses
-
-    L = seg.L.copy()
-    L[j0:] = np.einsum("ab,kbz->kaz", P, L[j0:])
-    u = seg.ref.u.copy()
-    u[j0:] = u[j0:] @ P.T
-    st = seg.ref.state.copy()
-    if plant.na:
-        a0 = plant.model.nq + plant.model.nv
-        full = np.zeros((len(st) - j0, plant.nu))
-        full[:, plant.act_ids] = st[j0:, a0:]
-        st[j0:, a0:] = (full @ P.T)[:, plant.act_ids]
-    ref = dataclasses.replace(seg.ref, u=np.ascontiguousarray(u), state=np.ascontiguousarray(st))
-    return dataclasses.replace(seg, L=np.ascontiguousarray(L), ref=ref)
-
-
-def _replan_event(to, log, observers: Sequence[Observer]) -> None:
-    """A take-over to ``replans.jsonl`` (with its plan) and to the observers that listen (``replan``)."""
-    import json
-
-    ev = to.event
-    if log is not None:
-        rec = {**ev, "plan": to.plan.to_dict() if to.plan is not None else None}
-        log.write(json.dumps(rec, default=float) + "\n")
-        log.flush()
-    for ob in observers:
-        fn = getattr(ob, "replan", None)
-        if fn is not None:
-            fn(ev, to.plan, to.t_start)
-
-
 def fly(
     setup: FlightSetup,
     observers: Sequence[Observer] = (),
@@ -709,7 +573,7 @@ def fly(
     chunk = _OBSERVED_CHUNK if observers else (_TIMED_CHUNK if timing else _CHUNK)
     monitor = None
     if cfg.ekf.rotor_monitor and len(plant.rotors) > 0:
-        from quadmj.estimation.rotor_monitor import RotorMonitor
+        from quadmj.estimation.rotor_monitor import RotorMonitor, drop_map
 
         monitor = RotorMonitor(plant, cfg.run.control_dt, imu=cfg.sensors.suite == SensorSuite.IMU_MOCAP)
         chunk = min(chunk, monitor.window)  # a window is checked as soon as it is flown
@@ -721,6 +585,8 @@ def fly(
     v_pos_est, v_quat_est = E[:, qa : qa + 3], E[:, qa + 3 : qa + 7]
     v_P, nan = P_hist[:, :3, :3], float("nan")
     guide = setup.guide.fresh() if setup.guide is not None else None  # per flight: a sweep re-uses the setup
+    if guide is not None:
+        from quadmj.guidance.inflight import log_takeover
     if guide is not None:  # a viewer that moves the goal (a drag) gets the re-planner; re-planning then lasts
         for ob in observers:
             attach = getattr(ob, "attach_guidance", None)
@@ -734,7 +600,7 @@ def fly(
     replan_log = None
     if guide is not None and run_dir is not None:
         replan_log = open(run_dir.path / "replans.jsonl", "w", encoding="utf-8")  # noqa: SIM115 - closed below
-    seg = _owned(setup.first) if guide is not None else setup.first
+    seg = owned(setup.first) if guide is not None else setup.first
     m_done = 0  # rows of the current segment flown
     pos_goal = np.full((N, 3), np.nan) if setup.plan is not None and hasattr(setup.plan, "r") else None
 
@@ -762,12 +628,12 @@ def fly(
             for i_seg in range(len(bounds)):
                 if i_seg > 0:
                     if feed is not None:
-                        seg = feed.get() if guide is None else _owned(feed.get())
+                        seg = feed.get() if guide is None else owned(feed.get())
                     else:  # re-planning: every row of this segment comes from take-overs
-                        seg = _blank(setup, *bounds[i_seg])
+                        seg = blank_segment(plant, setup.source, cfg.lqr.integral, *bounds[i_seg])
                     parts.draw(seg.k1 - seg.k0)
                     if drop is not None:  # a rotor lost earlier: this segment re-allocated too
-                        seg = _without_rotor(seg, drop, plant, 0)
+                        seg = remap_controls(seg, drop, plant, 0)
                     ctrl.load(seg)
                     packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise,
                                    parts.u_noise, lg, stuck)  # fmt: skip
@@ -783,16 +649,16 @@ def fly(
                     if not guide_done and guide.next_stop(k) == k:
                         to, done = guide.at_step(k, ekf.x, ctrl.u, seg.ref.state[k - k0])
                         if to is not None:
-                            _write_rows(seg, to.seg)
+                            write_rows(seg, to.seg)
                             rho_max = max(rho_max, float(to.seg.spectral_radius.max()))
                             resid_max = max(resid_max, to.seg.ref.residual)
                             if to.event["status"] != "idle":
-                                _replan_event(to, replan_log, observers)
+                                log_takeover(to, replan_log, observers)
                         if done:  # the plan in force is flown out: rows from the window again
                             guide_done = True
                             k_w = to.seg.k1 if to is not None else k
                             if k_w < seg.k1:
-                                _write_rows(seg, guide.rest(k_w, seg.k1))
+                                write_rows(seg, guide.rest(k_w, seg.k1))
                             guide.close()
                             if i_seg + 1 < len(bounds):
                                 setup.window.replace(seg.k1, setup.source.replaced(guide.flat_in_force()))
@@ -851,10 +717,10 @@ def fly(
                                         "the other rotors cannot control the vehicle"
                                     )
                                 # The others can: the allocation re-solved without it, from the next step on.
-                                drop = rotor_drop_map(plant, loss.index)
+                                drop = drop_map(plant, loss.index)
                                 coll = np.maximum(drop @ plant.hover_ctrl, 0.0)  # the working rotors' collective
                                 ctrl.coll[:] = coll / max(float(coll.max()), 1e-12)
-                                seg = _without_rotor(seg, drop, plant, m_done)
+                                seg = remap_controls(seg, drop, plant, m_done)
                                 ct = packs[3]._replace(ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L)
                                 packs = (*packs[:3], ct, packs[4])
                                 ctrl.load(seg)
@@ -904,9 +770,13 @@ def fly(
     metrics["window_us_per_step"] = sum(f.compute_s for f in feeds) / steps * 1e6
     metrics["window_wait_s"] = sum(f.wait_s for f in feeds)
     if pos_goal is not None:
-        metrics.update(_goal_metrics(setup, guide, pos_goal, n_rows))
+        from quadmj.guidance.inflight import goal_metrics
+
+        metrics.update(goal_metrics(setup.plan, guide, setup.source.dt, pos_goal, n_rows))
         if cfg.guidance.obstacles:
-            metrics.update(_clearance_metrics(cfg, pos_goal[:n_rows], cfg.run.control_dt))
+            from quadmj.guidance.obstacles import keepout_metrics
+
+            metrics.update(keepout_metrics(cfg.guidance.obstacles, pos_goal[:n_rows], cfg.run.control_dt))
     if guide is not None:
         metrics.update(guide.metrics())
     if rotor_loss is not None:  # the monitor's verdict, and how long after the scheduled rotor fault (truth)

@@ -299,7 +299,7 @@ def preflight(tasks: Sequence[FlightTask]) -> None:
         if key not in refs:
             plan = None
             if cfg.reference.kind == ReferenceKind.PLAN:  # a scenario's convex plan (built as prepare builds it)
-                from quadmj.sim import scenario_plan
+                from quadmj.cli.planner import scenario_plan
 
                 plan = scenario_plan(plant, cfg)
             build_reference(plant, flat_outputs(cfg.reference, plan), cfg.run.duration, cfg.run.control_dt,

@@ -19,6 +19,7 @@ from quadmj.errors import ConfigError
 from quadmj.guidance.defaults import DEFAULT_ALPHA, DEFAULT_NODES
 
 if TYPE_CHECKING:  # the planners import cvxpy: loaded when a plan is made, not when the CLI starts
+    from quadmj.config import ScenarioConfig
     from quadmj.guidance.lcvx import ConvexPlanner
     from quadmj.guidance.limits import Limits
     from quadmj.guidance.minsnap import MinSnap
@@ -29,7 +30,7 @@ if TYPE_CHECKING:  # the planners import cvxpy: loaded when a plan is made, not 
     from quadmj.plant import Plant
 
 __all__ = ["OBJECTIVES", "FLIGHT_OBJECTIVES", "make_planner", "make_plan", "flight_plan", "KEEPOUT_MARGIN_M",
-           "SCVX_NODES"]  # fmt: skip
+           "SCVX_NODES", "scenario_plan"]  # fmt: skip
 
 OBJECTIVES = ("energy", "fuel", "seed-fuel")  # solved by a cone program (quadmj plan --objective)
 FLIGHT_OBJECTIVES = (*OBJECTIVES, "minsnap")  # what quadmj fly convex --objective flies
@@ -135,3 +136,20 @@ def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy",
     obs = [planner_zone(parse_obstacle(o), margin=margin) for o in obstacles]  # a moving sphere as at take-off
     lim = Limits.from_plant(plant) if objective == "seed-fuel" else flyable
     return make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
+
+
+def scenario_plan(plant: Plant, cfg: ScenarioConfig) -> Plan:
+    """The convex plan of a scenario with ``reference.kind = "plan"``.
+
+    From ``reference.position`` to ``reference.goal`` in ``reference.move_time``, objective ``guidance.objective``,
+    at the limits the LQG can follow (:meth:`~quadmj.guidance.limits.Limits.for_flight`), as ``fly convex`` plans.
+    """
+    ref = cfg.reference
+    if ref.move_time + 0.5 > cfg.run.duration + 1e-9:
+        raise ConfigError(
+            f"reference.move_time = {ref.move_time:g} s: run.duration = {cfg.run.duration:g} s must leave 0.5 s after "
+            "it (the goal is checked then)"
+        )
+    g = cfg.guidance
+    return flight_plan(plant, np.array(ref.position), np.array(ref.goal), ref.move_time, g.objective, g.obstacles,
+                       g.keepout_margin)  # fmt: skip

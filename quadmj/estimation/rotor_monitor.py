@@ -36,8 +36,9 @@ import numpy as np
 
 from quadmj.jitcache import njit
 from quadmj.plant import Plant
+from quadmj.plant.compiled import quat_to_mat
 
-__all__ = ["RotorMonitor", "RotorLoss", "LOST_BELOW", "CONFIRM", "WINDOW_S"]
+__all__ = ["RotorMonitor", "RotorLoss", "drop_map", "LOST_BELOW", "CONFIRM", "WINDOW_S"]
 
 WINDOW_S = 0.05  # a check's window of control steps [s]
 STRIDE_S = 0.01  # central-difference half-width for the angular acceleration [s]
@@ -175,18 +176,7 @@ def effectiveness_rows(
     Jw = np.zeros(3)
     col = np.zeros((6, nr))
     for k in range(h, n - h):
-        qw, qx, qy, qz = est[k, qa + 3], est[k, qa + 4], est[k, qa + 5], est[k, qa + 6]
-        qn = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-        R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
-        R[0, 1] = 2 * (qx * qy - qw * qz)
-        R[0, 2] = 2 * (qx * qz + qw * qy)
-        R[1, 0] = 2 * (qx * qy + qw * qz)
-        R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
-        R[1, 2] = 2 * (qy * qz - qw * qx)
-        R[2, 0] = 2 * (qx * qz - qw * qy)
-        R[2, 1] = 2 * (qy * qz + qw * qx)
-        R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+        quat_to_mat(est[k, qa + 3 : qa + 7], R)  # the estimate's quaternion is kept unit by the filter
         for i in range(3):
             if imu:
                 w[i] = meas[k, i]
@@ -260,3 +250,15 @@ def effectiveness_rows(
             return False
         out[a] = sol[a]
     return True
+
+
+def drop_map(plant: Plant, rotor: int) -> np.ndarray:
+    """(nu, nu) re-allocation without rotor ``rotor`` (its index among :attr:`Plant.rotors`).
+
+    ``P u`` gives the same thrust and torques as ``u`` (:attr:`Plant.mixer` rows) from the other actuators, the
+    lost one commanded 0 (the least-norm controls that do); :func:`quadmj.gain_window.remap_controls` applies it.
+    """
+    M = plant.mixer
+    Mr = M.copy()
+    Mr[:, plant.rotors[rotor].actuator_id] = 0.0
+    return np.linalg.pinv(Mr) @ M

@@ -54,7 +54,8 @@ from quadmj.guidance.plan import Plan
 from quadmj.plant import Plant
 from quadmj.reference import FlatOutputs, ReferenceSource
 
-__all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate_thrust_acc", "EARLIEST_MAX_FACTOR"]
+__all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate_thrust_acc", "EARLIEST_MAX_FACTOR",
+           "goal_metrics", "log_takeover", "GOAL_CHECK_S"]  # fmt: skip
 
 EARLIEST_MAX_FACTOR = 4.0  # the free-final-time fallback looks up to this many times the time left
 MIN_NODES = 6  # the fewest knots of a re-plan (the thrust-change rows need a few)
@@ -237,6 +238,22 @@ class InFlightGuidance:
         self._inline: Takeover | None = None
         self.k_apply: int | None = None
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="quadmj-replan") if self.latency > 0 else None
+
+    @classmethod
+    def for_flight(cls, plant: Plant, cfg: ScenarioConfig, source: ReferenceSource, plan: object | None,
+                   nsub: int) -> InFlightGuidance:  # fmt: skip
+        """The re-planner of a plan flight (``guidance.replan_hz > 0``), or a ConfigError saying why not."""
+        from quadmj.config import ReferenceKind
+        from quadmj.errors import ConfigError
+
+        if cfg.reference.kind != ReferenceKind.PLAN or not isinstance(plan, Plan):
+            raise ConfigError("guidance.replan_hz > 0 re-plans a convex plan in flight: fly it with quadmj fly convex")
+        if plan.objective not in ("energy", "fuel"):
+            raise ConfigError(f"guidance.replan_hz re-plans energy and fuel plans, not {plan.objective!r}")
+        if getattr(plan, "obstacles", None) and not cfg.guidance.obstacles:
+            raise ConfigError("guidance.replan_hz: the plan avoids keep-out zones; name them in guidance.obstacles so "
+                              "that re-plans avoid them too")  # fmt: skip
+        return cls(plant, cfg, source, plan, Limits.for_flight(plant), nsub)
 
     def fresh(self) -> InFlightGuidance:
         """A re-planner for a new flight of the same setup (a sweep's next seed).
@@ -607,3 +624,38 @@ class InFlightGuidance:
             "goal_deadline_s": self.t_goal,
             "goal_changes": self.goal_changes,
         }
+
+
+GOAL_CHECK_S = 0.5  # goal_err_m: distance from the goal this long after the plan's deadline [s]
+
+
+def goal_metrics(plan: Plan, guide: InFlightGuidance | None, dt: float, pos: np.ndarray, n_rows: int) -> dict:
+    """``goal_err_m``: the true position's distance from the goal at its deadline + :data:`GOAL_CHECK_S`.
+
+    The goal and deadline are the plan's, or the re-planner's at the end (a moved goal, a moved deadline);
+    ``pos`` (N, 3) the true positions [m] of the flown steps (``n_rows`` of them), ``dt`` the control step [s].
+    """
+    goal = np.asarray(plan.r[-1] if guide is None else guide.goal, dtype=float)
+    deadline = float(guide.t_goal if guide is not None else plan.tf)
+    k = int(round((deadline + GOAL_CHECK_S) / dt))
+    err = float(np.linalg.norm(pos[k] - goal)) if k < n_rows and np.all(np.isfinite(pos[k])) else None
+    final = float(np.linalg.norm(pos[n_rows - 1] - goal)) if n_rows else None
+    return {"goal_err_m": err, "goal_check_s": deadline + GOAL_CHECK_S, "final_goal_err_m": final}
+
+
+def log_takeover(to: Takeover, log, observers) -> None:
+    """A take-over to ``replans.jsonl`` and to the observers that listen.
+
+    ``log``: an open text file or None (the line holds the plan); observers get ``replan(event, plan, t_start)``.
+    """
+    import json
+
+    ev = to.event
+    if log is not None:
+        rec = {**ev, "plan": to.plan.to_dict() if to.plan is not None else None}
+        log.write(json.dumps(rec, default=float) + "\n")
+        log.flush()
+    for ob in observers:
+        fn = getattr(ob, "replan", None)
+        if fn is not None:
+            fn(ev, to.plan, to.t_start)

@@ -16,7 +16,8 @@ import numpy as np
 
 from quadmj.errors import GuidanceError
 
-__all__ = ["Sphere", "Cylinder", "MovingSphere", "Obstacle", "obstacle_from_dict", "parse_obstacle", "planner_zone"]
+__all__ = ["Sphere", "Cylinder", "MovingSphere", "Obstacle", "obstacle_from_dict", "parse_obstacle", "planner_zone",
+           "keepout_metrics"]  # fmt: skip
 
 
 def _finite(name: str, x: Any) -> float:
@@ -272,3 +273,23 @@ def parse_obstacle(text: str) -> Obstacle | MovingSphere:
     if kind == "cylinder" and len(nums) == 3:
         return Cylinder(*nums)
     raise GuidanceError(f"obstacle {text!r}: expected sphere:X,Y,Z,R or cylinder:X,Y,R")
+
+
+def keepout_metrics(specs, pos: np.ndarray, dt: float) -> dict:
+    """``min_clearance_m``: a flown path's least distance from keep-out zones [m] (negative: ``keepout_entered``).
+
+    ``specs``: :func:`parse_obstacle` texts (``guidance.obstacles``: a moving sphere where it is at each step);
+    ``pos`` (N, 3) the body origin's true positions [m, world] at steps ``0 .. N-1`` of ``dt`` [s] (NaN rows skipped).
+    """
+    pos = np.asarray(pos, dtype=float)
+    ok = np.all(np.isfinite(pos), axis=1)
+    p, t = pos[ok], dt * np.flatnonzero(ok)
+    best, when = np.inf, None
+    for spec in specs:
+        o = parse_obstacle(spec)
+        c = o.clearance_at(p, t) if isinstance(o, MovingSphere) else o.clearance(p)
+        if len(c) and float(c.min()) < best:
+            best, when = float(c.min()), float(t[int(np.argmin(c))])
+    if when is None:
+        return {"min_clearance_m": None, "min_clearance_t_s": None, "keepout_entered": None}
+    return {"min_clearance_m": best, "min_clearance_t_s": when, "keepout_entered": bool(best < 0)}

@@ -327,6 +327,41 @@ def test_a_live_convex_flight_shows_its_plan_and_thrust_quivers(tmp_path):
         assert DOCS_CONVEX_SHOT.stat().st_size < 300_000
 
 
+def _replanned_live_flight(tmp_path, goal, tf: float, extra: list[str], pause_t: float):
+    """A live re-planned convex flight from (0, 0, 1) to ``goal`` on os4 (``fly convex --replan 20`` + ``extra``),
+    flown on a thread with a viser viewer, held by the viewer's Pause at ``pause_t`` [s].
+
+    Returns ``(obs, thread, box)``; ``box["result"]`` (or ``box["error"]``) when the thread ends. Waits until the
+    flight is held (the first flight after a kernel change compiles the loop).
+    """
+    import threading
+
+    from quadmj.cli import build_parser
+    from quadmj.cli.convex import plan_config
+    from quadmj.cli.flight import fly_scenario
+    from quadmj.cli.planner import flight_plan
+
+    args = build_parser().parse_args(["fly", "convex", "--tf", str(tf), "--replan", "20", *extra])
+    plan = flight_plan(Plant.from_path("os4"), np.array([0.0, 0.0, 1.0]), np.asarray(goal, dtype=float), tf)
+    cfg = plan_config(args, tf, "convex-energy")
+    obs = ViserObserver(port=0, realtime=True, speed=1.0, scenarios=[])
+    hold = _PauseAt(obs, pause_t)
+    box: dict = {"plan": plan}
+
+    def flight() -> None:
+        try:
+            box["result"] = fly_scenario(cfg, str(tmp_path / "run"), [hold, obs], plan=plan, rrd=False)
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
+            box["error"] = exc
+
+    th = threading.Thread(target=flight, daemon=True)
+    th.start()
+    t_end = time.monotonic() + 240
+    while not (obs.paused and obs._frame_drawn is not None) and th.is_alive() and time.monotonic() < t_end:
+        time.sleep(0.05)
+    return obs, th, box
+
+
 # A msgpack encoder for the few types a viser client message holds (maps, strings, float arrays), and a second
 # connection of the page to its viser server sending what the gizmo sends when a user drags and drops it.
 _DRAG_GOAL = """(async () => {
@@ -356,37 +391,13 @@ def test_a_goal_dragged_in_the_browser_is_flown_to(tmp_path):
     """``fly convex --replan 20 --viewer viser``: the page shows the draggable goal; a drop sent from the page
     (the messages viser's gizmo sends on a drag) re-plans from the estimate, the new plan is drawn at once and
     the vehicle arrives at the dropped goal (goal_err_m, measured from the moved goal, within 1 cm)."""
-    import threading
-
     import viser
 
-    from quadmj.cli import build_parser
-    from quadmj.cli.convex import flight_plan, plan_config
-    from quadmj.cli.flight import fly_scenario
-
-    tf = 2.5
-    args = build_parser().parse_args(["fly", "convex", "--tf", str(tf), "--replan", "20", "--hold", "6"])
-    plant = Plant.from_path("os4")
-    plan = flight_plan(plant, np.array([0.0, 0.0, 1.0]), np.array([2.0, 1.0, 1.5]), tf)
-    cfg = plan_config(args, tf, "convex-energy")
-    obs = ViserObserver(port=0, realtime=True, speed=1.0, scenarios=[])
-    hold = _PauseAt(obs, 3.0)  # after the first plan's arrival: the goal is dropped while it hovers
-    box: dict = {}
-
-    def flight() -> None:
-        try:
-            box["result"] = fly_scenario(cfg, str(tmp_path / "run"), [hold, obs], plan=plan, rrd=False)
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            box["error"] = exc
-
-    th = threading.Thread(target=flight, daemon=True)
-    th.start()
+    # after the first plan's arrival (t_f 2.5 s): the goal is dropped while it hovers
+    obs, th, box = _replanned_live_flight(tmp_path, [2.0, 1.0, 1.5], 2.5, ["--hold", "6"], 3.0)
     browser = None
     new_goal = [1.0, -1.0, 1.2]
     try:
-        t_end = time.monotonic() + 240
-        while not (obs.paused and obs._frame_drawn is not None) and th.is_alive() and time.monotonic() < t_end:
-            time.sleep(0.05)
         assert obs.paused and obs._goal_gizmo is not None, box
         assert np.allclose(obs._goal_gizmo.position, [2.0, 1.0, 1.5], atol=1e-6)
         browser = Browser(tmp_path / "profile")
@@ -429,37 +440,14 @@ def test_a_goal_dragged_in_the_browser_is_flown_to(tmp_path):
 def test_a_keepout_placed_in_the_browser_is_flown_around(tmp_path):
     """A live re-planned flight: the page's "Add keep-out sphere" button (a real click) places a sphere on the
     path, halfway to the goal; the re-plans after it are SCvx around it and the flown path stays out of it."""
-    import threading
-
-    from quadmj.cli import build_parser
-    from quadmj.cli.convex import plan_config
-    from quadmj.cli.flight import fly_scenario
-    from quadmj.cli.planner import flight_plan
     from quadmj.guidance.obstacles import Sphere
     from quadmj.runlog import load_run
 
     tf = 3.0
-    args = build_parser().parse_args(["fly", "convex", "--tf", str(tf), "--replan", "20"])
-    plant = Plant.from_path("os4")
-    plan = flight_plan(plant, np.array([0.0, 0.0, 1.0]), np.array([3.0, 0.0, 1.0]), tf)
-    cfg = plan_config(args, tf, "convex-energy")
-    obs = ViserObserver(port=0, realtime=True, speed=1.0, scenarios=[])
-    hold = _PauseAt(obs, 0.3)
-    box: dict = {}
-
-    def flight() -> None:
-        try:
-            box["result"] = fly_scenario(cfg, str(tmp_path / "run"), [hold, obs], plan=plan, rrd=False)
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            box["error"] = exc
-
-    th = threading.Thread(target=flight, daemon=True)
-    th.start()
+    obs, th, box = _replanned_live_flight(tmp_path, [3.0, 0.0, 1.0], tf, [], 0.3)
+    plan = box["plan"]
     browser = None
     try:
-        t_end = time.monotonic() + 240
-        while not (obs.paused and obs._frame_drawn is not None) and th.is_alive() and time.monotonic() < t_end:
-            time.sleep(0.05)
         assert obs.paused, box
         browser = Browser(tmp_path / "profile")
         browser.call("Page.navigate", url=obs.url)
