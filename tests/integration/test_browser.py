@@ -362,6 +362,16 @@ def _replanned_live_flight(tmp_path, goal, tf: float, extra: list[str], pause_t:
     return obs, th, box
 
 
+def _end_flight(obs: ViserObserver, th, browser) -> None:
+    """Close the browser, fly the rest of a held live flight fast, and stop its viewer."""
+    if browser is not None:
+        browser.close()
+    obs.speed = 10.0
+    obs.set_paused(False)
+    th.join(120)
+    obs.close()
+
+
 # A msgpack encoder for the few types a viser client message holds (maps, strings, float arrays), and a second
 # connection of the page to its viser server sending what the gizmo sends when a user drags and drops it.
 _DRAG_GOAL = """(async () => {
@@ -424,12 +434,7 @@ def test_a_goal_dragged_in_the_browser_is_flown_to(tmp_path):
         browser.js("document.querySelector('.mantine-Notification-closeButton')?.click()")
         _keep(browser.settled_screenshot(), tmp_path / "goal_dragged.png")
     finally:
-        if browser is not None:
-            browser.close()
-        obs.speed = 10.0
-        obs.set_paused(False)
-        th.join(120)
-        obs.close()
+        _end_flight(obs, th, browser)
     assert "error" not in box, box.get("error")
     m = box["result"].metrics
     assert m["status"] == "ok" and m["goal_changes"] == 1
@@ -464,12 +469,7 @@ def test_a_keepout_placed_in_the_browser_is_flown_around(tmp_path):
         assert zone.radius == pytest.approx(0.3) and abs(zone.center[0] - 1.5) < 0.1  # halfway, on the path
         assert "keep-out 1 placed" in browser.wait_text("keep-out 1 placed")
     finally:
-        if browser is not None:
-            browser.close()
-        obs.speed = 10.0
-        obs.set_paused(False)
-        th.join(120)
-        obs.close()
+        _end_flight(obs, th, browser)
     assert "error" not in box, box.get("error")
     m = box["result"].metrics
     assert m["status"] == "ok" and m["goal_err_m"] <= 0.01
