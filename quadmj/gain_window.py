@@ -186,6 +186,8 @@ class GainWindow:
         if e > self._c1:
             new = self.source.window(self._c1, e)
             A, B = self._linearize(new)
+            if self.source.dead:  # a lost actuator: the gains are re-solved without it (its input does nothing)
+                B[:, :, list(self.source.dead)] = 0.0
             self._ref = new if self._ref is None else join_references([self._ref, new])
             self._A = np.concatenate([self._A, A]) if len(self._A) else A
             self._B = np.concatenate([self._B, B]) if len(self._B) else B

@@ -373,6 +373,7 @@ class ReferenceSource:
         # gradient (1) and the two smoothing passes (win // 2 each); then the lag inversion (1). Plus margin.
         self.halo = self.iterations * (2 + 2 * (self.win // 2)) + 8
         self.halo_right = self.halo  # samples after a window's last row (a re-plan's source shortens it)
+        self.dead: tuple[int, ...] = ()  # actuators that give nothing (a lost rotor): allocated zero
         # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
         self.yaw0 = float(self._yaw(dt * np.arange(-2, 3))[2])
         self._data = mujoco.MjData(plant.model)
@@ -389,7 +390,8 @@ class ReferenceSource:
             return np.unwrap(raw)
         return np.full(len(tt), flat.yaw)
 
-    def replaced(self, flat: FlatOutputs, own_data: bool = False, halo_right: int | None = None) -> ReferenceSource:
+    def replaced(self, flat: FlatOutputs, own_data: bool = False, halo_right: int | None = None,
+                 dead: tuple[int, ...] | None = None) -> ReferenceSource:  # fmt: skip
         """The same flight grid along other flat outputs (a re-plan), keeping the take-off heading ``yaw0``.
 
         ``own_data``: a MuJoCo data of its own (for a source used on another thread than this one's).
@@ -402,6 +404,8 @@ class ReferenceSource:
             out._data = mujoco.MjData(self.plant.model)
         if halo_right is not None:
             out.halo_right = int(max(2, min(halo_right, self.halo)))
+        if dead is not None:  # the wrench allocated without these actuators (they are commanded zero)
+            out.dead = tuple(int(i) for i in dead)
         return out
 
     def positions(self, times: np.ndarray) -> np.ndarray:
@@ -500,7 +504,12 @@ class ReferenceSource:
         b_o[3:] += com @ b_o[:3]
         Fb = np.einsum("nji,nj->ni", Rm, F)
         wrench = np.concatenate([Fb, tau_o], axis=1)
+        dead = list(self.dead)
+        if dead:
+            W_o[:, dead] = 0.0  # the others give the whole wrench
         T = _allocate(plant, W_o, wrench - b_o)
+        if dead:
+            T[:, dead] = 0.0
         rows = slice(k0 - a, k1 - a)  # grid indices of steps k0 .. k1-1
         resid = np.abs(wrench - b_o - T @ W_o.T)
         residual = float(resid[rows].max())

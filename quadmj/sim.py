@@ -501,6 +501,33 @@ def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: flo
     return c
 
 
+def _without_rotor(setup: FlightSetup, seg: Segment, j0: int, rotor: int, drop: np.ndarray, guide):
+    """The current segment flown without ``rotor`` from its row ``j0``: ``(segment, window or None)``.
+
+    The reference is allocated and the gains re-solved without the rotor (a :class:`GainWindow` on the flight's
+    reference with the actuator dead: its input column zeroed, its allocation zero) — the window is returned for
+    the next segments. With re-planning in flight, or when the others cannot fly the reference (an
+    :class:`~quadmj.errors.InfeasibleReference`), the commands are mapped instead (``drop``:
+    :func:`quadmj.gain_window.remap_controls`) and the window is None.
+    """
+    from quadmj.errors import InfeasibleReference
+
+    plant = setup.plant
+    if guide is None:
+        col = plant.rotors[rotor].actuator_id
+        src = setup.source.replaced(setup.source.flat, own_data=True, dead=(col,))
+        win = GainWindow(plant, src, setup.cfg.lqr, setup.nsub, setup.window.window_steps)
+        try:
+            new = win.segment(seg.k0 + j0, seg.k1)
+        except InfeasibleReference:
+            pass
+        else:
+            out = owned(seg)
+            write_rows(out, new)
+            return out, win
+    return remap_controls(seg, drop, plant, j0), None
+
+
 def fly(
     setup: FlightSetup,
     observers: Sequence[Observer] = (),
@@ -579,6 +606,7 @@ def fly(
         chunk = min(chunk, monitor.window)  # a window is checked as soon as it is flown
     rotor_loss = None
     drop = None  # the re-allocation map after a rotor loss the others make up for
+    metrics_loss = None  # how it was made up for: "re-solved" (allocation and gains) or "re-mapped"
     rotor_k = faults.rotor_step
     # Views the observers' frames index (one cheap row view each per step).
     v_pos, v_quat = S[:, qa : qa + 3], S[:, qa + 3 : qa + 7]
@@ -711,16 +739,31 @@ def fly(
                             if loss is not None:
                                 rotor_loss = loss
                                 if not loss.flyable:
+                                    why = ("cannot give the hover thrust and torques" if not np.isfinite(loss.margin)
+                                           else f"hold hover only with {100 * max(loss.margin, 0.0):.0f} % of their "
+                                           "range to spare: no control left")  # fmt: skip
                                     raise RotorLost(
                                         f"rotor {loss.index} ({loss.name}) lost: its effectiveness in the measured "
                                         f"wrench is {loss.effectiveness:.2f} (detected at t = {loss.t:.3f} s); "
-                                        "the other rotors cannot control the vehicle"
+                                        f"the other rotors {why}"
                                     )
-                                # The others can: the allocation re-solved without it, from the next step on.
+                                # The others can: from the next step on, the reference allocated and the TVLQR
+                                # re-solved without it (the rest of this segment now, the next ones by a new feed);
+                                # a re-planned flight, or a reference the others cannot fly, maps the commands
+                                # instead (the same wrench from the others, least-norm).
                                 drop = drop_map(plant, loss.index)
                                 coll = np.maximum(drop @ plant.hover_ctrl, 0.0)  # the working rotors' collective
                                 ctrl.coll[:] = coll / max(float(coll.max()), 1e-12)
-                                seg = remap_controls(seg, drop, plant, m_done)
+                                seg, resolved = _without_rotor(setup, seg, m_done, loss.index, drop, guide)
+                                if resolved is not None:
+                                    drop = None  # later segments come from the re-solved window
+                                    if i_seg + 1 < len(bounds):
+                                        if feed is not None:
+                                            feed.close()
+                                        feed = SegmentFeed(resolved, bounds[i_seg + 1 :], ahead=2,
+                                                           threaded=cfg.lqr.window_thread)  # fmt: skip
+                                        feeds.append(feed)
+                                metrics_loss = "re-solved" if resolved is not None else "re-mapped"
                                 ct = packs[3]._replace(ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L)
                                 packs = (*packs[:3], ct, packs[4])
                                 ctrl.load(seg)
@@ -782,6 +825,7 @@ def fly(
     if rotor_loss is not None:  # the monitor's verdict, and how long after the scheduled rotor fault (truth)
         fc = cfg.faults
         onset = fc.rotor_start if fc.rotor_start >= 0 and fc.rotor_index == rotor_loss.index else None
+        metrics["rotor_lost_handling"] = None if rotor_loss.flyable is False else metrics_loss
         metrics.update(rotor_lost_index=rotor_loss.index, rotor_lost_name=rotor_loss.name,
                        rotor_lost_detected_s=rotor_loss.t, rotor_lost_effectiveness=rotor_loss.effectiveness,
                        rotor_lost_delay_s=None if onset is None else rotor_loss.t - onset)  # fmt: skip

@@ -38,15 +38,16 @@ from quadmj.jitcache import njit
 from quadmj.plant import Plant
 from quadmj.plant.compiled import quat_to_mat
 
-__all__ = ["RotorMonitor", "RotorLoss", "drop_map", "LOST_BELOW", "CONFIRM", "WINDOW_S"]
+__all__ = ["RotorMonitor", "RotorLoss", "drop_map", "normal_equations", "LOST_BELOW", "CONFIRM", "WINDOW_S"]
 
 WINDOW_S = 0.05  # a check's window of control steps [s]
 STRIDE_S = 0.01  # central-difference half-width for the angular acceleration [s]
 LOST_BELOW = 0.3  # effectiveness below which a rotor is taken for lost
 CONFIRM = 2  # consecutive windows
 ASKED_MIN = 0.1  # a rotor says something only when asked for this fraction of its thrust range
-OTHERS_OK = (0.5, 1.6)  # the other asked rotors' effectiveness for the verdict to stand
-SATURATED_MAX = 0.1  # a window with more of its commands at a limit gives no verdict (a flight going wrong)
+EXPLAINED_MIN = 0.8  # the lost rotor's hypothesis explains at least this fraction of the wrench deficit
+FLYABLE_MARGIN = 0.05  # hover without the rotor must leave every other actuator this fraction of its range
+SATURATED_MAX = 0.35  # a window with more of its commands at a limit gives no verdict (a flight going wrong)
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class RotorLoss:
     t: float
     effectiveness: float
     flyable: bool
+    margin: float  # hover without it: the others' least margin, a fraction of their range (-inf: no hover)
 
 
 class RotorMonitor:
@@ -97,9 +99,9 @@ class RotorMonitor:
         self._low = np.zeros(len(plant.rotors), dtype=int)  # consecutive low windows per rotor
         self.lost: RotorLoss | None = None
         self.last: np.ndarray | None = None  # the last window's effectiveness per rotor
-        # Can the vehicle be controlled without rotor i: the other actuators still span thrust and the 3 torques.
-        mix = plant.mixer
-        self._flyable = [bool(np.linalg.matrix_rank(np.delete(mix, col, axis=1)) >= 4) for col in self.rotor_cols]
+        # Can the vehicle fly without rotor i: the others hold hover with room to control (hover_margin).
+        self.margins = np.array([hover_margin(plant, int(col)) for col in self.rotor_cols])
+        self._flyable = [bool(m >= FLYABLE_MARGIN) for m in self.margins]
 
     def check(self, t: np.ndarray, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> RotorLoss | None:
         """Check one window of rows; the loss the first time one is confirmed, else None.
@@ -107,9 +109,10 @@ class RotorMonitor:
         Rows: times ``t`` (n,) [s], estimates ``est`` (n, ns), commands ``ctrl`` (n, nu), measurements ``meas``
         (n, m).
         """
-        s = self.effectiveness(est, ctrl, meas)
-        if s is None or self.lost is not None:
+        fit = self.effectiveness(est, ctrl, meas)
+        if fit is None or self.lost is not None:
             return None
+        s, explained = fit
         self.last = s
         p = self.plant
         # Commands at their limits: the controller is fighting something (or diverging), the fit says nothing.
@@ -122,51 +125,70 @@ class RotorMonitor:
         thrust = p.rotor_thrust(p.ctrl_force(est, ctrl))  # (n, n_rotors) [N]: what each rotor is asked for
         lo, hi = p.thrust_min, p.thrust_max
         asked = thrust.mean(axis=0) > lo + ASKED_MIN * (hi - lo)
-        low = asked & (s < LOST_BELOW)
-        others = asked & ~low
-        ok_rest = bool(np.all((s[others] > OTHERS_OK[0]) & (s[others] < OTHERS_OK[1]))) and low.sum() == 1
-        self._low = np.where(low & ok_rest, self._low + 1, 0)
+        best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
+        low = np.zeros(len(s), dtype=bool)
+        low[best] = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
+        self._low = np.where(low, self._low + 1, 0)
         hit = np.flatnonzero(self._low >= CONFIRM)
         if len(hit) == 0:
             return None
         i = int(hit[0])
-        self.lost = RotorLoss(i, p.rotors[i].name, float(t[-1]), float(s[i]), self._flyable[i])
+        self.lost = RotorLoss(i, p.rotors[i].name, float(t[-1]), float(s[i]), self._flyable[i], float(self.margins[i]))
         return self.lost
 
-    def effectiveness(self, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> np.ndarray | None:
-        """(n_rotors,) least-squares effectiveness over the rows (None: too few rows, or a singular fit)."""
+    def effectiveness(self, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> tuple | None:
+        """The window's fit under each single-rotor hypothesis: ``(s, explained)`` per rotor, or None.
+
+        Hypothesis i: every rotor works but rotor i, whose effectiveness ``s_i`` is fitted alone (one least-squares
+        unknown); ``explained_i`` is the fraction of the window's wrench deficit (against all rotors working) it
+        explains. With more rotors than wrench directions (a hexacopter) a fit of every rotor at once is
+        underdetermined in hover; one unknown at a time is not. None: too few rows, or a row not finite.
+        """
         h = self.stride
         if len(est) < 2 * h + 3:
             return None
         p = self.plant
         force = p.ctrl_force(est, ctrl)
-        out = np.empty(len(self.rotor_cols))
-        ok = effectiveness_rows(
+        nr = len(self.rotor_cols)
+        AtA, Atb = np.empty((nr, nr)), np.empty(nr)
+        btb = normal_equations(
             np.ascontiguousarray(est, dtype=float), np.ascontiguousarray(force, dtype=float),
             np.ascontiguousarray(meas, dtype=float), self.qa, self.da, self.nq, self.imu, h, self.dt, p.mass,
             self._J, np.ascontiguousarray(p.drag_matrix, dtype=float), self._W_rot, self._W_other, self._other,
-            self._b, self._wts, np.asarray(p.gravity, dtype=float), self.rotor_cols, out,
+            self._b, self._wts, np.asarray(p.gravity, dtype=float), self.rotor_cols, AtA, Atb,
         )  # fmt: skip
-        return out if ok else None
+        if not np.isfinite(btb):
+            return None
+        aa = np.diag(AtA)
+        if np.any(aa <= 0.0):
+            return None
+        ar = Atb - AtA.sum(axis=1)  # a_i . r, with r = b - A 1 the deficit against every rotor working
+        rr = max(btb - 2.0 * Atb.sum() + AtA.sum(), 0.0)
+        s_i = 1.0 + ar / aa
+        explained = (ar * ar / aa) / rr if rr > 0 else np.zeros(nr)
+        return s_i, explained
 
 
 @njit
-def effectiveness_rows(
+def normal_equations(
     est: np.ndarray, force: np.ndarray, meas: np.ndarray, qa: int, da: int, nq: int, imu: bool, h: int, dt: float,
     mass: float, J: np.ndarray, drag: np.ndarray, W_rot: np.ndarray, W_other: np.ndarray, other: np.ndarray,
-    b: np.ndarray, wts: np.ndarray, g: np.ndarray, rotor_cols: np.ndarray, out: np.ndarray,
-) -> bool:  # fmt: skip
-    """Normal equations of ``W diag(s) T = measured wrench - b - other actuators`` over rows ``h .. n-h-1``.
+    b: np.ndarray, wts: np.ndarray, g: np.ndarray, rotor_cols: np.ndarray, AtA: np.ndarray, Atb: np.ndarray,
+) -> float:  # fmt: skip
+    """Normal equations ``AtA s = Atb`` of ``W diag(s) T = measured wrench - b - other actuators``.
+
+    Over rows ``h .. n-h-1``; returns ``b^T b`` (NaN when a row is not finite: a flight diverging).
 
     Row k: the body force ``m f`` (IMU: the accelerometer's ``f``; else from the measured world velocity's central
     difference and gravity) and torque ``J alpha + w x J w`` (``alpha``: central difference over ``h`` rows of
     the gyro, or of the measured body rates), less the rotor drag ``drag @ [R^T v; w]`` at the estimate's
-    velocity; each of the 6 rows weighted by ``wts``. Writes ``s`` into ``out``; False when singular.
+    velocity; each of the 6 rows weighted by ``wts``.
     """
     n = est.shape[0]
     nr = rotor_cols.shape[0]
-    AtA = np.zeros((nr, nr))
-    Atb = np.zeros(nr)
+    AtA[:, :] = 0.0
+    Atb[:] = 0.0
+    btb = 0.0
     need = np.zeros(6)
     x = np.zeros(6)
     R = np.zeros((3, 3))
@@ -232,24 +254,14 @@ def effectiveness_rows(
             for i in range(6):
                 s_ += col[i, a] * need[i]
             Atb[a] += s_
-    scale = 0.0
+        for i in range(6):
+            btb += need[i] * need[i]
+    ok = np.isfinite(btb)
     for a in range(nr):
-        if not np.isfinite(Atb[a]):
-            return False  # a non-finite row (a flight diverging): no verdict
+        ok = ok and np.isfinite(Atb[a])
         for c in range(nr):
-            if not np.isfinite(AtA[a, c]):
-                return False
-        scale = max(scale, AtA[a, a])
-    if scale <= 0.0:
-        return False
-    for a in range(nr):
-        AtA[a, a] += 1e-12 * scale
-    sol = np.linalg.solve(AtA, Atb)
-    for a in range(nr):
-        if not np.isfinite(sol[a]):
-            return False
-        out[a] = sol[a]
-    return True
+            ok = ok and np.isfinite(AtA[a, c])
+    return btb if ok else np.nan
 
 
 def drop_map(plant: Plant, rotor: int) -> np.ndarray:
@@ -262,3 +274,30 @@ def drop_map(plant: Plant, rotor: int) -> np.ndarray:
     Mr = M.copy()
     Mr[:, plant.rotors[rotor].actuator_id] = 0.0
     return np.linalg.pinv(Mr) @ M
+
+
+def hover_margin(plant: Plant, col: int) -> float:
+    """How far inside their limits the actuators but ``col`` can stay while giving the hover wrench.
+
+    The largest margin, a fraction of each actuator's range, with which they give the hover thrust and three
+    torques (:attr:`Plant.mixer`); negative or -inf: they cannot.
+
+    A linear program (HiGHS). A quadrotor without a rotor has no hover (the rows cannot all be met: -inf); a
+    PNPNPN hexacopter has one only with the opposite rotor at zero (margin 0: it cannot be controlled there, as
+    the literature on multirotor fault tolerance says); a PPNNPN one keeps a margin (Du, Quan and Cai).
+    """
+    from scipy.optimize import linprog
+
+    M = plant.mixer
+    rhs = M @ plant.hover_ctrl
+    keep = [j for j in range(plant.nu) if j != col]
+    lo, hi = plant.ctrl_min[keep], plant.ctrl_max[keep]
+    span = hi - lo
+    n = len(keep)
+    # variables: x (n controls), t; maximize t s.t. M x = rhs, lo + t span <= x <= hi - t span
+    c = np.r_[np.zeros(n), -1.0]
+    A_eq = np.c_[M[:, keep], np.zeros(4)]
+    A_ub = np.r_[np.c_[-np.eye(n), span], np.c_[np.eye(n), span]]
+    b_ub = np.r_[-lo, hi]
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=rhs, bounds=[(None, None)] * (n + 1), method="highs")
+    return float(-res.fun) if res.status == 0 else -np.inf

@@ -49,3 +49,36 @@ def test_no_fault_of_the_campaign_is_taken_for_a_lost_rotor(os4: Plant) -> None:
         m = fly(prepare(os4, cfg), keep_log=False, raise_on_divergence=False).metrics
         assert m["status"] == "ok", (spec, m.get("error"))
         assert "rotor_lost_index" not in m, spec
+
+
+DATA = __import__("pathlib").Path(__file__).resolve().parents[1] / "data"
+
+
+def test_a_hexacopter_that_can_hover_without_the_rotor_flies_on() -> None:
+    """PPNNPN hexacopter (tests/data/hex6_ppnnpn.xml), rotor 1 at 0 % from 2 s: found in 0.1 s, the reference
+    allocated and the TVLQR re-solved without it, and the hover goes on (back within 5 cm; measured peak 0.11 m)."""
+    plant = Plant.from_path(DATA / "hex6_ppnnpn.xml")
+    cfg = load_scenario("hover", overrides=["run.duration=6", f"run.model=\"{DATA / 'hex6_ppnnpn.xml'}\"",
+                                            "faults.rotor_index=0", "faults.rotor_start=2", "faults.rotor_scale=0"])
+    res = fly(prepare(plant, cfg), keep_log=True, raise_on_divergence=False)
+    m = res.metrics
+    assert m["status"] == "ok" and m["rotor_lost_handling"] == "re-solved" and m["rotor_lost_delay_s"] <= 0.2
+    assert m["pos_max_err_m"] < 0.2
+    qa = plant.qpos_adr
+    end = res.log["state"][-250:, qa : qa + 3] - res.log["ref"][-250:, qa : qa + 3]
+    assert np.linalg.norm(end, axis=1).max() < 0.05  # back on its reference by the end
+    # The lost rotor is commanded nothing after the re-solve.
+    k = int(round((m["rotor_lost_detected_s"] + 0.01) / cfg.run.control_dt))
+    assert np.abs(res.log["ctrl"][k:, plant.rotors[0].actuator_id]).max() == 0.0
+
+
+def test_a_hexacopter_that_cannot_hover_without_the_rotor_ends_rotor_lost() -> None:
+    """PNPNPN hexacopter: without a rotor, hover needs the opposite one at zero (no control left): rotor_lost."""
+    from quadmj.estimation.rotor_monitor import hover_margin
+
+    plant = Plant.from_path(DATA / "hex6_pnpnpn.xml")
+    assert all(abs(hover_margin(plant, r.actuator_id)) < 1e-9 for r in plant.rotors)
+    cfg = load_scenario("hover", overrides=["run.duration=4", f"run.model=\"{DATA / 'hex6_pnpnpn.xml'}\"",
+                                            "faults.rotor_index=0", "faults.rotor_start=2", "faults.rotor_scale=0"])
+    m = fly(prepare(plant, cfg), keep_log=False, raise_on_divergence=False).metrics
+    assert m["status"] == "rotor_lost" and "no control left" in m["error"]
