@@ -603,7 +603,9 @@ def fly(
         from quadmj.estimation.rotor_monitor import RotorMonitor, drop_map
 
         monitor = RotorMonitor(plant, cfg.run.control_dt, imu=cfg.sensors.suite == SensorSuite.IMU_MOCAP)
-        chunk = min(chunk, monitor.window)  # a window is checked as soon as it is flown
+        # two windows per compiled stretch: entering the compiled loop costs (measured: a stretch per window made a
+        # flight 14 % slower, two 6 %); a loss is then found up to one window later (within 0.15 s)
+        chunk = min(chunk, 2 * monitor.window)
     rotor_loss = None
     drop = None  # the re-allocation map after a rotor loss the others make up for
     metrics_loss = None  # how it was made up for: "re-solved" (allocation and gains) or "re-mapped"

@@ -97,6 +97,17 @@ class RotorMonitor:
         scale = np.r_[np.full(3, 1.0 / plant.mass), np.full(3, 1.0 / float(np.sqrt(np.diag(plant.inertia)).mean()))]
         self._wts = scale
         self._low = np.zeros(len(plant.rotors), dtype=int)  # consecutive low windows per rotor
+        nr = len(plant.rotors)
+        self._work = {"AtA": np.empty((nr, nr)), "Atb": np.empty(nr), "s": np.empty(nr), "explained": np.empty(nr),
+                      "asked": np.empty(nr, dtype=np.int64)}  # fmt: skip
+        self._drag = np.ascontiguousarray(plant.drag_matrix, dtype=float)
+        self._g = np.asarray(plant.gravity, dtype=float)
+        self._act_ids = np.asarray(plant.act_ids, dtype=np.int64)
+        self._act0 = int(plant.model.nq + plant.model.nv)
+        self._k = np.array([r.thrust_per_ctrl_N for r in plant.rotors], dtype=float)
+        self._c = np.array([r.thrust_at_zero_N for r in plant.rotors], dtype=float)
+        # a rotor is "asked" when its mean thrust in the window is above this [N]
+        self._asked_min = plant.thrust_min + ASKED_MIN * (plant.thrust_max - plant.thrust_min)
         self.lost: RotorLoss | None = None
         self.last: np.ndarray | None = None  # the last window's effectiveness per rotor
         # Can the vehicle fly without rotor i: the others hold hover with room to control (hover_margin).
@@ -107,33 +118,34 @@ class RotorMonitor:
         """Check one window of rows; the loss the first time one is confirmed, else None.
 
         Rows: times ``t`` (n,) [s], estimates ``est`` (n, ns), commands ``ctrl`` (n, nu), measurements ``meas``
-        (n, m).
+        (n, m). One compiled call (:func:`monitor_window`).
         """
-        fit = self.effectiveness(est, ctrl, meas)
-        if fit is None or self.lost is not None:
+        if self.lost is not None or len(est) < 2 * self.stride + 3:
             return None
-        s, explained = fit
-        self.last = s
-        p = self.plant
+        p, w = self.plant, self._work
+        sat = monitor_window(
+            est, ctrl, meas, self.qa, self.da, self.nq, self.imu, self.stride, self.dt, p.mass, self._J,
+            self._drag, self._W_rot, self._W_other, self._other, self._b, self._wts, self._g, self.rotor_cols,
+            self._act_ids, self._act0, self._k, self._c, self._asked_min, p.ctrl_min, p.ctrl_max,
+            w["AtA"], w["Atb"], w["s"], w["explained"], w["asked"],
+        )  # fmt: skip
+        if not np.isfinite(sat):  # a row not finite (a flight diverging): no verdict
+            return None
+        s, explained, asked = w["s"], w["explained"], w["asked"] > 0
+        self.last = s.copy()
         # Commands at their limits: the controller is fighting something (or diverging), the fit says nothing.
         # Measured: a 90 % rotor during a mocap outage, diverging, read one rotor below 0.3 only in windows
-        # with 75-95 % of the commands saturated; a rotor at 0 % is found before any command saturates.
-        sat = float(np.mean((ctrl >= p.ctrl_max - 1e-9) | (ctrl <= p.ctrl_min + 1e-9)))
+        # with 75-95 % of the commands saturated; a rotor at 0 % is found before most commands saturate.
         if sat > SATURATED_MAX:
             self._low[:] = 0
             return None
-        thrust = p.rotor_thrust(p.ctrl_force(est, ctrl))  # (n, n_rotors) [N]: what each rotor is asked for
-        lo, hi = p.thrust_min, p.thrust_max
-        asked = thrust.mean(axis=0) > lo + ASKED_MIN * (hi - lo)
         best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
-        low = np.zeros(len(s), dtype=bool)
-        low[best] = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
-        self._low = np.where(low, self._low + 1, 0)
-        hit = np.flatnonzero(self._low >= CONFIRM)
-        if len(hit) == 0:
+        hit = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
+        self._low[:] = 0 if not hit else np.where(np.arange(len(s)) == best, self._low + 1, 0)
+        if self._low[best] < CONFIRM:
             return None
-        i = int(hit[0])
-        self.lost = RotorLoss(i, p.rotors[i].name, float(t[-1]), float(s[i]), self._flyable[i], float(self.margins[i]))
+        self.lost = RotorLoss(best, p.rotors[best].name, float(t[-1]), float(s[best]), self._flyable[best],
+                              float(self.margins[best]))  # fmt: skip
         return self.lost
 
     def effectiveness(self, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> tuple | None:
@@ -144,29 +156,67 @@ class RotorMonitor:
         explains. With more rotors than wrench directions (a hexacopter) a fit of every rotor at once is
         underdetermined in hover; one unknown at a time is not. None: too few rows, or a row not finite.
         """
-        h = self.stride
-        if len(est) < 2 * h + 3:
+        if len(est) < 2 * self.stride + 3:
             return None
-        p = self.plant
-        force = p.ctrl_force(est, ctrl)
-        nr = len(self.rotor_cols)
-        AtA, Atb = np.empty((nr, nr)), np.empty(nr)
-        btb = normal_equations(
-            np.ascontiguousarray(est, dtype=float), np.ascontiguousarray(force, dtype=float),
-            np.ascontiguousarray(meas, dtype=float), self.qa, self.da, self.nq, self.imu, h, self.dt, p.mass,
-            self._J, np.ascontiguousarray(p.drag_matrix, dtype=float), self._W_rot, self._W_other, self._other,
-            self._b, self._wts, np.asarray(p.gravity, dtype=float), self.rotor_cols, AtA, Atb,
+        p, w = self.plant, self._work
+        sat = monitor_window(
+            est, ctrl, meas, self.qa, self.da, self.nq, self.imu, self.stride, self.dt, p.mass, self._J,
+            self._drag, self._W_rot, self._W_other, self._other, self._b, self._wts, self._g, self.rotor_cols,
+            self._act_ids, self._act0, self._k, self._c, self._asked_min, p.ctrl_min, p.ctrl_max,
+            w["AtA"], w["Atb"], w["s"], w["explained"], w["asked"],
         )  # fmt: skip
-        if not np.isfinite(btb):
-            return None
-        aa = np.diag(AtA)
-        if np.any(aa <= 0.0):
-            return None
-        ar = Atb - AtA.sum(axis=1)  # a_i . r, with r = b - A 1 the deficit against every rotor working
-        rr = max(btb - 2.0 * Atb.sum() + AtA.sum(), 0.0)
-        s_i = 1.0 + ar / aa
-        explained = (ar * ar / aa) / rr if rr > 0 else np.zeros(nr)
-        return s_i, explained
+        return None if not np.isfinite(sat) else (w["s"].copy(), w["explained"].copy())
+
+
+@njit
+def monitor_window(
+    est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray, qa: int, da: int, nq: int, imu: bool, h: int, dt: float,
+    mass: float, J: np.ndarray, drag: np.ndarray, W_rot: np.ndarray, W_other: np.ndarray, other: np.ndarray,
+    b: np.ndarray, wts: np.ndarray, g: np.ndarray, rotor_cols: np.ndarray, act_ids: np.ndarray, act0: int,
+    k_thr: np.ndarray, c_thr: np.ndarray, asked_min: np.ndarray, lo: np.ndarray, hi: np.ndarray, AtA: np.ndarray,
+    Atb: np.ndarray, s_out: np.ndarray, expl_out: np.ndarray, asked_out: np.ndarray,
+) -> float:  # fmt: skip
+    """One window of :class:`RotorMonitor` in one call; returns the fraction of commands at a limit.
+
+    Computes the forces asked for (activations where the actuator has one), the single-rotor hypotheses
+    (``s_out``, ``expl_out``) and which rotors are asked for thrust (``asked_out``). NaN: a row not finite.
+    """
+    n, nu = ctrl.shape
+    nr = rotor_cols.shape[0]
+    force = np.empty((n, nu))
+    n_sat = 0
+    for k in range(n):
+        for j in range(nu):
+            force[k, j] = ctrl[k, j]
+            if ctrl[k, j] >= hi[j] - 1e-9 or ctrl[k, j] <= lo[j] + 1e-9:
+                n_sat += 1
+        for a in range(act_ids.shape[0]):
+            force[k, act_ids[a]] = est[k, act0 + a]
+    for i in range(nr):
+        m = 0.0
+        for k in range(n):
+            m += k_thr[i] * force[k, rotor_cols[i]] + c_thr[i]
+        asked_out[i] = 1 if m / n > asked_min[i] else 0
+    btb = normal_equations(est, force, meas, qa, da, nq, imu, h, dt, mass, J, drag, W_rot, W_other, other, b, wts,
+                           g, rotor_cols, AtA, Atb)  # fmt: skip
+    if not np.isfinite(btb):
+        return np.nan
+    rr = btb
+    for a in range(nr):
+        rr -= 2.0 * Atb[a]
+        for c in range(nr):
+            rr += AtA[a, c]
+    rr = max(rr, 0.0)
+    for a in range(nr):
+        aa = AtA[a, a]
+        if aa <= 0.0:
+            return np.nan
+        ar = Atb[a]
+        for c in range(nr):
+            ar -= AtA[a, c]  # a_i . r, with r = b - A 1 the deficit against every rotor working
+        s_out[a] = 1.0 + ar / aa
+        expl_out[a] = (ar * ar / aa) / rr if rr > 0.0 else 0.0
+    return n_sat / (n * nu)
 
 
 @njit
