@@ -42,7 +42,7 @@ from quadmj.plant import Plant
 from quadmj.reference import Reference, ReferenceSource
 
 __all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_references", "owned", "blank_segment",
-           "write_rows", "remap_controls"]  # fmt: skip
+           "write_rows", "remap_controls", "remap_rows"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -461,17 +461,21 @@ def write_rows(seg: Segment, src: Segment) -> None:
 def remap_controls(seg: Segment, P: np.ndarray, plant: Plant, j0: int) -> Segment:
     """A copy of ``seg`` whose rows ``j0..`` command ``P u`` (a re-allocation, e.g. without a lost rotor).
 
-    Gains ``P L``, feed-forward ``P u_ref``, the reference activations mapped alike.
+    Gains ``P L``, feed-forward ``P u_ref``, the reference activations mapped alike (:func:`remap_rows`).
     """
-    L = seg.L.copy()
-    L[j0:] = np.einsum("ab,kbz->kaz", P, L[j0:])
-    u = seg.ref.u.copy()
-    u[j0:] = u[j0:] @ P.T
-    st = seg.ref.state.copy()
+    ref = dataclasses.replace(seg.ref, u=seg.ref.u.copy(), state=seg.ref.state.copy())
+    out = dataclasses.replace(seg, L=seg.L.copy(), ref=ref)
+    remap_rows(out, P, plant, j0, len(out.L))
+    return out
+
+
+def remap_rows(seg: Segment, P: np.ndarray, plant: Plant, j0: int, j1: int) -> None:
+    """Rows ``j0 .. j1-1`` of ``seg`` commanding ``P u`` instead of ``u``, in place (a segment the flight owns)."""
+    rows = slice(j0, j1)
+    seg.L[rows] = np.einsum("ab,kbz->kaz", P, seg.L[rows])
+    seg.ref.u[rows] = seg.ref.u[rows] @ P.T
     if plant.na:
         a0 = plant.model.nq + plant.model.nv
-        full = np.zeros((len(st) - j0, plant.nu))
-        full[:, plant.act_ids] = st[j0:, a0:]
-        st[j0:, a0:] = (full @ P.T)[:, plant.act_ids]
-    ref = dataclasses.replace(seg.ref, u=np.ascontiguousarray(u), state=np.ascontiguousarray(st))
-    return dataclasses.replace(seg, L=np.ascontiguousarray(L), ref=ref)
+        full = np.zeros((j1 - j0, plant.nu))
+        full[:, plant.act_ids] = seg.ref.state[rows, a0:]
+        seg.ref.state[rows, a0:] = (full @ P.T)[:, plant.act_ids]

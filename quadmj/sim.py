@@ -49,6 +49,7 @@ from quadmj.gain_window import (
     join_references,
     owned,
     remap_controls,
+    remap_rows,
     segment_bounds,
     write_rows,
 )
@@ -603,8 +604,8 @@ def fly(
         from quadmj.estimation.rotor_monitor import RotorMonitor, drop_map
 
         monitor = RotorMonitor(plant, cfg.run.control_dt, imu=cfg.sensors.suite == SensorSuite.IMU_MOCAP)
-        # two windows per compiled stretch: entering the compiled loop costs (measured: a stretch per window made a
-        # flight 14 % slower, two 6 %); a loss is then found up to one window later (within 0.15 s)
+        # two windows per compiled stretch (entering the compiled loop costs; measured, the monitor takes ~5 % of a
+        # flight's wall time so); a loss is then found up to one window later (within 0.15 s)
         chunk = min(chunk, 2 * monitor.window)
     rotor_loss = None
     drop = None  # the re-allocation map after a rotor loss the others make up for
@@ -680,6 +681,8 @@ def fly(
                         to, done = guide.at_step(k, ekf.x, ctrl.u, seg.ref.state[k - k0])
                         if to is not None:
                             write_rows(seg, to.seg)
+                            if drop is not None:  # a rotor lost earlier: the take-over's rows re-allocated too
+                                remap_rows(seg, drop, plant, to.seg.k0 - seg.k0, to.seg.k1 - seg.k0)
                             rho_max = max(rho_max, float(to.seg.spectral_radius.max()))
                             resid_max = max(resid_max, to.seg.ref.residual)
                             if to.event["status"] != "idle":
@@ -689,6 +692,8 @@ def fly(
                             k_w = to.seg.k1 if to is not None else k
                             if k_w < seg.k1:
                                 write_rows(seg, guide.rest(k_w, seg.k1))
+                                if drop is not None:
+                                    remap_rows(seg, drop, plant, k_w - seg.k0, seg.k1 - seg.k0)
                             guide.close()
                             if i_seg + 1 < len(bounds):
                                 setup.window.replace(seg.k1, setup.source.replaced(guide.flat_in_force()))

@@ -321,9 +321,12 @@ def drop_map(plant: Plant, rotor: int) -> np.ndarray:
     lost one commanded 0 (the least-norm controls that do); :func:`quadmj.gain_window.remap_controls` applies it.
     """
     M = plant.mixer
+    col = plant.rotors[rotor].actuator_id
     Mr = M.copy()
-    Mr[:, plant.rotors[rotor].actuator_id] = 0.0
-    return np.linalg.pinv(Mr) @ M
+    Mr[:, col] = 0.0
+    P = np.linalg.pinv(Mr) @ M
+    P[col, :] = 0.0  # exactly nothing for the lost one (the pseudo-inverse leaves ~1e-16)
+    return P
 
 
 def hover_margin(plant: Plant, col: int) -> float:

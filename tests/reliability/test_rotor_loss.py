@@ -82,3 +82,19 @@ def test_a_hexacopter_that_cannot_hover_without_the_rotor_ends_rotor_lost() -> N
                                             "faults.rotor_index=0", "faults.rotor_start=2", "faults.rotor_scale=0"])
     m = fly(prepare(plant, cfg), keep_log=False, raise_on_divergence=False).metrics
     assert m["status"] == "rotor_lost" and "no control left" in m["error"]
+
+
+def test_a_replanned_flight_that_loses_a_rotor_maps_its_rows_and_reaches_the_goal(tmp_path) -> None:
+    """``fly convex --replan 20`` on the PPNNPN hexacopter, rotor 1 at 0 % mid-move: the take-overs' rows after the
+    loss are re-allocated too (mapped: a re-plan's window is its own), and the goal is reached within 1 cm."""
+    out = tmp_path / "run"
+    assert main(["fly", "convex", "--model", str(DATA / "hex6_ppnnpn.xml"), "--start=0,0,1", "--goal=1,0.5,1.1",
+                 "--tf", "4", "--replan", "20", "--fault", "rotor:0@1.5x0", "--out", str(out), "--quiet",
+                 "--no-rrd"]) == 0  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "ok" and m["rotor_lost_handling"] == "re-mapped" and m["rotor_lost_delay_s"] <= 0.2
+    assert m["goal_err_m"] <= 0.01
+    run = load_run(out)
+    col = Plant.from_path(DATA / "hex6_ppnnpn.xml").rotors[0].actuator_id
+    after = run.t >= m["rotor_lost_detected_s"] + 0.01
+    assert np.abs(run.log["ctrl"][after, col]).max() == 0.0  # the lost rotor is commanded nothing after it
