@@ -42,7 +42,7 @@ from quadmj.plant import Plant
 from quadmj.reference import Reference, ReferenceSource
 
 __all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_references", "owned", "blank_segment",
-           "write_rows", "remap_controls", "remap_rows"]  # fmt: skip
+           "write_rows", "remap_controls", "remap_rows", "without_actuator"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -479,3 +479,23 @@ def remap_rows(seg: Segment, P: np.ndarray, plant: Plant, j0: int, j1: int) -> N
         full = np.zeros((j1 - j0, plant.nu))
         full[:, plant.act_ids] = seg.ref.state[rows, a0:]
         seg.ref.state[rows, a0:] = (full @ P.T)[:, plant.act_ids]
+
+
+def without_actuator(window: GainWindow, seg: Segment, j0: int, col: int) -> tuple[Segment, GainWindow] | None:
+    """Segment ``seg`` flown without actuator ``col`` (a lost rotor) from its row ``j0`` on, and the next window.
+
+    None when the others cannot fly the reference (an :class:`~quadmj.errors.InfeasibleReference`). The window is
+    ``window``'s reference and settings with the actuator dead: its allocation zero and its input column zeroed,
+    so the gains are re-solved (the Riccati recursion) for the actuators left.
+    """
+    from quadmj.errors import InfeasibleReference
+
+    src = window.source.replaced(window.source.flat, own_data=True, dead=(col,))
+    win = GainWindow(window.plant, src, window.cfg, window.nsub, window.window_steps)
+    try:
+        new = win.segment(seg.k0 + j0, seg.k1)
+    except InfeasibleReference:
+        return None
+    out = owned(seg)
+    write_rows(out, new)
+    return out, win

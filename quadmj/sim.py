@@ -51,6 +51,7 @@ from quadmj.gain_window import (
     remap_controls,
     remap_rows,
     segment_bounds,
+    without_actuator,
     write_rows,
 )
 from quadmj.jitcache import table
@@ -502,33 +503,6 @@ def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: flo
     return c
 
 
-def _without_rotor(setup: FlightSetup, seg: Segment, j0: int, rotor: int, drop: np.ndarray, guide):
-    """The current segment flown without ``rotor`` from its row ``j0``: ``(segment, window or None)``.
-
-    The reference is allocated and the gains re-solved without the rotor (a :class:`GainWindow` on the flight's
-    reference with the actuator dead: its input column zeroed, its allocation zero) — the window is returned for
-    the next segments. With re-planning in flight, or when the others cannot fly the reference (an
-    :class:`~quadmj.errors.InfeasibleReference`), the commands are mapped instead (``drop``:
-    :func:`quadmj.gain_window.remap_controls`) and the window is None.
-    """
-    from quadmj.errors import InfeasibleReference
-
-    plant = setup.plant
-    if guide is None:
-        col = plant.rotors[rotor].actuator_id
-        src = setup.source.replaced(setup.source.flat, own_data=True, dead=(col,))
-        win = GainWindow(plant, src, setup.cfg.lqr, setup.nsub, setup.window.window_steps)
-        try:
-            new = win.segment(seg.k0 + j0, seg.k1)
-        except InfeasibleReference:
-            pass
-        else:
-            out = owned(seg)
-            write_rows(out, new)
-            return out, win
-    return remap_controls(seg, drop, plant, j0), None
-
-
 def fly(
     setup: FlightSetup,
     observers: Sequence[Observer] = (),
@@ -601,7 +575,7 @@ def fly(
     chunk = _OBSERVED_CHUNK if observers else (_TIMED_CHUNK if timing else _CHUNK)
     monitor = None
     if cfg.ekf.rotor_monitor and len(plant.rotors) > 0:
-        from quadmj.estimation.rotor_monitor import RotorMonitor, drop_map
+        from quadmj.estimation.rotor_monitor import RotorMonitor, collective, drop_map
 
         monitor = RotorMonitor(plant, cfg.run.control_dt, imu=cfg.sensors.suite == SensorSuite.IMU_MOCAP)
         # two windows per compiled stretch (entering the compiled loop costs; measured, the monitor takes ~5 % of a
@@ -746,22 +720,17 @@ def fly(
                             if loss is not None:
                                 rotor_loss = loss
                                 if not loss.flyable:
-                                    why = ("cannot give the hover thrust and torques" if not np.isfinite(loss.margin)
-                                           else f"hold hover only with {100 * max(loss.margin, 0.0):.0f} % of their "
-                                           "range to spare: no control left")  # fmt: skip
-                                    raise RotorLost(
-                                        f"rotor {loss.index} ({loss.name}) lost: its effectiveness in the measured "
-                                        f"wrench is {loss.effectiveness:.2f} (detected at t = {loss.t:.3f} s); "
-                                        f"the other rotors {why}"
-                                    )
+                                    raise RotorLost(loss.message())
                                 # The others can: from the next step on, the reference allocated and the TVLQR
                                 # re-solved without it (the rest of this segment now, the next ones by a new feed);
                                 # a re-planned flight, or a reference the others cannot fly, maps the commands
                                 # instead (the same wrench from the others, least-norm).
                                 drop = drop_map(plant, loss.index)
-                                coll = np.maximum(drop @ plant.hover_ctrl, 0.0)  # the working rotors' collective
-                                ctrl.coll[:] = coll / max(float(coll.max()), 1e-12)
-                                seg, resolved = _without_rotor(setup, seg, m_done, loss.index, drop, guide)
+                                ctrl.coll[:] = collective(plant, drop)
+                                col = plant.rotors[loss.index].actuator_id
+                                got = without_actuator(setup.window, seg, m_done, col) if guide is None else None
+                                seg, resolved = got if got is not None else (remap_controls(seg, drop, plant, m_done),
+                                                                             None)  # fmt: skip
                                 if resolved is not None:
                                     drop = None  # later segments come from the re-solved window
                                     if i_seg + 1 < len(bounds):
@@ -832,10 +801,7 @@ def fly(
     if rotor_loss is not None:  # the monitor's verdict, and how long after the scheduled rotor fault (truth)
         fc = cfg.faults
         onset = fc.rotor_start if fc.rotor_start >= 0 and fc.rotor_index == rotor_loss.index else None
-        metrics["rotor_lost_handling"] = None if rotor_loss.flyable is False else metrics_loss
-        metrics.update(rotor_lost_index=rotor_loss.index, rotor_lost_name=rotor_loss.name,
-                       rotor_lost_detected_s=rotor_loss.t, rotor_lost_effectiveness=rotor_loss.effectiveness,
-                       rotor_lost_delay_s=None if onset is None else rotor_loss.t - onset)  # fmt: skip
+        metrics.update(rotor_loss.metrics(onset, metrics_loss))
     metrics["gain_max_spectral_radius"] = rho_max
     metrics["reference_residual"] = resid_max
     metrics["peak_rss_MB"] = peak_rss_mb()

@@ -38,7 +38,8 @@ from quadmj.jitcache import njit
 from quadmj.plant import Plant
 from quadmj.plant.compiled import quat_to_mat
 
-__all__ = ["RotorMonitor", "RotorLoss", "drop_map", "normal_equations", "LOST_BELOW", "CONFIRM", "WINDOW_S"]
+__all__ = ["RotorMonitor", "RotorLoss", "drop_map", "collective", "hover_margin", "normal_equations",
+           "LOST_BELOW", "CONFIRM", "WINDOW_S"]  # fmt: skip
 
 WINDOW_S = 0.05  # a check's window of control steps [s]
 STRIDE_S = 0.01  # central-difference half-width for the angular acceleration [s]
@@ -64,6 +65,28 @@ class RotorLoss:
     effectiveness: float
     flyable: bool
     margin: float  # hover without it: the others' least margin, a fraction of their range (-inf: no hover)
+
+    def message(self) -> str:
+        """One line: which rotor, its effectiveness, when, and why the others cannot fly on (when not flyable)."""
+        line = (f"rotor {self.index} ({self.name}) lost: its effectiveness in the measured wrench is "
+                f"{self.effectiveness:.2f} (detected at t = {self.t:.3f} s)")  # fmt: skip
+        if self.flyable:
+            return line
+        spare = f"{100 * max(self.margin, 0.0):.0f} %"
+        why = ("cannot give the hover thrust and torques" if not np.isfinite(self.margin)
+               else f"hold hover only with {spare} of their range to spare: no control left")  # fmt: skip
+        return f"{line}; the other rotors {why}"
+
+    def metrics(self, onset: float | None, handling: str | None) -> dict:
+        """The ``rotor_lost_*`` metrics.
+
+        ``onset`` [s]: the scheduled fault's time when known (for the delay); ``handling``: how the others made up
+        for it (``re-solved`` / ``re-mapped``; None when the flight ended).
+        """
+        return {"rotor_lost_handling": handling if self.flyable else None, "rotor_lost_index": self.index,
+                "rotor_lost_name": self.name, "rotor_lost_detected_s": self.t,
+                "rotor_lost_effectiveness": self.effectiveness,
+                "rotor_lost_delay_s": None if onset is None else self.t - onset}  # fmt: skip
 
 
 class RotorMonitor:
@@ -120,17 +143,12 @@ class RotorMonitor:
         Rows: times ``t`` (n,) [s], estimates ``est`` (n, ns), commands ``ctrl`` (n, nu), measurements ``meas``
         (n, m). One compiled call (:func:`monitor_window`).
         """
-        if self.lost is not None or len(est) < 2 * self.stride + 3:
+        if self.lost is not None:
+            return None
+        sat = self._window(est, ctrl, meas)
+        if not np.isfinite(sat):  # too few rows, or a row not finite (a flight diverging): no verdict
             return None
         p, w = self.plant, self._work
-        sat = monitor_window(
-            est, ctrl, meas, self.qa, self.da, self.nq, self.imu, self.stride, self.dt, p.mass, self._J,
-            self._drag, self._W_rot, self._W_other, self._other, self._b, self._wts, self._g, self.rotor_cols,
-            self._act_ids, self._act0, self._k, self._c, self._asked_min, p.ctrl_min, p.ctrl_max,
-            w["AtA"], w["Atb"], w["s"], w["explained"], w["asked"],
-        )  # fmt: skip
-        if not np.isfinite(sat):  # a row not finite (a flight diverging): no verdict
-            return None
         s, explained, asked = w["s"], w["explained"], w["asked"] > 0
         self.last = s.copy()
         # Commands at their limits: the controller is fighting something (or diverging), the fit says nothing.
@@ -156,8 +174,14 @@ class RotorMonitor:
         explains. With more rotors than wrench directions (a hexacopter) a fit of every rotor at once is
         underdetermined in hover; one unknown at a time is not. None: too few rows, or a row not finite.
         """
-        if len(est) < 2 * self.stride + 3:
+        if not np.isfinite(self._window(est, ctrl, meas)):
             return None
+        return self._work["s"].copy(), self._work["explained"].copy()
+
+    def _window(self, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> float:
+        """:func:`monitor_window` on the rows into the work arrays; NaN: too few rows or a row not finite."""
+        if len(est) < 2 * self.stride + 3:
+            return np.nan
         p, w = self.plant, self._work
         sat = monitor_window(
             est, ctrl, meas, self.qa, self.da, self.nq, self.imu, self.stride, self.dt, p.mass, self._J,
@@ -165,7 +189,7 @@ class RotorMonitor:
             self._act_ids, self._act0, self._k, self._c, self._asked_min, p.ctrl_min, p.ctrl_max,
             w["AtA"], w["Atb"], w["s"], w["explained"], w["asked"],
         )  # fmt: skip
-        return None if not np.isfinite(sat) else (w["s"].copy(), w["explained"].copy())
+        return sat
 
 
 @njit
@@ -327,6 +351,15 @@ def drop_map(plant: Plant, rotor: int) -> np.ndarray:
     P = np.linalg.pinv(Mr) @ M
     P[col, :] = 0.0  # exactly nothing for the lost one (the pseudo-inverse leaves ~1e-16)
     return P
+
+
+def collective(plant: Plant, P: np.ndarray) -> np.ndarray:
+    """(nu,) the working rotors' hover direction after a loss (``P`` of :func:`drop_map`), largest entry 1.
+
+    The direction :func:`quadmj.lqr.lqr_control` gives up first when a command passes its limit.
+    """
+    c = np.maximum(P @ plant.hover_ctrl, 0.0)
+    return c / max(float(c.max()), 1e-12)
 
 
 def hover_margin(plant: Plant, col: int) -> float:
