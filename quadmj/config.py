@@ -289,19 +289,28 @@ class EKFConfig:
     q_scale: float = num(1.0, ge=0)  # scale of the filter's process noise relative to the injected noise
     q_floor: float = num(1e-14, ge=0)  # added to every diagonal entry of the discrete process noise (numerical floor)
     jacobian_every: int = num(1, ge=1, le=1_000_000)  # refresh the FD Jacobian every n steps
-    disturbance: bool = False  # also estimate an external force (world) and torque (body): 6 more states
+    # The default filter carries both the external wrench and the IMU biases (README, "One filter for forces and
+    # sensor errors"): a force moves the vehicle, a bias does not, and the motion capture tells them apart.
+    disturbance: bool = True  # estimate an external force (world) and torque (body): 6 more states
     # force random-walk intensity [N / sqrt(s)]; 0: a constant, re-learned at gate timeouts
     dist_force_rw: float = num(0.0, ge=0, unit="N/sqrt(s)")
     dist_torque_rw: float = num(0.0, ge=0, unit="N m/sqrt(s)")  # torque random-walk intensity [N m / sqrt(s)]
     dist_force_sigma0: float = num(0.05, gt=0, unit="N")  # initial 1-sigma of the force estimate [N]
     dist_torque_sigma0: float = num(0.005, gt=0, unit="N m")  # initial 1-sigma of the torque estimate [N m]
-    imu_bias: bool = False  # also estimate gyro and accelerometer biases (imu-mocap suite): 6 more states
+    imu_bias: bool = True  # estimate gyro and accelerometer biases (imu-mocap suite): 6 more states
     gyro_bias_sigma0: float = num(0.001, gt=0, unit="rad/s")  # initial 1-sigma of the gyro bias estimate [rad/s]
     # initial 1-sigma of the accelerometer bias estimate [m/s^2]
-    accel_bias_sigma0: float = num(0.02, gt=0, unit="m/s^2")
+    accel_bias_sigma0: float = num(0.2, gt=0, unit="m/s^2")  # PX4 EKF2's EKF2_ABIAS_INIT
     gyro_bias_rw: float = num(0.0, ge=0, unit="rad/s/sqrt(s)")  # gyro bias random walk [rad/s / sqrt(s)]; 0: a constant
     # accelerometer bias random walk [m/s^2 / sqrt(s)]; 0: a constant
     accel_bias_rw: float = num(0.0, ge=0, unit="m/s^2/sqrt(s)")
+    # The wrench's adjustable-level process noise (quadmj.estimation.stages.adapt_wrench_noise; imu-mocap suite):
+    # while the IMU's fading mean NIS per dof exceeds wrench_adapt_nis, the force and torque states random-walk
+    # up to these fractions of the weight and of the torque authority per sqrt(s) (0: off)
+    wrench_adapt_force: float = num(0.2, ge=0, unit="1/sqrt(s)")
+    wrench_adapt_torque: float = num(0.05, ge=0, unit="1/sqrt(s)")
+    wrench_adapt_nis: float = num(2.0, gt=1, le=100)  # mean IMU NIS per dof where the level starts to rise
+    wrench_adapt_tau: float = num(0.02, gt=0, le=10, unit="s")  # fading-memory time constant of that mean [s]
     # fuse a late motion-capture sample at the step it was taken (re-propagating the steps since); false fuses it
     # as if it were current (a filter that ignores sensors.mocap_latency: for comparison)
     delayed_fusion: bool = True

@@ -106,7 +106,8 @@ def sweep_progress(quiet: bool = False, stream=None) -> Callable[[int, int, dict
     return show
 
 
-PAPER_ENTRIES = {"run.aero": "false", "sensors.suite": "full"}  # the seed's setting (--paper)
+# the seed's setting (--paper): no drag, full-state measurement, its 16-state EKF
+PAPER_ENTRIES = {"run.aero": "false", "sensors.suite": "full", "ekf.disturbance": "false"}
 
 
 def add_flight_options(p: argparse.ArgumentParser) -> None:
@@ -115,7 +116,7 @@ def add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="root seed of every random stream")
     p.add_argument("--duration", type=float, default=None, help="flight length [s]")
     p.add_argument("--sensors", choices=[s.value for s in SensorSuite], default=None, help="measurement suite")
-    p.add_argument("--paper", action="store_true", help="the seed's setting: no drag, full-state measurement")
+    p.add_argument("--paper", action="store_true", help="the seed's setting: no drag, full-state measurement, its 16-state EKF")
     p.add_argument(
         "--config",
         action="append",
@@ -147,13 +148,13 @@ def scenario_from_args(name: str | None, args: argparse.Namespace, extra: Sequen
     """
     over = list(args.set) + list(extra)
     if args.paper:
-        # --paper is two entries; one the user also sets would be silently overwritten (or overwrite it).
+        # --paper is three entries; one the user also sets would be silently overwritten (or overwrite it).
         clash = [f"--set {k}" for k in PAPER_ENTRIES if any(e.split("=", 1)[0].strip() == k for e in args.set)]
         if args.sensors not in (None, "full"):
             clash.append(f"--sensors {args.sensors}")
         if clash:
             raise ConfigError(f"--paper sets {', '.join(f'{k}={v}' for k, v in PAPER_ENTRIES.items())} (no drag, "
-                              f"full-state measurement); {', '.join(clash)} contradicts it: drop one")  # fmt: skip
+                              f"full-state measurement, the 16-state EKF); {', '.join(clash)} contradicts it: drop one")  # fmt: skip
         over += [f"{k}={v}" for k, v in PAPER_ENTRIES.items()]
     if args.model is not None:
         over.append(f"run.model={toml_str(args.model)}")

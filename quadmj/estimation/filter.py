@@ -170,9 +170,18 @@ class EKF:
         if self.n_imu_bias:
             sig0 += [cfg.gyro_bias_sigma0] * 3 + [cfg.accel_bias_sigma0] * 3
             rw += [cfg.gyro_bias_rw] * 3 + [cfg.accel_bias_rw] * 3
+        # The wrench's adjustable-level process noise (stages.adapt_wrench_noise): at the full level a random walk
+        # of ekf.wrench_adapt_force of the weight and ekf.wrench_adapt_torque of the torque authority per sqrt(s).
+        self.q_adapt = np.zeros(n_par)
         if n_par:
             self.P[nx:, nx:] = np.diag(np.square(sig0))
             self.Q[nx:, nx:] = np.diag(np.square(rw) * dt)
+        if self.n_dist and self.suite == SensorSuite.IMU_MOCAP:
+            weight = plant.mass * float(np.linalg.norm(plant.gravity))
+            self.q_adapt[:3] = (cfg.wrench_adapt_force * weight) ** 2 * dt
+            self.q_adapt[3:6] = (cfg.wrench_adapt_torque * plant.torque_authority) ** 2 * dt
+        self.q_base = np.diag(self.Q)[nx:].copy()
+        self._adapt_cfg = (float(np.exp(-dt / cfg.wrench_adapt_tau)), cfg.wrench_adapt_nis)
         self.d = plant.make_data(self.x)
         # The Linearizer adds the rotor drag's damping that mjd_transitionFD cannot see (without it P is too
         # large on the damped velocity and yaw-rate states).
@@ -219,6 +228,10 @@ class EKF:
         if self.n_imu_bias:  # a bias adds to its reading: identity columns, constant
             for i, r in enumerate(self.rows_imu):
                 self.pack.C[r, nx + self.n_dist + i] = 1.0
+        # The first prior's sensor outputs with the rotor drag of its state, as every later prior's (the prediction
+        # leaves its last sub-step's drag in xfrc_applied): without it the first accelerometer innovation was the
+        # drag force itself — at the helix's start speed 0.5 m/s^2, taken by any accelerometer-bias state.
+        plant.apply_drag(self.d)
         stages.ekf_prior_sensors(self.pack)
 
     def _make_pack(self) -> stages.EkfPack:
@@ -239,6 +252,8 @@ class EKF:
         fp = table(
             stages.EkfF, np.float64, eps=lin.eps, timestep=p.timestep, gate_imu=getattr(self, "gate_imu", np.inf),
             gate_mocap=getattr(self, "gate_mocap", np.inf), gate_full=getattr(self, "gate_full", np.inf),
+            adapt_keep=self._adapt_cfg[0], adapt_nis=self._adapt_cfg[1],
+            adapt_cap=getattr(self, "gate_imu", np.inf) if np.isfinite(getattr(self, "gate_imu", np.inf)) else 1e3,
         )  # fmt: skip
         z66 = np.zeros((6, 6))
         H_full = np.zeros((nx, ne))
@@ -259,7 +274,8 @@ class EKF:
             R_full=np.zeros((nx, nx)) if imu else self.R_full, H_full=H_full, nu_full=np.zeros(nx),
             cnt=np.zeros(6, dtype=np.int64), hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)),
             hC=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)), himu=np.zeros((nh, 6)),
-            hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), ip=ip, fp=fp,
+            hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), hq=np.zeros((nh, ne - nx)), q_base=self.q_base,
+            q_adapt=self.q_adapt, adapt=np.array([1.0, 0.0, 0.0]), ip=ip, fp=fp,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter
@@ -282,6 +298,11 @@ class EKF:
     def gate_resets(self) -> int:
         """Gate timeouts so far (P inflated to readmit a locked-out group)."""
         return int(self.pack.cnt[stages.CNT_GATE_RESETS])
+
+    @property
+    def wrench_adapt_steps(self) -> int:
+        """Steps so far with the wrench's process noise raised (:func:`quadmj.estimation.stages.adapt_wrench_noise`)."""
+        return int(self.pack.adapt[2])
 
     @property
     def stale_total(self) -> int:

@@ -92,6 +92,9 @@ class EkfF(IntEnum):
     GATE_IMU = 2
     GATE_MOCAP = 3
     GATE_FULL = 4
+    ADAPT_KEEP = 5  # fading-memory factor of the IMU's mean NIS (exp(-dt / ekf.wrench_adapt_tau))
+    ADAPT_NIS = 6  # mean IMU NIS per degree of freedom at which the wrench's process noise starts to rise
+    ADAPT_CAP = 7  # a single IMU NIS counts at most this much (one outlier does not raise the level alone)
 
 class EkfPack(NamedTuple):
     """Everything the compiled EKF stages read and write (see :class:`quadmj.estimation.EKF`).
@@ -110,6 +113,10 @@ class EkfPack(NamedTuple):
     (L, nsensordata) the sensor outputs predicted at the prior, ``hC`` (L, nsensordata, ne) and ``hA`` (L, ne, ne)
     the Jacobians used, ``himu`` (L, 6) the IMU reading, ``hk`` (L,) 1 when there was one, ``hdx`` (L, ne) the
     update's correction (tangent), ``hf`` (L,) the gate-timeout factor applied to ``P`` after it (1: none).
+
+    ``q_base``, ``q_adapt`` and ``adapt`` are the wrench's adjustable-level process noise
+    (:func:`adapt_wrench_noise`): the parameter block of ``Q``'s diagonal is ``q_base + level q_adapt``; ``hq``
+    (L, n_par) keeps each step's, so that a re-propagation predicts with the level of the step it re-runs.
     """
 
     mptr: int
@@ -161,6 +168,10 @@ class EkfPack(NamedTuple):
     hk: np.ndarray
     hf: np.ndarray
     hdx: np.ndarray
+    hq: np.ndarray  # (L, n_par) the parameter block of Q's diagonal that step's prediction used (its level's)
+    q_base: np.ndarray  # (n_par,) the parameter states' own per-step random-walk variances
+    q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
+    adapt: np.ndarray  # (3,) [the IMU's fading mean NIS per dof, the level in [0, 1], steps at a level > 0]
     ip: np.ndarray  # (len(EkfI),) int64, by EkfI
     fp: np.ndarray  # (len(EkfF),) float64, by EkfF
 
@@ -272,6 +283,43 @@ def ekf_linearize(e: EkfPack) -> None:
 
 
 @njit
+def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
+    """Adjustable-level process noise on the wrench states, from this step's IMU NIS (against the prior).
+
+    Bar-Shalom, Li & Kirubarajan, *Estimation with Applications to Tracking and Navigation* (2001), sec. 11.2:
+    a maneuver shows as innovations larger than their covariance says, and the process noise is raised while it
+    lasts. Here the IMU's NIS per degree of freedom (capped at ``ADAPT_CAP`` per sample) is averaged with a
+    fading memory (``ADAPT_KEEP``; mean 1 when the filter is consistent); the level is
+    ``clip(mean / ADAPT_NIS - 1, 0, 1)`` and the wrench's per-step random-walk variance ``q_base + level
+    q_adapt``, used by the next prediction. A force or torque the model lacks (a weak rotor, a gust) reaches the
+    accelerometer and gyro at once, so its states open within milliseconds — also while the motion capture is
+    out — and close again once the wrench is learned; undisturbed, the level stays 0 and the filter is the
+    one of constant (or slowly wandering) parameters. Biases are not adapted: a sensor error does not move the
+    vehicle, which the motion capture then tells apart.
+    """
+    if not np.isfinite(nis_imu):
+        return
+    fp, a = e.fp, e.adapt
+    r = fp[EkfF.ADAPT_KEEP]
+    a[0] = r * a[0] + (1.0 - r) * min(nis_imu, fp[EkfF.ADAPT_CAP]) / 6.0
+    lvl = min(1.0, max(0.0, a[0] / fp[EkfF.ADAPT_NIS] - 1.0))
+    a[1] = lvl
+    if lvl > 0.0:
+        a[2] += 1.0
+    nx = e.A_fd.shape[0]
+    for i in range(e.q_base.shape[0]):
+        e.Q[nx + i, nx + i] = e.q_base[i] + lvl * e.q_adapt[i]
+
+
+@njit
+def _store_q(e: EkfPack, j: int) -> None:
+    """History slot ``j`` keeps the parameter block of ``Q``'s diagonal the next prediction uses."""
+    nx = e.A_fd.shape[0]
+    for r in range(e.hq.shape[1]):
+        e.hq[j, r] = e.Q[nx + r, nx + r]
+
+
+@njit
 def _scale_P(e: EkfPack, f: float) -> None:
     for i in range(e.P.shape[0]):
         for j in range(e.P.shape[1]):
@@ -345,6 +393,7 @@ def ekf_update(
         cnt[CNT_REJECTED] += rejected
         if st[1] > 0:
             _add_estimate(e, nq, nv)
+        adapt_wrench_noise(e, st[3])
         cnt[CNT_REJ_IMU] = cnt[CNT_REJ_IMU] + 1 if st[5] != 0 else 0
         if has_mocap:
             cnt[CNT_REJ_MOCAP] = cnt[CNT_REJ_MOCAP] + 1 if st[6] != 0 else 0
@@ -409,6 +458,7 @@ def _update_late(
     e.hk[j] = 1 if has_imu else 0
     e.hf[j] = 1.0
     e.hdx[j] = 0.0
+    _store_q(e, j)
     cnt[CNT_STALE] += stale
     if not has_imu:
         cnt[CNT_REJECTED] += rej_m + stale
@@ -422,6 +472,8 @@ def _update_late(
     if st[1] > 0:
         _add_estimate(e, ip[EkfI.NQ], ip[EkfI.NV])
     e.hdx[j] = e.dx
+    adapt_wrench_noise(e, st[3])
+    _store_q(e, j)
     rejected = int(st[2]) + rej_m + stale
     cnt[CNT_REJECTED] += rejected
     cnt[CNT_REJ_IMU] = cnt[CNT_REJ_IMU] + 1 if st[5] != 0 else 0
@@ -488,6 +540,8 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
         cnt[CNT_REJ_MOCAP] = 0
     for i in range(s + 1, k + 1):  # the steps since, each from its stored prior
         A = e.hA[(i - 1) % lat]
+        for r in range(nx, ne):  # that step's process noise (the wrench's level as it was then)
+            e.Q[r, r] = e.hq[(i - 1) % lat, r - nx]
         cov_predict_aug(P, A, e.Q, nx)
         for r in range(nx):
             v = 0.0

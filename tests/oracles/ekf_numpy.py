@@ -52,6 +52,7 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
         ekf.plant.add(ekf.x, dx[:nx], out=ekf.x)
         ekf.dist += dx[nx:]
     if ekf.suite == SensorSuite.IMU_MOCAP:
+        adapt_reference(ekf, group_nis["imu"])
         # Gate timeouts: consecutive rejections per group; at the timeout, inflate P by the group's NIS / dof.
         for name, c, timeout in (("imu", stages.CNT_REJ_IMU, stages.EkfI.TIMEOUT_IMU),
                                  ("mocap", stages.CNT_REJ_MOCAP, stages.EkfI.TIMEOUT_MOCAP)):  # fmt: skip
@@ -65,6 +66,25 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
                 cnt[stages.CNT_GATE_RESETS] += 1
                 cnt[c] = 0
     return UpdateStats(nis, dof, rejected + stale)
+
+
+def adapt_reference(ekf: EKF, nis_imu: float) -> None:
+    """The wrench's adjustable-level process noise (production: ``stages.adapt_wrench_noise``), from its docstring.
+
+    The IMU's NIS per degree of freedom, capped, in a fading mean; the level ``clip(mean / threshold - 1, 0, 1)``
+    sets the parameter diagonal of ``Q`` to ``q_base + level q_adapt``.
+    """
+    if not np.isfinite(nis_imu):
+        return
+    pk, F = ekf.pack, stages.EkfF
+    keep, thr, cap = pk.fp[F.ADAPT_KEEP], pk.fp[F.ADAPT_NIS], pk.fp[F.ADAPT_CAP]
+    pk.adapt[0] = keep * pk.adapt[0] + (1 - keep) * min(nis_imu, cap) / 6
+    level = float(np.clip(pk.adapt[0] / thr - 1, 0, 1))
+    pk.adapt[1] = level
+    pk.adapt[2] += level > 0
+    nx = ekf.plant.nx
+    idx = np.arange(nx, ekf.nx_filter)
+    pk.Q[idx, idx] = pk.q_base + level * pk.q_adapt
 
 
 def _fuse_groups(P: np.ndarray, groups: list) -> tuple[np.ndarray, float, int, dict, dict]:
@@ -139,7 +159,7 @@ class DelayedFusionReference:
             share = self._fuse_late(meas.mocap_pos.copy(), meas.mocap_quat.copy())
         stages.ekf_linearize(e.pack)
         h = {"P": e.P.copy(), "h": e.h_pred.copy(), "C": e.pack.C.copy(), "A": e.A.copy(), "imu": meas.imu.copy(),
-             "has_imu": meas.has_imu, "dx": np.zeros(e.nx_filter), "f": 1.0}  # fmt: skip
+             "has_imu": meas.has_imu, "dx": np.zeros(e.nx_filter), "f": 1.0, "Q": e.pack.Q.copy()}  # fmt: skip
         self.hist[k] = h
         self.hist.pop(k - lat, None)
         self.k += 1
@@ -155,6 +175,8 @@ class DelayedFusionReference:
         h["dx"] = dx
         rejected = int(group_rej["imu"]) + share[2] + stale
         cnt[stages.CNT_REJECTED] += rejected
+        adapt_reference(e, group_nis["imu"])
+        h["Q"] = e.pack.Q.copy()  # what this step's prediction uses (a re-propagation predicts with it)
         c = stages.CNT_REJ_IMU
         cnt[c] = cnt[c] + 1 if group_rej["imu"] else 0
         if ip[stages.EkfI.TIMEOUT_IMU] > 0 and cnt[c] >= ip[stages.EkfI.TIMEOUT_IMU]:
@@ -194,7 +216,7 @@ class DelayedFusionReference:
             cnt[c] = 0
         for i in range(s + 1, k + 1):
             A = self.hist[i - 1]["A"]
-            P = A @ P @ A.T + e.Q
+            P = A @ P @ A.T + self.hist[i - 1]["Q"]
             P = 0.5 * (P + P.T)
             dm = A @ dp
             if i == k:

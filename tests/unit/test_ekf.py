@@ -33,7 +33,7 @@ def test_ekf_on_a_linear_plant_equals_the_kalman_filter(os4_paper: Plant, distur
     sensors = SensorConfig(suite=SensorSuite.FULL)
     noise = NoiseConfig()
     s0 = plant.hover_state([0, 0, 1.0])
-    ekf = EKF(plant, s0, sensors, noise, EKFConfig(nis_gate=1.0, disturbance=disturbance), dt=0.002)
+    ekf = EKF(plant, s0, sensors, noise, EKFConfig(nis_gate=1.0, disturbance=disturbance, imu_bias=False), dt=0.002)
     rng = np.random.default_rng(0)
     from quadmj.sensors import SensorModel
 
@@ -87,8 +87,9 @@ def test_quat_log_is_the_rotation_vector() -> None:
 
 
 @pytest.mark.parametrize(
-    "states", [{}, {"disturbance": True}, {"imu_bias": True}, {"disturbance": True, "imu_bias": True}],
-    ids=["vehicle", "disturbance", "imu-bias", "both"],
+    "states", [{"disturbance": False, "imu_bias": False}, {"disturbance": True, "imu_bias": False},
+               {"disturbance": False, "imu_bias": True}, {"disturbance": True, "imu_bias": True}],
+    ids=["vehicle", "disturbance", "imu-bias", "both (the default)"],
 )
 def test_compiled_update_matches_the_numpy_specification(os4: Plant, states: dict) -> None:
     """The compiled update (IMU + mocap, gated and fused) gives the NumPy oracle's update to round-off.
@@ -152,7 +153,7 @@ def test_disturbance_jacobians_match_finite_differences(name: str) -> None:
     u = plant.hover_thrust
 
     def filt(dist: np.ndarray) -> EKF:
-        e = EKF(plant, s0, SensorConfig(), NoiseConfig(), EKFConfig(disturbance=True), dt=plant.timestep)
+        e = EKF(plant, s0, SensorConfig(), NoiseConfig(), EKFConfig(disturbance=True, imu_bias=False), dt=plant.timestep)
         e.dist[:] = dist
         return e
 
@@ -217,7 +218,8 @@ def test_stale_samples_and_gate_timeout_match_the_numpy_oracle(os4: Plant) -> No
         st_a, st_b = a.update(meas), update_reference(b, meas)
         assert (st_a.dof, st_a.rejected) == (st_b.dof, st_b.rejected)
         np.testing.assert_array_equal(a.pack.cnt, b.pack.cnt)
-        np.testing.assert_allclose(a.P, b.P, rtol=1e-9, atol=1e-18)
+        # round-off: the 28-state P's entries span 17 decades, so the tolerance is relative to its largest
+        np.testing.assert_allclose(a.P, b.P, rtol=1e-9, atol=1e-12 * np.abs(b.P).max())
         np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-12)
         b.x[:], b.P[:] = a.x, a.P
     assert a.stale_total == 1
@@ -257,7 +259,8 @@ def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> Non
     At a step ``k`` the late filter has fused the samples taken up to ``k - latency``; an on-time filter fed the
     same IMU readings, commands and those samples (each at the step it was taken) is the specification. Without
     drag and with one Jacobian for the whole flight the filter is linear except for MuJoCo's mean, so the late
-    filter's first-order re-propagation must agree to second order (measured 7e-9 m) and its covariance to the
+    filter's first-order re-propagation must agree to second order (measured 7e-9 m with the 16 vehicle states, 3e-7 m
+    with the default filter's wrench and IMU biases: the wrench turns with the attitude) and its covariance to the
     bit; with drag and a fresh Jacobian every step the stored Jacobians are a correction of millimetres stale
     (measured 7e-6 m). A filter that fuses each late sample as if it were current (``ekf.delayed_fusion`` off)
     trails the vehicle by the distance flown in the latency, 0.5 m/s x 6-20 ms: 3-10 mm.
@@ -266,7 +269,10 @@ def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> Non
     dt, every, n = plant.timestep, 5, 200
     imus, pos, quats, us = _recorded_flight(plant, n, 0.5, seed=1)
     x0 = plant.add(plant.hover_state([0, 0, 1.0]), np.r_[np.zeros(6), 0.5, np.zeros(plant.nx - 7)])
-    opts = {"nis_gate": 1.0, "jacobian_every": 1 if aero else 1_000_000, "sigma0": 1e-5}
+    # The wrench's adaptive level is off: it is decided from the IMU's NIS against the prior of the moment, which a
+    # late sample changes (the on-time filter would raise it at other steps); the oracle test below covers it.
+    opts = {"nis_gate": 1.0, "jacobian_every": 1 if aero else 1_000_000, "sigma0": 1e-5, "wrench_adapt_force": 0.0,
+            "wrench_adapt_torque": 0.0}  # fmt: skip
     late_cfg = SensorConfig(mocap_latency=latency * dt)
 
     def meas(k: int, s: int | None) -> Measurement:  # IMU of step k, the sample taken at s (None: no sample)
@@ -297,7 +303,7 @@ def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> Non
             err_P = max(err_P, np.abs(late.P - ref.P).max() / np.abs(ref.P).max())
         late.predict(us[k])
         naive.predict(us[k])
-    assert err_late <= (2e-5 if aero else 1e-7)
+    assert err_late <= (2e-5 if aero else 1e-6)
     assert err_P <= (1e-3 if aero else 1e-12)
     assert err_naive >= 0.5 * 0.5 * latency * dt  # at least half the distance flown in the latency
 
