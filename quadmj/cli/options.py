@@ -116,7 +116,8 @@ def add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="root seed of every random stream")
     p.add_argument("--duration", type=float, default=None, help="flight length [s]")
     p.add_argument("--sensors", choices=[s.value for s in SensorSuite], default=None, help="measurement suite")
-    p.add_argument("--paper", action="store_true", help="the seed's setting: no drag, full-state measurement, its 16-state EKF")
+    p.add_argument("--paper", action="store_true",
+                   help="the seed's setting: no drag, full-state measurement, its 16-state EKF")  # fmt: skip
     p.add_argument(
         "--config",
         action="append",
@@ -154,7 +155,8 @@ def scenario_from_args(name: str | None, args: argparse.Namespace, extra: Sequen
             clash.append(f"--sensors {args.sensors}")
         if clash:
             raise ConfigError(f"--paper sets {', '.join(f'{k}={v}' for k, v in PAPER_ENTRIES.items())} (no drag, "
-                              f"full-state measurement, the 16-state EKF); {', '.join(clash)} contradicts it: drop one")  # fmt: skip
+                              f"full-state measurement, the 16-state EKF); {', '.join(clash)} contradicts it: "
+                              "drop one")  # fmt: skip
         over += [f"{k}={v}" for k, v in PAPER_ENTRIES.items()]
     if args.model is not None:
         over.append(f"run.model={toml_str(args.model)}")

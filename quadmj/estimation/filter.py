@@ -274,8 +274,8 @@ class EKF:
             R_full=np.zeros((nx, nx)) if imu else self.R_full, H_full=H_full, nu_full=np.zeros(nx),
             cnt=np.zeros(6, dtype=np.int64), hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)),
             hC=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)), himu=np.zeros((nh, 6)),
-            hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), hq=np.zeros((nh, ne - nx)), q_base=self.q_base,
-            q_adapt=self.q_adapt, adapt=np.array([1.0, 0.0, 0.0]), ip=ip, fp=fp,
+            hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), hq=np.zeros((nh, ne - nx)),
+            q_base=self.q_base, q_adapt=self.q_adapt, adapt=np.array([1.0, 0.0, 0.0]), ip=ip, fp=fp,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter

@@ -153,7 +153,8 @@ def test_disturbance_jacobians_match_finite_differences(name: str) -> None:
     u = plant.hover_thrust
 
     def filt(dist: np.ndarray) -> EKF:
-        e = EKF(plant, s0, SensorConfig(), NoiseConfig(), EKFConfig(disturbance=True, imu_bias=False), dt=plant.timestep)
+        cfg = EKFConfig(disturbance=True, imu_bias=False)
+        e = EKF(plant, s0, SensorConfig(), NoiseConfig(), cfg, dt=plant.timestep)
         e.dist[:] = dist
         return e
 
