@@ -6,13 +6,15 @@ with the shipped tuning. Bounds are on the true position error against the refer
 survival (no divergence), its peak, and the time until it is back within 5 cm for good. Each bound has the
 measured value of seeds 0-4 and a physical scale in its docstring; the 50-seed campaign is in the README.
 
-By default the EKF has no disturbance, bias or actuator-effectiveness states. Under a sustained unmodeled force (a
-degraded rotor, a gust, a steady wind) its IMU innovations leave the NIS gate at once and the motion capture's
-follow; the gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected that long reopens by inflating P) is what
-brings the filter back. Two such faults at once (a weak rotor during a motion-capture outage) need the optional
-disturbance states (``ekf.disturbance``), tested on both sides below. A frozen motion-capture reading must not
-reopen the gate: the EKF refuses bit-identical repeated samples as stale (real samples always carry noise), so a
-stuck tracker is rejected for as long as it stays stuck.
+The default EKF (28 states) carries an external wrench, whose process noise rises while the IMU's innovations say
+a force is missing (``stages.adapt_wrench_noise``), and the gyro and accelerometer biases, which the motion capture
+tells from a force (a force moves the vehicle, a bias does not). The seed's 16-state filter (:data:`SIXTEEN`) has
+neither: under a sustained unmodeled force (a degraded rotor, a gust, a steady wind) its IMU innovations leave the
+NIS gate at once and the motion capture's follow; the gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected
+that long reopens by inflating P) is what brings it back, tested on both sides below, and two such faults at once
+(a weak rotor or a gust during a motion-capture outage) diverge with it and are survived by the default. A frozen
+motion-capture reading must not reopen the gate: the EKF refuses bit-identical repeated samples as stale (real
+samples always carry noise), so a stuck tracker is rejected for as long as it stays stuck.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from quadmj.campaign import FlightTask, build_tasks, fault_response, fly_config,
 from quadmj.sim import Status
 
 BASE = ("run.duration=6.0", "run.settle_time=1.0")
+SIXTEEN = ("ekf.disturbance=false", "ekf.imu_bias=false")  # the seed's 16-state filter (the default before issue 13)
 ONSET = 2.0
 TOL = 0.05  # "back on track" [m]
 
@@ -113,30 +116,64 @@ def test_rotor_at_65_percent_stretch(base) -> None:
 
 
 def test_the_gate_timeout_is_what_saves_the_rotor_fault(base) -> None:
-    """Without the gate timeout (``ekf.gate_timeout = 0``) the same rotor loss locks the EKF out and diverges,
+    """Without the gate timeout (``ekf.gate_timeout = 0``) the same rotor loss locks the 16-state EKF out and diverges,
     while the stuck reading below is survived: the two fault tests exercise the timeout from both sides."""
-    f = fly_fault("rotor:0@2.0x0.8", "ekf.gate_timeout=0")
+    f = fly_fault("rotor:0@2.0x0.8", "ekf.gate_timeout=0", *SIXTEEN)
     assert f.status == Status.DIVERGED
-    g = fly_fault("stuck@2.0+0.5", "ekf.gate_timeout=0")
+    g = fly_fault("stuck@2.0+0.5", "ekf.gate_timeout=0", *SIXTEEN)
     assert g.status == Status.OK and g.response()["fault_peak_err_m"] <= 0.01
 
 
-def test_a_weak_rotor_during_a_mocap_outage_needs_the_disturbance_states(base) -> None:
+def test_a_weak_rotor_during_a_mocap_outage_is_survived_by_the_default_filter(base) -> None:
     """Rotor 1 at 90 % from 2 s, then 0.5 s without motion capture from 2.5 s — two faults each survived alone.
 
     The 16-state filter dead-reckons the outage with a model that lacks the rotor's 0.16 N / 0.037 N m: its IMU
-    group is gated out, the estimate drifts, and the flight diverges when the tracker returns. With
-    ``ekf.disturbance`` the filter has learned the missing wrench before the outage (6 more states, re-learned
-    at gate timeouts): measured peak 14 mm, back on track at once.
+    group is gated out, the estimate drifts, and the flight diverges when the tracker returns. The default filter
+    has learned the missing wrench before the outage (its level raised while the IMU disagreed): peak < 30 mm, back
+    on track at once; the learned force opposes the lost thrust (rotor 1 pushes along body z: z negative).
     """
     spec = "rotor:0@2.0x0.9&dropout@2.5+0.5"
-    plain = fly_fault(spec)
+    plain = fly_fault(spec, *SIXTEEN)
     assert plain.status == Status.DIVERGED
-    f = fly_fault(spec, "ekf.disturbance=true")
+    f = fly_fault(spec)
     assert_survives(f, peak_max=0.03, recovery_max=0.0)
     k = k_at(f, 2.5)
-    # the learned force opposes the lost thrust (rotor 1 pushes along body z): the z component is negative
     assert f.log["dist"][k, 2] < -0.05, f.log["dist"][k]
+    assert f.metrics["wrench_adapt_s"] > 0.0
+
+
+def test_a_gust_during_a_mocap_outage_is_followed_by_the_accelerometer(base) -> None:
+    """A 1 m/s gust from 2 s and no motion capture from 2.3 s for 0.5 s: the gust's force changes during the outage.
+
+    The 16-state filter gates its IMU out (the gust's drag is several accelerometer sigmas) and diverges when the
+    tracker returns. The default filter's wrench follows the accelerometer through the outage — its random walk is
+    raised while the IMU's mean NIS is high — so the estimate is within 2 cm when the tracker returns (measured 13 mm;
+    the 16-state filter's about 24 cm on helix B) and the flight within 4 cm of its path (helix B campaign at 5 s:
+    23 / 28 mm median / max over 20 seeds).
+    """
+    spec = "gust@2.0+1.0:1,0,0&dropout@2.3+0.5"
+    assert fly_fault(spec, *SIXTEEN).status == Status.DIVERGED
+    f = fly_fault(spec)
+    assert_survives(f, peak_max=0.04, recovery_max=0.0)
+    assert f.est_err[k_at(f, 2.8) - 1] <= 0.02
+    assert f.metrics["wrench_adapt_s"] > 0.0
+
+
+@pytest.mark.parametrize(("spec", "peak"), [("rotor:0@2.0x0.8&accel-bias:0.7,0,0", 0.04),
+                                            ("wind:2,0,0&gyro-bias:0.01,0,0", 0.1)])  # fmt: skip
+def test_a_force_and_a_sensor_error_at_once(base, spec: str, peak: float) -> None:
+    """A force and a bias together: the bias is learned as a bias (the motion capture sees no motion for it) and the
+    force as a force. Rotor 80 % + 0.7 m/s^2 accelerometer bias: peak < 4 cm (the rotor alone: 21.6 mm median in
+    the helix B campaign), the bias learned within 15 %; 2 m/s wind + 0.01 rad/s gyro bias: as the wind alone."""
+    f = fly_fault(spec)
+    r = f.response(onset=0.0)
+    assert f.status == Status.OK, f.metrics.get("error")
+    assert r["fault_peak_err_m"] <= peak, r
+    b = f.log["imu_bias"][-1]
+    if "accel" in spec:
+        assert b[3] == pytest.approx(0.7, rel=0.15), b
+    else:
+        assert b[0] == pytest.approx(0.01, rel=0.3), b
 
 
 # ---------------------------------------------------------------------------------------------- motion capture
@@ -193,7 +230,7 @@ def test_one_metre_glitch_is_rejected_and_harmless(base) -> None:
 
 # ---------------------------------------------------------------------------------------------- IMU bias
 def test_accelerometer_bias(base) -> None:
-    """A 0.7 m/s^2 accelerometer bias (x). The EKF has no bias states, so it cannot learn it.
+    """A 0.7 m/s^2 accelerometer bias (x). The 16-state EKF has no bias states, so it cannot learn it.
 
     How it hurts: the biased specific force is 14 sigma off (0.7 / 0.05), so the IMU group (gyro included) fails the
     NIS gate at nearly every step; every 0.1 s the gate timeout readmits it by inflating P. The estimate then rides
@@ -201,8 +238,8 @@ def test_accelerometer_bias(base) -> None:
     3.5 mm mocap sigma; bound 6 mm), tracking from 5.4 to ~7 mm (bound 15 mm). Without the gate
     (``ekf.nis_gate = 1``) the bias is fused instead: 28 mm peak error, 7 mm estimate error.
     """
-    f = fly_fault("accel-bias:0.7,0,0")
-    assert_changed_from(f, base, onset=0.0, min_shift=1e-4)
+    f = fly_fault("accel-bias:0.7,0,0", *SIXTEEN)
+    assert_changed_from(f, fly_fault("none", *SIXTEEN), onset=0.0, min_shift=1e-4)
     assert f.metrics["nis_rejected"] >= 0.9 * len(f.log["t"])  # the IMU is gated out at (nearly) every step
     assert_survives(f, peak_max=0.015, recovery_max=0.0)
     assert f.metrics["est_pos_rmse_m"] <= 0.006
@@ -212,12 +249,12 @@ def test_accelerometer_bias(base) -> None:
     ("spec", "index", "value"), [("accel-bias:0.7,0,0", 3, 0.7), ("gyro-bias:0.01,0,0", 0, 0.01)]
 )
 def test_imu_bias_states_learn_a_constant_bias(base, spec: str, index: int, value: float) -> None:
-    """With ``ekf.imu_bias`` the filter learns the bias (the motion capture tells it from motion) and flies as if
+    """The default filter (``ekf.imu_bias``) learns the bias (the motion capture tells it from motion) and flies as if
     the IMU were calibrated: measured peak 3.3 mm (no bias: 2.6), learned 0.699 of 0.7 m/s^2 and 0.009 of
-    0.01 rad/s by the end of the 6 s flight. (The states' price, a weak rotor mistaken for a bias, is in the
-    README.)
+    0.01 rad/s by the end of the 6 s flight. (Alone, without the wrench states, a weak rotor was mistaken for a
+    bias: README.)
     """
-    f = fly_fault(spec, "ekf.imu_bias=true")
+    f = fly_fault(spec)
     assert_survives(f, peak_max=0.005, recovery_max=0.0)
     learned = f.log["imu_bias"][-1, index]
     assert learned == pytest.approx(value, rel=0.15), f.log["imu_bias"][-1]
@@ -227,14 +264,15 @@ def test_imu_bias_states_learn_a_constant_bias(base, spec: str, index: int, valu
 def test_gyro_bias(base) -> None:
     """A 0.01 rad/s gyro bias (x), 1 sigma of the gyro noise: it passes the gate and biases the attitude estimate.
 
-    No bias state: the filter believes a 0.57 deg/s roll rate that the motion-capture attitude (0.5 deg) keeps
-    pulling back, a standing roll-estimate error the controller turns into a real tilt and a lateral error the
-    integral action removes. Bound: half the 5 cm recovery tolerance (measured 12 mm), and NEES far above its dof
+    No bias state (the 16-state filter): it believes a 0.57 deg/s roll rate that the motion-capture attitude
+    (0.5 deg) keeps pulling back, a standing roll-estimate error the controller turns into a real tilt and a lateral
+    error the integral action removes. Bound: half the 5 cm recovery tolerance (measured 12 mm), and NEES far above its dof
     (the filter is overconfident about an error it cannot model).
     """
-    f = fly_fault("gyro-bias:0.01,0,0")
-    assert_changed_from(f, base, onset=0.0, min_shift=1e-3)
-    assert f.metrics["nees_mean"] > 5 * base.metrics["nees_mean"]
+    f = fly_fault("gyro-bias:0.01,0,0", *SIXTEEN)
+    b16 = fly_fault("none", *SIXTEEN)
+    assert_changed_from(f, b16, onset=0.0, min_shift=1e-3)
+    assert f.metrics["nees_mean"] > 5 * b16.metrics["nees_mean"]
     assert_survives(f, peak_max=0.025, recovery_max=0.0)
 
 
