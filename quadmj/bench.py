@@ -13,8 +13,8 @@ the same run are not. Keys (``--json``):
 - ``loop_ratio`` = loop_us / mujoco_us (goal <= 2.0);
 - ``rtf`` / ``rtf_jac10``: real-time factor of the loop with the Jacobian refreshed every step / every
   10 steps (goal rtf >= 20);
-- ``loop_us_disturbance`` / ``rtf_disturbance``: the same loop with the optional disturbance states
-  (``ekf.disturbance``, 22 filter states);
+- ``loop_us_16state`` / ``rtf_16state``: the same loop with the seed's 16-state filter (``ekf.disturbance`` and
+  ``ekf.imu_bias`` off), beside ``loop_us``'s default 28 states (wrench and IMU biases; goal: within 15 %);
 - ``loop_us_latency0`` / ``loop_us_latency20``: the same loop with current motion-capture samples and with 20 ms
   late ones (10 control steps re-propagated per sample; ``loop_us`` is at the default ``sensors.mocap_latency``);
 - ``window_us``: the receding-horizon gain window's work per control step (reference rows, MuJoCo
@@ -89,7 +89,8 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     cfg10 = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.jacobian_every=10"])
     setup10 = prepare(plant, cfg10)
     res10 = fly(setup10, timing=True)
-    cfg_d = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.disturbance=true"])
+    sixteen = ["ekf.disturbance=false", "ekf.imu_bias=false"]
+    cfg_d = load_scenario("helix-a", overrides=[f"run.duration={duration}", *sixteen])
     res_d = fly(prepare(plant, cfg_d), timing=True)
     lat = {}  # what a late motion-capture sample costs: the default's step beside current and 20 ms late samples
     for ms in (0, 20):
@@ -111,8 +112,8 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "rtf": res.metrics["rtf"],
         "rtf_jac10": res10.metrics["rtf"],
         "loop_us_jac10": float(np.median(res10.log["step_us"])),
-        "loop_us_disturbance": float(np.median(res_d.log["step_us"])),
-        "rtf_disturbance": res_d.metrics["rtf"],
+        "loop_us_16state": float(np.median(res_d.log["step_us"])),
+        "rtf_16state": res_d.metrics["rtf"],
         "loop_us_latency0": lat[0],
         "loop_us_latency20": lat[20],
         "setup_s": setup.setup_time_s,

@@ -265,9 +265,9 @@ def test_gyro_bias(base) -> None:
     """A 0.01 rad/s gyro bias (x), 1 sigma of the gyro noise: it passes the gate and biases the attitude estimate.
 
     No bias state (the 16-state filter): it believes a 0.57 deg/s roll rate that the motion-capture attitude
-    (0.5 deg) keeps pulling back, a standing roll-estimate error the controller turns into a real tilt and a lateral
-    error the integral action removes. Bound: half the 5 cm recovery tolerance (measured 12 mm), and NEES far above its dof
-    (the filter is overconfident about an error it cannot model).
+    (0.5 deg) keeps pulling back, a standing roll-estimate error the controller turns into a real tilt and a
+    lateral error the integral action removes. Bound: half the 5 cm recovery tolerance (measured 12 mm), and NEES far
+    above its dof (the filter is overconfident about an error it cannot model).
     """
     f = fly_fault("gyro-bias:0.01,0,0", *SIXTEEN)
     b16 = fly_fault("none", *SIXTEEN)
