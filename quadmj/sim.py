@@ -54,17 +54,17 @@ from quadmj.gain_window import (
     without_actuator,
     write_rows,
 )
-from quadmj.jitcache import table
 from quadmj.linearize import check_controllable
-from quadmj.loop import DIV_BADQACC, DIV_NONFINITE, DIV_OK, LogPack, TruthI, TruthPack, fly_chunk
-from quadmj.lqr import CtrlPack, TrackingController
+from quadmj.loop import DIV_BADQACC, DIV_NONFINITE, DIV_OK, fly_chunk
+from quadmj.lqr import TrackingController
 from quadmj.metrics import MetricsAccumulator
 from quadmj.mjc import timers_off
+from quadmj.packs import chunk_rows, log_buffers, segment_packs
 from quadmj.plant import Plant
-from quadmj.plant.compiled import state_diff_rows
+from quadmj.plant.stepping import substeps
 from quadmj.reference import ReferenceSource, flat_outputs
 from quadmj.runlog import RunDir, git_commit, versions
-from quadmj.sensors import NoiseStreams, SensorI, SensorModel, SensorPack, SuiteCode
+from quadmj.sensors import NoiseStreams, SensorModel
 from quadmj.telemetry import Frame, Observer
 
 __all__ = ["FlightSetup", "FlightResult", "FlightParts", "prepare", "flight_parts", "fly", "substeps", "Status"]
@@ -88,43 +88,6 @@ def peak_rss_mb() -> float:
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports kB
-
-
-def substeps(plant: Plant, control_dt: float, timestep: float = 0.0) -> int:
-    """Physics steps per control step, choosing the physics step by quadmj's rule (applied to ``plant``).
-
-    The control period is the user's (``run.control_dt``); the physics step follows it:
-
-    * ``timestep > 0`` (``run.timestep``) overrides the model's step; it must divide the control period;
-    * otherwise the model's step is kept when the control period is an integer multiple of it;
-    * otherwise the physics runs at the largest step not above the model's that divides the control period
-      (``control_dt / ceil(control_dt / h)``): a 10 ms model flown at 2 ms control runs its physics at 2 ms.
-      Never coarser than the model's own step, so the model's stability margin is kept.
-
-    Every change of step is added to ``plant.notices`` (printed, and kept in ``meta.json``).
-    """
-    if not (control_dt > 0 and np.isfinite(control_dt)):
-        raise ConfigError(f"run.control_dt must be > 0 s, got {control_dt}")
-    if not (timestep >= 0 and np.isfinite(timestep)):
-        raise ConfigError(f"run.timestep must be >= 0 s (0: the model's), got {timestep}")
-    h = float(timestep) if timestep > 0 else plant.timestep
-    ratio = control_dt / h
-    n = int(round(ratio))
-    fits = n >= 1 and abs(ratio - n) <= 1e-9 * max(ratio, 1.0)
-    if timestep > 0 and not fits:
-        raise ConfigError(
-            f"run.timestep = {timestep} s does not divide run.control_dt = {control_dt} s (ratio {ratio:.6g}); "
-            f"choose control_dt / n for a whole n"
-        )
-    if not fits:
-        n = max(1, int(np.ceil(ratio - 1e-9)))
-        h = control_dt / n
-    if abs(h - plant.timestep) > 1e-15:
-        old = plant.timestep
-        why = "run.timestep" if timestep > 0 else f"to divide the {control_dt * 1e3:g} ms control period"
-        plant.use_timestep(h)
-        plant.notices.append(f"physics step {h * 1e3:.4g} ms instead of the model's {old * 1e3:.4g} ms ({why})")
-    return n
 
 
 @dataclass(frozen=True)
@@ -257,70 +220,6 @@ _CHUNK = 250  # control steps per compiled stretch (0.5 s at 500 Hz): Ctrl-C and
 _TIMED_CHUNK = 50  # with timing=True, step_us is the mean over stretches this long
 _OBSERVED_CHUNK = 25  # with observers: frames are delivered after stretches this long (50 ms at 500 Hz)
 _CHECK_EVERY = 25  # divergence checks every this many steps (inside the compiled loop)
-
-
-def _integrator_code(tm: mujoco.MjModel) -> int:
-    if tm.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER:
-        return 0
-    if tm.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
-        return 1
-    raise ConfigError("the truth integrator must be Euler, implicit or implicitfast")
-
-
-def _packs(
-    truth: Plant, d: mujoco.MjData, ekf: EKF, ctrl: TrackingController, sensors: SensorModel, faults: FaultSchedule,
-    cfg: ScenarioConfig, seg: Segment, nsub: int, w_noise: np.ndarray, u_noise: np.ndarray, lg: LogPack,
-    stuck: tuple[np.ndarray, np.ndarray],
-) -> tuple:  # fmt: skip
-    """The compiled loop's view of one segment of the flight: (TruthPack, EkfPack, SensorPack, CtrlPack, LogPack)."""
-    tm = truth.model
-    t_ip = table(
-        TruthI, np.int64, nq=tm.nq, nv=tm.nv, na=tm.na, qpos_adr=truth.qpos_adr, dof_adr=truth.dof_adr, nsub=nsub,
-        has_drag=int(truth.has_drag), has_wind=int(faults.has_wind), implicit=_integrator_code(tm),
-    )  # fmt: skip
-    t_seg = seg.ref.t
-    tr = TruthPack(
-        mptr=tm._address, dptr=d._address, qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, sensordata=d.sensordata,
-        xfrc=d.xfrc_applied[truth.body_id], warning=d.warning.number, opt_wind=tm.opt.wind, D=truth.drag_matrix,
-        lo=truth.ctrl_min, hi=truth.ctrl_max, w_noise=w_noise, u_noise=u_noise,
-        winds=faults.wind_table(t_seg) if faults.has_wind else np.zeros((1, 3)), ip=t_ip,
-    )  # fmt: skip
-    n = len(t_seg)
-    imu = cfg.sensors.suite == SensorSuite.IMU_MOCAP
-    z3, z13 = np.zeros((1, 3)), np.zeros((1, 4))
-    if imu:
-        sl = truth.sensor_slices
-        s_ip = table(
-            SensorI, np.int64, suite=SuiteCode.IMU_MOCAP, mocap_every=sensors.mocap_every, gyro_adr=sl["gyro"].start,
-            accel_adr=sl["accel"].start, mocap_pos_adr=sl["mocap_pos"].start, mocap_quat_adr=sl["mocap_quat"].start,
-            latency=sensors.latency,
-        )  # fmt: skip
-        modes = (faults.mocap_table(t_seg, sensors.mocap_every, k0=seg.k0, carry=True) if faults.active
-                 else np.zeros(n, dtype=np.int64))  # fmt: skip
-    else:
-        s_ip = table(SensorI, np.int64, suite=SuiteCode.FULL, mocap_every=1, gyro_adr=0, accel_adr=0, mocap_pos_adr=0,
-                     mocap_quat_adr=0, latency=0)  # fmt: skip
-        modes = np.zeros(n, dtype=np.int64)
-    meas = sensors.meas
-    sn = SensorPack(
-        n_gyro=sensors.n_gyro if imu else z3, n_acc=sensors.n_acc if imu else z3, n_mp=sensors.n_mp if imu else z3,
-        n_mq=sensors.n_mq if imu else z13, gyro_bias=sensors.gyro_bias if imu else np.zeros(3),
-        accel_bias=sensors.accel_bias if imu else np.zeros(3),
-        n_full=np.zeros((1, truth.nx)) if imu else sensors.n_full, modes=modes,
-        glitch=np.asarray(cfg.faults.mocap_glitch, dtype=float), stuck_pos=stuck[0], stuck_quat=stuck[1],
-        late_ok=sensors.late_ok, late_pos=sensors.late_pos, late_quat=sensors.late_quat,  # the delay line: the flight's
-        imu=meas.imu, mocap_pos=meas.mocap_pos, mocap_quat=meas.mocap_quat, full=meas.full, ip=s_ip,
-    )  # fmt: skip
-    ct = CtrlPack(
-        ref_state=seg.ref.state, u_ref=seg.ref.u, L=seg.L, z=ctrl.z, lo=ctrl._lo, hi=ctrl._hi, u=ctrl.u,
-        dt=float(ctrl.dt), int_clip=float(ctrl.int_clip), integral=bool(ctrl.integral), coll=ctrl.coll,
-        Kff=ctrl.Kff, u_ff=ctrl.u_ff,
-    )  # fmt: skip
-    for pack in (tr, ekf.pack, sn, ct, lg):
-        for name, arr in zip(pack._fields, pack, strict=True):
-            if isinstance(arr, np.ndarray) and not arr.flags.c_contiguous and name != "warning":  # a strided view
-                raise ValueError(f"{type(pack).__name__}.{name}: the compiled loop needs C-contiguous arrays")
-    return tr, ekf.pack, sn, ct, lg
 
 
 def _meta(setup: FlightSetup, sensors: SensorModel) -> dict:
@@ -462,47 +361,6 @@ def process_age_s() -> float | None:
         return None
 
 
-def _log_buffers(n: int, plant: Plant, sensors: SensorModel, ekf: EKF) -> tuple[LogPack, np.ndarray]:
-    """One segment's log rows, filled by the compiled loop (re-used from segment to segment)."""
-    ns, nx, nu, nd = plant.ns, plant.nx, plant.nu, len(ekf.dist)
-    P_hist = np.empty((n, nx, nx))
-    lg = LogPack(
-        state=np.full((n, ns), np.nan), est=np.full((n, ns), np.nan), P_hist=P_hist, ctrl=np.full((n, nu), np.nan),
-        meas=np.full((n, sensors.n_columns), np.nan), nis=np.full(n, np.nan), nis_dof=np.zeros(n),
-        rejected=np.zeros(n), dist=np.full((n, nd), np.nan), P_dist=np.full((n, nd), np.nan),
-    )  # fmt: skip
-    return lg, P_hist
-
-
-def _chunk(seg: Segment, m: int, lg: LogPack, plant: Plant, n_dist: int, dt: float, energy0: float,
-           step_us: np.ndarray | None) -> dict:  # fmt: skip
-    """The log rows of a segment's first ``m`` steps (copies), with the columns computed after the loop."""
-    rows = slice(0, m)
-    c = {
-        "t": seg.ref.t[rows].copy(), "state": lg.state[rows].copy(), "est": lg.est[rows].copy(),
-        "ref": seg.ref.state[rows].copy(), "u_ref": seg.ref.u[rows].copy(), "ctrl": lg.ctrl[rows].copy(),
-        "meas": lg.meas[rows].copy(), "nis": lg.nis[rows].copy(), "nis_dof": lg.nis_dof[rows].copy(),
-        "rejected": lg.rejected[rows].copy(),
-    }  # fmt: skip
-    # The wrench (n_dist) and the IMU biases (gyro, accelerometer) apart.
-    c["dist"], c["imu_bias"] = lg.dist[rows, :n_dist].copy(), lg.dist[rows, n_dist:].copy()
-    c["P_dist"], c["P_imu_bias"] = lg.P_dist[rows, :n_dist].copy(), lg.P_dist[rows, n_dist:].copy()
-    nx = plant.nx
-    err = np.empty((m, nx))
-    mm = plant.model
-    state_diff_rows(mm._address, c["state"], c["est"], mm.nq, mm.nv, err)
-    Ph = lg.P_hist[rows]
-    c["nees"] = np.einsum("ni,ni->n", err, np.linalg.solve(Ph, err[..., None])[..., 0])
-    c["P_diag"] = np.diagonal(Ph, axis1=1, axis2=2).copy()
-    c["P_pos"] = Ph[:, :3, :3].copy()
-    c["thrust"] = plant.rotor_thrust(plant.ctrl_force(c["state"], c["ctrl"]))
-    c["power"] = plant.power(c["thrust"]).sum(axis=1)
-    c["energy"] = energy0 + np.cumsum(c["power"]) * dt
-    if step_us is not None:
-        c["step_us"] = step_us[rows].copy()
-    return c
-
-
 def fly(
     setup: FlightSetup,
     observers: Sequence[Observer] = (),
@@ -538,7 +396,7 @@ def fly(
     parts = flight_parts(setup, n_first=bounds[0][1] - bounds[0][0])
     sensors, truth, d, faults, ekf, ctrl = parts.sensors, parts.truth, parts.d, parts.faults, parts.ekf, parts.ctrl
     stuck = (np.full(3, np.nan), np.full(4, np.nan))  # the mocap's last sample (a stuck reading repeats it)
-    lg, P_hist = _log_buffers(seg_max, plant, sensors, ekf)
+    lg, P_hist = log_buffers(seg_max, plant, sensors, ekf)
     step_us = np.zeros(seg_max) if timing else None
     clock = time.perf_counter
     S, E, C = lg.state, lg.est, lg.ctrl
@@ -613,7 +471,7 @@ def fly(
         nonlocal energy, n_rows
         if m_done == 0:
             return
-        c = _chunk(seg, m_done, lg, plant, ekf.n_dist, cfg.run.control_dt, energy, step_us)
+        c = chunk_rows(seg, m_done, lg, plant, ekf.n_dist, cfg.run.control_dt, energy, step_us)
         energy = float(c["energy"][-1])
         if writer is not None:
             writer.append(c)
@@ -624,7 +482,7 @@ def fly(
         if keep_log:
             kept.append(c)
 
-    packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise, parts.u_noise, lg, stuck)
+    packs = segment_packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise, parts.u_noise, lg, stuck)
     fly_chunk(0, 0, 0, *packs, diverge, _CHECK_EVERY)  # compiles (or loads) the loop outside the timed flight
     first_step_s = process_age_s()
     wall0 = time.perf_counter()
@@ -640,7 +498,7 @@ def fly(
                     if drop is not None:  # a rotor lost earlier: this segment re-allocated too
                         seg = remap_controls(seg, drop, plant, 0)
                     ctrl.load(seg)
-                    packs = _packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise,
+                    packs = segment_packs(truth, d, ekf, ctrl, sensors, faults, cfg, seg, nsub, parts.w_noise,
                                    parts.u_noise, lg, stuck)  # fmt: skip
                 elif feed is not None:
                     feed.get()  # the first segment (prepared)

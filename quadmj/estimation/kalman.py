@@ -1,8 +1,10 @@
 """The estimator's compiled Kalman arithmetic: gated, fused measurement updates and covariance prediction.
 
-Small dense kernels without BLAS calls (the matrices are 12-28 wide): Cholesky of the innovation covariance,
-per-group NIS against chi-square gates (seed eq. 19's innovation), the fused update of the accepted groups
-(eqs. 20-21 in Joseph form) and ``P <- A P A' + Q`` (eq. 17). :mod:`quadmj.estimation.stages` calls them.
+Small dense kernels (the matrices are 12-28 wide): Cholesky of the innovation covariance, per-group NIS against
+chi-square gates (seed eq. 19's innovation), the fused update of the accepted groups (eqs. 20-21) and
+``P <- A P A' + Q`` (eq. 17). The three products of width n x n (``A P A'``, ``P H'`` and the update's ``P H' S^-1 H
+P``) are BLAS calls (``np.dot``): measured 2x faster than loops at n = 28 and at 16 (README, "The default 28-state
+filter's cost"); the rest are loops. :mod:`quadmj.estimation.stages` calls them.
 """
 
 from __future__ import annotations
@@ -124,16 +126,18 @@ def _fused_update(
     nis = 0.0
     for i in range(ma):
         nis += nu[rows[i]] * X[i, n]
+    Pa = np.empty((n, ma))  # the accepted columns of P H'
     for i in range(n):
         s = 0.0
         for l in range(ma):
-            s += PHt[i, rows[l]] * X[l, n]
-        dx[i] = s
-    for i in range(n):
-        for l in range(ma):
             a = PHt[i, rows[l]]
-            for j in range(n):
-                P[i, j] -= a * X[l, j]
+            Pa[i, l] = a
+            s += a * X[l, n]
+        dx[i] = s
+    D = np.dot(Pa, X[:, :n].copy())
+    for i in range(n):
+        for j in range(n):
+            P[i, j] -= D[i, j]
     _symmetrize(P)
     return nis
 
@@ -141,19 +145,8 @@ def _fused_update(
 @njit
 def _innovation_cov(P: np.ndarray, Ht: np.ndarray, R: np.ndarray, PHt: np.ndarray, S: np.ndarray) -> None:
     """``PHt = P H'`` (n, m) and ``S = H P H' + R`` (m, m) from ``Ht = H'`` (n, m)."""
-    n, m = Ht.shape
-    PHt[:] = 0.0
-    for i in range(n):
-        for k in range(n):
-            a = P[i, k]
-            for j in range(m):
-                PHt[i, j] += a * Ht[k, j]
-    S[:] = R
-    for k in range(n):
-        for i in range(m):
-            a = Ht[k, i]
-            for j in range(m):
-                S[i, j] += a * PHt[k, j]
+    PHt[:] = np.dot(P, Ht)
+    S[:] = R + np.dot(Ht.T.copy(), PHt)
     _symmetrize(S)
 
 
@@ -280,22 +273,13 @@ def cov_predict_aug(P: np.ndarray, A: np.ndarray, Q: np.ndarray, nx: int) -> Non
     if nx == n:
         cov_predict(P, A, Q)
         return
-    WP = np.zeros((nx, n))
-    for i in range(nx):
-        for k in range(n):
-            a = A[i, k]
-            if a != 0.0:
-                for j in range(n):
-                    WP[i, j] += a * P[k, j]
-    Wt = A[:nx].T.copy()  # (n, nx)
+    W = A[:nx]  # (nx, n), C-contiguous rows
+    WP = np.dot(W, P)
+    Pvv = np.dot(WP, W.T)
     Pn = np.empty((n, n))
     for i in range(nx):
         for j in range(nx):
-            Pn[i, j] = Q[i, j]
-        for k in range(n):
-            a = WP[i, k]
-            for j in range(nx):
-                Pn[i, j] += a * Wt[k, j]
+            Pn[i, j] = Pvv[i, j] + Q[i, j]
         for j in range(nx, n):
             Pn[i, j] = WP[i, j] + Q[i, j]
     for i in range(nx, n):
@@ -312,18 +296,5 @@ def cov_predict_aug(P: np.ndarray, A: np.ndarray, Q: np.ndarray, nx: int) -> Non
 @njit
 def cov_predict(P: np.ndarray, A: np.ndarray, Q: np.ndarray) -> None:
     """``P <- A P A' + Q`` in place (seed eq. 18), kept exactly symmetric."""
-    n = P.shape[0]
-    AP = np.zeros((n, n))
-    for i in range(n):
-        for k in range(n):
-            a = A[i, k]
-            for j in range(n):
-                AP[i, j] += a * P[k, j]
-    At = A.T.copy()
-    P[:] = Q
-    for i in range(n):
-        for k in range(n):
-            a = AP[i, k]
-            for j in range(n):
-                P[i, j] += a * At[k, j]
+    P[:] = Q + np.dot(np.dot(A, P), A.T)
     _symmetrize(P)
