@@ -295,8 +295,13 @@ class EKFConfig:
     # force random-walk intensity [N / sqrt(s)]; 0: a constant, re-learned at gate timeouts
     dist_force_rw: float = num(0.0, ge=0, unit="N/sqrt(s)")
     dist_torque_rw: float = num(0.0, ge=0, unit="N m/sqrt(s)")  # torque random-walk intensity [N m / sqrt(s)]
-    dist_force_sigma0: float = num(0.05, gt=0, unit="N")  # initial 1-sigma of the force estimate [N]
-    dist_torque_sigma0: float = num(0.005, gt=0, unit="N m")  # initial 1-sigma of the torque estimate [N m]
+    # initial 1-sigma of the force estimate: a fraction of the weight (the OS4's 0.05 N), or absolute [N] where > 0
+    dist_force_sigma0_frac: float = num(0.0078, gt=0, le=10)
+    dist_force_sigma0: float = num(0.0, ge=0, unit="N")
+    # initial 1-sigma of the torque estimate: a fraction of the roll/pitch torque authority (the OS4's 0.005 N m), or
+    # absolute [N m] where > 0
+    dist_torque_sigma0_frac: float = num(0.0113, gt=0, le=10)
+    dist_torque_sigma0: float = num(0.0, ge=0, unit="N m")
     imu_bias: bool = True  # estimate gyro and accelerometer biases (imu-mocap suite): 6 more states
     gyro_bias_sigma0: float = num(0.001, gt=0, unit="rad/s")  # initial 1-sigma of the gyro bias estimate [rad/s]
     # initial 1-sigma of the accelerometer bias estimate [m/s^2]

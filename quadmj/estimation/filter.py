@@ -165,7 +165,13 @@ class EKF:
         self.Q[:nx, :nx] = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
         sig0, rw = [], []
         if self.n_dist:
-            sig0 += [cfg.dist_force_sigma0] * 3 + [cfg.dist_torque_sigma0] * 3
+            # priors scaled to the airframe (a 0.05 N prior is 0.8 % of the OS4's weight but 4 % of a 116 g quad's,
+            # whose start-up then took its accelerometer noise for a force: 13.6 mm hover error instead of 6.9)
+            weight = plant.mass * float(np.linalg.norm(plant.gravity))
+            f0 = cfg.dist_force_sigma0 if cfg.dist_force_sigma0 > 0 else cfg.dist_force_sigma0_frac * weight
+            auth = plant.torque_authority
+            t0 = cfg.dist_torque_sigma0 if cfg.dist_torque_sigma0 > 0 else cfg.dist_torque_sigma0_frac * auth
+            sig0 += [f0] * 3 + [t0] * 3
             rw += [cfg.dist_force_rw] * 3 + [cfg.dist_torque_rw] * 3
         if self.n_imu_bias:
             sig0 += [cfg.gyro_bias_sigma0] * 3 + [cfg.accel_bias_sigma0] * 3
@@ -199,6 +205,18 @@ class EKF:
             # The accelerometer also feels the step's white force disturbance (f/m): part of its noise.
             acc_var = sensors.accel_sigma**2 + (process_sigmas(plant, noise)[0] / plant.mass) ** 2
             self.R_imu = np.diag(np.r_[np.full(3, sensors.gyro_sigma**2), np.full(3, acc_var)])
+            # ... and, for actuators without dynamics, the rotor-command noise [N] straight through their force
+            # (the prediction applies the commanded input): W_f sigma / m in the accelerometer's frame. Without it
+            # a 25 g airframe's accelerometer innovations were ~10 accelerometer sigmas, all the time.
+            direct = np.setdiff1d(np.arange(plant.nu), plant.act_ids)
+            if len(direct):
+                sl_a = plant.sensor_slices["accel"]
+                a_site = m.sensor_objid[plant.model.sensor_adr.tolist().index(sl_a.start)]
+                Rs = np.zeros(9)
+                mujoco.mju_quat2Mat(Rs, m.site_quat[a_site])
+                sig_u = noise.rotor_sigma * plant.ctrl_per_newton[direct]
+                Wf = Rs.reshape(3, 3).T @ plant.wrench_map[:3, direct] * sig_u / plant.mass
+                self.R_imu[3:, 3:] += Wf @ Wf.T
             att = np.radians(sensors.mocap_att_sigma_deg)
             self.R_mocap = np.diag(np.r_[np.full(3, sensors.mocap_pos_sigma**2), np.full(3, att**2)])
             # The attitude residual is a rotation vector in the sensor site's frame: d(res)/d(dtheta_B) = R_SB'.

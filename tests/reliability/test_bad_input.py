@@ -91,7 +91,7 @@ def test_nan_and_inf_in_a_config_file_are_refused(capsys, tmp_path) -> None:
     [
         ("ekf.dist_force_rw=-1", r"ekf\.dist_force_rw must be >= 0"),
         ("ekf.accel_bias_rw=-0.1", r"ekf\.accel_bias_rw must be >= 0"),
-        ("ekf.dist_torque_sigma0=0", r"ekf\.dist_torque_sigma0 must be > 0"),
+        ("ekf.dist_torque_sigma0_frac=0", r"ekf\.dist_torque_sigma0_frac must be > 0"),
         ("ekf.gyro_bias_sigma0=-0.01", r"ekf\.gyro_bias_sigma0 must be > 0"),
     ],
 )

@@ -159,6 +159,22 @@ def test_a_gust_during_a_mocap_outage_is_followed_by_the_accelerometer(base) -> 
     assert f.metrics["wrench_adapt_s"] > 0.0
 
 
+@pytest.mark.parametrize(("spec", "raised"), [("none", False), ("accel-bias:0.7,0,0", False),
+                                              ("gyro-bias:0.01,0,0", False), ("dropout@2.0+0.5", False),
+                                              ("rotor:0@2.0x0.8", True), ("gust@2.0+1.0:3,0,0", True)])  # fmt: skip
+def test_the_wrench_level_rises_for_forces_only(base, spec: str, raised: bool) -> None:
+    """The wrench's adjustable level (``stages.adapt_wrench_noise``) is raised only while a force is missing from the
+    model: never undisturbed, for a sensor bias or a mocap outage (helix B campaign, 50 seeds: 0 s in every such
+    flight), for a weak rotor or a gust a few tenths of a second (campaign: 0.38 s median for rotor 80 %, 0.13 s
+    for the 3 m/s gust)."""
+    f = base if spec == "none" else fly_fault(spec)
+    assert f.status == Status.OK
+    if raised:
+        assert 0.01 <= f.metrics["wrench_adapt_s"] <= 2.0, f.metrics["wrench_adapt_s"]
+    else:
+        assert f.metrics["wrench_adapt_s"] == 0.0
+
+
 @pytest.mark.parametrize(("spec", "peak"), [("rotor:0@2.0x0.8&accel-bias:0.7,0,0", 0.04),
                                             ("wind:2,0,0&gyro-bias:0.01,0,0", 0.1)])  # fmt: skip
 def test_a_force_and_a_sensor_error_at_once(base, spec: str, peak: float) -> None:
