@@ -140,6 +140,8 @@ class EkfPack(NamedTuple):
     site_xmat: np.ndarray
     body_xpos: np.ndarray
     body_xmat: np.ndarray
+    body_xipos: np.ndarray  # (3,) the body's own centre of mass [m, world] (where xfrc_applied acts)
+    subtree_com: np.ndarray  # (3,) the vehicle's centre of mass [m, world] (where the estimated wrench acts)
     h_pred: np.ndarray
     Q: np.ndarray
     dx: np.ndarray
@@ -623,9 +625,19 @@ def ekf_predict(e: EkfPack, u: np.ndarray) -> None:
             q = e.qpos[ip[EkfI.QPOS_ADR] + 3 : ip[EkfI.QPOS_ADR] + 7]
             R = np.empty((3, 3))
             quat_to_mat(q, R)
+            # xfrc_applied acts at the body's own centre of mass; the wrench is the vehicle's, at the subtree's
+            # (where its Jacobian puts it): the force's moment about the body's CoM is added (r x f, world), which
+            # matters when mass sits on child bodies (before, that airframe's filter diverged)
+            r = np.empty(3)
             for i in range(3):
-                e.xfrc[i] += e.dist[i]
-                e.xfrc[3 + i] += R[i, 0] * e.dist[3] + R[i, 1] * e.dist[4] + R[i, 2] * e.dist[5]
+                r[i] = e.subtree_com[i] - e.body_xipos[i]
+            f = e.dist
+            for i in range(3):
+                e.xfrc[i] += f[i]
+                e.xfrc[3 + i] += R[i, 0] * f[3] + R[i, 1] * f[4] + R[i, 2] * f[5]
+            e.xfrc[3] += r[1] * f[2] - r[2] * f[1]
+            e.xfrc[4] += r[2] * f[0] - r[0] * f[2]
+            e.xfrc[5] += r[0] * f[1] - r[1] * f[0]
         mjc.mj_step(e.mptr, e.dptr)
     get_state(e.qpos, e.qvel, e.act, e.x)
     cov_predict_aug(e.P, e.A, e.Q, e.A_fd.shape[0])
