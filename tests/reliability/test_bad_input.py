@@ -91,7 +91,7 @@ def test_nan_and_inf_in_a_config_file_are_refused(capsys, tmp_path) -> None:
     [
         ("ekf.dist_force_rw=-1", r"ekf\.dist_force_rw must be >= 0"),
         ("ekf.accel_bias_rw=-0.1", r"ekf\.accel_bias_rw must be >= 0"),
-        ("ekf.dist_torque_sigma0_frac=0", r"ekf\.dist_torque_sigma0_frac must be > 0"),
+        ("ekf.dist_torque_sigma0_frac=0", r"ekf\.dist_torque_sigma0_frac must be in \(0, 10\]"),
         ("ekf.gyro_bias_sigma0=-0.01", r"ekf\.gyro_bias_sigma0 must be > 0"),
     ],
 )
@@ -449,7 +449,7 @@ def test_out_of_range_entries_are_refused_naming_key_value_and_range(capsys, tmp
         (["--start", "1,2,3"], r"--start: option\(s\) of `quadmj fly convex`, not of a scenario flight"),
         (["--objective", "fuel", "--tf", "2"], r"--tf, --objective: option\(s\) of `quadmj fly convex`"),
         # --paper and an entry of its own: one silently overwrote the other.
-        (["--paper", "--sensors", "imu-mocap"], r"--paper sets run\.aero=false, sensors\.suite=full .*--sensors imu"),
+        (["--paper", "--sensors", "imu-mocap"], r"--paper sets run\.aero=false, sensors\.suite=full, ekf\.disturbance=false .*--sensors imu"),
         (["--paper", "--set", "run.aero=true"], r"--set run\.aero contradicts it: drop one"),
         # Viewer options without a viewer did nothing (a --host 0.0.0.0 that listens nowhere).
         (["--host", "0.0.0.0"], r"--host: option\(s\) of the live viewer, which is off \(--viewer none\)"),
