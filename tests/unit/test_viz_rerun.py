@@ -277,8 +277,8 @@ def test_rrd_memory_does_not_grow_with_the_flight(tmp_path):
     grow = {}
     for n_chunks in (20, 100):
         rd = _long_run(tmp_path / str(n_chunks), n_chunks)
-        out = subprocess.run([sys.executable, "-c", probe, str(rd)], capture_output=True, text=True, timeout=600,
-                             check=True)  # fmt: skip
+        out = subprocess.run([sys.executable, "-c", probe, str(rd)], capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]  # the probe's own traceback, if it failed
         grow[n_chunks] = int(out.stdout.split()[-1])
         if n_chunks == 100:
             assert _read(rd / "flight.rrd", with_cols=False)["world/quad"]["rows"] == 250_000
