@@ -449,7 +449,8 @@ def test_out_of_range_entries_are_refused_naming_key_value_and_range(capsys, tmp
         (["--start", "1,2,3"], r"--start: option\(s\) of `quadmj fly convex`, not of a scenario flight"),
         (["--objective", "fuel", "--tf", "2"], r"--tf, --objective: option\(s\) of `quadmj fly convex`"),
         # --paper and an entry of its own: one silently overwrote the other.
-        (["--paper", "--sensors", "imu-mocap"], r"--paper sets run\.aero=false, sensors\.suite=full, ekf\.disturbance=false .*--sensors imu"),
+        (["--paper", "--sensors", "imu-mocap"],
+         r"--paper sets run\.aero=false, sensors\.suite=full, ekf\.disturbance=false .*--sensors imu"),
         (["--paper", "--set", "run.aero=true"], r"--set run\.aero contradicts it: drop one"),
         # Viewer options without a viewer did nothing (a --host 0.0.0.0 that listens nowhere).
         (["--host", "0.0.0.0"], r"--host: option\(s\) of the live viewer, which is off \(--viewer none\)"),
