@@ -15,6 +15,9 @@ the same run are not. Keys (``--json``):
   10 steps (goal rtf >= 20);
 - ``loop_us_16state`` / ``rtf_16state``: the same loop with the seed's 16-state filter (``ekf.disturbance`` and
   ``ekf.imu_bias`` off), beside ``loop_us``'s default 28 states (wrench and IMU biases; goal: within 15 %);
+- ``filter_us`` / ``filter_us_16state`` (and ``_latency0``), ``filter_ratio``: one filter step alone, default
+  against 16 states, the least of repeated interleaved blocks (:func:`bench_filter`; robust where ``loop_us``'s
+  flight-to-flight spread is not);
 - ``loop_us_latency0`` / ``loop_us_latency20``: the same loop with current motion-capture samples and with 20 ms
   late ones (10 control steps re-propagated per sample; ``loop_us`` is at the default ``sensors.mocap_latency``);
 - ``window_us``: the receding-horizon gain window's work per control step (reference rows, MuJoCo
@@ -37,6 +40,7 @@ from quadmj.campaign import build_tasks, fly_task, run_sweep, start_client
 from quadmj.campaign.runner import worker_name
 from quadmj.config import load_scenario
 from quadmj.errors import QuadmjError
+from quadmj.estimation.stages import ekf_predict, ekf_update
 from quadmj.linearize import Linearizer
 from quadmj.mjc import timers_off
 from quadmj.plant import Plant
@@ -72,6 +76,51 @@ def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 
             plant.set_state(d1, state)
             plant.set_state(d2, state)
     return float(np.median(times) * 1e6)
+
+
+def _filter_steps(pack, imus, has_mocap, pos, quat, full, out, u) -> None:
+    """The compiled loop's two filter calls per step (:func:`quadmj.estimation.stages.ekf_update`, ``ekf_predict``)."""
+    for k in range(imus.shape[0]):
+        ekf_update(pack, True, imus[k], has_mocap[k], pos[k], quat[k], False, full, out)
+        ekf_predict(pack, u)
+
+
+def bench_filter(plant: Plant, steps: int = 1000, reps: int = 7) -> dict:
+    """µs of one filter step as the compiled loop makes it: the default filter against the seed's 16 states.
+
+    Update and prediction, MuJoCo's FD Jacobian and forward passes included, in hover with noisy IMU and 100 Hz
+    motion capture, with 10 ms late and with current samples.
+
+    The least of ``reps`` blocks of ``steps`` steps, the filters interleaved block by block: on a shared host a
+    flight's median wall time spreads ±40 % from flight to flight, the least block of the same work does not.
+    """
+    from quadmj.config import EKFConfig, NoiseConfig, SensorConfig
+    from quadmj.estimation import EKF
+    from quadmj.jitcache import njit
+
+    run = njit(_filter_steps)
+    s0 = plant.hover_state([0.0, 0.0, 1.0])
+    d = plant.make_data(s0)
+    mujoco.mj_forward(plant.model, d)
+    sd, sl = d.sensordata, plant.sensor_slices
+    rng = np.random.default_rng(0)
+    imus = np.r_[sd[sl["gyro"]], sd[sl["accel"]]] + rng.normal(0.0, 0.01, (steps, 6))
+    pos = sd[sl["mocap_pos"]] + rng.normal(0.0, 0.003, (steps, 3))
+    quat = np.tile(sd[sl["mocap_quat"]], (steps, 1))
+    has = np.arange(steps) % 5 == 0
+    full, out, u = np.zeros(plant.ns), np.zeros(3), plant.hover_ctrl.copy()
+    cases = {}
+    for name, cfg in (("", EKFConfig()), ("_16state", EKFConfig(disturbance=False, imu_bias=False))):
+        for lat in (0.01, 0.0):
+            key = f"filter_us{name}" + ("" if lat else "_latency0")
+            cases[key] = EKF(plant, s0, SensorConfig(mocap_latency=lat), NoiseConfig(), cfg, dt=0.002)
+    best = dict.fromkeys(cases, np.inf)
+    for _ in range(reps):
+        for key, e in cases.items():
+            t0 = time.perf_counter()
+            run(e.pack, imus, has, pos, quat, full, out, u)
+            best[key] = min(best[key], (time.perf_counter() - t0) / steps * 1e6)
+    return {**best, "filter_ratio": best["filter_us"] / best["filter_us_16state"]}
 
 
 def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
@@ -112,6 +161,7 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "rtf": res.metrics["rtf"],
         "rtf_jac10": res10.metrics["rtf"],
         "loop_us_jac10": float(np.median(res10.log["step_us"])),
+        **bench_filter(plant),
         "loop_us_16state": float(np.median(res_d.log["step_us"])),
         "rtf_16state": res_d.metrics["rtf"],
         "loop_us_latency0": lat[0],
