@@ -3,8 +3,8 @@
 Small dense kernels (the matrices are 12-28 wide): Cholesky of the innovation covariance, per-group NIS against
 chi-square gates (seed eq. 19's innovation), the fused update of the accepted groups (eqs. 20-21) and
 ``P <- A P A' + Q`` (eq. 17). The three products of width n x n (``A P A'``, ``P H'`` and the update's ``P H' S^-1 H
-P``) are BLAS calls (``np.dot``): measured 2x faster than loops at n = 28 and at 16 (README, "The default 28-state
-filter's cost"); the rest are loops. :mod:`quadmj.estimation.stages` calls them.
+P``) are BLAS calls (``np.dot``): ``P <- A P A' + Q`` alone 6.5 -> 3.2 µs at n = 28, 3.7 -> 1.9 µs at 16 against
+loops (README, "The default 28-state filter's cost"); the rest are loops. :mod:`quadmj.estimation.stages` calls them.
 """
 
 from __future__ import annotations
