@@ -149,7 +149,7 @@ def test_a_gust_during_a_mocap_outage_is_followed_by_the_accelerometer(base) -> 
     tracker returns. The default filter's wrench follows the accelerometer through the outage — its random walk is
     raised while the IMU's mean NIS is high — so the estimate is within 2 cm when the tracker returns (measured 13 mm;
     the 16-state filter's about 24 cm on helix B) and the flight within 4 cm of its path (helix B campaign at 5 s:
-    23 / 28 mm median / max over 20 seeds).
+    22.9 / 27.8 mm median / max over 50 seeds).
     """
     spec = "gust@2.0+1.0:1,0,0&dropout@2.3+0.5"
     assert fly_fault(spec, *SIXTEEN).status == Status.DIVERGED
@@ -165,7 +165,7 @@ def test_a_gust_during_a_mocap_outage_is_followed_by_the_accelerometer(base) -> 
 def test_the_wrench_level_rises_for_forces_only(base, spec: str, raised: bool) -> None:
     """The wrench's adjustable level (``stages.adapt_wrench_noise``) is raised only while a force is missing from the
     model: never undisturbed, for a sensor bias or a mocap outage (helix B campaign, 50 seeds: 0 s in every such
-    flight), for a weak rotor or a gust a few tenths of a second (campaign: 0.38 s median for rotor 80 %, 0.13 s
+    flight), for a weak rotor or a gust a few tenths of a second (campaign: 0.41 s median for rotor 80 %, 0.13 s
     for the 3 m/s gust)."""
     f = base if spec == "none" else fly_fault(spec)
     assert f.status == Status.OK
@@ -179,7 +179,7 @@ def test_the_wrench_level_rises_for_forces_only(base, spec: str, raised: bool) -
                                             ("wind:2,0,0&gyro-bias:0.01,0,0", 0.1)])  # fmt: skip
 def test_a_force_and_a_sensor_error_at_once(base, spec: str, peak: float) -> None:
     """A force and a bias together: the bias is learned as a bias (the motion capture sees no motion for it) and the
-    force as a force. Rotor 80 % + 0.7 m/s^2 accelerometer bias: peak < 4 cm (the rotor alone: 21.6 mm median in
+    force as a force. Rotor 80 % + 0.7 m/s^2 accelerometer bias: peak < 4 cm (the rotor alone: 19.9 mm median in
     the helix B campaign), the bias learned within 15 %; 2 m/s wind + 0.01 rad/s gyro bias: as the wind alone."""
     f = fly_fault(spec)
     r = f.response(onset=0.0)
