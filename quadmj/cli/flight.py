@@ -276,6 +276,8 @@ def summary_table(result: FlightResult, fault: FaultSpec | None = None) -> str:
     if m.get("goal_err_m") is not None:  # a plan flight
         moved = f", goal moved {m['goal_changes']}x" if m.get("goal_changes") else ""
         rows.append((f"goal error at t_f + 0.5 s{moved}", mm("goal_err_m")))
+    if m.get("wrench_adapt_s"):  # the filter met a force its model lacked (stages.adapt_wrench_noise)
+        rows.append(("EKF wrench level raised", f"{m['wrench_adapt_s']:.2f} s"))
     if "min_clearance_m" in m:  # keep-out zones
         entered = " (entered a keep-out)" if m.get("keepout_entered") else ""
         rows.append(("least keep-out clearance", mm("min_clearance_m") + entered))

@@ -50,6 +50,11 @@ def test_the_fault_is_in_meta_json_and_in_the_summary(faulted) -> None:
     assert (f["rotor_index"], f["rotor_start"], f["rotor_scale"]) == (0, 0.5, 0.8)
     assert (f["gust_start"], f["gust_duration"], f["gust_speed"]) == (1.0, 0.5, [1.0, 0.0, 0.0])
     assert any(line.split() == ["fault", *SPEC.split()] for line in printed.splitlines()), printed
+    # the filter met forces its model lacked: the summary says how long its wrench's level was raised
+    m = json.loads((run / "metrics.json").read_text())
+    shown = [ln.split() for ln in printed.splitlines() if ln.strip().startswith("EKF wrench level raised")]
+    assert m["wrench_adapt_s"] > 0 and shown == [["EKF", "wrench", "level", "raised", f"{m['wrench_adapt_s']:.2f}",
+                                                  "s"]], printed  # fmt: skip
 
 
 def test_the_flight_is_the_sweeps_arm_and_the_fault_acts(faulted) -> None:
