@@ -164,10 +164,10 @@ class EKF:
         self.Q = np.zeros((ne, ne))
         self.Q[:nx, :nx] = process_noise(plant, noise, dt, cfg.q_scale, cfg.q_floor)
         sig0, rw = [], []
+        weight = plant.mass * float(np.linalg.norm(plant.gravity))
         if self.n_dist:
             # priors scaled to the airframe (a 0.05 N prior is 0.8 % of the OS4's weight but 4 % of a 116 g quad's,
             # whose start-up then took its accelerometer noise for a force: 13.6 mm hover error instead of 6.9)
-            weight = plant.mass * float(np.linalg.norm(plant.gravity))
             f0 = cfg.dist_force_sigma0 if cfg.dist_force_sigma0 > 0 else cfg.dist_force_sigma0_frac * weight
             auth = plant.torque_authority
             t0 = cfg.dist_torque_sigma0 if cfg.dist_torque_sigma0 > 0 else cfg.dist_torque_sigma0_frac * auth
@@ -183,7 +183,6 @@ class EKF:
             self.P[nx:, nx:] = np.diag(np.square(sig0))
             self.Q[nx:, nx:] = np.diag(np.square(rw) * dt)
         if self.n_dist and self.suite == SensorSuite.IMU_MOCAP:
-            weight = plant.mass * float(np.linalg.norm(plant.gravity))
             self.q_adapt[:3] = (cfg.wrench_adapt_force * weight) ** 2 * dt
             self.q_adapt[3:6] = (cfg.wrench_adapt_torque * plant.torque_authority) ** 2 * dt
         self.q_base = np.diag(self.Q)[nx:].copy()
@@ -267,11 +266,11 @@ class EKF:
             centered=int(lin.centered), n_wrench=self.n_dist, accel_adr=acc.start if acc is not None else -1,
             accel_site=accel_site, body=p.body_id, n_imu_bias=self.n_imu_bias, latency=self.latency,
         )  # fmt: skip
+        cap = min(getattr(self, "gate_imu", np.inf), 1e3)  # one IMU NIS counts at most the gate (no gate: 1e3)
         fp = table(
             stages.EkfF, np.float64, eps=lin.eps, timestep=p.timestep, gate_imu=getattr(self, "gate_imu", np.inf),
             gate_mocap=getattr(self, "gate_mocap", np.inf), gate_full=getattr(self, "gate_full", np.inf),
-            adapt_keep=self._adapt_cfg[0], adapt_nis=self._adapt_cfg[1],
-            adapt_cap=getattr(self, "gate_imu", np.inf) if np.isfinite(getattr(self, "gate_imu", np.inf)) else 1e3,
+            adapt_keep=self._adapt_cfg[0], adapt_nis=self._adapt_cfg[1], adapt_cap=cap,
         )  # fmt: skip
         z66 = np.zeros((6, 6))
         H_full = np.zeros((nx, ne))
