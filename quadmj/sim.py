@@ -587,9 +587,7 @@ def fly(
                                 ctrl.coll[:] = collective(plant, drop)
                                 col = plant.rotors[loss.index].actuator_id
                                 if ctrl.Kff.shape[1] == 6:  # the learned wrench fed forward by the others only
-                                    ctrl.Kff[:] = np.linalg.pinv(np.where(np.arange(plant.nu) == col, 0.0,
-                                                                          plant.wrench_map))  # fmt: skip
-                                    ctrl.Kff[col] = 0.0
+                                    ctrl.Kff[:] = drop @ ctrl.Kff
                                 got = without_actuator(setup.window, seg, m_done, col) if guide is None else None
                                 seg, resolved = got if got is not None else (remap_controls(seg, drop, plant, m_done),
                                                                              None)  # fmt: skip

@@ -48,6 +48,18 @@ def quat_log(q: np.ndarray) -> np.ndarray:
     return (2.0 * np.arctan2(s, w) / s) * v
 
 
+def _sensor_site(m: mujoco.MjModel, adr: int) -> int:
+    """The site of the sensor whose data starts at ``adr`` in ``sensordata``."""
+    return int(m.sensor_objid[m.sensor_adr.tolist().index(adr)])
+
+
+def _site_rot(m: mujoco.MjModel, site: int) -> np.ndarray:
+    """(3, 3) rotation of a site's frame in its body's (``site_quat``)."""
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, m.site_quat[site])
+    return R.reshape(3, 3)
+
+
 def process_sigmas(plant: Plant, noise: NoiseConfig) -> tuple[float, float]:
     """Process-noise 1-sigmas ``(force [N], torque [N m])`` on this airframe.
 
@@ -209,21 +221,15 @@ class EKF:
             # a 25 g airframe's accelerometer innovations were ~10 accelerometer sigmas, all the time.
             direct = np.setdiff1d(np.arange(plant.nu), plant.act_ids)
             if len(direct):
-                sl_a = plant.sensor_slices["accel"]
-                a_site = m.sensor_objid[plant.model.sensor_adr.tolist().index(sl_a.start)]
-                Rs = np.zeros(9)
-                mujoco.mju_quat2Mat(Rs, m.site_quat[a_site])
                 sig_u = noise.rotor_sigma * plant.ctrl_per_newton[direct]
-                Wf = Rs.reshape(3, 3).T @ plant.wrench_map[:3, direct] * sig_u / plant.mass
+                Rs = _site_rot(m, _sensor_site(m, plant.sensor_slices["accel"].start))
+                Wf = Rs.T @ plant.wrench_map[:3, direct] * sig_u / plant.mass
                 self.R_imu[3:, 3:] += Wf @ Wf.T
             att = np.radians(sensors.mocap_att_sigma_deg)
             self.R_mocap = np.diag(np.r_[np.full(3, sensors.mocap_pos_sigma**2), np.full(3, att**2)])
             # The attitude residual is a rotation vector in the sensor site's frame: d(res)/d(dtheta_B) = R_SB'.
-            site = m.sensor_objid[plant.model.sensor_adr.tolist().index(self.sl_mq.start)]
-            Rsb = np.zeros(9)
-            mujoco.mju_quat2Mat(Rsb, m.site_quat[site])
             self.H_att = np.zeros((3, ne))
-            self.H_att[:, 3:6] = Rsb.reshape(3, 3).T
+            self.H_att[:, 3:6] = _site_rot(m, _sensor_site(m, self.sl_mq.start)).T
             self.gate_imu = chi2_ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
             self.gate_mocap = chi2_ppf(self.gate_prob, 6) if self.gate_prob < 1 else np.inf
         else:
@@ -257,7 +263,7 @@ class EKF:
         nx, ne = p.nx, self.nx_filter
         imu = self.suite == SensorSuite.IMU_MOCAP
         acc = p.sensor_slices.get("accel")
-        accel_site = int(m.sensor_objid[m.sensor_adr.tolist().index(acc.start)]) if acc is not None else 0
+        accel_site = _sensor_site(m, acc.start) if acc is not None else 0
         ip = table(
             stages.EkfI, np.int64, nq=m.nq, nv=m.nv, na=m.na, qpos_adr=p.qpos_adr, dof_adr=p.dof_adr,
             mocap_quat_adr=self.sl_mq.start if imu else 0, jacobian_every=self.every, nsub=self.nsub,

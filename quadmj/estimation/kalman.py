@@ -4,7 +4,8 @@ Small dense kernels (the matrices are 12-28 wide): Cholesky of the innovation co
 chi-square gates (seed eq. 19's innovation), the fused update of the accepted groups (eqs. 20-21) and
 ``P <- A P A' + Q`` (eq. 17). The three products of width n x n (``A P A'``, ``P H'`` and the update's ``P H' S^-1 H
 P``) are BLAS calls (``np.dot``): ``P <- A P A' + Q`` alone 6.5 -> 3.2 µs at n = 28, 3.7 -> 1.9 µs at 16 against
-loops (README, "The default 28-state filter's cost"); the rest are loops. :mod:`quadmj.estimation.stages` calls them.
+loops, in a micro-benchmark of the kernel (README, "The default 28-state filter's cost"); the rest are loops.
+:mod:`quadmj.estimation.stages` calls them.
 """
 
 from __future__ import annotations
@@ -146,7 +147,7 @@ def _fused_update(
 def _innovation_cov(P: np.ndarray, Ht: np.ndarray, R: np.ndarray, PHt: np.ndarray, S: np.ndarray) -> None:
     """``PHt = P H'`` (n, m) and ``S = H P H' + R`` (m, m) from ``Ht = H'`` (n, m)."""
     PHt[:] = np.dot(P, Ht)
-    S[:] = R + np.dot(Ht.T.copy(), PHt)
+    S[:] = R + np.dot(Ht.T, PHt)
     _symmetrize(S)
 
 

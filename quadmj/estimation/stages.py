@@ -628,16 +628,16 @@ def ekf_predict(e: EkfPack, u: np.ndarray) -> None:
             # xfrc_applied acts at the body's own centre of mass; the wrench is the vehicle's, at the subtree's
             # (where its Jacobian puts it): the force's moment about the body's CoM is added (r x f, world), which
             # matters when mass sits on child bodies (before, that airframe's filter diverged)
-            r = np.empty(3)
-            for i in range(3):
-                r[i] = e.subtree_com[i] - e.body_xipos[i]
+            rx = e.subtree_com[0] - e.body_xipos[0]
+            ry = e.subtree_com[1] - e.body_xipos[1]
+            rz = e.subtree_com[2] - e.body_xipos[2]
             f = e.dist
             for i in range(3):
                 e.xfrc[i] += f[i]
                 e.xfrc[3 + i] += R[i, 0] * f[3] + R[i, 1] * f[4] + R[i, 2] * f[5]
-            e.xfrc[3] += r[1] * f[2] - r[2] * f[1]
-            e.xfrc[4] += r[2] * f[0] - r[0] * f[2]
-            e.xfrc[5] += r[0] * f[1] - r[1] * f[0]
+            e.xfrc[3] += ry * f[2] - rz * f[1]
+            e.xfrc[4] += rz * f[0] - rx * f[2]
+            e.xfrc[5] += rx * f[1] - ry * f[0]
         mjc.mj_step(e.mptr, e.dptr)
     get_state(e.qpos, e.qvel, e.act, e.x)
     cov_predict_aug(e.P, e.A, e.Q, e.A_fd.shape[0])
