@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.plant import Plant, _skew
-from quadmj.plant.compiled import attitude_rows, box_twice_rows, inverse_rows, mat_to_quat_rows, rates_rows
+from quadmj.plant.compiled import flatness_rows
 
 __all__ = [
     "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
@@ -250,28 +250,6 @@ class Reference:
         return {"kind": self.kind, **self.params, "n": self.n, "dt": self.dt, "residual": self.residual}
 
 
-def _attitude(force: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) with z_B along ``force`` and x_B in the vertical plane of heading ``yaw``."""
-    Rm = np.empty((len(force), 3, 3))
-    if not attitude_rows(np.ascontiguousarray(force, dtype=float), np.ascontiguousarray(yaw, dtype=float), Rm):
-        raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
-    return Rm
-
-
-def _rates(Rm: np.ndarray, h: float) -> np.ndarray:
-    """Body rates (N, 3) by central differences of the rotations on a grid of step h (ends one-sided)."""
-    w = np.empty((len(Rm), 3))
-    rates_rows(np.ascontiguousarray(Rm), float(h), w)
-    return w
-
-
-def _quats(Rm: np.ndarray) -> np.ndarray:
-    """Unit quaternions (N, 4), (w, x, y, z), of rotation matrices (N, 3, 3)."""
-    q = np.empty((len(Rm), 4))
-    mat_to_quat_rows(np.ascontiguousarray(Rm), q)
-    return q
-
-
 def _refuse_contact(m: mujoco.MjModel, d: mujoco.MjData, t: float, at: np.ndarray) -> None:
     """Refuse a reference along which the vehicle touches something: the feed-forward would carry the contact force.
 
@@ -369,9 +347,18 @@ class ReferenceSource:
         # (helices) are not changed by it. Actuators without dynamics get the box of _SMOOTH_MIN_S: their
         # commands would otherwise carry the impulses themselves.
         self.win = max(1, int(round(max(float(plant.motor_tau.max()), _SMOOTH_MIN_S) / dt)) | 1)
-        # Reach of one row's dependence on its neighbours: per fixed-point iteration, the rates (1) and their
-        # gradient (1) and the two smoothing passes (win // 2 each); then the lag inversion (1). Plus margin.
-        self.halo = self.iterations * (2 + 2 * (self.win // 2)) + 8
+        # Reach of one row's dependence on its neighbours. The angular acceleration spans its rates' central
+        # difference (1), its own gradient (1) and the two smoothing passes (win // 2 each). With the CoM off the
+        # body origin the origin's acceleration carries it, so every fixed-point iteration's force reaches that
+        # far. With the CoM at the origin the force (inverse dynamics m (a - g), the rotor drag, MuJoCo's fluid
+        # forces: pointwise in the attitude, velocity and rates) reaches only through the rates (1 per
+        # iteration), and the angular acceleration enters once, in the last iteration's torque. Then the lag
+        # inversion (1), plus a margin. (Measured on os4: windows are exact from a left halo of 20; this is 27.)
+        smooth = 2 + 2 * (self.win // 2)
+        if np.any(plant.com_offset != 0.0):
+            self.halo = self.iterations * smooth + 8
+        else:
+            self.halo = (self.iterations - 1) + smooth + 1 + 8
         self.halo_right = self.halo  # samples after a window's last row (a re-plan's source shortens it)
         self.dead: tuple[int, ...] = ()  # actuators that give nothing (a lost rotor): allocated zero
         # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
@@ -445,54 +432,36 @@ class ReferenceSource:
         # The flat output of a rigid body is its centre of mass. The requested path is the body origin's in level
         # flight at the initial heading, so the CoM path is that path shifted by the CoM offset rotated by that
         # heading; the origin then follows the CoM at the offset rotated by the attitude (exact, any tilt).
-        c = plant.com_offset
+        c = np.ascontiguousarray(plant.com_offset, dtype=float)
         has_offset = bool(np.any(c != 0.0))
         if has_offset:
             p = p + Rotation.from_euler("z", self.yaw0).apply(c)
-        p_o, v_o, a_o = p, v, acc
-        F = mass * (acc - g)  # first guess: the seed's drag-free balance
-        qfrc = np.zeros((len(tt), nv))
-        Dm = plant.drag_matrix
-        win = self.win
-        for _ in range(self.iterations):
-            Rm = _attitude(F, yaw)
-            w = _rates(Rm, dt)
-            alpha = np.gradient(w, dt, axis=0)
-            if win > 1:  # two passes of a box of win samples, edges padded (a triangle of two time constants)
-                smooth = np.empty_like(alpha)
-                box_twice_rows(np.ascontiguousarray(alpha), win, smooth)
-                alpha = smooth
-            quat = _quats(Rm)
-            if has_offset:
-                r_w = Rm @ c
-                w_w = np.einsum("nij,nj->ni", Rm, w)
-                al_w = np.einsum("nij,nj->ni", Rm, alpha)
-                p_o = p - r_w
-                v_o = v - np.cross(w_w, r_w)
-                a_o = acc - np.cross(al_w, r_w) - np.cross(w_w, np.cross(w_w, r_w))
-            # Rotor drag at this attitude: body wrench D [R^T v; omega], world force R f_B.
-            vb = np.einsum("nji,nj->ni", Rm, v_o)
-            wrench_b = np.concatenate([vb, w], axis=1) @ Dm.T
-            f_drag_w = np.einsum("nij,nj->ni", Rm, wrench_b[:, :3])
-            tau_drag_o = wrench_b[:, 3:] + np.cross(c, wrench_b[:, :3])
-            rows = [np.ascontiguousarray(x, dtype=float) for x in (p_o, quat, v_o, w, a_o, alpha)]
-            inverse_rows(m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, qa, da, *rows, qfrc)
-            # Rows where the vehicle could touch something: inverse dynamics again through the bindings, which
-            # see the contacts (the compiled pass cannot read their count); a contact refuses the reference.
-            for k in self._screen.rows(rows[0]):
-                d.qpos[qa : qa + 3] = p_o[k]
-                d.qpos[qa + 3 : qa + 7] = quat[k]
-                d.qvel[da : da + 3] = v_o[k]
-                d.qvel[da + 3 : da + 6] = w[k]
-                d.qacc[da : da + 3] = a_o[k]
-                d.qacc[da + 3 : da + 6] = alpha[k]
-                mujoco.mj_inverse(m, d)
-                if d.ncon:
-                    _refuse_contact(m, d, float(tt[k]), p_o[k])
-            # What the rotors must supply = inverse-dynamics force minus the rotor drag (MuJoCo's passive
-            # fluid forces are already inside qfrc_inverse).
-            F = qfrc[:, da : da + 3] - f_drag_w
-        tau_o = qfrc[:, da + 3 : da + 6] - tau_drag_o  # body frame, about the body origin
+        # The fixed point between attitude and aerodynamic force, compiled (plant.compiled.flatness_rows): the
+        # drag-free guess m (acc - g), then per iteration attitude, rates, smoothed angular acceleration, the
+        # origin's motion, rotor drag and MuJoCo's inverse dynamics (its passive fluid forces included).
+        nr = len(tt)
+        p_o, v_o, a_o, w, alpha, F, tau_o = (np.empty((nr, 3)) for _ in range(7))
+        quat, Rm, qfrc = np.empty((nr, 4)), np.empty((nr, 3, 3)), np.empty((nr, nv))
+        ok = flatness_rows(
+            m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, qa, da, np.ascontiguousarray(p),
+            np.ascontiguousarray(v), np.ascontiguousarray(acc), np.ascontiguousarray(yaw, dtype=float), c,
+            has_offset, np.ascontiguousarray(plant.drag_matrix), float(mass), np.ascontiguousarray(g, dtype=float),
+            self.iterations, self.win, dt, p_o, quat, v_o, w, a_o, alpha, Rm, F, tau_o, qfrc,
+        )  # fmt: skip
+        if not ok:
+            raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
+        # Rows where the vehicle could touch something: inverse dynamics again through the bindings, which see
+        # the contacts (the compiled pass cannot read their count); a contact refuses the reference.
+        for k in self._screen.rows(p_o):
+            d.qpos[qa : qa + 3] = p_o[k]
+            d.qpos[qa + 3 : qa + 7] = quat[k]
+            d.qvel[da : da + 3] = v_o[k]
+            d.qvel[da + 3 : da + 6] = w[k]
+            d.qacc[da : da + 3] = a_o[k]
+            d.qacc[da + 3 : da + 6] = alpha[k]
+            mujoco.mj_inverse(m, d)
+            if d.ncon:
+                _refuse_contact(m, d, float(tt[k]), p_o[k])
 
         # Controls from the body wrench about the body origin, W_o u + b_o = [F_B; tau_B] (seed Fig. 2's mixer
         # inverted): nearest the trim in range units, and within the control limits where redundant actuators

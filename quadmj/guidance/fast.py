@@ -149,13 +149,9 @@ class Replanner:
         self._weights = quadrature_weights(N, Hold.FOH)
         # The velocity and position of the last knot are linear in the knot accelerations:
         # v_N - v_0 = Δt Σ α_k a_k, r_N - r_0 - N Δt v_0 = Δt² Σ β_k a_k (exact under the hold).
-        eye = np.eye(N + 1)
-        t1 = np.arange(N + 1, dtype=float)
-        alpha = np.empty(N + 1)
-        beta = np.empty(N + 1)
-        for j in range(N + 1):
-            r, v = propagate(np.zeros(1), np.zeros(1), eye[j][:, None], t1, Hold.FOH)
-            alpha[j], beta[j] = v[-1, 0], r[-1, 0]
+        # One integration with the unit accelerations of every knot as columns gives all the coefficients.
+        r, v = propagate(np.zeros(N + 1), np.zeros(N + 1), np.eye(N + 1), np.arange(N + 1, dtype=float), Hold.FOH)
+        alpha, beta = v[-1].copy(), r[-1].copy()
         self._alpha, self._beta = alpha / alpha.sum(), beta / beta.sum()
         self._asum, self._bsum = alpha.sum(), beta.sum()
         self._pinned: dict[bool, _Structure] = {}
@@ -176,6 +172,11 @@ class Replanner:
         if pin_a0 in self._pinned:
             return self._pinned[pin_a0]
         N = self.nodes
+        key = (N, bool(pin_a0), self._snap, self._jerk)
+        shared = _STRUCTURES.get(key)  # a function of these alone: shared by re-planners of the same shape
+        if shared is not None:
+            self._pinned[pin_a0] = shared
+            return shared
         k_lo, k_hi = int(pin_a0 or self._snap), N - int(self._snap)
         rows: list[tuple[list[tuple[int, float]], int]] = []  # (terms (knot, coef), kind 0 jerk / 1 snap)
         if self._jerk:
@@ -207,7 +208,7 @@ class Replanner:
             c=np.ascontiguousarray(self._weights[free] / N),  # the objective of lcvx._Core, in the scaled slack
             aeq=np.ascontiguousarray(np.vstack([np.tile(a[free], (3, 1)) for a in (self._alpha, self._beta)])),
         )  # fmt: skip
-        self._pinned[pin_a0] = st
+        self._pinned[pin_a0] = _STRUCTURES[key] = st
         return st
 
     def _planner(self, pin_a0: bool) -> ConvexPlanner:
@@ -402,6 +403,10 @@ class _FixedStart:
             out = self.planner.solve(start, v0, self.a0, goal, tf, vf, j0=self.j0, fallback=False)
             return out.plan
         return self.planner.solve(start, goal, tf, v0, vf, a0=self.a0, explain=explain, j0=self.j0)
+
+
+# Structures by (nodes, start pinned, thrust change bounded, thrust rate bounded); never written once built.
+_STRUCTURES: dict[tuple[int, bool, bool, bool], _Structure] = {}
 
 
 class _Structure(NamedTuple):

@@ -29,6 +29,7 @@ __all__ = [
     "rates_rows",
     "attitude_rows",
     "box_twice_rows",
+    "flatness_rows",
 ]
 
 
@@ -333,3 +334,100 @@ def box_twice_rows(x: np.ndarray, win: int, out: np.ndarray) -> None:
                     s += src[min(max(i, 0), n - 1), j]
                 dst[k, j] = s / win
         src = tmp
+
+
+@njit(nogil=True)  # releases the GIL: a re-plan's worker computes its rows while the loop flies
+def flatness_rows(
+    mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, qfrc_inverse: np.ndarray, qa: int,
+    va: int, p: np.ndarray, v: np.ndarray, acc: np.ndarray, yaw: np.ndarray, c: np.ndarray, has_offset: bool,
+    Dm: np.ndarray, mass: float, g: np.ndarray, iterations: int, win: int, dt: float,
+    p_o: np.ndarray, quat: np.ndarray, v_o: np.ndarray, w: np.ndarray, a_o: np.ndarray, alpha: np.ndarray,
+    Rm: np.ndarray, F: np.ndarray, tau_o: np.ndarray, qfrc: np.ndarray,
+) -> bool:  # fmt: skip
+    """The differential-flatness fixed point of :meth:`quadmj.reference.ReferenceSource.window`, on N rows.
+
+    From the CoM path ``p, v, acc`` [m, m/s, m/s², world] and heading ``yaw`` [rad]: start from the drag-free
+    force ``F = m (acc - g)``; then ``iterations`` times: attitude with ``z_B`` along ``F`` (``Rm``), body rates
+    by central differences (``w``), their gradient smoothed by two boxes of ``win`` samples (``alpha``,
+    body frame), the body origin's pose, velocity and acceleration from the CoM offset ``c`` [m, body], the
+    rotor drag ``D [R' v_o; w]`` (body wrench about the origin), MuJoCo's inverse dynamics at every row, and the
+    force the rotors must supply ``F = qfrc_inverse[force] - R f_drag`` [N, world]. Writes the last iteration's
+    rows into the output arrays and ``tau_o`` [N m, body, about the origin], the rotors' torque. False when the
+    thrust is horizontal along the heading (attitude undefined).
+    """
+    n = p.shape[0]
+    raw = np.empty((n, 3))
+    tau_drag = np.empty((n, 3))
+    f_drag = np.empty((n, 3))
+    for k in range(n):
+        for i in range(3):
+            F[k, i] = mass * (acc[k, i] - g[i])
+    for _ in range(iterations):
+        if not attitude_rows(F, yaw, Rm):
+            return False
+        rates_rows(Rm, dt, w)
+        # np.gradient's rule: central inside, one-sided at the two ends.
+        for i in range(3):
+            raw[0, i] = (w[1, i] - w[0, i]) / dt
+            raw[n - 1, i] = (w[n - 1, i] - w[n - 2, i]) / dt
+            for k in range(1, n - 1):
+                raw[k, i] = (w[k + 1, i] - w[k - 1, i]) / (2.0 * dt)
+        if win > 1:
+            box_twice_rows(raw, win, alpha)
+        else:
+            alpha[:, :] = raw
+        mat_to_quat_rows(Rm, quat)
+        tw = np.empty(6)
+        for k in range(n):
+            R = Rm[k]
+            if has_offset:
+                r_w, w_w, al_w = _mat_vec(R, c), _mat_vec(R, w[k]), _mat_vec(R, alpha[k])
+                wr = _cross(w_w, r_w)
+                ar, wwr = _cross(al_w, r_w), _cross(w_w, wr)
+                for i in range(3):
+                    p_o[k, i] = p[k, i] - r_w[i]
+                    v_o[k, i] = v[k, i] - wr[i]
+                    a_o[k, i] = acc[k, i] - ar[i] - wwr[i]
+            else:
+                for i in range(3):
+                    p_o[k, i], v_o[k, i], a_o[k, i] = p[k, i], v[k, i], acc[k, i]
+            # Rotor drag at this attitude: body wrench D [R' v_o; w], world force R f_B.
+            for i in range(3):
+                tw[i] = R[0, i] * v_o[k, 0] + R[1, i] * v_o[k, 1] + R[2, i] * v_o[k, 2]
+                tw[3 + i] = w[k, i]
+            fb = np.zeros(3)
+            tb = np.zeros(3)
+            for i in range(3):
+                for j in range(6):
+                    fb[i] += Dm[i, j] * tw[j]
+                    tb[i] += Dm[3 + i, j] * tw[j]
+            fw = _mat_vec(R, fb)
+            cf = _cross(c, fb)
+            for i in range(3):
+                f_drag[k, i] = fw[i]
+                tau_drag[k, i] = tb[i] + cf[i]
+        inverse_rows(mptr, dptr, qpos, qvel, qacc, qfrc_inverse, qa, va, p_o, quat, v_o, w, a_o, alpha, qfrc)
+        for k in range(n):
+            for i in range(3):
+                F[k, i] = qfrc[k, va + i] - f_drag[k, i]
+    for k in range(n):
+        for i in range(3):
+            tau_o[k, i] = qfrc[k, va + 3 + i] - tau_drag[k, i]
+    return True
+
+
+@njit
+def _mat_vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = R[i, 0] * x[0] + R[i, 1] * x[1] + R[i, 2] * x[2]
+    return out
+
+
+@njit
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out

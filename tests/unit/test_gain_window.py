@@ -61,6 +61,25 @@ def test_reference_windows_are_the_whole_flights_rows(os4: Plant, yaw: YawPolicy
         np.testing.assert_allclose(u, whole.u, rtol=0, atol=1e-8)
 
 
+@pytest.mark.parametrize("airframe", ["tests/data/x2_style.xml", "x250"])
+def test_windows_are_exact_for_any_com_offset(airframe: str) -> None:
+    """The halo follows the CoM: off the body origin (x2-style, 5 cm) the force reaches as far as the angular
+    acceleration in every iteration, at the origin (x250) only through the rates; both give whole-grid rows
+    bit for bit on a minimum-jerk move (any reach beyond the halo changes rows by rounding or more)."""
+    plant = Plant.from_path(airframe)
+    kw = {"kind": ReferenceKind.POINT, "position": (0.0, 0.0, 1.0), "goal": (0.6, -0.4, 1.1), "move_time": 2.0}
+    cfg = ReferenceConfig(**kw)
+    src = ReferenceSource(plant, flat_outputs(cfg), 2.5, DT, cfg.tilt_max_deg)
+    whole = build_reference(plant, flat_outputs(cfg), 2.5, DT)
+    offset = bool(np.any(plant.com_offset != 0))
+    assert offset == (airframe != "x250")
+    assert src.halo == (src.iterations * (2 + 2 * (src.win // 2)) + 8 if offset else src.iterations + 2 * (src.win // 2) + 10)
+    cuts = [0, 1, 97, 98, 400, 733, src.n]
+    for key in ("state", "u"):
+        rows = np.concatenate([getattr(src.window(a, b), key) for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
+        np.testing.assert_array_equal(rows, getattr(whole, key))
+
+
 def test_window_gains_converge_to_the_full_horizon(os4: Plant) -> None:
     """Helix A's gains over a 1 s window differ from the full-horizon schedule's by < 1e-6 (relative).
 
