@@ -108,17 +108,21 @@ class GainWindow:
         Linearize MuJoCo at every ``lin_every``-th reference row (and the last of each batch) and interpolate
         ``(A_k, B_k)`` linearly between (1: every row, exact). In-flight re-planning uses 10: the gains then
         differ by ~5e-4 relative from every row's (README, "Re-planning in flight").
+    rho_every : int
+        The closed loop's spectral radius (a diagnostic, ``Segment.spectral_radius``) at every ``rho_every``-th
+        row of a segment (a 19 x 19 eigenvalue problem each). Re-planning uses its period: one per take-over.
     """
 
     def __init__(
         self, plant: Plant, source: ReferenceSource, cfg: LQRConfig, nsub: int, window_steps: int | None,
-        memo_bytes: float = 0.0, progress=None, lin_every: int = 1,
+        memo_bytes: float = 0.0, progress=None, lin_every: int = 1, rho_every: int = 10,
     ) -> None:  # fmt: skip
         if window_steps is not None and window_steps < 1:
             raise ConfigError(f"the gain window must span at least one control step, got {window_steps}")
         if lin_every < 1:
             raise ConfigError(f"lin_every must be >= 1, got {lin_every}")
         self.lin_every = int(lin_every)
+        self.rho_every = max(1, int(rho_every))
         self.plant, self.source, self.cfg, self.nsub = plant, source, cfg, int(nsub)
         self.window_steps = window_steps
         self.dt = source.dt
@@ -133,6 +137,7 @@ class GainWindow:
         self.memo_bytes = float(memo_bytes)
         self._memo: dict[tuple[int, int], Segment] = {}
         self._memo_size = 0.0
+        self._dare_last: tuple[tuple[bytes, bytes], np.ndarray] | None = None  # last terminal point, its DARE
         self._clear()
 
     @property
@@ -248,7 +253,7 @@ class GainWindow:
                 L = self._gains(k0, end)[: k1 - k0]
                 ref = _rows(self._ref, 0, k1 - k0)
                 A, B = self._A[: k1 - k0], self._B[: k1 - k0]
-            idx = np.arange(0, k1 - k0, 10)
+            idx = np.arange(0, k1 - k0, self.rho_every)
             Az, Bz = self._augment(A[idx], B[idx])
             rho = np.abs(np.linalg.eigvals(Az + Bz @ L[idx])).max(axis=1)
             seg = Segment(k0, k1, ref, np.ascontiguousarray(L), end, rho, time.perf_counter() - tic)
@@ -276,8 +281,13 @@ class GainWindow:
         Az, Bz = self._augment(self._A[i0:i1], self._B[i0:i1])
         Q, R = self.Q, self.R
         if self.cfg.terminal == "dare":
+            key = (Az[-1].tobytes(), Bz[-1].tobytes())
             try:
-                _, QT = dare_gain(Az[-1], Bz[-1], Q, R)
+                # The same terminal point as the last window's (a hover, a plan's end): its cost-to-go, exactly.
+                QT = self._dare_last[1] if self._dare_last is not None and self._dare_last[0] == key else None
+                if QT is None:
+                    QT = dare_gain(Az[-1], Bz[-1], Q, R)[1]
+                    self._dare_last = (key, QT)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 t_end = (e - 1) * self.dt
                 raise ConfigError(

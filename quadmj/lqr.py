@@ -239,8 +239,9 @@ def dare_doubling(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rt
     eye = np.eye(n)
     for it in range(max_iter):
         W = eye + G @ H
-        X = np.linalg.solve(W, Ak)  # W^-1 A
-        Y = np.linalg.solve(W, G)  # W^-1 G
+        XY = np.linalg.solve(W, np.hstack((Ak, G)))  # [W^-1 A, W^-1 G]: one factorization
+        X = np.ascontiguousarray(XY[:, :n])
+        Y = np.ascontiguousarray(XY[:, n:])
         Hn = H + Ak.T @ (H @ X)
         Hn = 0.5 * (Hn + Hn.T)
         G = G + Ak @ (Y @ Ak.T)

@@ -227,7 +227,8 @@ class InFlightGuidance:
         # does not already cover, so the flown rows are exact and only the tail's last rows (gains) approximate.
         w_steps = max(1, int(round(g.replan_window_s / self.dt)))
         self.source = source.replaced(self._flat(plan, 0.0), own_data=True, halo_right=source.halo - w_steps)
-        self.window = GainWindow(plant, self.source, cfg.lqr, nsub, w_steps, lin_every=g.replan_lin_every)
+        self.window = GainWindow(plant, self.source, cfg.lqr, nsub, w_steps, lin_every=g.replan_lin_every,
+                                 rho_every=self.period)  # fmt: skip
         self.active = True
         self.next_submit = self.period  # the first re-plan one period after take-off
         self.events: list[dict] = []
@@ -268,7 +269,7 @@ class InFlightGuidance:
         out.plan, out.t_plan = self.plan0, 0.0
         out.source = self.source.replaced(self._flat(self.plan0, 0.0), own_data=True)
         out.window = GainWindow(self.plant, out.source, self.cfg.lqr, self.nsub, self.window.window_steps,
-                                lin_every=self.window.lin_every)  # fmt: skip
+                                lin_every=self.window.lin_every, rho_every=self.window.rho_every)  # fmt: skip
         out.active, out.next_submit = True, self.period
         out.events, out.job_ms, out.solve_ms, out.wait_s = [], [], [], 0.0
         out._future = out._inline = out.k_apply = None
@@ -437,8 +438,8 @@ class InFlightGuidance:
         t_a = k_apply * self.dt  # the new plan's t = 0: the step it takes over
         # Where the vehicle will be when the plan takes over: the plan in force there, plus the estimate's
         # deviation from the reference now (held over the latency; with latency 0, the estimate itself).
-        _, _, a_now, _ = self.plan.sample(np.array([t - self.t_plan]))
-        pa, va, aa, ja = (x[0] for x in self.plan.sample(np.array([t_a - self.t_plan])))
+        ps, vs, accs, js = self.plan.sample(np.array([t - self.t_plan, t_a - self.t_plan]))
+        a_now, pa, va, aa, ja = accs[:1], ps[1], vs[1], accs[1], js[1]
         dp = x_hat[qa : qa + 3] - x_ref[qa : qa + 3]
         dv = x_hat[nq + da : nq + da + 3] - x_ref[nq + da : nq + da + 3]  # free joint: world-frame velocity
         r0, v0 = pa + dp, va + dv

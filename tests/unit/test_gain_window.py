@@ -73,7 +73,8 @@ def test_windows_are_exact_for_any_com_offset(airframe: str) -> None:
     whole = build_reference(plant, flat_outputs(cfg), 2.5, DT)
     offset = bool(np.any(plant.com_offset != 0))
     assert offset == (airframe != "x250")
-    assert src.halo == (src.iterations * (2 + 2 * (src.win // 2)) + 8 if offset else src.iterations + 2 * (src.win // 2) + 10)
+    smooth = 2 + 2 * (src.win // 2)
+    assert src.halo == (src.iterations * smooth + 8 if offset else src.iterations + smooth + 8)
     cuts = [0, 1, 97, 98, 400, 733, src.n]
     for key in ("state", "u"):
         rows = np.concatenate([getattr(src.window(a, b), key) for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
