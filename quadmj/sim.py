@@ -653,10 +653,11 @@ def fly(
         from quadmj.guidance.inflight import goal_metrics
 
         metrics.update(goal_metrics(setup.plan, guide, setup.source.dt, pos_goal, n_rows))
-        if cfg.guidance.obstacles:
+        placed = guide.placed_intervals(n_rows) if guide is not None else []
+        if cfg.guidance.obstacles or placed:  # the config's zones and those placed in flight (a viewer's)
             from quadmj.guidance.obstacles import keepout_metrics
 
-            metrics.update(keepout_metrics(cfg.guidance.obstacles, pos_goal[:n_rows], cfg.run.control_dt))
+            metrics.update(keepout_metrics(cfg.guidance.obstacles, pos_goal[:n_rows], cfg.run.control_dt, placed))
     if guide is not None:
         metrics.update(guide.metrics())
     if rotor_loss is not None:  # the monitor's verdict, and how long after the scheduled rotor fault (truth)

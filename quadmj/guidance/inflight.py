@@ -215,6 +215,7 @@ class InFlightGuidance:
         self._cfg_obstacles = tuple(parse_obstacle(o) for o in g.obstacles)
         self.world_obstacles = self._cfg_obstacles  # plus those placed in flight (request_zones)
         self.placed_zones: tuple = ()
+        self.zone_history: list[tuple[int, tuple]] = []  # (step taken, the zones placed then), in order
         self._pending_zones = None
         self._scvx: dict[tuple, object] = {}
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
@@ -275,6 +276,7 @@ class InFlightGuidance:
         out._future = out._inline = out.k_apply = None
         out._lock, out._pending, out.goal_changes, out.idle_ticks = threading.Lock(), None, 0, 0
         out.world_obstacles, out.placed_zones, out._pending_zones = self._cfg_obstacles, (), None
+        out.zone_history = []
         out._scheduled_done = False
         out._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="quadmj-replan") if self.latency > 0 else None
         return out
@@ -316,7 +318,7 @@ class InFlightGuidance:
             x_ref = out.seg.ref.state[0]
         if self.active and k == self.next_submit:
             moved = self._take_goal(k)
-            self._take_zones()
+            self._take_zones(k)
             idle = self.t_goal - (k + self.latency) * self.dt < self.floor_s
             if k + self.latency >= self.n or (idle and not self._may_move(k)):
                 self.active = False
@@ -357,12 +359,25 @@ class InFlightGuidance:
         with self._lock:
             self._pending_zones = zs
 
-    def _take_zones(self) -> None:
+    def _take_zones(self, k: int) -> None:
         with self._lock:
             zs, self._pending_zones = self._pending_zones, None
         if zs is not None:
             self.placed_zones = zs
             self.world_obstacles = self._cfg_obstacles + zs
+            self.zone_history.append((k, zs))
+
+    def placed_intervals(self, n_rows: int) -> list[tuple[object, int, int]]:
+        """Zones placed in flight and the steps they were in force, ``(zone, k_from, k_to)`` (``k_to`` excluded).
+
+        From the step a placement was taken (the vehicle may have been where a zone is put before it was put)
+        until the next placement replaced it, or the flight's end (``n_rows``).
+        """
+        out = []
+        for i, (k, zs) in enumerate(self.zone_history):
+            k_to = self.zone_history[i + 1][0] if i + 1 < len(self.zone_history) else n_rows
+            out += [(z, k, min(k_to, n_rows)) for z in zs if k < n_rows]
+        return out
 
     def _may_move(self, k: int) -> bool:
         """Whether the goal may still move (keep ticking past the floor)."""

@@ -275,18 +275,21 @@ def parse_obstacle(text: str) -> Obstacle | MovingSphere:
     raise GuidanceError(f"obstacle {text!r}: expected sphere:X,Y,Z,R or cylinder:X,Y,R")
 
 
-def keepout_metrics(specs, pos: np.ndarray, dt: float) -> dict:
+def keepout_metrics(specs, pos: np.ndarray, dt: float, placed=()) -> dict:
     """``min_clearance_m``: a flown path's least distance from keep-out zones [m] (negative: ``keepout_entered``).
 
     ``specs``: :func:`parse_obstacle` texts (``guidance.obstacles``: a moving sphere where it is at each step);
-    ``pos`` (N, 3) the body origin's true positions [m, world] at steps ``0 .. N-1`` of ``dt`` [s] (NaN rows skipped).
+    ``pos`` (N, 3) the body origin's true positions [m, world] at steps ``0 .. N-1`` of ``dt`` [s] (NaN rows skipped);
+    ``placed``: zones placed in flight (a viewer's) as ``(zone, k_from, k_to)``, counted over their steps only.
     """
     pos = np.asarray(pos, dtype=float)
     ok = np.all(np.isfinite(pos), axis=1)
-    p, t = pos[ok], dt * np.flatnonzero(ok)
+    steps = np.arange(len(pos))
+    zones = [(parse_obstacle(spec), 0, len(pos)) for spec in specs] + list(placed)
     best, when = np.inf, None
-    for spec in specs:
-        o = parse_obstacle(spec)
+    for o, k_from, k_to in zones:
+        sel = ok & (steps >= k_from) & (steps < k_to)
+        p, t = pos[sel], dt * steps[sel]
         c = o.clearance_at(p, t) if isinstance(o, MovingSphere) else o.clearance(p)
         if len(c) and float(c.min()) < best:
             best, when = float(c.min()), float(t[int(np.argmin(c))])

@@ -473,6 +473,8 @@ def test_a_keepout_placed_in_the_browser_is_flown_around(tmp_path):
     assert "error" not in box, box.get("error")
     m = box["result"].metrics
     assert m["status"] == "ok" and m["goal_err_m"] <= 0.01
+    # The placed sphere counts in the flight's clearance metric, from the step it was taken.
+    assert m["min_clearance_m"] is not None and m["min_clearance_m"] > 0.0 and m["keepout_entered"] is False
     events = [json.loads(x) for x in (tmp_path / "run" / "replans.jsonl").read_text().splitlines()]
     after = [e for e in events if e.get("zones")]
     assert after and all(e["solver"] == "scvx" for e in after)

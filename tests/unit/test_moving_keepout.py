@@ -72,3 +72,23 @@ def test_replanning_around_a_moving_sphere_keeps_out_where_the_stale_plan_enters
     stale = fly(prepare(os4, load_scenario("convex-moving-sphere", overrides=["guidance.replan_hz=0"])),
                 keep_log=False).metrics  # fmt: skip
     assert stale["keepout_entered"] is True and stale["min_clearance_m"] < -0.1
+
+
+def test_zones_placed_in_flight_count_from_the_step_they_were_taken() -> None:
+    """keepout_metrics with a placed zone: a path through the sphere before it was placed is not an entry,
+    after it is; the config's zones count over the whole flight."""
+    from quadmj.guidance.obstacles import keepout_metrics
+
+    dt = 0.01
+    x = np.linspace(0.0, 4.0, 401)  # along x through a sphere at x = 1 (r 0.2), then past x = 3
+    pos = np.stack([x, np.zeros_like(x), np.ones_like(x)], axis=1)
+    zone = Sphere((1.0, 0.0, 1.0), 0.2)
+    after = keepout_metrics([], pos, dt, [(zone, 150, 401)])  # placed at step 150 (x = 1.5): behind the vehicle
+    assert after["min_clearance_m"] == pytest.approx(0.3, abs=1e-9) and after["keepout_entered"] is False
+    assert after["min_clearance_t_s"] == pytest.approx(1.5)
+    early = keepout_metrics([], pos, dt, [(zone, 50, 401)])  # placed at x = 0.5: flown into
+    assert early["keepout_entered"] is True and early["min_clearance_m"] == pytest.approx(-0.2, abs=1e-9)
+    gone = keepout_metrics([], pos, dt, [(zone, 0, 50)])  # removed before the vehicle reached it
+    assert gone["min_clearance_m"] == pytest.approx(0.31, abs=1e-9)  # nearest at step 49 (x = 0.49)
+    both = keepout_metrics(["sphere:3,0,1,0.1"], pos, dt, [(zone, 150, 401)])
+    assert both["keepout_entered"] is True and both["min_clearance_t_s"] == pytest.approx(3.0)
