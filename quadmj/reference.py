@@ -359,7 +359,7 @@ class ReferenceSource:
             self.halo = self.iterations * smooth + 8
         else:
             self.halo = (self.iterations - 1) + smooth + 1 + 8
-        self.halo_right = self.halo  # samples after a window's last row (a re-plan's source shortens it)
+        self.unchecked_tail = 0  # a window's last rows not checked against the limits (a re-plan's gain-only tail)
         self.dead: tuple[int, ...] = ()  # actuators that give nothing (a lost rotor): allocated zero
         # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
         self.yaw0 = float(self._yaw(dt * np.arange(-2, 3))[2])
@@ -377,20 +377,20 @@ class ReferenceSource:
             return np.unwrap(raw)
         return np.full(len(tt), flat.yaw)
 
-    def replaced(self, flat: FlatOutputs, own_data: bool = False, halo_right: int | None = None,
+    def replaced(self, flat: FlatOutputs, own_data: bool = False, unchecked_tail: int | None = None,
                  dead: tuple[int, ...] | None = None) -> ReferenceSource:  # fmt: skip
         """The same flight grid along other flat outputs (a re-plan), keeping the take-off heading ``yaw0``.
 
         ``own_data``: a MuJoCo data of its own (for a source used on another thread than this one's).
-        ``halo_right``: samples computed after a window's last row (default :attr:`halo`); fewer make the last
-        ``halo - halo_right`` rows of a window approximate (a re-plan's rows beyond its period only feed gains).
+        ``unchecked_tail``: a window's last rows whose limits are not checked (a re-plan's rows beyond its period
+        only feed gains: the plan is replaced before they are flown). Every row is computed exactly.
         """
         out = copy.copy(self)
         out.flat = flat
         if own_data:
             out._data = mujoco.MjData(self.plant.model)
-        if halo_right is not None:
-            out.halo_right = int(max(2, min(halo_right, self.halo)))
+        if unchecked_tail is not None:
+            out.unchecked_tail = int(max(0, unchecked_tail))
         if dead is not None:  # the wrench allocated without these actuators (they are commanded zero)
             out.dead = tuple(int(i) for i in dead)
         return out
@@ -417,7 +417,7 @@ class ReferenceSource:
         # Grid samples a .. b-1 (step numbers): the flight's own grid is -2 .. n+1 (two padding samples at each
         # end make every central difference two-sided); a window keeps `halo` samples beyond its rows.
         a = max(-2, k0 - self.halo)
-        b = min(n + 2, k1 + self.halo_right)
+        b = min(n + 2, k1 + self.halo)
         tt = dt * np.arange(a, b)
         p, v, acc = flat.fn(tt)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(acc))):
@@ -503,9 +503,9 @@ class ReferenceSource:
         tilt = np.arccos(np.clip(Rm[rows, 2, 2], -1.0, 1.0))
         t = tt[rows]
 
-        # Limits are checked on exact rows: with a short right halo (a re-plan's) the last halo - halo_right rows
-        # are approximate (they only feed gains), and their errors are not the plan's.
-        n_ok = max(0, (k1 - k0) - (self.halo - self.halo_right))
+        # Limits are checked on the rows that will be flown (a re-plan's gain-only tail is not: checking it refused
+        # plans the airframe flies, the next re-plan replacing those rows first).
+        n_ok = max(0, (k1 - k0) - self.unchecked_tail)
         _check_limits(plant, t[:n_ok], U[:n_ok], T[:n_ok], tilt[:n_ok], self.tilt_max_deg, self.margin)
         return Reference(
             t=t, dt=dt, state=state, u=U, acc=a_o[rows].copy(), tilt=tilt, kind=flat.kind, params=flat.params,

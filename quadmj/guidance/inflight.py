@@ -224,10 +224,11 @@ class InFlightGuidance:
         self._replanners = {self.nodes: self.replanner}
         # Re-plans compute their rows on their own source (own MjData: they run on the worker thread).
         self._flat0 = source.flat
-        # The window's tail beyond the flown rows is their right halo: the source computes only what the tail
-        # does not already cover, so the flown rows are exact and only the tail's last rows (gains) approximate.
+        # The window's tail beyond the flown rows feeds only gains: its limits are not checked (every row is exact;
+        # with a right halo shortened by the tail, as before, a re-plan after a moved goal linearized garbage
+        # rows: negative rotor commands at the window's end, no stabilizing terminal cost).
         w_steps = max(1, int(round(g.replan_window_s / self.dt)))
-        self.source = source.replaced(self._flat(plan, 0.0), own_data=True, halo_right=source.halo - w_steps)
+        self.source = source.replaced(self._flat(plan, 0.0), own_data=True, unchecked_tail=w_steps)
         self.window = GainWindow(plant, self.source, cfg.lqr, nsub, w_steps, lin_every=g.replan_lin_every,
                                  rho_every=self.period)  # fmt: skip
         self.active = True

@@ -169,6 +169,36 @@ def test_infeasible_replan_falls_back_and_says_so(os4: Plant, plan) -> None:
         g.close()
 
 
+def test_a_replans_rows_are_exact_to_the_end_of_its_window(os4: Plant, plan) -> None:
+    """Every row of a re-plan's window, the gain-only tail included, is the whole grid's row of its plan.
+
+    Regression: the tail once had a right halo shortened by its own length; after a goal moved to the other
+    side (a re-plan with a hard turn) its last rows were garbage (rotor commands of -1.2 N instead of +1.1 N)
+    and the terminal DARE at them had no stabilizing solution.
+    """
+    from quadmj.guidance.inflight import InFlightGuidance
+    from quadmj.guidance.limits import Limits
+
+    src = ReferenceSource(os4, flat_outputs(ReferenceConfig(kind=ReferenceKind.PLAN), plan), 4.5, DT, 60.0)
+    g = InFlightGuidance(os4, _cfg(20.0), src, plan, Limits.for_flight(os4), 1)
+    try:
+        k = 1000
+        row = src.window(k, k + 1)
+        g.goal = np.array([1.0, -1.0, 1.2])  # the goal moved behind the vehicle
+        g.t_goal = k * DT + 2.0
+        to = g._job(k, row.state[0].copy(), row.u[0], row.state[0].copy())
+        assert to.plan is not None and to.event["status"] in ("replan", "free_tf")
+        rows = g.window._ref
+        ka, n_rows = to.seg.k0, len(rows.t)
+        assert n_rows == g.period + g.window.window_steps
+        # The same plan's rows from a window reaching 100 steps farther (limits not checked: only equality is).
+        wide = g.window.source.replaced(g.window.source.flat, unchecked_tail=10**6).window(ka, ka + n_rows + 100)
+        np.testing.assert_array_equal(rows.u, wide.u[:n_rows])
+        np.testing.assert_array_equal(rows.state, wide.state[:n_rows])
+    finally:
+        g.close()
+
+
 def test_goal_change_config_is_checked() -> None:
     """A moved goal needs re-planning, and the flight must last until it is checked."""
     with pytest.raises(ConfigError, match="re-planning"):
