@@ -316,6 +316,13 @@ class EKFConfig:
     wrench_adapt_torque: float = num(0.05, ge=0, unit="1/sqrt(s)")
     wrench_adapt_nis: float = num(2.0, gt=1, le=100)  # mean IMU NIS per dof where the level starts to rise
     wrench_adapt_tau: float = num(0.02, gt=0, le=10, unit="s")  # fading-memory time constant of that mean [s]
+    # ... and a slow drift level: while the IMU's slow mean NIS per dof (memory wrench_drift_tau) stays above
+    # wrench_drift_nis the level grows (a 10 % excess fills it in wrench_drift_tau), adding a random walk of
+    # wrench_drift times the fast level's (0.016: 0.02 N/sqrt(s) on the OS4), so that a wind's drag, which changes
+    # along the path, stays consistent (0: off)
+    wrench_drift: float = num(0.016, ge=0, le=1)
+    wrench_drift_nis: float = num(1.05, gt=1, le=100)
+    wrench_drift_tau: float = num(1.0, gt=0, le=100, unit="s")
     # fuse a late motion-capture sample at the step it was taken (re-propagating the steps since); false fuses it
     # as if it were current (a filter that ignores sensors.mocap_latency: for comparison)
     delayed_fusion: bool = True

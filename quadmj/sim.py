@@ -643,6 +643,7 @@ def fly(
     metrics["nees_dof"] = nx
     metrics["gate_resets"] = ekf.gate_resets
     metrics["wrench_adapt_s"] = ekf.wrench_adapt_steps * setup.source.dt
+    metrics["wrench_drift_s"] = ekf.wrench_drift_steps * setup.source.dt
     metrics["stale_mocap"] = ekf.stale_total
     metrics["setup_time_s"] = setup.setup_time_s
     metrics["first_step_s"] = first_step_s

@@ -191,14 +191,18 @@ class EKF:
         # The wrench's adjustable-level process noise (stages.adapt_wrench_noise): at the full level a random walk
         # of ekf.wrench_adapt_force of the weight and ekf.wrench_adapt_torque of the torque authority per sqrt(s).
         self.q_adapt = np.zeros(n_par)
+        self.q_drift = np.zeros(n_par)  # the slow drift level's: the force only (a wind's drag is a force)
         if n_par:
             self.P[nx:, nx:] = np.diag(np.square(sig0))
             self.Q[nx:, nx:] = np.diag(np.square(rw) * dt)
         if self.n_dist and self.suite == SensorSuite.IMU_MOCAP:
             self.q_adapt[:3] = (cfg.wrench_adapt_force * weight) ** 2 * dt
             self.q_adapt[3:6] = (cfg.wrench_adapt_torque * plant.torque_authority) ** 2 * dt
+            self.q_drift[:3] = (cfg.wrench_drift * cfg.wrench_adapt_force * weight) ** 2 * dt
         self.q_base = np.diag(self.Q)[nx:].copy()
         self._adapt_cfg = (float(np.exp(-dt / cfg.wrench_adapt_tau)), cfg.wrench_adapt_nis)
+        self._drift_cfg = (float(np.exp(-dt / cfg.wrench_drift_tau)), cfg.wrench_drift_nis,
+                           dt / (0.1 * cfg.wrench_drift_tau), float(np.any(self.q_drift > 0)))  # fmt: skip
         self.d = plant.make_data(self.x)
         # The Linearizer adds the rotor drag's damping that mjd_transitionFD cannot see (without it P is too
         # large on the damped velocity and yaw-rate states).
@@ -277,6 +281,8 @@ class EKF:
             stages.EkfF, np.float64, eps=lin.eps, timestep=p.timestep, gate_imu=getattr(self, "gate_imu", np.inf),
             gate_mocap=getattr(self, "gate_mocap", np.inf), gate_full=getattr(self, "gate_full", np.inf),
             adapt_keep=self._adapt_cfg[0], adapt_nis=self._adapt_cfg[1], adapt_cap=cap,
+            drift_keep=self._drift_cfg[0], drift_nis=self._drift_cfg[1], drift_rate=self._drift_cfg[2],
+            drift_on=self._drift_cfg[3],
         )  # fmt: skip
         z66 = np.zeros((6, 6))
         H_full = np.zeros((nx, ne))
@@ -299,7 +305,8 @@ class EKF:
             cnt=np.zeros(6, dtype=np.int64), hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)),
             hC=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)), himu=np.zeros((nh, 6)),
             hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), hq=np.zeros((nh, ne - nx)),
-            q_base=self.q_base, q_adapt=self.q_adapt, adapt=np.array([1.0, 0.0, 0.0]), ip=ip, fp=fp,
+            q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift,
+            adapt=np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0]), ip=ip, fp=fp,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter
@@ -327,6 +334,11 @@ class EKF:
     def wrench_adapt_steps(self) -> int:
         """Steps so far with the wrench's process noise raised (:func:`quadmj.estimation.stages.adapt_wrench_noise`)."""
         return int(self.pack.adapt[2])
+
+    @property
+    def wrench_drift_steps(self) -> int:
+        """Steps so far with the wrench's drift level above 0 (:func:`quadmj.estimation.stages.adapt_wrench_noise`)."""
+        return int(self.pack.adapt[5])
 
     @property
     def stale_total(self) -> int:

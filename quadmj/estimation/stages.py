@@ -95,6 +95,10 @@ class EkfF(IntEnum):
     ADAPT_KEEP = 5  # fading-memory factor of the IMU's mean NIS (exp(-dt / ekf.wrench_adapt_tau))
     ADAPT_NIS = 6  # mean IMU NIS per degree of freedom at which the wrench's process noise starts to rise
     ADAPT_CAP = 7  # a single IMU NIS counts at most this much (one outlier does not raise the level alone)
+    DRIFT_KEEP = 8  # fading-memory factor of the IMU's slow mean NIS (exp(-dt / ekf.wrench_drift_tau))
+    DRIFT_NIS = 9  # slow mean NIS per dof above which the drift level grows (below it, it shrinks)
+    DRIFT_RATE = 10  # the drift level's change per step per unit of relative excess (dt / (0.1 tau))
+    DRIFT_ON = 11  # 1.0 when the drift level is on (ekf.wrench_drift > 0), else 0.0
 
 class EkfPack(NamedTuple):
     """Everything the compiled EKF stages read and write (see :class:`quadmj.estimation.EKF`).
@@ -173,7 +177,10 @@ class EkfPack(NamedTuple):
     hq: np.ndarray  # (L, n_par) the parameter block of Q's diagonal that step's prediction used (its level's)
     q_base: np.ndarray  # (n_par,) the parameter states' own per-step random-walk variances
     q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
-    adapt: np.ndarray  # (3,) [the IMU's fading mean NIS per dof, the level in [0, 1], steps at a level > 0]
+    q_drift: np.ndarray  # (n_par,) ... at the full drift level (the force's only)
+    # (6,) [the IMU's fast fading mean NIS per dof, the fast level in [0, 1], steps at a fast level > 0,
+    #       the slow mean, the drift level in [0, 1], steps at a drift level > 0]
+    adapt: np.ndarray
     ip: np.ndarray  # (len(EkfI),) int64, by EkfI
     fp: np.ndarray  # (len(EkfF),) float64, by EkfF
 
@@ -302,15 +309,28 @@ def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
     if not np.isfinite(nis_imu):
         return
     fp, a = e.fp, e.adapt
+    x = min(nis_imu, fp[EkfF.ADAPT_CAP]) / 6.0
     r = fp[EkfF.ADAPT_KEEP]
-    a[0] = r * a[0] + (1.0 - r) * min(nis_imu, fp[EkfF.ADAPT_CAP]) / 6.0
+    a[0] = r * a[0] + (1.0 - r) * x
     lvl = min(1.0, max(0.0, a[0] / fp[EkfF.ADAPT_NIS] - 1.0))
     a[1] = lvl
     if lvl > 0.0:
         a[2] += 1.0
+    # The drift level: a persistent small excess (a force that keeps changing a little, as a wind's drag does
+    # along a path) never reaches the fast threshold. It is integrated instead: the slow mean's relative excess
+    # over DRIFT_NIS moves the level (a 10 % excess fills it in one tau), so it settles where the innovations are
+    # back near DRIFT_NIS, and falls back to 0 in a consistent flight (mean NIS per dof 1). It walks the force
+    # only (q_drift) and is held while the fast level acts (measured: integrating through a 65 % rotor's
+    # transient tipped one of 50 flights into divergence).
+    rs = fp[EkfF.DRIFT_KEEP]
+    a[3] = rs * a[3] + (1.0 - rs) * x
+    if fp[EkfF.DRIFT_ON] > 0.0 and lvl == 0.0:  # off with ekf.wrench_drift = 0; held while the fast level acts
+        a[4] = min(1.0, max(0.0, a[4] + fp[EkfF.DRIFT_RATE] * (a[3] / fp[EkfF.DRIFT_NIS] - 1.0)))
+    if a[4] > 0.0:
+        a[5] += 1.0
     nx = e.A_fd.shape[0]
     for i in range(e.q_base.shape[0]):
-        e.Q[nx + i, nx + i] = e.q_base[i] + lvl * e.q_adapt[i]
+        e.Q[nx + i, nx + i] = e.q_base[i] + lvl * e.q_adapt[i] + a[4] * e.q_drift[i]
 
 
 @njit

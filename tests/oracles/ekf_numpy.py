@@ -72,19 +72,26 @@ def adapt_reference(ekf: EKF, nis_imu: float) -> None:
     """The wrench's adjustable-level process noise (production: ``stages.adapt_wrench_noise``), from its docstring.
 
     The IMU's NIS per degree of freedom, capped, in a fading mean; the level ``clip(mean / threshold - 1, 0, 1)``
-    sets the parameter diagonal of ``Q`` to ``q_base + level q_adapt``.
+    sets the parameter diagonal of ``Q`` to ``q_base + level q_adapt + drift q_drift``, where the drift level
+    integrates the slow mean's relative excess over its threshold, clipped to [0, 1].
     """
     if not np.isfinite(nis_imu):
         return
     pk, F = ekf.pack, stages.EkfF
     keep, thr, cap = pk.fp[F.ADAPT_KEEP], pk.fp[F.ADAPT_NIS], pk.fp[F.ADAPT_CAP]
-    pk.adapt[0] = keep * pk.adapt[0] + (1 - keep) * min(nis_imu, cap) / 6
+    x = min(nis_imu, cap) / 6
+    pk.adapt[0] = keep * pk.adapt[0] + (1 - keep) * x
     level = float(np.clip(pk.adapt[0] / thr - 1, 0, 1))
     pk.adapt[1] = level
     pk.adapt[2] += level > 0
+    slow = pk.fp[F.DRIFT_KEEP]
+    pk.adapt[3] = slow * pk.adapt[3] + (1 - slow) * x
+    if pk.fp[F.DRIFT_ON] > 0 and level == 0:  # held while the fast level acts
+        pk.adapt[4] = float(np.clip(pk.adapt[4] + pk.fp[F.DRIFT_RATE] * (pk.adapt[3] / pk.fp[F.DRIFT_NIS] - 1), 0, 1))
+    pk.adapt[5] += pk.adapt[4] > 0
     nx = ekf.plant.nx
     idx = np.arange(nx, ekf.nx_filter)
-    pk.Q[idx, idx] = pk.q_base + level * pk.q_adapt
+    pk.Q[idx, idx] = pk.q_base + level * pk.q_adapt + pk.adapt[4] * pk.q_drift
 
 
 def _fuse_groups(P: np.ndarray, groups: list) -> tuple[np.ndarray, float, int, dict, dict]:

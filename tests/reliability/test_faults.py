@@ -317,6 +317,22 @@ def test_steady_wind(base) -> None:
     assert np.isfinite(r["recovery_time_s"]) and r["recovery_time_s"] <= 2.0, r
 
 
+def test_the_drift_level_keeps_the_filter_consistent_in_a_steady_wind(base) -> None:
+    """A steady wind's drag changes along the helix (it goes with the attitude and the rotors' speed), a force
+    too small and slow for the fast level: with a constant wrench the filter grew confident in a wrong velocity
+    (NEES ~340 against 16 dof, 15 mm RMSE). The drift level (``ekf.wrench_drift``) raises a small random walk
+    while the IMU's slow mean NIS stays above 1.05; measured (seeds 0-2, 6 s): NEES mean 25-35 against 280-470
+    with the drift off, estimate RMSE 1.8-2.1 mm against 5.1-6.7 mm; undisturbed it stays down (0-0.08 s raised
+    here; 50-seed campaign: at most 0.29 s)."""
+    on = fly_fault("wind:2,0,0")
+    off = fly_fault("wind:2,0,0", "ekf.wrench_drift=0")
+    assert on.status == Status.OK and off.status == Status.OK
+    assert on.metrics["wrench_drift_s"] >= 3.0 and off.metrics["wrench_drift_s"] == 0.0
+    assert on.metrics["nees_mean"] < 0.2 * off.metrics["nees_mean"], (on.metrics["nees_mean"], off.metrics["nees_mean"])
+    assert on.metrics["est_pos_rmse_m"] < 0.5 * off.metrics["est_pos_rmse_m"]
+    assert base.metrics["wrench_drift_s"] <= 0.2
+
+
 # ---------------------------------------------------------------------------------------------- actuator noise
 def test_rotor_command_noise(base) -> None:
     """Rotor command noise 0.05 N (10x nominal, 3 % of hover thrust) per 2 ms step.
