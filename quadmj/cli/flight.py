@@ -278,6 +278,8 @@ def summary_table(result: FlightResult, fault: FaultSpec | None = None) -> str:
         rows.append((f"goal error at t_f + 0.5 s{moved}", mm("goal_err_m")))
     if m.get("wrench_adapt_s"):  # the filter met a force its model lacked (stages.adapt_wrench_noise)
         rows.append(("EKF wrench level raised", f"{m['wrench_adapt_s']:.2f} s"))
+    if m.get("wrench_drift_s"):  # ... or a force that keeps changing a little (the slow drift level)
+        rows.append(("EKF drift level raised", f"{m['wrench_drift_s']:.2f} s"))
     if "min_clearance_m" in m:  # keep-out zones
         entered = " (entered a keep-out)" if m.get("keepout_entered") else ""
         rows.append(("least keep-out clearance", mm("min_clearance_m") + entered))

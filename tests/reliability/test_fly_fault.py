@@ -55,6 +55,9 @@ def test_the_fault_is_in_meta_json_and_in_the_summary(faulted) -> None:
     shown = [ln.split() for ln in printed.splitlines() if ln.strip().startswith("EKF wrench level raised")]
     assert m["wrench_adapt_s"] > 0 and shown == [["EKF", "wrench", "level", "raised", f"{m['wrench_adapt_s']:.2f}",
                                                   "s"]], printed  # fmt: skip
+    drift = [ln.split() for ln in printed.splitlines() if ln.strip().startswith("EKF drift level raised")]
+    assert drift == ([["EKF", "drift", "level", "raised", f"{m['wrench_drift_s']:.2f}", "s"]] if m["wrench_drift_s"]
+                     else []), printed  # fmt: skip
 
 
 def test_the_flight_is_the_sweeps_arm_and_the_fault_acts(faulted) -> None:
