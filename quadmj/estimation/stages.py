@@ -118,8 +118,9 @@ class EkfPack(NamedTuple):
     the Jacobians used, ``himu`` (L, 6) the IMU reading, ``hk`` (L,) 1 when there was one, ``hdx`` (L, ne) the
     update's correction (tangent), ``hf`` (L,) the gate-timeout factor applied to ``P`` after it (1: none).
 
-    ``q_base``, ``q_adapt`` and ``adapt`` are the wrench's adjustable-level process noise
-    (:func:`adapt_wrench_noise`): the parameter block of ``Q``'s diagonal is ``q_base + level q_adapt``; ``hq``
+    ``q_base``, ``q_adapt``, ``q_drift`` and ``adapt`` are the wrench's adjustable-level process noise
+    (:func:`adapt_wrench_noise`): the parameter block of ``Q``'s diagonal is ``q_base + level q_adapt + drift
+    q_drift``; ``hq``
     (L, n_par) keeps each step's, so that a re-propagation predicts with the level of the step it re-runs.
     """
 
@@ -300,7 +301,8 @@ def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
     lasts. Here the IMU's NIS per degree of freedom (capped at ``ADAPT_CAP`` per sample) is averaged with a
     fading memory (``ADAPT_KEEP``; mean 1 when the filter is consistent); the level is
     ``clip(mean / ADAPT_NIS - 1, 0, 1)`` and the wrench's per-step random-walk variance ``q_base + level
-    q_adapt``, used by the next prediction. A force or torque the model lacks (a weak rotor, a gust) reaches the
+    q_adapt + drift q_drift`` (the slow drift level, below), used by the next prediction. A force or torque the
+    model lacks (a weak rotor, a gust) reaches the
     accelerometer and gyro at once, so its states open within milliseconds — also while the motion capture is
     out — and close again once the wrench is learned; undisturbed, the level stays 0 and the filter is the
     one of constant (or slowly wandering) parameters. Biases are not adapted: a sensor error does not move the
