@@ -52,3 +52,32 @@ def test_free_tf_refuses_objectives_that_decrease_forever_and_degenerate_moves()
         plan_free_tf(ConvexPlanner(LIM, nodes=10, objective="accel2"), START, GOAL)
     with pytest.raises(GuidanceError, match="coincide"):
         plan_free_tf(ConvexPlanner(LIM, nodes=10), START, START)
+
+
+def test_the_search_ends_with_parabolic_steps_on_a_smooth_cost():
+    """Once three finite points bracket the optimum, parabolic steps replace the golden ones: on a smooth cost
+    with an infeasible left end (as t_f near the minimum time) the optimum is found to 0.2 % in t_f in at most 9
+    evaluations. Regression: the vertex test had its sign reversed, so the last parabolic step of a golden search
+    never ran."""
+    import math
+
+    from quadmj.guidance.free_tf import _golden, _parabolic_step
+
+    def run(f):
+        costs: dict[float, float] = {}
+
+        def cost(t: float) -> float:
+            costs[t] = f(t)
+            return costs[t]
+
+        return _golden(cost, costs, 1.0, 5.0, 0.04, 30), costs
+
+    def smooth(t: float) -> float:
+        return math.inf if t < 1.6 else (t - 2.345) ** 2 + 0.3 * (t - 2.345) ** 3 + 1.0
+
+    best, costs = run(smooth)
+    assert abs(best - 2.345) < 0.002 * 2.345 and len(costs) <= 9, (best, sorted(costs))
+    pts = {1.0: 3.0, 2.0: 1.0, 3.0: 2.0}  # a convex bracket: its vertex (2.1667) is evaluated
+    seen = []
+    _parabolic_step(dict(pts), lambda t: seen.append(t) or 0.0, 1.0, 3.0)
+    assert len(seen) == 1 and seen[0] == pytest.approx(2.0 - 0.5 * (1 * -1 - 1 * -2) / (1 * -1 + 1 * -2))
