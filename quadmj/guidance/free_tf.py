@@ -205,7 +205,7 @@ def _golden(cost, costs: dict[float, float], lo: float, hi: float, rtol: float, 
     interior point when it sits near one (saves a solve). The parabolic phase starts once three evaluated points
     ``a < b < c`` are finite with ``f(b)`` the least: each step solves at the vertex of their parabola and keeps
     the three points around the best, until the vertex moves by less than ``rtol / 4`` of ``t_f`` or the bracket
-    is narrower than ``rtol`` (measured on the bench's N = 100 moves: 6 solves instead of 11, the same optimum).
+    is narrower than ``rtol`` (measured on the bench's N = 100 moves: 8 solves instead of 11, the same optimum).
     """
     c = hi - GOLDEN * (hi - lo)
     d = lo + GOLDEN * (hi - lo)
@@ -258,16 +258,23 @@ def _parabolic(cost, costs: dict[float, float], lo: float, hi: float, rtol: floa
         a, b, c = br
         if c - a <= rtol * b:
             return
-        fa, fb, fc = costs[a], costs[b], costs[c]
-        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
-        if den >= 0:  # not convex (den < 0 when f(b) is below both neighbours)
-            return
-        x = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
-        if not (a < x < c) or x in costs:
+        x = _vertex(a, b, c, costs[a], costs[b], costs[c])
+        if x is None or not (a < x < c) or x in costs:
             return
         cost(x)
         if abs(x - b) < 0.25 * rtol * b:
             return
+
+
+def _vertex(a: float, b: float, c: float, fa: float, fb: float, fc: float) -> float | None:
+    """The vertex of the parabola through ``(a, fa), (b, fb), (c, fc)``, ``a < b < c``; None unless it is convex.
+
+    The denominator is negative exactly when the parabola opens upward (``f(b)`` below the chord).
+    """
+    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+    if den >= 0:
+        return None
+    return b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
 
 
 def _parabolic_step(costs: dict[float, float], cost, lo: float, hi: float) -> None:
@@ -279,11 +286,8 @@ def _parabolic_step(costs: dict[float, float], cost, lo: float, hi: float) -> No
     if k == 0 or k == len(pts) - 1:
         return
     (a, fa), (b, fb), (c, fc) = pts[k - 1], pts[k], pts[k + 1]
-    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
-    if den >= 0:  # not convex through the three points (den < 0 when f(b) is below both neighbours)
-        return
-    x = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
-    if max(a, lo) < x < min(c, hi) and abs(x - b) > 1e-3 * b:
+    x = _vertex(a, b, c, fa, fb, fc)
+    if x is not None and max(a, lo) < x < min(c, hi) and abs(x - b) > 1e-3 * b:
         cost(x)
 
 

@@ -71,17 +71,27 @@ def drag_wrench(
     """
     R = np.empty((3, 3))
     quat_to_mat(q, R)
-    tw = np.empty(6)  # [R'(v - wind); omega]
-    for i in range(3):
-        tw[i] = R[0, i] * (v[0] - wind[0]) + R[1, i] * (v[1] - wind[1]) + R[2, i] * (v[2] - wind[2])
-        tw[3 + i] = omega[i]
-    wb = np.zeros(6)  # D tw, by loops (a BLAS matvec call costs more than these 36 products)
-    for i in range(6):
-        for j in range(6):
-            wb[i] += D[i, j] * tw[j]
+    tw = np.empty(6)
+    wb = np.empty(6)
+    _drag_body(R, v, wind, omega, D, tw, wb)
     for i in range(3):
         out[i] = R[i, 0] * wb[0] + R[i, 1] * wb[1] + R[i, 2] * wb[2]
         out[3 + i] = R[i, 0] * wb[3] + R[i, 1] * wb[4] + R[i, 2] * wb[5]
+
+
+@njit
+def _drag_body(
+    R: np.ndarray, v: np.ndarray, wind: np.ndarray, omega: np.ndarray, D: np.ndarray, tw: np.ndarray, wb: np.ndarray
+) -> None:
+    """Body drag wrench ``wb = D tw``, ``tw = [R'(v - wind); omega]`` (both (6,), written; ``R`` body to world)."""
+    for i in range(3):
+        tw[i] = R[0, i] * (v[0] - wind[0]) + R[1, i] * (v[1] - wind[1]) + R[2, i] * (v[2] - wind[2])
+        tw[3 + i] = omega[i]
+    for i in range(6):  # by loops: a BLAS matvec call costs more than these 36 products
+        s = 0.0
+        for j in range(6):
+            s += D[i, j] * tw[j]
+        wb[i] = s
 
 
 @njit
@@ -359,6 +369,11 @@ def flatness_rows(
     raw = np.empty((n, 3))
     tau_drag = np.empty((n, 3))
     f_drag = np.empty((n, 3))
+    # per-row scratch, allocated once
+    tw, wb = np.empty(6), np.empty(6)
+    s3 = np.empty((8, 3))
+    r_w, w_w, al_w, wr, ar, wwr, fw, cf = s3[0], s3[1], s3[2], s3[3], s3[4], s3[5], s3[6], s3[7]
+    zero3 = np.zeros(3)
     for k in range(n):
         for i in range(3):
             F[k, i] = mass * (acc[k, i] - g[i])
@@ -377,13 +392,15 @@ def flatness_rows(
         else:
             alpha[:, :] = raw
         mat_to_quat_rows(Rm, quat)
-        tw = np.empty(6)
         for k in range(n):
             R = Rm[k]
             if has_offset:
-                r_w, w_w, al_w = _mat_vec(R, c), _mat_vec(R, w[k]), _mat_vec(R, alpha[k])
-                wr = _cross(w_w, r_w)
-                ar, wwr = _cross(al_w, r_w), _cross(w_w, wr)
+                _mat_vec(R, c, r_w)
+                _mat_vec(R, w[k], w_w)
+                _mat_vec(R, alpha[k], al_w)
+                _cross(w_w, r_w, wr)
+                _cross(al_w, r_w, ar)
+                _cross(w_w, wr, wwr)
                 for i in range(3):
                     p_o[k, i] = p[k, i] - r_w[i]
                     v_o[k, i] = v[k, i] - wr[i]
@@ -391,21 +408,13 @@ def flatness_rows(
             else:
                 for i in range(3):
                     p_o[k, i], v_o[k, i], a_o[k, i] = p[k, i], v[k, i], acc[k, i]
-            # Rotor drag at this attitude: body wrench D [R' v_o; w], world force R f_B.
-            for i in range(3):
-                tw[i] = R[0, i] * v_o[k, 0] + R[1, i] * v_o[k, 1] + R[2, i] * v_o[k, 2]
-                tw[3 + i] = w[k, i]
-            fb = np.zeros(3)
-            tb = np.zeros(3)
-            for i in range(3):
-                for j in range(6):
-                    fb[i] += Dm[i, j] * tw[j]
-                    tb[i] += Dm[3 + i, j] * tw[j]
-            fw = _mat_vec(R, fb)
-            cf = _cross(c, fb)
+            # Rotor drag at this attitude (still air): body wrench D [R' v_o; w], world force R f_B.
+            _drag_body(R, v_o[k], zero3, w[k], Dm, tw, wb)
+            _mat_vec(R, wb[:3], fw)
+            _cross(c, wb[:3], cf)
             for i in range(3):
                 f_drag[k, i] = fw[i]
-                tau_drag[k, i] = tb[i] + cf[i]
+                tau_drag[k, i] = wb[3 + i] + cf[i]
         inverse_rows(mptr, dptr, qpos, qvel, qacc, qfrc_inverse, qa, va, p_o, quat, v_o, w, a_o, alpha, qfrc)
         for k in range(n):
             for i in range(3):
@@ -417,17 +426,15 @@ def flatness_rows(
 
 
 @njit
-def _mat_vec(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    out = np.empty(3)
+def _mat_vec(R: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """``out = R x`` for (3, 3) ``R`` and (3,) ``x``."""
     for i in range(3):
         out[i] = R[i, 0] * x[0] + R[i, 1] * x[1] + R[i, 2] * x[2]
-    return out
 
 
 @njit
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(3)
+def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """``out = a x b`` for (3,) vectors (``out`` distinct from both)."""
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
-    return out

@@ -323,7 +323,7 @@ def test_the_drift_level_keeps_the_filter_consistent_in_a_steady_wind(base) -> N
     (NEES ~340 against 16 dof, 15 mm RMSE). The drift level (``ekf.wrench_drift``) raises a small random walk
     while the IMU's slow mean NIS stays above 1.05; measured (seeds 0-2, 6 s): NEES mean 25-35 against 280-470
     with the drift off, estimate RMSE 1.8-2.1 mm against 5.1-6.7 mm; undisturbed it stays down (0-0.08 s raised
-    here; 50-seed campaign: at most 0.29 s)."""
+    here; 50-seed campaign: at most 0.32 s)."""
     on = fly_fault("wind:2,0,0")
     off = fly_fault("wind:2,0,0", "ekf.wrench_drift=0")
     assert on.status == Status.OK and off.status == Status.OK
