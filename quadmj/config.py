@@ -309,6 +309,10 @@ class EKFConfig:
     gyro_bias_rw: float = num(0.0, ge=0, unit="rad/s/sqrt(s)")  # gyro bias random walk [rad/s / sqrt(s)]; 0: a constant
     # accelerometer bias random walk [m/s^2 / sqrt(s)]; 0: a constant
     accel_bias_rw: float = num(0.0, ge=0, unit="m/s^2/sqrt(s)")
+    # pre-flight static alignment [s] (quadmj.estimation.align): the vehicle at rest before take-off, its gyro and
+    # accelerometer samples give the biases' prior (mean and covariance) instead of the zero-mean sigma0 above,
+    # as PX4's EKF2 and every INS start on the ground; 0: no ground phase (the priors above)
+    align_s: float = num(2.0, ge=0, le=600, unit="s")
     # The wrench's adjustable-level process noise (quadmj.estimation.stages.adapt_wrench_noise; imu-mocap suite):
     # while the IMU's fading mean NIS per dof exceeds wrench_adapt_nis, the force and torque states random-walk
     # up to these fractions of the weight and of the torque authority per sqrt(s) (0: off)
@@ -323,6 +327,13 @@ class EKFConfig:
     wrench_drift: float = num(0.016, ge=0, le=1)
     wrench_drift_nis: float = num(1.05, gt=1, le=100)
     wrench_drift_tau: float = num(1.0, gt=0, le=100, unit="s")
+    # ... and a test for a sensor error that appears in flight (stages.bias_test): when the motion capture sees the
+    # vehicle fall behind the prediction against a newly learned force (the force less its slow mean, memory
+    # bias_test_tau), a CUSUM (allowance bias_test_k sigmas per sample, alarm at bias_test_h) lets the
+    # accelerometer bias take that force over
+    bias_test_k: float = num(0.5, ge=0, le=10)
+    bias_test_h: float = num(8.0, gt=0, le=1000)
+    bias_test_tau: float = num(1.0, gt=0, le=100, unit="s")
     # fuse a late motion-capture sample at the step it was taken (re-propagating the steps since); false fuses it
     # as if it were current (a filter that ignores sensors.mocap_latency: for comparison)
     delayed_fusion: bool = True
@@ -348,6 +359,12 @@ class FaultConfig:
     gust_duration: float = num(1.0, gt=0, unit="s")
     gust_speed: tuple[float, float, float] = num((3.0, 0.0, 0.0), unit="m/s")  # peak air speed (1 - cos) [m/s]
     wind: tuple[float, float, float] = num((0.0, 0.0, 0.0), unit="m/s")  # steady wind [m/s]
+    # an IMU bias that appears in flight (a knock, a thermal shift): added to sensors.*_bias from that time on,
+    # so the pre-flight alignment (ekf.align_s) cannot have seen it
+    gyro_bias_start: float = num(-1.0, unit="s")
+    gyro_bias_step: tuple[float, float, float] = num((0.01, 0.0, 0.0), unit="rad/s")  # [rad/s, gyro frame]
+    accel_bias_start: float = num(-1.0, unit="s")
+    accel_bias_step: tuple[float, float, float] = num((0.7, 0.0, 0.0), unit="m/s^2")  # [m/s^2, accel frame]
 
 
 def _keepout(spec: str):

@@ -11,8 +11,11 @@ Fault specs (``--fault``; join several with ``&``, e.g. ``rotor:0@5x0.8&wind:2,0
 ``glitch@T:X,Y,Z``      one motion-capture position sample offset by (X, Y, Z) m (faults.mocap_glitch*)
 ``gust@T+D:X,Y,Z``      1 - cos gust peaking at (X, Y, Z) m/s, D s long (faults.gust_*)
 ``wind:X,Y,Z``          steady wind [m/s] (faults.wind)
-``accel-bias:X,Y,Z``    constant accelerometer bias [m/s^2] (sensors.accel_bias)
-``gyro-bias:X,Y,Z``     constant gyro bias [rad/s] (sensors.gyro_bias)
+``accel-bias:X,Y,Z``    constant accelerometer bias [m/s^2] from power-on (sensors.accel_bias; the pre-flight
+                        alignment, ekf.align_s, measures it)
+``gyro-bias:X,Y,Z``     constant gyro bias [rad/s] from power-on (sensors.gyro_bias)
+``accel-bias@T:X,Y,Z``  an accelerometer bias that appears at T s, in flight (faults.accel_bias_*)
+``gyro-bias@T:X,Y,Z``   a gyro bias that appears at T s (faults.gyro_bias_*)
 ``rotor-noise:S``       rotor command noise 1-sigma [N] (noise.rotor_sigma)
 ======================  =====================================================================
 
@@ -38,13 +41,14 @@ _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 FAULT_SYNTAX = (
     "none | rotor:I@TxS | dropout@T+D | stuck@T+D | glitch@T:X,Y,Z | gust@T+D:X,Y,Z | wind:X,Y,Z | "
-    "accel-bias:X,Y,Z | gyro-bias:X,Y,Z | rotor-noise:S (join with &)"
+    "accel-bias[@T]:X,Y,Z | gyro-bias[@T]:X,Y,Z | rotor-noise:S (join with &)"
 )
 
 # The standard campaign (``--fault campaign``): every fault kind once, timed faults at 5 s.
 CAMPAIGN = (
     "none", "rotor:0@5x0.8", "rotor:0@5x0.65", "dropout@5+0.5", "stuck@5+0.5", "glitch@5:1,0,0",
-    "accel-bias:0.7,0,0", "gyro-bias:0.01,0,0", "gust@5+1:3,0,0", "wind:2,0,0", "rotor-noise:0.05",
+    "accel-bias:0.7,0,0", "gyro-bias:0.01,0,0", "accel-bias@5:0.7,0,0", "gyro-bias@5:0.01,0,0", "gust@5+1:3,0,0",
+    "wind:2,0,0", "rotor-noise:0.05",
 )  # fmt: skip
 
 
@@ -144,6 +148,9 @@ def _parse_one(part: str, spec: str) -> tuple[list[str], float]:
         dur = None if m[2] is None else repr(_duration(m[2], spec))
         speed = None if m[3] is None else _vec(m[3], "gust speed", spec)
         return _timed(t, ("gust_start", repr(t)), ("gust_duration", dur), ("gust_speed", speed))
+    if m := re.fullmatch(rf"(accel|gyro)-bias@({_NUM}):(.+)", part):
+        t = _time(m[2], "bias onset", spec)
+        return _timed(t, (f"{m[1]}_bias_start", repr(t)), (f"{m[1]}_bias_step", _vec(m[3], f"{m[1]}-bias", spec)))
     if m := re.fullmatch(r"(wind|accel-bias|gyro-bias):(.+)", part):
         key = {"wind": "faults.wind", "accel-bias": "sensors.accel_bias", "gyro-bias": "sensors.gyro_bias"}[m[1]]
         return [f"{key}={_vec(m[2], m[1], spec)}"], 0.0

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quadmj.config import SensorConfig, SensorSuite
+from quadmj.config import FaultConfig, SensorConfig, SensorSuite
 from quadmj.errors import ConfigError, ModelError
 from quadmj.jitcache import njit
 from quadmj.plant import Plant
@@ -45,6 +45,7 @@ STREAMS = (
     "full_state",
     "initial_estimate",
     "faults",
+    "alignment",
 )
 
 
@@ -134,9 +135,15 @@ class SensorModel:
         Control steps of the first noise draw (the whole flight, or its first segment: see :meth:`draw`).
     streams : NoiseStreams
         Seeded generators.
+    faults : FaultConfig, optional
+        Its IMU-bias steps (``faults.gyro_bias_*`` / ``faults.accel_bias_*``): a bias that appears in flight is
+        added to the readings from its step on.
     """
 
-    def __init__(self, plant: Plant, cfg: SensorConfig, dt: float, n_steps: int, streams: NoiseStreams) -> None:
+    def __init__(
+        self, plant: Plant, cfg: SensorConfig, dt: float, n_steps: int, streams: NoiseStreams,
+        faults: FaultConfig | None = None,
+    ) -> None:  # fmt: skip
         self.plant = plant
         self.cfg = cfg
         self.suite = cfg.suite
@@ -160,6 +167,13 @@ class SensorModel:
             self._sl_mp, self._sl_mq = sl["mocap_pos"], sl["mocap_quat"]
             self.gyro_bias = np.array(cfg.gyro_bias)
             self.accel_bias = np.array(cfg.accel_bias)
+            # in-flight bias steps: (first step, sensor, added bias); folded into each draw's noise rows
+            self.bias_steps = []
+            if faults is not None:
+                for start, which, step in ((faults.gyro_bias_start, "gyro", faults.gyro_bias_step),
+                                           (faults.accel_bias_start, "accel", faults.accel_bias_step)):  # fmt: skip
+                    if start >= 0:
+                        self.bias_steps.append((int(round(start / dt)), which, np.array(step, dtype=float)))
         else:
             self.mocap_every = 1
             self.sigma_full = self.full_sigmas(plant, cfg)
@@ -171,6 +185,7 @@ class SensorModel:
         self.late_pos = np.zeros((n_slots, 3))
         self.late_quat = np.zeros((n_slots, 4))
         self._streams = streams
+        self._k_next = 0  # the flight step of the next draw's first row
         self.draw(n_steps)
         ns = plant.ns
         self.meas = Measurement(
@@ -185,9 +200,13 @@ class SensorModel:
         of one whole-flight draw, whatever the segment lengths.
         """
         cfg, streams = self.cfg, self._streams
+        k0 = self._k_next
+        self._k_next += n_steps
         if self.suite == SensorSuite.IMU_MOCAP:
             self.n_gyro = streams["gyro"].standard_normal((n_steps, 3)) * cfg.gyro_sigma
             self.n_acc = streams["accel"].standard_normal((n_steps, 3)) * cfg.accel_sigma
+            for k_on, which, step in self.bias_steps:  # a bias that appears in flight, from its step on
+                (self.n_gyro if which == "gyro" else self.n_acc)[max(k_on - k0, 0) :] += step
             self.n_mp = streams["mocap_pos"].standard_normal((n_steps, 3)) * cfg.mocap_pos_sigma
             att = streams["mocap_att"].standard_normal((n_steps, 3)) * np.radians(cfg.mocap_att_sigma_deg)
             self.n_mq = _rotvec_quat(att)
@@ -307,7 +326,6 @@ class SuiteCode(IntEnum):
         return cls.IMU_MOCAP if suite == SensorSuite.IMU_MOCAP else cls.FULL
 
 
-
 class SensorI(IntEnum):
     """Integer settings of the sensor model, by name: positions in :attr:`SensorPack.ip`."""
 
@@ -318,6 +336,7 @@ class SensorI(IntEnum):
     MOCAP_POS_ADR = 4
     MOCAP_QUAT_ADR = 5
     LATENCY = 6  # motion-capture latency [control steps]
+
 
 class SensorPack(NamedTuple):
     """Noise drawn up front, the per-step motion-capture mode of the faults and the motion capture's delay line.

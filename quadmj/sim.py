@@ -40,6 +40,7 @@ from quadmj.budget import check_disk, check_flight, log_bytes_per_step
 from quadmj.config import Horizon, ReferenceKind, ScenarioConfig, SensorSuite, to_dict
 from quadmj.errors import ConfigError, DivergenceError, QuadmjError, RotorLost
 from quadmj.estimation import EKF, process_sigmas
+from quadmj.estimation.align import Alignment, static_alignment
 from quadmj.faults import FaultSchedule
 from quadmj.gain_window import (
     GainWindow,
@@ -284,6 +285,8 @@ class FlightParts:
         (n, 6) world force [N] and torque [N m] disturbance of each step of the current draw.
     u_noise : numpy.ndarray
         (n, nu) actuator command noise [control units] of each step of the current draw.
+    alignment : Alignment or None
+        What the pre-flight ground phase found (``ekf.align_s``; the EKF's bias prior), None without one.
     """
 
     sensors: SensorModel
@@ -296,6 +299,7 @@ class FlightParts:
     u_noise: np.ndarray
     streams: NoiseStreams
     sigmas: tuple
+    alignment: Alignment | None = None
 
     def draw(self, n: int) -> None:
         """The noise of the next ``n`` control steps (sensors, process wrench, command noise)."""
@@ -317,7 +321,7 @@ def flight_parts(setup: FlightSetup, n_first: int | None = None) -> FlightParts:
     N, nx = setup.n, plant.nx
     n0 = N if n_first is None else int(n_first)
     streams = NoiseStreams(cfg.run.seed)
-    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, 0, streams)
+    sensors = SensorModel(plant, cfg.sensors, cfg.run.control_dt, 0, streams, cfg.faults)
 
     # --- the truth: its own model copy (faults change it), its own data
     truth = plant.copy()
@@ -332,7 +336,12 @@ def flight_parts(setup: FlightSetup, n_first: int | None = None) -> FlightParts:
         dx = np.zeros(nx)
         dx[:3] = streams["initial_estimate"].standard_normal(3) * cfg.ekf.init_pos_error
         x_hat0 = plant.add(x0, dx)
-    ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub)
+    # --- the ground phase before take-off: the IMU biases measured at rest become the filter's bias prior
+    align = None
+    if cfg.ekf.imu_bias:
+        align = static_alignment(plant, truth, x0, cfg.sensors, cfg.ekf, cfg.run.control_dt, streams["alignment"])
+    prior = (align.mean, align.cov) if align is not None else None
+    ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub, bias_prior=prior)
     ctrl = TrackingController(plant, setup.first, cfg.lqr.integral, cfg.lqr.int_clip)
     if cfg.lqr.disturbance_ff and ekf.n_dist == 6:  # the learned wrench fed forward on the trim
         ctrl.Kff = np.ascontiguousarray(np.linalg.pinv(plant.wrench_map))
@@ -342,7 +351,7 @@ def flight_parts(setup: FlightSetup, n_first: int | None = None) -> FlightParts:
     f_sig, t_sig = process_sigmas(plant, cfg.noise)
     u_sig = cfg.noise.rotor_sigma * plant.ctrl_per_newton
     parts = FlightParts(sensors, truth, d, faults, ekf, ctrl, np.empty((0, 6)), np.empty((0, plant.nu)), streams,
-                        (f_sig, t_sig, u_sig))  # fmt: skip
+                        (f_sig, t_sig, u_sig), align)  # fmt: skip
     parts.draw(n0)
     return parts
 
@@ -402,6 +411,8 @@ def fly(
     S, E, C = lg.state, lg.est, lg.ctrl
     nis_a = lg.nis
     meta = _meta(setup, sensors)
+    if parts.alignment is not None:
+        meta["alignment"] = parts.alignment.as_dict()
     writer = None
     if run_dir is not None:
         run_dir.write_meta(meta)
@@ -644,6 +655,9 @@ def fly(
     metrics["gate_resets"] = ekf.gate_resets
     metrics["wrench_adapt_s"] = ekf.wrench_adapt_steps * setup.source.dt
     metrics["wrench_drift_s"] = ekf.wrench_drift_steps * setup.source.dt
+    metrics["bias_alarms"] = ekf.bias_alarms
+    if parts.alignment is not None:  # the ground phase's accelerometer-bias estimate [m/s^2, sensor frame]
+        metrics["align_accel_bias_m_s2"] = [round(float(v), 6) for v in parts.alignment.mean[3:]]
     metrics["stale_mocap"] = ekf.stale_total
     metrics["setup_time_s"] = setup.setup_time_s
     metrics["first_step_s"] = first_step_s

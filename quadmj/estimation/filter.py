@@ -148,11 +148,15 @@ class EKF:
         Control step [s].
     nsub : int
         Physics steps per control step.
+    bias_prior : tuple of numpy.ndarray, optional
+        ``(mean (6,), cov (6, 6))`` of the IMU biases ``[gyro (rad/s), accelerometer (m/s^2)]`` in their sensor
+        frames, from the pre-flight alignment (:func:`quadmj.estimation.align.static_alignment`); replaces the
+        zero-mean priors ``ekf.gyro_bias_sigma0`` / ``ekf.accel_bias_sigma0`` when the filter carries the biases.
     """
 
     def __init__(
         self, plant: Plant, x0: np.ndarray, sensors: SensorConfig, noise: NoiseConfig, cfg: EKFConfig,
-        dt: float, nsub: int = 1,
+        dt: float, nsub: int = 1, bias_prior: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:  # fmt: skip
         self.plant = plant
         m = plant.model
@@ -195,12 +199,18 @@ class EKF:
         if n_par:
             self.P[nx:, nx:] = np.diag(np.square(sig0))
             self.Q[nx:, nx:] = np.diag(np.square(rw) * dt)
+        if self.n_imu_bias and bias_prior is not None:  # what the ground phase measured, not a zero-mean guess
+            b = nx + self.n_dist
+            self.dist[self.n_dist :] = bias_prior[0]
+            self.P[b:, b:] = bias_prior[1]
         if self.n_dist and self.suite == SensorSuite.IMU_MOCAP:
             self.q_adapt[:3] = (cfg.wrench_adapt_force * weight) ** 2 * dt
             self.q_adapt[3:6] = (cfg.wrench_adapt_torque * plant.torque_authority) ** 2 * dt
             self.q_drift[:3] = (cfg.wrench_drift * cfg.wrench_adapt_force * weight) ** 2 * dt
         self.q_base = np.diag(self.Q)[nx:].copy()
         self._adapt_cfg = (float(np.exp(-dt / cfg.wrench_adapt_tau)), cfg.wrench_adapt_nis)
+        self._bias_cfg = (cfg.bias_test_k, cfg.bias_test_h, float(np.exp(-dt / cfg.bias_test_tau)))
+        self._mocap_dt = 1.0 / sensors.mocap_rate if sensors.suite == SensorSuite.IMU_MOCAP else dt
         self._drift_cfg = (float(np.exp(-dt / cfg.wrench_drift_tau)), cfg.wrench_drift_nis,
                            dt / (0.1 * cfg.wrench_drift_tau), float(np.any(self.q_drift > 0)))  # fmt: skip
         self.d = plant.make_data(self.x)
@@ -282,7 +292,8 @@ class EKF:
             gate_mocap=getattr(self, "gate_mocap", np.inf), gate_full=getattr(self, "gate_full", np.inf),
             adapt_keep=self._adapt_cfg[0], adapt_nis=self._adapt_cfg[1], adapt_cap=cap,
             drift_keep=self._drift_cfg[0], drift_nis=self._drift_cfg[1], drift_rate=self._drift_cfg[2],
-            drift_on=self._drift_cfg[3],
+            drift_on=self._drift_cfg[3], bias_k=self._bias_cfg[0], bias_h=self._bias_cfg[1],
+            fbar_keep=self._bias_cfg[2], mass=p.mass, mocap_dt=self._mocap_dt,
         )  # fmt: skip
         z66 = np.zeros((6, 6))
         H_full = np.zeros((nx, ne))
@@ -306,7 +317,7 @@ class EKF:
             hC=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)), himu=np.zeros((nh, 6)),
             hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), hq=np.zeros((nh, ne - nx)),
             q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift,
-            adapt=np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0]), ip=ip, fp=fp,
+            adapt=np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), ip=ip, fp=fp,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter
@@ -339,6 +350,11 @@ class EKF:
     def wrench_drift_steps(self) -> int:
         """Steps so far with the wrench's drift level above 0 (:func:`quadmj.estimation.stages.adapt_wrench_noise`)."""
         return int(self.pack.adapt[5])
+
+    @property
+    def bias_alarms(self) -> int:
+        """Alarms so far of the test for a sensor error that appeared in flight (:func:`.stages.bias_test`)."""
+        return int(self.pack.adapt[7])
 
     @property
     def stale_total(self) -> int:

@@ -57,7 +57,6 @@ __all__ = [
 CNT_K, CNT_REJ_IMU, CNT_REJ_MOCAP, CNT_GATE_RESETS, CNT_STALE, CNT_REJECTED = range(6)
 
 
-
 class EkfI(IntEnum):
     """Integer settings of the filter, by name: positions in :attr:`EkfPack.ip` (one table, see ``jitcache.table``)."""
 
@@ -99,6 +98,12 @@ class EkfF(IntEnum):
     DRIFT_NIS = 9  # slow mean NIS per dof above which the drift level grows (below it, it shrinks)
     DRIFT_RATE = 10  # the drift level's change per step per unit of relative excess (dt / (0.1 tau))
     DRIFT_ON = 11  # 1.0 when the drift level is on (ekf.wrench_drift > 0), else 0.0
+    BIAS_K = 12  # the bias test's CUSUM allowance per motion-capture sample [innovation sigmas] (ekf.bias_test_k)
+    BIAS_H = 13  # its alarm threshold (ekf.bias_test_h)
+    FBAR_KEEP = 14  # fading-memory factor, per IMU step, of the force's slow mean (exp(-dt / ekf.bias_test_tau))
+    MASS = 15  # the vehicle's mass [kg] (a force's specific force)
+    MOCAP_DT = 16  # the motion capture's sample period [s]
+
 
 class EkfPack(NamedTuple):
     """Everything the compiled EKF stages read and write (see :class:`quadmj.estimation.EKF`).
@@ -179,8 +184,10 @@ class EkfPack(NamedTuple):
     q_base: np.ndarray  # (n_par,) the parameter states' own per-step random-walk variances
     q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
     q_drift: np.ndarray  # (n_par,) ... at the full drift level (the force's only)
-    # (6,) [the IMU's fast fading mean NIS per dof, the fast level in [0, 1], steps at a fast level > 0,
-    #       the slow mean, the drift level in [0, 1], steps at a drift level > 0]
+    # (12,) [the IMU's fast fading mean NIS per dof, the fast level in [0, 1], steps at a fast level > 0,
+    #        the slow mean, the drift level in [0, 1], steps at a drift level > 0,
+    #        the bias test's CUSUM, its alarms so far, the force estimate's slow mean (3) [N, world],
+    #        the motion-capture samples since the force change became significant]
     adapt: np.ndarray
     ip: np.ndarray  # (len(EkfI),) int64, by EkfI
     fp: np.ndarray  # (len(EkfF),) float64, by EkfF
@@ -305,12 +312,20 @@ def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
     model lacks (a weak rotor, a gust) reaches the
     accelerometer and gyro at once, so its states open within milliseconds — also while the motion capture is
     out — and close again once the wrench is learned; undisturbed, the level stays 0 and the filter is the
-    one of constant (or slowly wandering) parameters. Biases are not adapted: a sensor error does not move the
-    vehicle, which the motion capture then tells apart.
+    one of constant (or slowly wandering) parameters.
+
+    A bias that appears in flight raises the IMU's innovations as a force does, so the fast level lets the
+    wrench take it; the motion capture then tells the two apart (:func:`bias_test`), against the force's slow mean
+    kept here (``FBAR_KEEP``; held while the test's CUSUM is above 0, so that a phantom does not become the
+    reference it is measured against).
     """
+    fp, a = e.fp, e.adapt
     if not np.isfinite(nis_imu):
         return
-    fp, a = e.fp, e.adapt
+    if e.ip[EkfI.N_WRENCH] > 0 and a[6] == 0.0:
+        rf = fp[EkfF.FBAR_KEEP]
+        for i in range(3):
+            a[8 + i] = rf * a[8 + i] + (1.0 - rf) * e.dist[i]
     x = min(nis_imu, fp[EkfF.ADAPT_CAP]) / 6.0
     r = fp[EkfF.ADAPT_KEEP]
     a[0] = r * a[0] + (1.0 - r) * x
@@ -333,6 +348,100 @@ def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
     nx = e.A_fd.shape[0]
     for i in range(e.q_base.shape[0]):
         e.Q[nx + i, nx + i] = e.q_base[i] + lvl * e.q_adapt[i] + a[4] * e.q_drift[i]
+
+
+@njit
+def _same_block(r: int, c: int, nx: int) -> bool:
+    """Whether tangent entries ``r`` and ``c`` are in the same one of: position (0:3), velocity (6:9), parameters."""
+    br = 0 if r < 3 else (1 if r < 9 else (2 if r >= nx else 3))
+    bc = 0 if c < 3 else (1 if c < 9 else (2 if c >= nx else 3))
+    return br == bc
+
+
+@njit
+def bias_test(e: EkfPack, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos: np.ndarray) -> None:
+    """Is the force the filter just learned a phantom of a sensor error? A sequential test on the motion capture.
+
+    A bias that appears in flight moves the accelerometer's reading as a force ``df`` would, and the fast level
+    (:func:`adapt_wrench_noise`) lets the wrench take it. The prediction then moves the vehicle by ``df`` — the
+    controller cancels it, moving the truth the other way — so the motion capture sees the vehicle fall behind
+    the prediction, against ``df``. A real force the wrench has not fully learned leaves the vehicle ahead of the
+    prediction, along ``df``. So the evidence of a sample is ``z = -(nu . df) / sqrt(df' S df)``, its position
+    innovation ``nu`` at the prior (covariance ``S = C_p P C_p' + R_p``) against ``df`` (the force estimate less its
+    slow mean [N, world]), in its own sigmas: N(0, 1) under a right model, positive for a phantom. It is
+    counted only while ``df`` is beyond 3 sigma of the force estimate's uncertainty.
+
+    Page's CUSUM (Page 1954; Basseville & Nikiforov 1993, ch. 2) sums it: ``g = max(0, g + z - BIAS_K)``. At
+    ``g > BIAS_H`` (with the fast level at 0: the IMU explained) the alarm re-initializes along the hypothesis,
+    as Willsky & Jones' (1976) jump detection does, with ``P += v v'``: one sigma for the whole jump along its
+    signature — the force by ``-df`` and the accelerometer bias by ``R_SW df / m`` (the one direction that keeps
+    their sum, which the IMU pins), and the velocity and position by what the phantom's cancellation did to the
+    truth since the force changed ``T`` ago (``-a T`` and ``-a T^2 / 2``, ``a = df / m``; ``T``: the samples since
+    ``df`` became significant), as three independent terms. The motion capture then moves the error from the force
+    to the bias as far as it shows. ``g`` is reset. ``P`` is the prior the sample is fused at (in place, before the
+    update). The accelerometer's frame ``R_SW`` is the current prior's (a late sample's step is 10 ms older).
+    """
+    ip = e.ip
+    if ip[EkfI.N_WRENCH] == 0 or ip[EkfI.N_IMU_BIAS] == 0:
+        return
+    fp = e.fp
+    nx = e.A_fd.shape[0]
+    a = e.adapt
+    df = np.empty(3)
+    for i in range(3):
+        df[i] = e.dist[i] - a[8 + i]
+    dd = df[0] * df[0] + df[1] * df[1] + df[2] * df[2]
+    var_f = (P[nx, nx] + P[nx + 1, nx + 1] + P[nx + 2, nx + 2]) / 3.0
+    if not dd > 9.0 * var_f:
+        a[11] = 0.0
+        return
+    a[11] += 1.0  # samples since the force change became significant: how long a phantom has acted
+    ne = P.shape[0]
+    rows = e.rows_mp
+    w = np.zeros(ne)  # C_p' df
+    nud = 0.0
+    for i in range(3):
+        r = rows[i]
+        nud += (mocap_pos[i] - h[r]) * df[i]
+        for j in range(ne):
+            w[j] += C[r, j] * df[i]
+    s = 0.0
+    for i in range(ne):
+        wi = w[i]
+        if wi != 0.0:
+            acc = 0.0
+            for j in range(ne):
+                acc += P[i, j] * w[j]
+            s += wi * acc
+    R = e.R_mocap
+    for i in range(3):
+        for j in range(3):
+            s += df[i] * R[i, j] * df[j]
+    if not s > 0.0:
+        return
+    a[6] = max(0.0, a[6] - nud / np.sqrt(s) - fp[EkfF.BIAS_K])
+    if a[6] <= fp[EkfF.BIAS_H] or a[1] > 0.0:
+        return
+    # the alarm: one sigma for the whole jump along its signature (tangent: position 0:3, velocity 6:9, world)
+    v = np.zeros(ne)
+    Rs = e.site_xmat  # R_WS, row-major
+    m = fp[EkfF.MASS]
+    T = a[11] * fp[EkfF.MOCAP_DT]
+    b0 = nx + ip[EkfI.N_WRENCH] + 3
+    for i in range(3):
+        v[i] = -0.5 * df[i] / m * T * T
+        v[6 + i] = -df[i] / m * T
+        v[nx + i] = -df[i]
+        v[b0 + i] = (Rs[i] * df[0] + Rs[3 + i] * df[1] + Rs[6 + i] * df[2]) / m
+    # three independent terms: the jump (force -> bias), and what it did to the velocity and to the position
+    for r in range(ne):
+        if v[r] != 0.0:
+            for c in range(ne):
+                if v[c] != 0.0 and _same_block(r, c, nx):
+                    P[r, c] += v[r] * v[c]
+    a[6] = 0.0
+    a[7] += 1.0
+    a[11] = 0.0
 
 
 @njit
@@ -408,6 +517,8 @@ def ekf_update(
             has_mocap = False
             stale = 1
         st = e.stats
+        if has_mocap:
+            bias_test(e, e.P, e.C, e.h_pred, mocap_pos)
         imu_mocap_update(
             e.P, e.C, e.h_pred, e.rows_imu, e.rows_mp, ip[EkfI.MOCAP_QUAT_ADR], e.H_att, imu, has_mocap, mocap_pos,
             mocap_quat, e.R_imu, e.R_mocap, e.fp[EkfF.GATE_IMU], e.fp[EkfF.GATE_MOCAP], e.dx, st,
@@ -522,7 +633,8 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
     (``dm = A dp`` for the next prior, predicted sensor outputs ``+ C dm``, and ``dp = dm + dx_new - dx_old`` from
     the IMU update), rewriting each step's stored prior and correction. Finally the current prior moves by ``dm``
     and its sensor outputs are recomputed by a forward pass (the next linearization is at it). Returns ``(nis,
-    dof, rejected)`` of the motion capture's share.
+    dof, rejected)`` of the motion capture's share. The sample's test for a sensor error (:func:`bias_test`) acts
+    on the restored prior, so the re-propagation carries its re-initialization forward.
 
     The mean's first order is what the stored Jacobians give anyway; re-running MuJoCo's prediction at every
     re-propagated step instead changed no flight metric in its 4th digit (helix A and B at 10 and 20 ms) and cost
@@ -543,6 +655,7 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
     P[:] = e.hP[j]
     st = e.stats
     nis_m, dof_m, rej_m = 0.0, 0, 0
+    bias_test(e, P, e.hC[j], e.hh[j], mocap_pos)
     imu_mocap_update(
         P, e.hC[j], e.hh[j], e.rows_imu, e.rows_mp, ip[EkfI.MOCAP_QUAT_ADR], e.H_att, e.himu[j], True, mocap_pos,
         mocap_quat, e.R_imu, e.R_mocap, e.fp[EkfF.GATE_IMU], e.fp[EkfF.GATE_MOCAP], e.dx, st,

@@ -36,6 +36,8 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
                 has_mocap, stale = False, 1
             else:
                 last_p[:], last_q[:] = meas.mocap_pos, meas.mocap_quat
+        if has_mocap:  # the test for a sensor error acts on the prior first
+            bias_test_reference(ekf, P, ekf.pack.C, ekf.h_pred, meas.mocap_pos)
         # C: vehicle columns from mjd_transitionFD, parameter columns analytic
         groups = _imu_mocap_groups(ekf, ekf.pack.C, ekf.h_pred, meas.imu,
                                    (meas.mocap_pos, meas.mocap_quat) if has_mocap else None)  # fmt: skip
@@ -78,6 +80,9 @@ def adapt_reference(ekf: EKF, nis_imu: float) -> None:
     if not np.isfinite(nis_imu):
         return
     pk, F = ekf.pack, stages.EkfF
+    if ekf.n_dist and pk.adapt[6] == 0:  # the force's slow mean, held while the bias test's CUSUM is above 0
+        r = pk.fp[F.FBAR_KEEP]
+        pk.adapt[8:11] = r * pk.adapt[8:11] + (1 - r) * ekf.dist[:3]
     keep, thr, cap = pk.fp[F.ADAPT_KEEP], pk.fp[F.ADAPT_NIS], pk.fp[F.ADAPT_CAP]
     x = min(nis_imu, cap) / 6
     pk.adapt[0] = keep * pk.adapt[0] + (1 - keep) * x
@@ -92,6 +97,46 @@ def adapt_reference(ekf: EKF, nis_imu: float) -> None:
     nx = ekf.plant.nx
     idx = np.arange(nx, ekf.nx_filter)
     pk.Q[idx, idx] = pk.q_base + level * pk.q_adapt + pk.adapt[4] * pk.q_drift
+
+
+def bias_test_reference(ekf: EKF, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos: np.ndarray) -> None:
+    """The test for a sensor error that appeared in flight (production: ``stages.bias_test``), from its docstring.
+
+    ``df`` = force estimate less its slow mean; counted while ``|df|^2 > 9`` times the force's mean variance;
+    ``z = -(nu . df) / sqrt(df' (C_p P C_p' + R_p) df)``; CUSUM ``g = max(0, g + z - k)``; at ``g > h`` with the fast
+    level at 0, ``P`` gains three independent rank-one terms — the jump ``[-df (force), R_SW' df / m (accelerometer
+    bias)]``, the velocity ``-df T / m`` and the position ``-df T^2 / 2m`` (``T``: the samples since ``df`` became
+    significant, times the motion capture's period) — and ``g`` and ``T`` restart.
+    """
+    pk, F, I = ekf.pack, stages.EkfF, stages.EkfI
+    if not (ekf.n_dist and ekf.n_imu_bias):
+        return
+    a, nx = pk.adapt, ekf.plant.nx
+    df = ekf.dist[:3] - a[8:11]
+    if not df @ df > 9 * np.trace(P[nx : nx + 3, nx : nx + 3]) / 3:
+        a[11] = 0.0
+        return
+    a[11] += 1
+    Cp = C[ekf.rows_mp]
+    S = Cp @ P @ Cp.T + ekf.R_mocap[:3, :3]
+    z = -((mocap_pos - h[ekf.rows_mp]) @ df) / np.sqrt(df @ S @ df)
+    a[6] = max(0.0, a[6] + z - pk.fp[F.BIAS_K])
+    if a[6] <= pk.fp[F.BIAS_H] or a[1] > 0:
+        return
+    m, T = pk.fp[F.MASS], a[11] * pk.fp[F.MOCAP_DT]
+    R_ws = pk.site_xmat.reshape(3, 3)
+    b0 = nx + pk.ip[I.N_WRENCH] + 3
+    jump = np.zeros(P.shape[0])
+    jump[nx : nx + 3] = -df
+    jump[b0 : b0 + 3] = R_ws.T @ df / m
+    vel = np.zeros(P.shape[0])
+    vel[6:9] = -df / m * T
+    pos = np.zeros(P.shape[0])
+    pos[0:3] = -0.5 * df / m * T * T
+    P += np.outer(jump, jump) + np.outer(vel, vel) + np.outer(pos, pos)
+    a[6] = 0.0
+    a[7] += 1
+    a[11] = 0.0
 
 
 def _fuse_groups(P: np.ndarray, groups: list) -> tuple[np.ndarray, float, int, dict, dict]:
@@ -208,6 +253,7 @@ class DelayedFusionReference:
         s = k - lat
         hs = self.hist[s]
         P = hs["P"].copy()
+        bias_test_reference(e, P, hs["C"], hs["h"], pos)
         dx, nis, dof, group_nis, group_rej = _fuse_groups(P, _imu_mocap_groups(e, hs["C"], hs["h"], hs["imu"],
                                                                                (pos, quat)))  # fmt: skip
         dp = dx - hs["dx"]

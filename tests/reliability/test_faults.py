@@ -265,16 +265,56 @@ def test_accelerometer_bias(base) -> None:
     ("spec", "index", "value"), [("accel-bias:0.7,0,0", 3, 0.7), ("gyro-bias:0.01,0,0", 0, 0.01)]
 )
 def test_imu_bias_states_learn_a_constant_bias(base, spec: str, index: int, value: float) -> None:
-    """The default filter (``ekf.imu_bias``) learns the bias (the motion capture tells it from motion) and flies as if
-    the IMU were calibrated: measured peak 3.3 mm (no bias: 2.6), learned 0.699 of 0.7 m/s^2 and 0.009 of
-    0.01 rad/s by the end of the 6 s flight. (Alone, without the wrench states, a weak rotor was mistaken for a
-    bias: README.)
+    """The default filter (``ekf.imu_bias``) learns the bias in flight from its zero-mean prior (the ground alignment
+    off, ``ekf.align_s = 0``: the motion capture tells it from motion) and flies as if the IMU were calibrated:
+    measured peak 3.3 mm (no bias: 2.6), learned 0.699 of 0.7 m/s^2 and 0.009 of 0.01 rad/s by the end of the 6 s
+    flight. (Alone, without the wrench states, a weak rotor was mistaken for a bias: README.)
     """
-    f = fly_fault(spec)
+    f = fly_fault(spec, "ekf.align_s=0")
     assert_survives(f, peak_max=0.005, recovery_max=0.0)
     learned = f.log["imu_bias"][-1, index]
     assert learned == pytest.approx(value, rel=0.15), f.log["imu_bias"][-1]
     assert f.metrics["est_pos_rmse_m"] <= 1.5 * base.metrics["est_pos_rmse_m"]
+
+
+def test_the_ground_alignment_finds_a_power_on_bias(base) -> None:
+    """With the shipped 2 s ground phase (``ekf.align_s``) the 0.7 m/s^2 bias is measured before take-off (to its
+    6 mm/s^2 sigma) and the flight is the undisturbed one to within a millimetre (measured: peak 2.8 vs 2.8 mm)."""
+    f = fly_fault("accel-bias:0.7,0,0")
+    assert f.metrics["align_accel_bias_m_s2"][0] == pytest.approx(0.7, abs=0.03)
+    assert f.log["imu_bias"][0, 3] == pytest.approx(0.7, abs=0.03)
+    assert abs(f.response(onset=0.0)["fault_peak_err_m"] - base.response(onset=0.0)["fault_peak_err_m"]) <= 1e-3
+
+
+@pytest.mark.parametrize(("spec", "index", "value"), [("accel-bias@2:0.7,0,0", 3, 0.7),
+                                                      ("accel-bias@2:0,0,-0.5", 5, -0.5)])  # fmt: skip
+def test_a_bias_that_appears_in_flight_is_told_from_a_force(base, spec: str, index: int, value: float) -> None:
+    """An accelerometer bias that appears at 2 s (an IMU knock; the alignment cannot have seen it). Its step in the
+    specific force opens the wrench's fast level, and the wrench takes it as a force (0.46 N for 0.7 m/s^2); the
+    controller cancels that phantom and so pushes the truth, which the motion capture sees fall behind the
+    prediction. ``stages.bias_test`` (a CUSUM on that evidence) moves the error to the bias: alarm after ~0.2 s,
+    peak 15-22 mm (seeds 0-2; the 16-state filter, which ignores the step through its gate: 7 mm), bias learned
+    to 1 % by 3 s. Without the test (``ekf.bias_test_h = 1000``) the phantom stays until the gate timeouts
+    inflate P: 88-98 mm (x) and 68-72 mm (z)."""
+    f = fly_fault(spec)
+    off = fly_fault(spec, "ekf.bias_test_h=1000")
+    assert f.metrics["bias_alarms"] >= 1 and off.metrics["bias_alarms"] == 0
+    r = assert_survives(f, peak_max=0.03, recovery_max=0.0)
+    assert off.response()["fault_peak_err_m"] > 3 * r["fault_peak_err_m"]
+    k = k_at(f, 3.0)
+    assert f.log["imu_bias"][k, index] == pytest.approx(value, rel=0.1), f.log["imu_bias"][k]
+    assert np.abs(f.log["dist"][k, :3]).max() < 0.05, f.log["dist"][k]  # [N]: no phantom force left
+
+
+def test_a_gyro_bias_that_appears_in_flight(base) -> None:
+    """0.01 rad/s gyro bias from 2 s (1 sigma of the gyro noise: it never opens the wrench level). The filter learns
+    about half of it in 4 s through the motion capture's attitude; peak 11-14 mm (seeds 0-2), below the 16-state
+    filter's 14-16 mm. Its NEES stays high (~120: README, shortfalls)."""
+    f = fly_fault("gyro-bias@2:0.01,0,0")
+    f16 = fly_fault("gyro-bias@2:0.01,0,0", *SIXTEEN)
+    r = assert_survives(f, peak_max=0.02, recovery_max=0.0)
+    assert r["fault_peak_err_m"] <= f16.response()["fault_peak_err_m"]
+    assert 0.002 < f.log["imu_bias"][-1, 0] < 0.012
 
 
 def test_gyro_bias(base) -> None:

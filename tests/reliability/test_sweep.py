@@ -47,6 +47,8 @@ from quadmj.sim import fly, prepare
         ("accel-bias:0.7,0,0", ("sensors.accel_bias=[0.7, 0.0, 0.0]",), 0.0),
         ("gyro-bias:0.01,0,0", ("sensors.gyro_bias=[0.01, 0.0, 0.0]",), 0.0),
         ("rotor-noise:0.05", ("noise.rotor_sigma=0.05",), 0.0),
+        ("accel-bias@5:0.7,0,0", ("faults.accel_bias_start=5.0", "faults.accel_bias_step=[0.7, 0.0, 0.0]"), 5.0),
+        ("gyro-bias@2.5:0,0.01,0", ("faults.gyro_bias_start=2.5", "faults.gyro_bias_step=[0.0, 0.01, 0.0]"), 2.5),
         ("rotor:1@3x0.5&wind:1,0,0", ("faults.rotor_index=1", "faults.rotor_start=3.0", "faults.rotor_scale=0.5",
                                       "faults.wind=[1.0, 0.0, 0.0]"), 0.0),  # fmt: skip
     ],
@@ -85,6 +87,9 @@ def test_campaign_expands_to_every_fault_kind() -> None:
         ("glitch@1:1,0", "must be X,Y,Z"),
         ("wind:nan,0,0", "must be finite"),
         ("rotor-noise:-0.1", "must be >= 0"),
+        ("accel-bias@-1:0.7,0,0", "bias onset must be >= 0"),
+        ("gyro-bias@2:0.01", "must be X,Y,Z"),
+        ("accel-bias@2:0.1,0,0&accel-bias@3:0.1,0,0", "sets faults.accel_bias_start, faults.accel_bias_step twice"),
         ("earthquake@3", "cannot parse"),
         ("wind:1,0,0&wind:2,0,0", "sets faults.wind twice"),
         ("", "empty spec"),

@@ -354,3 +354,55 @@ def test_delayed_fusion_matches_the_numpy_oracle(os4: Plant) -> None:
         ref.predict(us[k])
     assert a.stale_total == 1
     assert a.gate_resets >= 2  # the motion capture's (at a late sample's step, on its arrival) and the IMU's (step 104)
+
+
+# ---------------------------------------------------------------------------------------------- the bias test
+def _phantom_run(os4: Plant, late: bool) -> tuple[EKF, EKF, list]:
+    """Two filters carrying a learned force of 0.4 N (x) that the motion capture contradicts: each sample 1 cm
+    behind the prediction against it (the signature of an accelerometer bias taken for a force), the IMU as
+    predicted. One filter runs the compiled stages, the other the NumPy oracle (on time, or delayed by 7 steps)."""
+    lat = 7 if late else 0
+    cfg = EKFConfig()  # the default: wrench and IMU biases, the bias test on
+    a = EKF(os4, os4.hover_state([0, 0, 1.0]), SensorConfig(mocap_latency=lat * 0.002), NoiseConfig(), cfg, 0.002)
+    b = EKF(os4, os4.hover_state([0, 0, 1.0]), ON_TIME, NoiseConfig(), cfg, 0.002)
+    ref = DelayedFusionReference(b, lat) if late else None
+    for e in (a, b):
+        e.dist[:3] = [0.4, 0.0, 0.0]
+    rng = np.random.default_rng(1)
+    taken: list = []  # (pos, quat) of each step's mocap sample, delivered lat steps later
+    log = []
+    for k in range(80):
+        u = os4.hover_ctrl + rng.normal(scale=0.002, size=os4.nu)
+        a.predict(u)
+        b.predict(u)
+        imu = a.h_pred[a.rows_imu] + rng.normal(scale=1e-4, size=6)
+        taken.append((a.h_pred[a.rows_mp] - [0.01, 0.0, 0.0], a.h_pred[a.sl_mq].copy()))
+        s = k - lat
+        has = s >= 0 and s % 5 == 0
+        pos, quat = taken[s] if has else taken[k]
+        meas = Measurement(True, has, False, imu, pos.copy(), quat.copy(), np.zeros(os4.ns))
+        st_a = a.update(meas)
+        st_b = ref.update(meas) if late else update_reference(b, meas)
+        assert (st_a.dof, st_a.rejected) == (st_b.dof, st_b.rejected), k
+        np.testing.assert_array_equal(a.pack.adapt[[7, 11]], b.pack.adapt[[7, 11]])  # alarms, samples since df
+        np.testing.assert_allclose(a.pack.adapt[6], b.pack.adapt[6], rtol=1e-9, atol=1e-12)  # the CUSUM
+        assert np.abs(a.P - b.P).max() <= 1e-7 * np.abs(b.P).max(), k
+        np.testing.assert_allclose(a.dist, b.dist, atol=1e-9, err_msg=str(k))
+        log.append((a.bias_alarms, a.dist.copy()))
+    return a, b, log
+
+
+@pytest.mark.parametrize("late", [False, True], ids=["on time", "7 steps late"])
+def test_the_bias_test_matches_the_numpy_oracle_and_moves_the_force_to_the_bias(os4: Plant, late: bool) -> None:
+    """``stages.bias_test`` against ``tests/oracles/ekf_numpy.bias_test_reference``, on time and through the delayed
+    fusion (its re-initialization must be carried forward by the re-propagation): every counter, P and the
+    parameter states agree at every step. And it does what it is for: the CUSUM reaches its threshold (8) within
+    a few samples 1 cm behind (each about +2.5 sigma against the force), the alarm fires, and the motion capture
+    then moves the phantom force into the accelerometer bias (0.4 N / 0.65 kg = 0.62 m/s^2): the force estimate
+    falls below half its start and the x bias rises past 0.2 m/s^2 within the 80 steps."""
+    a, _, log = _phantom_run(os4, late)
+    assert a.bias_alarms >= 1
+    first = next(k for k, (n, _) in enumerate(log) if n >= 1)
+    assert first <= 40 + (7 if late else 0), first  # the late samples' evidence arrives 7 steps later
+    f_x, b_x = a.dist[0], a.dist[a.n_dist + 3]
+    assert f_x < 0.2 and b_x > 0.2, a.dist
