@@ -313,7 +313,7 @@ class EKFConfig:
     # accelerometer samples give the biases' prior (mean and covariance) instead of the zero-mean sigma0 above,
     # as PX4's EKF2 and every INS start on the ground; 0: no ground phase (the priors above)
     align_s: float = num(2.0, ge=0, le=600, unit="s")
-    # The wrench's adjustable-level process noise (quadmj.estimation.stages.adapt_wrench_noise; imu-mocap suite):
+    # The wrench's adjustable-level process noise (quadmj.estimation.adapt.adapt_wrench_noise; imu-mocap suite):
     # while the IMU's fading mean NIS per dof exceeds wrench_adapt_nis, the force and torque states random-walk
     # up to these fractions of the weight and of the torque authority per sqrt(s) (0: off)
     wrench_adapt_force: float = num(0.2, ge=0, unit="1/sqrt(s)")
@@ -327,7 +327,7 @@ class EKFConfig:
     wrench_drift: float = num(0.016, ge=0, le=1)
     wrench_drift_nis: float = num(1.05, gt=1, le=100)
     wrench_drift_tau: float = num(1.0, gt=0, le=100, unit="s")
-    # ... and a test for a sensor error that appears in flight (stages.bias_test): when the motion capture sees the
+    # ... and a test for a sensor error that appears in flight (adapt.bias_test): when the motion capture sees the
     # vehicle fall behind the prediction against a newly learned force (the force less its slow mean, memory
     # bias_test_tau), a CUSUM (allowance bias_test_k sigmas per sample, alarm at bias_test_h) lets the
     # accelerometer bias take that force over

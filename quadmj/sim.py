@@ -339,7 +339,8 @@ def flight_parts(setup: FlightSetup, n_first: int | None = None) -> FlightParts:
     # --- the ground phase before take-off: the IMU biases measured at rest become the filter's bias prior
     align = None
     if cfg.ekf.imu_bias:
-        align = static_alignment(plant, truth, x0, cfg.sensors, cfg.ekf, cfg.run.control_dt, streams["alignment"])
+        align = static_alignment(plant, truth, x0, cfg.sensors, cfg.ekf, cfg.run.control_dt, streams["alignment"],
+                                 estimate=x_hat0)  # fmt: skip
     prior = (align.mean, align.cov) if align is not None else None
     ekf = EKF(plant, x_hat0, cfg.sensors, cfg.noise, cfg.ekf, cfg.run.control_dt, nsub, bias_prior=prior)
     ctrl = TrackingController(plant, setup.first, cfg.lqr.integral, cfg.lqr.int_clip)

@@ -279,11 +279,11 @@ def summary_table(result: FlightResult, fault: FaultSpec | None = None) -> str:
     if m.get("align_accel_bias_m_s2") is not None:  # the ground phase's estimate, the filter's bias prior
         b = ", ".join(f"{v:.3f}" for v in m["align_accel_bias_m_s2"])
         rows.append(("accel bias from alignment", f"({b}) m/s^2"))
-    if m.get("wrench_adapt_s"):  # the filter met a force its model lacked (stages.adapt_wrench_noise)
+    if m.get("wrench_adapt_s"):  # the filter met a force its model lacked (adapt.adapt_wrench_noise)
         rows.append(("EKF wrench level raised", f"{m['wrench_adapt_s']:.2f} s"))
     if m.get("wrench_drift_s"):  # ... or a force that keeps changing a little (the slow drift level)
         rows.append(("EKF drift level raised", f"{m['wrench_drift_s']:.2f} s"))
-    if m.get("bias_alarms"):  # ... or a sensor error that appeared in flight (stages.bias_test)
+    if m.get("bias_alarms"):  # ... or a sensor error that appeared in flight (adapt.bias_test)
         rows.append(("EKF bias alarms", str(m["bias_alarms"])))
     if "min_clearance_m" in m:  # keep-out zones
         entered = " (entered a keep-out)" if m.get("keepout_entered") else ""

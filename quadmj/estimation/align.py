@@ -144,7 +144,7 @@ def _turn(q: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 def static_alignment(
     plant: Plant, truth: Plant, state: np.ndarray, sensors: SensorConfig, ekf: EKFConfig, dt: float,
-    rng: np.random.Generator,
+    rng: np.random.Generator, estimate: np.ndarray | None = None,
 ) -> Alignment | None:  # fmt: skip
     """The ground phase before take-off: samples from a vehicle at rest, and the biases they give.
 
@@ -164,6 +164,9 @@ def static_alignment(
         Control step [s]: the IMU's sample period.
     rng : numpy.random.Generator
         The alignment's own noise stream.
+    estimate : numpy.ndarray, optional
+        (ns,) the estimator's initial state (default ``state``): the estimator's side uses it for everything but
+        the attitude, which it takes from the samples — it never reads the truth's state.
 
     Returns
     -------
@@ -186,16 +189,17 @@ def static_alignment(
     q_ws = _quat_mul(q_wb, truth_mocap)
     noise = rng.standard_normal((n_m, 3)) * att_sigma
     samples = [_turn(q_ws, r) for r in noise]  # the motion capture's attitude noise is a sensor-frame rotation
-    # --- the estimator: only the samples and its own model
+    # --- the estimator: only the samples, its own model and its own initial state
+    est = np.array(state if estimate is None else estimate, dtype=float)
     d = mujoco.MjData(plant.model)
-    q_bs = _site_offset(plant, state, d)
+    q_bs = _site_offset(plant, est, d)
     q_sb = _quat_neg(q_bs)
     body = [_quat_mul(q, q_sb) for q in samples]  # q_WB of each sample
     ref = body[0]
     ref_inv = _quat_neg(ref)
     mean_r = np.mean([_rotvec(_quat_mul(ref_inv, q)) for q in body], axis=0)
     q_hat = _turn(ref, mean_r)
-    s_hat = np.array(state, dtype=float)
+    s_hat = est.copy()
     s_hat[plant.qpos_adr + 3 : plant.qpos_adr + 7] = q_hat
     _, f_hat = rest_readings(plant, s_hat, d)
     # tilt sensitivity of the reading at rest, central differences about body axes

@@ -192,7 +192,7 @@ class EKF:
         if self.n_imu_bias:
             sig0 += [cfg.gyro_bias_sigma0] * 3 + [cfg.accel_bias_sigma0] * 3
             rw += [cfg.gyro_bias_rw] * 3 + [cfg.accel_bias_rw] * 3
-        # The wrench's adjustable-level process noise (stages.adapt_wrench_noise): at the full level a random walk
+        # The wrench's adjustable-level process noise (adapt.adapt_wrench_noise): at the full level a random walk
         # of ekf.wrench_adapt_force of the weight and ekf.wrench_adapt_torque of the torque authority per sqrt(s).
         self.q_adapt = np.zeros(n_par)
         self.q_drift = np.zeros(n_par)  # the slow drift level's: the force only (a wind's drag is a force)
@@ -343,17 +343,17 @@ class EKF:
 
     @property
     def wrench_adapt_steps(self) -> int:
-        """Steps so far with the wrench's process noise raised (:func:`quadmj.estimation.stages.adapt_wrench_noise`)."""
+        """Steps so far with the wrench's process noise raised (:func:`quadmj.estimation.adapt.adapt_wrench_noise`)."""
         return int(self.pack.adapt[2])
 
     @property
     def wrench_drift_steps(self) -> int:
-        """Steps so far with the wrench's drift level above 0 (:func:`quadmj.estimation.stages.adapt_wrench_noise`)."""
+        """Steps so far with the wrench's drift level above 0 (:func:`quadmj.estimation.adapt.adapt_wrench_noise`)."""
         return int(self.pack.adapt[5])
 
     @property
     def bias_alarms(self) -> int:
-        """Alarms so far of the test for a sensor error that appeared in flight (:func:`.stages.bias_test`)."""
+        """Alarms so far of the test for a sensor error that appeared in flight (:func:`.adapt.bias_test`)."""
         return int(self.pack.adapt[7])
 
     @property

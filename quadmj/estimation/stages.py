@@ -18,18 +18,28 @@ step ``k``'s own update follows (:func:`_fuse_late`). The Jacobians are not refr
 correction of millimetres). The stored steps form a ring indexed by ``k % L``: the slot of step ``s`` is the one
 step ``k`` refills.
 
-:class:`EkfPack` carries the filter's arrays and settings; :class:`quadmj.estimation.EKF` builds it once.
+:class:`~quadmj.estimation.pack.EkfPack` carries the filter's arrays and settings (re-exported here, with the
+adaptive parts of :mod:`.adapt`); :class:`quadmj.estimation.EKF` builds it once.
 """
 
 from __future__ import annotations
 
-from enum import IntEnum
-from typing import NamedTuple
-
 import numpy as np
 
 from quadmj import mjc
+from quadmj.estimation.adapt import adapt_wrench_noise, bias_test
 from quadmj.estimation.kalman import cov_predict_aug, imu_mocap_update, kalman_update
+from quadmj.estimation.pack import (
+    CNT_GATE_RESETS,
+    CNT_K,
+    CNT_REJ_IMU,
+    CNT_REJ_MOCAP,
+    CNT_REJECTED,
+    CNT_STALE,
+    EkfF,
+    EkfI,
+    EkfPack,
+)
 from quadmj.jitcache import njit
 from quadmj.linearize import fd_linearize
 from quadmj.plant.compiled import apply_drag, get_state, quat_to_mat, set_state, state_add, state_diff
@@ -50,147 +60,9 @@ __all__ = [
     "CNT_GATE_RESETS",
     "CNT_STALE",
     "CNT_REJECTED",
+    "adapt_wrench_noise",
+    "bias_test",
 ]
-
-
-# EkfPack.cnt entries
-CNT_K, CNT_REJ_IMU, CNT_REJ_MOCAP, CNT_GATE_RESETS, CNT_STALE, CNT_REJECTED = range(6)
-
-
-class EkfI(IntEnum):
-    """Integer settings of the filter, by name: positions in :attr:`EkfPack.ip` (one table, see ``jitcache.table``)."""
-
-    NQ = 0
-    NV = 1
-    NA = 2
-    QPOS_ADR = 3
-    DOF_ADR = 4
-    MOCAP_QUAT_ADR = 5
-    JACOBIAN_EVERY = 6
-    NSUB = 7
-    TIMEOUT_IMU = 8
-    TIMEOUT_MOCAP = 9
-    WITH_DRAG = 10
-    NEED_C = 11
-    SUITE = 12
-    HAS_DRAG = 13
-    CENTERED = 14
-    N_WRENCH = 15
-    ACCEL_ADR = 16
-    ACCEL_SITE = 17
-    BODY = 18
-    N_IMU_BIAS = 19
-    LATENCY = 20  # motion-capture latency fused at its own time [control steps]; 0: samples fused on arrival
-
-
-class EkfF(IntEnum):
-    """Real settings of the filter, by name: positions in :attr:`EkfPack.fp` (FD ``eps``, step [s], chi2 gates)."""
-
-    EPS = 0
-    TIMESTEP = 1
-    GATE_IMU = 2
-    GATE_MOCAP = 3
-    GATE_FULL = 4
-    ADAPT_KEEP = 5  # fading-memory factor of the IMU's mean NIS (exp(-dt / ekf.wrench_adapt_tau))
-    ADAPT_NIS = 6  # mean IMU NIS per degree of freedom at which the wrench's process noise starts to rise
-    ADAPT_CAP = 7  # a single IMU NIS counts at most this much (one outlier does not raise the level alone)
-    DRIFT_KEEP = 8  # fading-memory factor of the IMU's slow mean NIS (exp(-dt / ekf.wrench_drift_tau))
-    DRIFT_NIS = 9  # slow mean NIS per dof above which the drift level grows (below it, it shrinks)
-    DRIFT_RATE = 10  # the drift level's change per step per unit of relative excess (dt / (0.1 tau))
-    DRIFT_ON = 11  # 1.0 when the drift level is on (ekf.wrench_drift > 0), else 0.0
-    BIAS_K = 12  # the bias test's CUSUM allowance per motion-capture sample [innovation sigmas] (ekf.bias_test_k)
-    BIAS_H = 13  # its alarm threshold (ekf.bias_test_h)
-    FBAR_KEEP = 14  # fading-memory factor, per IMU step, of the force's slow mean (exp(-dt / ekf.bias_test_tau))
-    MASS = 15  # the vehicle's mass [kg] (a force's specific force)
-    MOCAP_DT = 16  # the motion capture's sample period [s]
-
-
-class EkfPack(NamedTuple):
-    """Everything the compiled EKF stages read and write (see :class:`quadmj.estimation.EKF`).
-
-    Settings: ``ip`` holds the integers named by :class:`EkfI`, ``fp`` the reals named by :class:`EkfF`
-    (built by name with :func:`quadmj.jitcache.table`, read as ``ip[EkfI.NSUB]``).
-
-    The error state is the vehicle's tangent state (``nx``) followed by the parameter states ``dist``:
-    ``n_wrench`` (0 or 6) external force at the CoM [N, world] and torque [N m, body], then ``n_imu_bias``
-    (0 or 6) gyro [rad/s] and accelerometer [m/s^2] biases in their sensor frames; constants or random walks.
-    ``P``, ``A``, ``Q``, ``C`` (sensor Jacobian, ``nsensordata x (nx + n_par)``), ``H_att`` and ``H_full``
-    have that width; ``A_fd`` and ``C_fd`` are the vehicle part from ``mjd_transitionFD``.
-
-    The ``h*`` arrays are the last ``L = ip[EkfI.LATENCY]`` steps of the delayed-fusion history, slot ``k % L``
-    for step ``k`` (one unused slot when ``L`` is 0): ``hP`` (L, ne, ne) the prior covariance, ``hh``
-    (L, nsensordata) the sensor outputs predicted at the prior, ``hC`` (L, nsensordata, ne) and ``hA`` (L, ne, ne)
-    the Jacobians used, ``himu`` (L, 6) the IMU reading, ``hk`` (L,) 1 when there was one, ``hdx`` (L, ne) the
-    update's correction (tangent), ``hf`` (L,) the gate-timeout factor applied to ``P`` after it (1: none).
-
-    ``q_base``, ``q_adapt``, ``q_drift`` and ``adapt`` are the wrench's adjustable-level process noise
-    (:func:`adapt_wrench_noise`): the parameter block of ``Q``'s diagonal is ``q_base + level q_adapt + drift
-    q_drift``; ``hq``
-    (L, n_par) keeps each step's, so that a re-propagation predicts with the level of the step it re-runs.
-    """
-
-    mptr: int
-    dptr: int
-    qpos: np.ndarray
-    qvel: np.ndarray
-    act: np.ndarray
-    ctrl: np.ndarray
-    sensordata: np.ndarray
-    xfrc: np.ndarray
-    x: np.ndarray
-    P: np.ndarray
-    A: np.ndarray
-    A_fd: np.ndarray
-    C: np.ndarray
-    C_fd: np.ndarray
-    dist: np.ndarray
-    Jd: np.ndarray
-    Xd: np.ndarray
-    site_xpos: np.ndarray
-    site_xmat: np.ndarray
-    body_xpos: np.ndarray
-    body_xmat: np.ndarray
-    body_xipos: np.ndarray  # (3,) the body's own centre of mass [m, world] (where xfrc_applied acts)
-    subtree_com: np.ndarray  # (3,) the vehicle's centre of mass [m, world] (where the estimated wrench acts)
-    h_pred: np.ndarray
-    Q: np.ndarray
-    dx: np.ndarray
-    stats: np.ndarray
-    Gt: np.ndarray
-    X: np.ndarray
-    Ccom: np.ndarray
-    D: np.ndarray
-    zero3: np.ndarray
-    R_imu: np.ndarray
-    R_mocap: np.ndarray
-    H_att: np.ndarray
-    rows_imu: np.ndarray
-    rows_mp: np.ndarray
-    last_mp: np.ndarray
-    last_mq: np.ndarray
-    R_full: np.ndarray
-    H_full: np.ndarray
-    nu_full: np.ndarray
-    cnt: np.ndarray
-    hP: np.ndarray
-    hh: np.ndarray
-    hC: np.ndarray
-    hA: np.ndarray
-    himu: np.ndarray
-    hk: np.ndarray
-    hf: np.ndarray
-    hdx: np.ndarray
-    hq: np.ndarray  # (L, n_par) the parameter block of Q's diagonal that step's prediction used (its level's)
-    q_base: np.ndarray  # (n_par,) the parameter states' own per-step random-walk variances
-    q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
-    q_drift: np.ndarray  # (n_par,) ... at the full drift level (the force's only)
-    # (12,) [the IMU's fast fading mean NIS per dof, the fast level in [0, 1], steps at a fast level > 0,
-    #        the slow mean, the drift level in [0, 1], steps at a drift level > 0,
-    #        the bias test's CUSUM, its alarms so far, the force estimate's slow mean (3) [N, world],
-    #        the motion-capture samples since the force change became significant]
-    adapt: np.ndarray
-    ip: np.ndarray  # (len(EkfI),) int64, by EkfI
-    fp: np.ndarray  # (len(EkfF),) float64, by EkfF
 
 
 @njit
@@ -297,151 +169,6 @@ def ekf_linearize(e: EkfPack) -> None:
             for i in range(nd):
                 A[nx + i, nx + i] = 1.0
     e.cnt[CNT_K] = k + 1
-
-
-@njit
-def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
-    """Adjustable-level process noise on the wrench states, from this step's IMU NIS (against the prior).
-
-    Bar-Shalom, Li & Kirubarajan, *Estimation with Applications to Tracking and Navigation* (2001), sec. 11.2:
-    a maneuver shows as innovations larger than their covariance says, and the process noise is raised while it
-    lasts. Here the IMU's NIS per degree of freedom (capped at ``ADAPT_CAP`` per sample) is averaged with a
-    fading memory (``ADAPT_KEEP``; mean 1 when the filter is consistent); the level is
-    ``clip(mean / ADAPT_NIS - 1, 0, 1)`` and the wrench's per-step random-walk variance ``q_base + level
-    q_adapt + drift q_drift`` (the slow drift level, below), used by the next prediction. A force or torque the
-    model lacks (a weak rotor, a gust) reaches the
-    accelerometer and gyro at once, so its states open within milliseconds — also while the motion capture is
-    out — and close again once the wrench is learned; undisturbed, the level stays 0 and the filter is the
-    one of constant (or slowly wandering) parameters.
-
-    A bias that appears in flight raises the IMU's innovations as a force does, so the fast level lets the
-    wrench take it; the motion capture then tells the two apart (:func:`bias_test`), against the force's slow mean
-    kept here (``FBAR_KEEP``; held while the test's CUSUM is above 0, so that a phantom does not become the
-    reference it is measured against).
-    """
-    fp, a = e.fp, e.adapt
-    if not np.isfinite(nis_imu):
-        return
-    if e.ip[EkfI.N_WRENCH] > 0 and a[6] == 0.0:
-        rf = fp[EkfF.FBAR_KEEP]
-        for i in range(3):
-            a[8 + i] = rf * a[8 + i] + (1.0 - rf) * e.dist[i]
-    x = min(nis_imu, fp[EkfF.ADAPT_CAP]) / 6.0
-    r = fp[EkfF.ADAPT_KEEP]
-    a[0] = r * a[0] + (1.0 - r) * x
-    lvl = min(1.0, max(0.0, a[0] / fp[EkfF.ADAPT_NIS] - 1.0))
-    a[1] = lvl
-    if lvl > 0.0:
-        a[2] += 1.0
-    # The drift level: a persistent small excess (a force that keeps changing a little, as a wind's drag does
-    # along a path) never reaches the fast threshold. It is integrated instead: the slow mean's relative excess
-    # over DRIFT_NIS moves the level (a 10 % excess fills it in one tau), so it settles where the innovations are
-    # back near DRIFT_NIS, and falls back to 0 in a consistent flight (mean NIS per dof 1). It walks the force
-    # only (q_drift) and is held while the fast level acts (measured: integrating through a 65 % rotor's
-    # transient tipped one of 50 flights into divergence).
-    rs = fp[EkfF.DRIFT_KEEP]
-    a[3] = rs * a[3] + (1.0 - rs) * x
-    if fp[EkfF.DRIFT_ON] > 0.0 and lvl == 0.0:  # off with ekf.wrench_drift = 0; held while the fast level acts
-        a[4] = min(1.0, max(0.0, a[4] + fp[EkfF.DRIFT_RATE] * (a[3] / fp[EkfF.DRIFT_NIS] - 1.0)))
-    if a[4] > 0.0:
-        a[5] += 1.0
-    nx = e.A_fd.shape[0]
-    for i in range(e.q_base.shape[0]):
-        e.Q[nx + i, nx + i] = e.q_base[i] + lvl * e.q_adapt[i] + a[4] * e.q_drift[i]
-
-
-@njit
-def _same_block(r: int, c: int, nx: int) -> bool:
-    """Whether tangent entries ``r`` and ``c`` are in the same one of: position (0:3), velocity (6:9), parameters."""
-    br = 0 if r < 3 else (1 if r < 9 else (2 if r >= nx else 3))
-    bc = 0 if c < 3 else (1 if c < 9 else (2 if c >= nx else 3))
-    return br == bc
-
-
-@njit
-def bias_test(e: EkfPack, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos: np.ndarray) -> None:
-    """Is the force the filter just learned a phantom of a sensor error? A sequential test on the motion capture.
-
-    A bias that appears in flight moves the accelerometer's reading as a force ``df`` would, and the fast level
-    (:func:`adapt_wrench_noise`) lets the wrench take it. The prediction then moves the vehicle by ``df`` — the
-    controller cancels it, moving the truth the other way — so the motion capture sees the vehicle fall behind
-    the prediction, against ``df``. A real force the wrench has not fully learned leaves the vehicle ahead of the
-    prediction, along ``df``. So the evidence of a sample is ``z = -(nu . df) / sqrt(df' S df)``, its position
-    innovation ``nu`` at the prior (covariance ``S = C_p P C_p' + R_p``) against ``df`` (the force estimate less its
-    slow mean [N, world]), in its own sigmas: N(0, 1) under a right model, positive for a phantom. It is
-    counted only while ``df`` is beyond 3 sigma of the force estimate's uncertainty.
-
-    Page's CUSUM (Page 1954; Basseville & Nikiforov 1993, ch. 2) sums it: ``g = max(0, g + z - BIAS_K)``. At
-    ``g > BIAS_H`` (with the fast level at 0: the IMU explained) the alarm re-initializes along the hypothesis,
-    as Willsky & Jones' (1976) jump detection does, with ``P += v v'``: one sigma for the whole jump along its
-    signature — the force by ``-df`` and the accelerometer bias by ``R_SW df / m`` (the one direction that keeps
-    their sum, which the IMU pins), and the velocity and position by what the phantom's cancellation did to the
-    truth since the force changed ``T`` ago (``-a T`` and ``-a T^2 / 2``, ``a = df / m``; ``T``: the samples since
-    ``df`` became significant), as three independent terms. The motion capture then moves the error from the force
-    to the bias as far as it shows. ``g`` is reset. ``P`` is the prior the sample is fused at (in place, before the
-    update). The accelerometer's frame ``R_SW`` is the current prior's (a late sample's step is 10 ms older).
-    """
-    ip = e.ip
-    if ip[EkfI.N_WRENCH] == 0 or ip[EkfI.N_IMU_BIAS] == 0:
-        return
-    fp = e.fp
-    nx = e.A_fd.shape[0]
-    a = e.adapt
-    df = np.empty(3)
-    for i in range(3):
-        df[i] = e.dist[i] - a[8 + i]
-    dd = df[0] * df[0] + df[1] * df[1] + df[2] * df[2]
-    var_f = (P[nx, nx] + P[nx + 1, nx + 1] + P[nx + 2, nx + 2]) / 3.0
-    if not dd > 9.0 * var_f:
-        a[11] = 0.0
-        return
-    a[11] += 1.0  # samples since the force change became significant: how long a phantom has acted
-    ne = P.shape[0]
-    rows = e.rows_mp
-    w = np.zeros(ne)  # C_p' df
-    nud = 0.0
-    for i in range(3):
-        r = rows[i]
-        nud += (mocap_pos[i] - h[r]) * df[i]
-        for j in range(ne):
-            w[j] += C[r, j] * df[i]
-    s = 0.0
-    for i in range(ne):
-        wi = w[i]
-        if wi != 0.0:
-            acc = 0.0
-            for j in range(ne):
-                acc += P[i, j] * w[j]
-            s += wi * acc
-    R = e.R_mocap
-    for i in range(3):
-        for j in range(3):
-            s += df[i] * R[i, j] * df[j]
-    if not s > 0.0:
-        return
-    a[6] = max(0.0, a[6] - nud / np.sqrt(s) - fp[EkfF.BIAS_K])
-    if a[6] <= fp[EkfF.BIAS_H] or a[1] > 0.0:
-        return
-    # the alarm: one sigma for the whole jump along its signature (tangent: position 0:3, velocity 6:9, world)
-    v = np.zeros(ne)
-    Rs = e.site_xmat  # R_WS, row-major
-    m = fp[EkfF.MASS]
-    T = a[11] * fp[EkfF.MOCAP_DT]
-    b0 = nx + ip[EkfI.N_WRENCH] + 3
-    for i in range(3):
-        v[i] = -0.5 * df[i] / m * T * T
-        v[6 + i] = -df[i] / m * T
-        v[nx + i] = -df[i]
-        v[b0 + i] = (Rs[i] * df[0] + Rs[3 + i] * df[1] + Rs[6 + i] * df[2]) / m
-    # three independent terms: the jump (force -> bias), and what it did to the velocity and to the position
-    for r in range(ne):
-        if v[r] != 0.0:
-            for c in range(ne):
-                if v[c] != 0.0 and _same_block(r, c, nx):
-                    P[r, c] += v[r] * v[c]
-    a[6] = 0.0
-    a[7] += 1.0
-    a[11] = 0.0
 
 
 @njit

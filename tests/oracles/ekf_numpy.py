@@ -71,7 +71,7 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
 
 
 def adapt_reference(ekf: EKF, nis_imu: float) -> None:
-    """The wrench's adjustable-level process noise (production: ``stages.adapt_wrench_noise``), from its docstring.
+    """The wrench's adjustable-level process noise (production: ``adapt.adapt_wrench_noise``), from its docstring.
 
     The IMU's NIS per degree of freedom, capped, in a fading mean; the level ``clip(mean / threshold - 1, 0, 1)``
     sets the parameter diagonal of ``Q`` to ``q_base + level q_adapt + drift q_drift``, where the drift level
@@ -100,7 +100,7 @@ def adapt_reference(ekf: EKF, nis_imu: float) -> None:
 
 
 def bias_test_reference(ekf: EKF, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos: np.ndarray) -> None:
-    """The test for a sensor error that appeared in flight (production: ``stages.bias_test``), from its docstring.
+    """The test for a sensor error that appeared in flight (production: ``adapt.bias_test``), from its docstring.
 
     ``df`` = force estimate less its slow mean; counted while ``|df|^2 > 9`` times the force's mean variance;
     ``z = -(nu . df) / sqrt(df' (C_p P C_p' + R_p) df)``; CUSUM ``g = max(0, g + z - k)``; at ``g > h`` with the fast

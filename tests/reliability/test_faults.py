@@ -7,7 +7,7 @@ survival (no divergence), its peak, and the time until it is back within 5 cm fo
 measured value of seeds 0-4 and a physical scale in its docstring; the 50-seed campaign is in the README.
 
 The default EKF (28 states) carries an external wrench, whose process noise rises while the IMU's innovations say
-a force is missing (``stages.adapt_wrench_noise``), and the gyro and accelerometer biases, which the motion capture
+a force is missing (``adapt.adapt_wrench_noise``), and the gyro and accelerometer biases, which the motion capture
 tells from a force (a force moves the vehicle, a bias does not). The seed's 16-state filter (:data:`SIXTEEN`) has
 neither: under a sustained unmodeled force (a degraded rotor, a gust, a steady wind) its IMU innovations leave the
 NIS gate at once and the motion capture's follow; the gate timeout (``ekf.gate_timeout`` = 0.1 s: a group rejected
@@ -163,7 +163,7 @@ def test_a_gust_during_a_mocap_outage_is_followed_by_the_accelerometer(base) -> 
                                               ("gyro-bias:0.01,0,0", False), ("dropout@2.0+0.5", False),
                                               ("rotor:0@2.0x0.8", True), ("gust@2.0+1.0:3,0,0", True)])  # fmt: skip
 def test_the_wrench_level_rises_for_forces_only(base, spec: str, raised: bool) -> None:
-    """The wrench's adjustable level (``stages.adapt_wrench_noise``) is raised only while a force is missing from the
+    """The wrench's adjustable level (``adapt.adapt_wrench_noise``) is raised only while a force is missing from the
     model: never undisturbed, for a sensor bias or a mocap outage (helix B campaign, 50 seeds: 0 s in every such
     flight), for a weak rotor or a gust a few tenths of a second (campaign: 0.41 s median for rotor 80 %, 0.13 s
     for the 3 m/s gust)."""
@@ -292,7 +292,7 @@ def test_a_bias_that_appears_in_flight_is_told_from_a_force(base, spec: str, ind
     """An accelerometer bias that appears at 2 s (an IMU knock; the alignment cannot have seen it). Its step in the
     specific force opens the wrench's fast level, and the wrench takes it as a force (0.46 N for 0.7 m/s^2); the
     controller cancels that phantom and so pushes the truth, which the motion capture sees fall behind the
-    prediction. ``stages.bias_test`` (a CUSUM on that evidence) moves the error to the bias: alarm after ~0.2 s,
+    prediction. ``adapt.bias_test`` (a CUSUM on that evidence) moves the error to the bias: alarm after ~0.2 s,
     peak 15-22 mm (seeds 0-2; the 16-state filter, which ignores the step through its gate: 7 mm), bias learned
     to 1 % by 3 s. Without the test (``ekf.bias_test_h = 1000``) the phantom stays until the gate timeouts
     inflate P: 88-98 mm (x) and 68-72 mm (z)."""

@@ -394,7 +394,7 @@ def _phantom_run(os4: Plant, late: bool) -> tuple[EKF, EKF, list]:
 
 @pytest.mark.parametrize("late", [False, True], ids=["on time", "7 steps late"])
 def test_the_bias_test_matches_the_numpy_oracle_and_moves_the_force_to_the_bias(os4: Plant, late: bool) -> None:
-    """``stages.bias_test`` against ``tests/oracles/ekf_numpy.bias_test_reference``, on time and through the delayed
+    """``adapt.bias_test`` against ``tests/oracles/ekf_numpy.bias_test_reference``, on time and through the delayed
     fusion (its re-initialization must be carried forward by the re-propagation): every counter, P and the
     parameter states agree at every step. And it does what it is for: the CUSUM reaches its threshold (8) within
     a few samples 1 cm behind (each about +2.5 sigma against the force), the alarm fires, and the motion capture
