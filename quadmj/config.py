@@ -433,6 +433,17 @@ class ScenarioConfig:
                 f"run.duration = {r.duration:g} s is shorter than two control steps "
                 f"(run.control_dt = {r.control_dt:g} s)"
             )
+        sn, fc = self.sensors, self.faults
+        if sn.suite == SensorSuite.FULL:  # an IMU fault on a suite without an IMU would silently never happen
+            imu_faults = [k for k, on in (("sensors.accel_bias", any(sn.accel_bias)),
+                                          ("sensors.gyro_bias", any(sn.gyro_bias)),
+                                          ("faults.accel_bias_start", fc.accel_bias_start >= 0),
+                                          ("faults.gyro_bias_start", fc.gyro_bias_start >= 0)) if on]  # fmt: skip
+            if imu_faults:
+                raise ConfigError(
+                    f"{', '.join(imu_faults)}: an IMU bias needs the imu-mocap suite "
+                    "(sensors.suite = 'full' has no IMU)"
+                )
         gd = self.guidance
         if gd.obstacles:
             from quadmj.errors import GuidanceError

@@ -265,3 +265,11 @@ def test_local_cluster_listens_on_localhost_only(dask_client) -> None:
     assert host == "127.0.0.1" and port != 8787
     threads = {w["nthreads"] for w in info["workers"].values()}
     assert threads == {1}  # one thread per worker process: flights do not share an interpreter
+
+
+@pytest.mark.parametrize("spec", ["accel-bias:0.7,0,0", "gyro-bias@1:0.01,0,0"])
+def test_an_imu_fault_without_an_imu_is_refused(spec: str) -> None:
+    """The seed's full-state suite (``--paper``) has no IMU: a bias there would silently never happen."""
+    with pytest.raises(ConfigError, match="an IMU bias needs the imu-mocap suite"):
+        load_scenario("helix-b", overrides=["sensors.suite='full'", *parse_fault(spec).overrides])
+    load_scenario("helix-b", overrides=list(parse_fault(spec).overrides))  # the imu-mocap suite takes it
