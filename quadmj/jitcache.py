@@ -33,6 +33,8 @@ COMPILED: tuple[str, ...] = (
     "plant/compiled.py",
     "linearize.py",
     "estimation/kalman.py",
+    "estimation/pack.py",  # the enums the compiled stages fold in (as faults.py's)
+    "estimation/adapt.py",
     "estimation/stages.py",
     "estimation/rotor_monitor.py",
     "lqr.py",

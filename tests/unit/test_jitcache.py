@@ -24,9 +24,10 @@ def test_every_module_with_compiled_code_is_in_the_cache_group() -> None:
         text = p.read_text()
         if re.search(r"^@njit\b", text, re.M) or "mjc." in text and "@njit" in text:
             compiled.add(p.relative_to(ROOT).as_posix())
-    # mjc.py declares the externals every compiled function calls; faults.py holds an enum the loop folds in.
+    # mjc.py declares the externals every compiled function calls; faults.py and estimation/pack.py hold enums the
+    # compiled code folds in.
     assert compiled <= set(jitcache.COMPILED), sorted(compiled - set(jitcache.COMPILED))
-    assert {"mjc.py", "faults.py"} <= set(jitcache.COMPILED)
+    assert {"mjc.py", "faults.py", "estimation/pack.py"} <= set(jitcache.COMPILED)
     for f in jitcache.COMPILED:
         assert (ROOT / f).is_file(), f
 
