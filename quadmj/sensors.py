@@ -30,7 +30,7 @@ from quadmj.plant import Plant
 
 __all__ = [
     "NoiseStreams", "Measurement", "SensorModel", "STREAMS", "SuiteCode", "SensorI", "SensorPack", "imu_mocap_measure",
-    "latency_steps", "mocap_delay",
+    "latency_steps", "mocap_delay", "rotvec_quat",
 ]
 
 # One independent stream per source, in this order (a new source is appended, never inserted).
@@ -111,7 +111,7 @@ def latency_steps(cfg: SensorConfig, dt: float) -> int:
     return n
 
 
-def _rotvec_quat(r: np.ndarray) -> np.ndarray:
+def rotvec_quat(r: np.ndarray) -> np.ndarray:
     """Quaternions (w, x, y, z) of rotation vectors (batched)."""
     ang = np.linalg.norm(r, axis=-1, keepdims=True)
     half = 0.5 * ang
@@ -209,7 +209,7 @@ class SensorModel:
                 (self.n_gyro if which == "gyro" else self.n_acc)[max(k_on - k0, 0) :] += step
             self.n_mp = streams["mocap_pos"].standard_normal((n_steps, 3)) * cfg.mocap_pos_sigma
             att = streams["mocap_att"].standard_normal((n_steps, 3)) * np.radians(cfg.mocap_att_sigma_deg)
-            self.n_mq = _rotvec_quat(att)
+            self.n_mq = rotvec_quat(att)
         else:
             self.n_full = streams["full_state"].standard_normal((n_steps, self.plant.nx)) * self.sigma_full
 

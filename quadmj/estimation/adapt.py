@@ -70,14 +70,6 @@ def adapt_wrench_noise(e: EkfPack, nis_imu: float) -> None:
 
 
 @njit
-def _same_block(r: int, c: int, nx: int) -> bool:
-    """Whether tangent entries ``r`` and ``c`` are in the same one of: position (0:3), velocity (6:9), parameters."""
-    br = 0 if r < 3 else (1 if r < 9 else (2 if r >= nx else 3))
-    bc = 0 if c < 3 else (1 if c < 9 else (2 if c >= nx else 3))
-    return br == bc
-
-
-@njit
 def bias_test(e: EkfPack, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos: np.ndarray) -> None:
     """Is the force the filter just learned a phantom of a sensor error? A sequential test on the motion capture.
 
@@ -106,24 +98,19 @@ def bias_test(e: EkfPack, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos
     fp = e.fp
     nx = e.A_fd.shape[0]
     a = e.adapt
-    df = np.empty(3)
-    for i in range(3):
-        df[i] = e.dist[i] - a[8 + i]
-    dd = df[0] * df[0] + df[1] * df[1] + df[2] * df[2]
+    d0, d1, d2 = e.dist[0] - a[8], e.dist[1] - a[9], e.dist[2] - a[10]  # df [N, world]
+    dd = d0 * d0 + d1 * d1 + d2 * d2
     var_f = (P[nx, nx] + P[nx + 1, nx + 1] + P[nx + 2, nx + 2]) / 3.0
     if not dd > 9.0 * var_f:
         a[11] = 0.0
         return
     a[11] += 1.0  # samples since the force change became significant: how long a phantom has acted
     ne = P.shape[0]
-    rows = e.rows_mp
-    w = np.zeros(ne)  # C_p' df
-    nud = 0.0
-    for i in range(3):
-        r = rows[i]
-        nud += (mocap_pos[i] - h[r]) * df[i]
-        for j in range(ne):
-            w[j] += C[r, j] * df[i]
+    r0, r1, r2 = e.rows_mp[0], e.rows_mp[1], e.rows_mp[2]
+    nud = (mocap_pos[0] - h[r0]) * d0 + (mocap_pos[1] - h[r1]) * d1 + (mocap_pos[2] - h[r2]) * d2
+    w = e.work  # C_p' df, in the pack's work vector (no allocation at the motion capture's rate)
+    for j in range(ne):
+        w[j] = C[r0, j] * d0 + C[r1, j] * d1 + C[r2, j] * d2
     s = 0.0
     for i in range(ne):
         wi = w[i]
@@ -134,30 +121,36 @@ def bias_test(e: EkfPack, P: np.ndarray, C: np.ndarray, h: np.ndarray, mocap_pos
             s += wi * acc
     R = e.R_mocap
     for i in range(3):
-        for j in range(3):
-            s += df[i] * R[i, j] * df[j]
+        di = d0 if i == 0 else (d1 if i == 1 else d2)
+        s += di * (R[i, 0] * d0 + R[i, 1] * d1 + R[i, 2] * d2)
     if not s > 0.0:
         return
     a[6] = max(0.0, a[6] - nud / np.sqrt(s) - fp[EkfF.BIAS_K])
     if a[6] <= fp[EkfF.BIAS_H] or a[1] > 0.0:
         return
-    # the alarm: one sigma for the whole jump along its signature (tangent: position 0:3, velocity 6:9, world)
-    v = np.zeros(ne)
+    # The alarm: one sigma for the whole jump along its signature, three independent rank-one terms — the jump
+    # (force -df, accelerometer bias R_SW' df / m: the force and the bias's rows of w), the velocity (tangent 6:9,
+    # world) and the position (0:3) the phantom's cancellation moved the truth by.
     Rs = e.site_xmat  # R_WS, row-major
     m = fp[EkfF.MASS]
     T = a[11] * fp[EkfF.MOCAP_DT]
     b0 = nx + ip[EkfI.N_WRENCH] + 3
+    jump = w[:6]  # reused: w is not needed any more
     for i in range(3):
-        v[i] = -0.5 * df[i] / m * T * T
-        v[6 + i] = -df[i] / m * T
-        v[nx + i] = -df[i]
-        v[b0 + i] = (Rs[i] * df[0] + Rs[3 + i] * df[1] + Rs[6 + i] * df[2]) / m
-    # three independent terms: the jump (force -> bias), and what it did to the velocity and to the position
-    for r in range(ne):
-        if v[r] != 0.0:
-            for c in range(ne):
-                if v[c] != 0.0 and _same_block(r, c, nx):
-                    P[r, c] += v[r] * v[c]
+        di = d0 if i == 0 else (d1 if i == 1 else d2)
+        jump[i] = -di
+        jump[3 + i] = (Rs[i] * d0 + Rs[3 + i] * d1 + Rs[6 + i] * d2) / m
+    for i in range(3):
+        di = d0 if i == 0 else (d1 if i == 1 else d2)
+        for j in range(3):
+            dj = d0 if j == 0 else (d1 if j == 1 else d2)
+            P[i, j] += 0.25 * di * dj * (T * T / m) ** 2
+            P[6 + i, 6 + j] += di * dj * (T / m) ** 2
+    for r in range(6):
+        pr = nx + r if r < 3 else b0 + r - 3
+        for c in range(6):
+            pc = nx + c if c < 3 else b0 + c - 3
+            P[pr, pc] += jump[r] * jump[c]
     a[6] = 0.0
     a[7] += 1.0
     a[11] = 0.0

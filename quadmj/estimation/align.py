@@ -37,7 +37,9 @@ import mujoco
 import numpy as np
 
 from quadmj.config import EKFConfig, SensorConfig, SensorSuite
+from quadmj.estimation.filter import quat_log
 from quadmj.plant import Plant
+from quadmj.sensors import rotvec_quat
 
 __all__ = ["Alignment", "static_alignment", "rest_readings"]
 
@@ -129,12 +131,6 @@ def _quat_neg(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rotvec(q: np.ndarray) -> np.ndarray:
-    out = np.empty(3)
-    mujoco.mju_quat2Vel(out, q, 1.0)
-    return out
-
-
 def _turn(q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """``q (x) exp(r)``: ``q`` turned by the body-frame rotation vector ``r`` [rad]."""
     out = np.array(q, dtype=float)
@@ -187,8 +183,8 @@ def static_alignment(
     truth_mocap = _site_offset(truth, state, dt_)
     q_wb = state[plant.qpos_adr + 3 : plant.qpos_adr + 7]
     q_ws = _quat_mul(q_wb, truth_mocap)
-    noise = rng.standard_normal((n_m, 3)) * att_sigma
-    samples = [_turn(q_ws, r) for r in noise]  # the motion capture's attitude noise is a sensor-frame rotation
+    # the motion capture's attitude noise, as the flight's sensor model makes it: a sensor-frame rotation
+    samples = [_quat_mul(q_ws, n) for n in rotvec_quat(rng.standard_normal((n_m, 3)) * att_sigma)]
     # --- the estimator: only the samples, its own model and its own initial state
     est = np.array(state if estimate is None else estimate, dtype=float)
     d = mujoco.MjData(plant.model)
@@ -197,7 +193,7 @@ def static_alignment(
     body = [_quat_mul(q, q_sb) for q in samples]  # q_WB of each sample
     ref = body[0]
     ref_inv = _quat_neg(ref)
-    mean_r = np.mean([_rotvec(_quat_mul(ref_inv, q)) for q in body], axis=0)
+    mean_r = np.mean([quat_log(_quat_mul(ref_inv, q)) for q in body], axis=0)
     q_hat = _turn(ref, mean_r)
     s_hat = est.copy()
     s_hat[plant.qpos_adr + 3 : plant.qpos_adr + 7] = q_hat

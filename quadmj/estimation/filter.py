@@ -316,7 +316,7 @@ class EKF:
             cnt=np.zeros(6, dtype=np.int64), hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)),
             hC=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)), himu=np.zeros((nh, 6)),
             hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh), hq=np.zeros((nh, ne - nx)),
-            q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift,
+            q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift, work=np.zeros(ne),
             adapt=np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), ip=ip, fp=fp,
         )  # fmt: skip
 

@@ -146,6 +146,7 @@ class EkfPack(NamedTuple):
     q_base: np.ndarray  # (n_par,) the parameter states' own per-step random-walk variances
     q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
     q_drift: np.ndarray  # (n_par,) ... at the full drift level (the force's only)
+    work: np.ndarray  # (ne,) a work vector of adapt.bias_test
     # (12,) [the IMU's fast fading mean NIS per dof, the fast level in [0, 1], steps at a fast level > 0,
     #        the slow mean, the drift level in [0, 1], steps at a drift level > 0,
     #        the bias test's CUSUM, its alarms so far, the force estimate's slow mean (3) [N, world],

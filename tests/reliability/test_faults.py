@@ -279,7 +279,8 @@ def test_imu_bias_states_learn_a_constant_bias(base, spec: str, index: int, valu
 
 def test_the_ground_alignment_finds_a_power_on_bias(base) -> None:
     """With the shipped 2 s ground phase (``ekf.align_s``) the 0.7 m/s^2 bias is measured before take-off (to its
-    6 mm/s^2 sigma) and the flight is the undisturbed one to within a millimetre (measured: peak 2.8 vs 2.8 mm)."""
+    6 mm/s^2 sigma) and the flight is the undisturbed one to within a millimetre (measured: take-off peak 5.12 vs
+    5.12 mm, the bias found 0.699 m/s^2)."""
     f = fly_fault("accel-bias:0.7,0,0")
     assert f.metrics["align_accel_bias_m_s2"][0] == pytest.approx(0.7, abs=0.03)
     assert f.log["imu_bias"][0, 3] == pytest.approx(0.7, abs=0.03)
@@ -293,9 +294,10 @@ def test_a_bias_that_appears_in_flight_is_told_from_a_force(base, spec: str, ind
     specific force opens the wrench's fast level, and the wrench takes it as a force (0.46 N for 0.7 m/s^2); the
     controller cancels that phantom and so pushes the truth, which the motion capture sees fall behind the
     prediction. ``adapt.bias_test`` (a CUSUM on that evidence) moves the error to the bias: alarm after ~0.2 s,
-    peak 15-22 mm (seeds 0-2; the 16-state filter, which ignores the step through its gate: 7 mm), bias learned
-    to 1 % by 3 s. Without the test (``ekf.bias_test_h = 1000``) the phantom stays until the gate timeouts
-    inflate P: 88-98 mm (x) and 68-72 mm (z)."""
+    peak 15-22 mm (seeds 0-2; the 16-state filter, which ignores the step through its gate: 7 mm), the bias
+    within 5 % 1 s after the step (0.69-0.71 of 0.7, 0.50-0.52 of 0.5 m/s^2), the force estimate below 0.015 N.
+    Without the test (``ekf.bias_test_h = 1000``) the phantom stays until the gate timeouts inflate P: 88-98 mm
+    (x) and 68-72 mm (z)."""
     f = fly_fault(spec)
     off = fly_fault(spec, "ekf.bias_test_h=1000")
     assert f.metrics["bias_alarms"] >= 1 and off.metrics["bias_alarms"] == 0
