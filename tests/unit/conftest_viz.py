@@ -9,6 +9,8 @@ that the viewers read them exactly as they read a real flight.
 from __future__ import annotations
 
 import json
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +145,18 @@ def write_synthetic_run(
     }
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     return run_dir
+
+
+def wait_for(cond: Callable[[], object], timeout: float = 60.0, interval: float = 0.02) -> bool:
+    """Poll ``cond`` until it is true or ``timeout`` [s] of wall time passed; return its last value as a bool.
+
+    Viewer tests wait on what they check, not for a fixed time: a loaded host (or two test workers) slows
+    every thread, so the deadline is generous and only reached when the condition never comes true.
+    """
+    t_end = time.monotonic() + timeout
+    while not (ok := bool(cond())) and time.monotonic() < t_end:
+        time.sleep(interval)
+    return ok
 
 
 def truncate_log(run_dir: Path, keep: float = 0.5, chunk: int = 0) -> Path:

@@ -15,7 +15,7 @@ from quadmj.runlog import load_run
 from quadmj.telemetry import frames_from_log
 from quadmj.viz.viser_app import TRAIL_CHUNK, ViserObserver, _replay_info, replay, sample_path
 
-from .conftest_viz import listening_addresses, truncate_log, write_synthetic_run
+from .conftest_viz import listening_addresses, truncate_log, wait_for, write_synthetic_run
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +35,7 @@ def test_binds_loopback_only_and_stops(obs):
     assert obs.url == f"http://127.0.0.1:{port}"
     assert listening_addresses(port) == {"127.0.0.1"}
     obs.close()
-    time.sleep(0.2)
-    assert listening_addresses(port) == set()
+    assert wait_for(lambda: listening_addresses(port) == set(), 30)  # the server's socket closes
 
 
 def test_unpaced_update_is_cheap_and_redraws_at_the_capped_rate(obs, run):
@@ -178,33 +177,41 @@ def test_replay_once_plays_every_frame_and_closes(run):
 
 
 def test_replay_restart_and_switch(tmp_path):
-    a = write_synthetic_run(tmp_path / "runs" / "a", n=3000)
+    a = write_synthetic_run(tmp_path / "runs" / "a", n=3000)  # 6 s of flight, played in real time
     b = write_synthetic_run(tmp_path / "runs" / "b", n=400, seed=1)
     seen: list[ViserObserver] = []
+    played: list[float] = []  # the flight time of every frame the player hands the viewer, in order
+
+    def ready(o: ViserObserver) -> None:
+        update = o.update
+        o.update = lambda f: (played.append(f.t), update(f))[1]
+        seen.append(o)
+
+    # Ended by closing the observer below; the timeout only bounds a test that failed half-way.
     th = threading.Thread(
-        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=5, on_ready=seen.append),
+        target=lambda: replay(a, port=0, realtime=True, once=False, loop=False, timeout=300, on_ready=ready),
         daemon=True,
     )
     th.start()
-    t_end = time.monotonic() + 5
-    while not seen and time.monotonic() < t_end:
-        time.sleep(0.02)
+    assert wait_for(lambda: seen, 60)
     obs = seen[0]
-    time.sleep(0.8)
-    # Both runs of the runs/ folder are offered; a is playing.
-    assert sorted(obs._run_options) == ["a", "b"] and obs._current_option == "a"
-    n_before = obs.n_updates
-    obs._post("restart")
-    time.sleep(0.3)
-    assert obs.n_updates > n_before  # still playing
-    assert obs._frame.t < 0.5  # back near the start of run a
-    obs._on_pick(b.name)
-    t_end = time.monotonic() + 3.0
-    while obs._status != "ok" and time.monotonic() < t_end:  # b (0.8 s) plays to its end, then holds
-        time.sleep(0.05)
-    assert obs._current_option == b.name
-    assert obs._frame.t == pytest.approx(load_run(b).t[-1])
-    th.join(10)
+    try:
+        assert wait_for(lambda: obs._frame is not None and obs._frame.t > 1.0)  # a plays, well past its start
+        # Both runs of the runs/ folder are offered; a is playing.
+        assert sorted(obs._run_options) == ["a", "b"] and obs._current_option == "a"
+        n_before, k = obs.n_updates, len(played)
+        obs._post("restart")
+        # Back near the start of run a, still playing (frames keep coming after the restart's first).
+        assert wait_for(lambda: any(t < 0.5 for t in played[k:]))
+        assert wait_for(lambda: obs.n_updates > n_before + 1)
+        assert obs._current_option == "a"
+        obs._on_pick(b.name)
+        assert wait_for(lambda: obs._status == "ok")  # b (0.8 s) plays to its end, then holds
+        assert obs._current_option == b.name
+        assert obs._frame.t == pytest.approx(load_run(b).t[-1])
+    finally:
+        obs.close()
+    th.join(30)
     assert not th.is_alive()
 
 
@@ -287,42 +294,46 @@ def test_the_picker_switches_only_on_a_pages_choice(obs, runs_folder):
     assert obs.take_request() == ("switch", good["c_last"])
 
 
-def test_picking_an_unreadable_run_keeps_the_current_one_playing(runs_folder):
-    good, bad_log, bad_meta = runs_folder
-    seen: list[ViserObserver] = []
-    th = threading.Thread(
-        target=lambda: replay(good["c_last"], port=0, realtime=True, loop=False, timeout=6, on_ready=seen.append),
-        daemon=True,
-    )
-    th.start()
-    t_end = time.monotonic() + 5
-    while not (seen and seen[0].n_updates > 10) and time.monotonic() < t_end:
-        time.sleep(0.02)
-    obs = seen[0]
-    obs._on_pick("b_truncated (unreadable)")  # listed unreadable by the probe: not even tried
-    assert obs.take_request() is None and "b_truncated** cannot be replayed" in obs._note.content
-    assert obs._dd_scenario.value == "c_last"
-    # A run that only fails when loaded (the probe reads no array) is marked when it fails.
-    arr = bad_log.parent / "d_bad_array"
-    write_synthetic_run(arr, n=200)
+def test_picking_an_unreadable_run_keeps_the_current_one_playing(runs_folder, tmp_path):
     from quadmj.runlog import storage
 
+    good, bad_log, bad_meta = runs_folder
+    # A run that only fails when loaded (the probe reads no array), made before the replay starts so that the
+    # 1.4 s run picked from is still playing when it is picked; kept out of the folder, offered by hand below.
+    arr = tmp_path / "elsewhere" / "d_bad_array"
+    write_synthetic_run(arr, n=200)
     d = storage.read_arrays(arr)
     d["state"] = d["state"][:, :3]
     shutil.rmtree(arr / storage.LOG_DIR)
     storage.write_arrays(arr, d)  # past the writer's schema check, as a damaged file would be
-    obs._run_options["d_bad_array"] = arr
-    k, t_pick = obs.n_updates, obs._frame.t
-    obs._on_pick("d_bad_array")
-    t_end = time.monotonic() + 3
-    while "d_bad_array" not in obs._unreadable and time.monotonic() < t_end:
-        time.sleep(0.02)
-    # The reader names the run and what is wrong with its state array (its shape against meta.json's layout).
-    why = obs._unreadable["d_bad_array"]
-    assert "d_bad_array" in why and "state" in why, why
-    # Played on from where it was (a restart would go back to t = 0), however fast the refusal came.
-    assert obs._current_option == "c_last" and obs.n_updates > k and obs._frame.t >= t_pick > 0
-    th.join(10)
+    seen: list[ViserObserver] = []
+    th = threading.Thread(  # ended by closing the observer; the timeout only bounds a test that failed half-way
+        target=lambda: replay(good["c_last"], port=0, realtime=True, loop=False, timeout=300, on_ready=seen.append),
+        daemon=True,
+    )
+    th.start()
+    assert wait_for(lambda: seen and seen[0].n_updates > 10, 60)
+    obs = seen[0]
+    try:
+        obs._on_pick("b_truncated (unreadable)")  # listed unreadable by the probe: not even tried
+        assert obs.take_request() is None and "b_truncated** cannot be replayed" in obs._note.content
+        assert obs._dd_scenario.value == "c_last"
+        # The run that fails when loaded is marked when it fails.
+        obs._run_options["d_bad_array"] = arr
+        k, t_pick = obs.n_updates, obs._frame.t
+        obs._on_pick("d_bad_array")
+        assert wait_for(lambda: "d_bad_array" in obs._unreadable)
+        # The reader names the run and what is wrong with its state array (its shape against meta.json's layout).
+        why = obs._unreadable["d_bad_array"]
+        assert "d_bad_array" in why and "state" in why, why
+        # Played on from where it was (a restart would go back to t = 0), however fast the refusal came: the
+        # player marks the run between two frames, so the next frame is waited for.
+        assert wait_for(lambda: obs.n_updates > k)
+        assert obs._current_option == "c_last" and obs._frame.t >= t_pick > 0
+    finally:
+        obs.close()
+    th.join(30)
+    assert not th.is_alive()
 
 
 def test_a_scenario_picked_in_the_page_is_flown_there(runs_folder):
@@ -354,24 +365,17 @@ def test_a_scenario_picked_in_the_page_is_flown_there(runs_folder):
     th = threading.Thread(target=after_flight, args=(vopts, obs, good["a_first"], next_flight), daemon=True)
     th.start()
     try:
-        t_end = time.monotonic() + 10
-        while not (flown and obs.mode == "replay") and time.monotonic() < t_end:
-            time.sleep(0.02)
+        # The viewer switches its mode, then fills the Fly picker: both are waited for.
+        assert wait_for(lambda: flown and obs.mode == "replay" and "hover" in obs._dd_fly.options)
         assert flown == ["helix-a"] and obs.mode == "replay" and obs._dd_fly.visible
         assert "hover" in obs._dd_fly.options
         obs._queue_flight("broken")  # the Fly picker in the replay: at once
-        t_end = time.monotonic() + 10
-        while len(flown) < 2 and time.monotonic() < t_end:
-            time.sleep(0.02)
+        assert wait_for(lambda: len(flown) >= 2)
         assert flown == ["helix-a", "broken"]
-        t_end = time.monotonic() + 10
-        while obs.mode != "replay" and time.monotonic() < t_end:
-            time.sleep(0.02)
+        assert wait_for(lambda: obs.mode == "replay")
         assert obs.mode == "replay" and not obs._closed  # the last good run replays on
         obs._queue_flight("hover")
-        t_end = time.monotonic() + 10
-        while len(flown) < 3 and time.monotonic() < t_end:
-            time.sleep(0.02)
+        assert wait_for(lambda: len(flown) >= 3)
         assert flown == ["helix-a", "broken", "hover"]
     finally:
         obs.close()
