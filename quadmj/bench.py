@@ -3,20 +3,26 @@
 Timed tests are useless on shared, noisy machines; ratios of two measurements taken side by side in
 the same run are not. Keys (``--json``):
 
-- ``loop_us``: median wall time of one control step of the full loop at 500 Hz on helix A — EKF with a
-  fresh FD Jacobian (``mjd_transitionFD``) every step, TVLQR, sensors, noise, logging and ``mj_step``;
-- ``mujoco_us``: median of the bare MuJoCo work of one step in the same run: the same
-  ``mjd_transitionFD`` call the loop makes plus two ``mj_step`` (truth and EKF prediction), under the
+- ``loop_us``: median wall time of one control step of the full loop at 500 Hz on helix A — the default EKF (its
+  FD Jacobian from ``mjd_transitionFD`` re-used while the estimate moves less than ``ekf.jacobian_tol``, at most
+  ``ekf.jacobian_every`` steps), TVLQR, sensors, noise, logging and ``mj_step``;
+- ``mujoco_us``: median of the bare MuJoCo work of one step of the every-step filter in the same run: one
+  ``mjd_transitionFD`` call as the filter makes it plus two ``mj_step`` (truth and EKF prediction), under the
   loop's conditions (MuJoCo's profiling timer callback off, see :mod:`quadmj.plant.mjc`); taken right before
   and right after the timed flight and averaged; ``mujoco_us_timers_on`` is the same with the
   bindings' default timer callback, for scale;
-- ``loop_ratio`` = loop_us / mujoco_us (goal <= 2.0);
-- ``rtf`` / ``rtf_jac10``: real-time factor of the loop with the Jacobian refreshed every step / every
-  10 steps (goal rtf >= 20);
+- ``loop_ratio`` = loop_us / mujoco_us (goal <= 1.3);
+- ``mujoco_us_own`` / ``loop_ratio_own``: the MuJoCo work the default loop itself does (two ``mj_step`` and the
+  FD call at its measured refresh rate, ``jacobian_refresh_frac``) and the loop against it: what is left to
+  cut outside MuJoCo;
+- ``rtf`` (goal >= 40): real-time factor of the default loop; ``rtf_jac1`` / ``loop_us_jac1`` and ``rtf_jac10`` /
+  ``loop_us_jac10``: the same flight with the Jacobian refreshed at every step / every 10 steps, no re-use test
+  (``ekf.jacobian_tol = 0``);
 - ``loop_us_16state`` / ``rtf_16state``: the same loop with the seed's 16-state filter (``ekf.disturbance`` and
   ``ekf.imu_bias`` off), beside ``loop_us``'s default 28 states (wrench and IMU biases; goal: within 15 %);
 - ``filter_us`` / ``filter_us_16state`` (and ``_latency0``), ``filter_ratio``: one filter step alone, default
-  against 16 states, the least of repeated interleaved blocks (:func:`bench_filter`; robust where ``loop_us``'s
+  against 16 states (``filter_us_jac1``: the default with the Jacobian at every step), the least of repeated
+  interleaved blocks (:func:`bench_filter`; robust where ``loop_us``'s
   flight-to-flight spread is not);
 - ``loop_us_latency0`` / ``loop_us_latency20``: the same loop with current motion-capture samples and with 20 ms
   late ones (10 control steps re-propagated per sample; ``loop_us`` is at the default ``sensors.mocap_latency``);
@@ -50,11 +56,16 @@ from quadmj.plant.mjc import timers_off
 __all__ = ["bench_loop", "bench_sweep", "bench_all"]
 
 
-def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 3000, timers: bool = False) -> float:
-    """Median µs of one ``mjd_transitionFD`` (A and sensor C, as the EKF calls it) plus two ``mj_step``.
+def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 3000, timers: bool = False) -> dict:
+    """Median µs of one ``mjd_transitionFD`` (A and sensor C, as the EKF calls it) and of two ``mj_step``.
 
     ``timers`` False measures as the loop runs, with MuJoCo's profiling timer callback off
     (:func:`quadmj.plant.mjc.timers_off`); True measures with the bindings' default callback installed.
+
+    Returns
+    -------
+    dict
+        ``fd_us``, ``steps_us`` (the two steps) and ``total_us`` (the median of their sum) [µs].
     """
     if not timers:
         with timers_off():
@@ -65,18 +76,20 @@ def bench_mujoco(plant: Plant, state: np.ndarray, ctrl: np.ndarray, reps: int = 
     d2 = plant.make_data(state)
     d1.ctrl[:] = ctrl
     d2.ctrl[:] = ctrl
-    times = np.empty(reps)
+    fd, st = np.empty(reps), np.empty(reps)
     clock = time.perf_counter
     for i in range(reps):
         t0 = clock()
         mujoco.mjd_transitionFD(m, d1, lin.eps, False, lin.A, None, lin.C, None)
+        t1 = clock()
         mujoco.mj_step(m, d1)
         mujoco.mj_step(m, d2)
-        times[i] = clock() - t0
+        fd[i], st[i] = t1 - t0, clock() - t1
         if i % 200 == 199:  # stay near the operating point
             plant.set_state(d1, state)
             plant.set_state(d2, state)
-    return float(np.median(times) * 1e6)
+    return {"fd_us": float(np.median(fd) * 1e6), "steps_us": float(np.median(st) * 1e6),
+            "total_us": float(np.median(fd + st) * 1e6)}  # fmt: skip
 
 
 def _filter_steps(pack, imus, has_mocap, pos, quat, full, out, u) -> None:
@@ -115,6 +128,9 @@ def bench_filter(plant: Plant, steps: int = 1000, reps: int = 7) -> dict:
         for lat in (0.01, 0.0):
             key = f"filter_us{name}" + ("" if lat else "_latency0")
             cases[key] = EKF(plant, s0, SensorConfig(mocap_latency=lat), NoiseConfig(), cfg, dt=0.002)
+    # the Jacobian at every step (no re-use), for scale
+    every = EKFConfig(jacobian_every=1, jacobian_tol=0.0)
+    cases["filter_us_jac1"] = EKF(plant, s0, SensorConfig(mocap_latency=0.01), NoiseConfig(), every, dt=0.002)
     best = dict.fromkeys(cases, np.inf)
     for _ in range(reps):
         for key, e in cases.items():
@@ -135,10 +151,11 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     mj_before = bench_mujoco(plant, state0, u0)
     res = fly(setup, timing=True)
     mj_after = bench_mujoco(plant, state0, u0)
-    mj_timers = bench_mujoco(plant, state0, u0, timers=True)
-    cfg10 = load_scenario("helix-a", overrides=[f"run.duration={duration}", "ekf.jacobian_every=10"])
-    setup10 = build(cfg10, plant=plant)
-    res10 = fly(setup10, timing=True)
+    mj_timers = bench_mujoco(plant, state0, u0, timers=True)["total_us"]
+    fixed = {}  # the Jacobian on a fixed schedule, without the re-use test
+    for every in (1, 10):
+        over = [f"run.duration={duration}", f"run.seed={seed}", f"ekf.jacobian_every={every}", "ekf.jacobian_tol=0"]
+        fixed[every] = fly(build(load_scenario("helix-a", overrides=over), plant=plant), timing=True)
     sixteen = ["ekf.disturbance=false", "ekf.imu_bias=false"]
     cfg_d = load_scenario("helix-a", overrides=[f"run.duration={duration}", *sixteen])
     res_d = fly(build(cfg_d, plant=plant), timing=True)
@@ -150,18 +167,25 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     cfg_f = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}", 'lqr.horizon="full"'])
     setup_f = build(cfg_f, plant=plant)
     res_f = fly(setup_f, timing=True)
-    mj = 0.5 * (mj_before + mj_after)
+    mj = 0.5 * (mj_before["total_us"] + mj_after["total_us"])
+    frac = res.metrics["jacobian_refresh_frac"]
+    own = 0.5 * sum(b["steps_us"] + frac * b["fd_us"] for b in (mj_before, mj_after))
     loop = float(np.median(res.log["step_us"]))
     return {
         "scenario": f"helix-a, first {duration:g} s, 500 Hz",
         "loop_us": loop,
         "mujoco_us": mj,
-        "mujoco_us_before_after": [mj_before, mj_after],
+        "mujoco_us_before_after": [mj_before["total_us"], mj_after["total_us"]],
         "mujoco_us_timers_on": mj_timers,
         "loop_ratio": loop / mj,
+        "jacobian_refresh_frac": frac,
+        "mujoco_us_own": own,
+        "loop_ratio_own": loop / own,
         "rtf": res.metrics["rtf"],
-        "rtf_jac10": res10.metrics["rtf"],
-        "loop_us_jac10": float(np.median(res10.log["step_us"])),
+        "rtf_jac1": fixed[1].metrics["rtf"],
+        "loop_us_jac1": float(np.median(fixed[1].log["step_us"])),
+        "rtf_jac10": fixed[10].metrics["rtf"],
+        "loop_us_jac10": float(np.median(fixed[10].log["step_us"])),
         **bench_filter(plant),
         "loop_us_16state": float(np.median(res_d.log["step_us"])),
         "rtf_16state": res_d.metrics["rtf"],

@@ -191,6 +191,14 @@ class LQRConfig:
     # recursion beyond each segment's end [s] (its terminal cost from the DARE there); see quadmj.control.gain_window
     window_s: float = num(1.0, gt=0, le=3600.0, unit="s")
     window_thread: bool = True  # compute the next segments on a worker thread (the second core) while flying
+    # The window's MuJoCo linearization at every lin_every-th reference row, the cubic through the nearest four
+    # between (quadmj.plant.linearize.interpolate_knots): the gains then differ from every row's by <= 2.2e-6 on
+    # helix A, 9.1e-6 on helix B (relative, measured on os4 and x250; docs/guide/lqg.md); 1: every row (exact)
+    lin_every: int = num(25, ge=1, le=1000)
+    # a row within lin_tol of the last linearized row's state and feed-forward (each component, SI units) re-uses
+    # its linearization (0: exact repeats only, a hover's rows, so the re-use changes nothing)
+    lin_tol: float = num(0.0, ge=0)
+    rho_every: int = num(250, ge=1, le=1_000_000)  # the closed loop's spectral radius (a diagnostic) every n steps
 
 
 @dataclass(frozen=True)
@@ -204,7 +212,11 @@ class EKFConfig:
     gate_timeout: float = num(0.1, ge=0, unit="s")
     q_scale: float = num(1.0, ge=0)  # scale of the filter's process noise relative to the injected noise
     q_floor: float = num(1e-14, ge=0)  # added to every diagonal entry of the discrete process noise (numerical floor)
-    jacobian_every: int = num(1, ge=1, le=1_000_000)  # refresh the FD Jacobian every n steps
+    jacobian_every: int = num(25, ge=1, le=1_000_000)  # the most steps one FD Jacobian is used (1: every step)
+    # A Jacobian is taken sooner when the prior has moved more than jacobian_tol from where the last one was taken
+    # (attitude [rad], body rates and velocity over 10 rad/s and 10 m/s, each actuator's force over its range:
+    # quadmj.estimation.stages.jacobian_distance) or while a contact acts; 0: the fixed schedule of jacobian_every
+    jacobian_tol: float = num(0.01, ge=0, le=1)
     # The default filter carries both the external wrench and the IMU biases (README, "One filter for forces and
     # sensor errors"): a force moves the vehicle, a bias does not, and the motion capture tells them apart.
     disturbance: bool = True  # estimate an external force (world) and torque (body): 6 more states

@@ -35,11 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadmj.config import LQRConfig, Riccati
-from quadmj.control.riccati import augment_integral, dare_gain, riccati_backward, riccati_ode
+from quadmj.control.riccati import augment_integral, dare_gain, riccati_augmented, riccati_ode
 from quadmj.control.weights import bryson_weights
 from quadmj.errors import ConfigError
 from quadmj.plant import Plant
-from quadmj.plant.linearize import Linearizer
+from quadmj.plant.linearize import Linearizer, interpolate_knots
 from quadmj.reference import Reference, ReferenceSource
 
 __all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_references", "owned", "blank_segment",
@@ -105,25 +105,35 @@ class GainWindow:
         Computed segments are kept for re-use while they fit in this many bytes [B].
     progress : callable, optional
         ``progress(k, n)`` during long linearizations (the full schedule's).
-    lin_every : int
+    lin_every : int, optional
         Linearize MuJoCo at every ``lin_every``-th reference row (and the last of each batch) and interpolate
-        ``(A_k, B_k)`` linearly between (1: every row, exact). In-flight re-planning uses 10: the gains then
-        differ by ~5e-4 relative from every row's (README, "Re-planning in flight").
-    rho_every : int
+        ``(A_k, B_k)`` between (:func:`~quadmj.plant.linearize.interpolate_knots`; 1: every row, exact).
+        Default ``cfg.lin_every``; in-flight re-planning passes its own (``guidance.replan_lin_every``).
+    lin_tol : float, optional
+        A row to linearize whose state and feed-forward differ from the last linearized row's by at most this
+        (each component, in its own units) re-uses that linearization (0: exact repeats only, a hover's).
+        Default ``cfg.lin_tol``.
+    rho_every : int, optional
         The closed loop's spectral radius (a diagnostic, ``Segment.spectral_radius``) at every ``rho_every``-th
-        row of a segment (a 19 x 19 eigenvalue problem each). Re-planning uses its period: one per take-over.
+        row of a segment (a 19 x 19 eigenvalue problem each). Default ``cfg.rho_every``; re-planning passes its
+        period (one per take-over).
     """
 
     def __init__(
         self, plant: Plant, source: ReferenceSource, cfg: LQRConfig, nsub: int, window_steps: int | None,
-        memo_bytes: float = 0.0, progress=None, lin_every: int = 1, rho_every: int = 10,
+        memo_bytes: float = 0.0, progress=None, lin_every: int | None = None, rho_every: int | None = None,
+        lin_tol: float | None = None,
     ) -> None:  # fmt: skip
         if window_steps is not None and window_steps < 1:
             raise ConfigError(f"the gain window must span at least one control step, got {window_steps}")
+        lin_every = cfg.lin_every if lin_every is None else lin_every
+        lin_tol = cfg.lin_tol if lin_tol is None else lin_tol
         if lin_every < 1:
             raise ConfigError(f"lin_every must be >= 1, got {lin_every}")
-        self.lin_every = int(lin_every)
-        self.rho_every = max(1, int(rho_every))
+        if not lin_tol >= 0:
+            raise ConfigError(f"lin_tol must be >= 0, got {lin_tol}")
+        self.lin_every, self.lin_tol = int(lin_every), float(lin_tol)
+        self.rho_every = max(1, int(cfg.rho_every if rho_every is None else rho_every))
         self.plant, self.source, self.cfg, self.nsub = plant, source, cfg, int(nsub)
         self.window_steps = window_steps
         self.dt = source.dt
@@ -200,33 +210,25 @@ class GainWindow:
             self._c1 = e
 
     def _linearize(self, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
-        """MuJoCo's (A_k, B_k) at each row; a row equal to the one before it (a hover) re-uses its linearization.
+        """MuJoCo's (A_k, B_k) at each row: at the knots (every ``lin_every``-th row and the last), the cubic between.
 
-        The linearization is a function of the row's state and feed-forward alone, so the re-use is exact.
+        A knot whose row repeats the last linearized one within ``lin_tol`` re-uses its linearization: the
+        linearization is a function of the row's state and feed-forward alone, so with ``lin_tol = 0`` (a hover's
+        repeated rows) the re-use is exact.
         """
         st, u = ref.state, ref.u
-        if self.lin_every > 1 and len(st) > 2:
-            return self._linearize_sparse(st, u)
-        new = np.ones(len(st), dtype=bool)
-        new[1:] = np.any(st[1:] != st[:-1], axis=1) | np.any(u[1:] != u[:-1], axis=1)
-        if new.all():
-            return self._lin.along(st, u, self.nsub, self._progress)
-        idx = np.flatnonzero(new)
-        A1, B1 = self._lin.along(st[idx], u[idx], self.nsub, self._progress)
-        src = np.cumsum(new) - 1  # each row's distinct row
-        return A1[src], B1[src]
-
-    def _linearize_sparse(self, st: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(A_k, B_k) at every ``lin_every``-th row and the last, linear in between (the rows' order)."""
-        n, m = len(st), self.lin_every
-        idx = np.unique(np.r_[np.arange(0, n, m), n - 1])
-        A1, B1 = self._lin.along(st[idx], u[idx], self.nsub, self._progress)
-        seg = np.searchsorted(idx, np.arange(n), side="right") - 1  # the linearized row at or before each row
-        seg = np.minimum(seg, len(idx) - 2)
-        lo, hi = idx[seg], idx[seg + 1]
-        s = ((np.arange(n) - lo) / (hi - lo))[:, None, None]
-        A = A1[seg] + s * (A1[seg + 1] - A1[seg])
-        B = B1[seg] + s * (B1[seg + 1] - B1[seg])
+        n = len(st)
+        knots = np.unique(np.r_[np.arange(0, n, self.lin_every), n - 1])
+        src = _repeats(np.concatenate([st[knots], u[knots]], axis=1), self.lin_tol)  # each knot's linearized knot
+        new = np.flatnonzero(src == np.arange(len(knots)))
+        A1, B1 = self._lin.along(st[knots[new]], u[knots[new]], self.nsub, self._progress)
+        slot = np.cumsum(src == np.arange(len(knots))) - 1  # position of each knot's source among the new ones
+        KA, KB = A1[slot[src]], B1[slot[src]]
+        if len(knots) == n:
+            return KA, KB
+        A = np.empty((n, *KA.shape[1:]))
+        B = np.empty((n, *KB.shape[1:]))
+        interpolate_knots(knots, KA, KB, A, B)
         return A, B
 
     def segment(self, k0: int, k1: int) -> Segment:
@@ -271,15 +273,16 @@ class GainWindow:
     def _gains(self, k0: int, e: int) -> np.ndarray:
         """Gains over the cached steps ``k0 .. e-1`` (the cache starts at ``k0``), terminal cost at ``e - 1``."""
         i0, i1 = k0 - self._c0, e - self._c0
-        Az, Bz = self._augment(self._A[i0:i1], self._B[i0:i1])
+        A, B = self._A[i0:i1], self._B[i0:i1]
         Q, R = self.Q, self.R
         if self.cfg.terminal == "dare":
-            key = (Az[-1].tobytes(), Bz[-1].tobytes())
+            Ae, Be = self._augment(A[-1], B[-1])
+            key = (Ae.tobytes(), Be.tobytes())
             try:
                 # The same terminal point as the last window's (a hover, a plan's end): its cost-to-go, exactly.
                 QT = self._dare_last[1] if self._dare_last is not None and self._dare_last[0] == key else None
                 if QT is None:
-                    QT = dare_gain(Az[-1], Bz[-1], Q, R)[1]
+                    QT = dare_gain(Ae, Be, Q, R)[1]
                     self._dare_last = (key, QT)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 t_end = (e - 1) * self.dt
@@ -288,16 +291,38 @@ class GainWindow:
                 ) from None
         else:
             QT = Q.copy()
-        m = len(Az)
+        m = len(A)
         if self.cfg.riccati == Riccati.DISCRETE:
-            L = np.empty((m, Bz.shape[2], Bz.shape[1]))
-            riccati_backward(np.ascontiguousarray(Az), np.ascontiguousarray(Bz), Q, R, QT, L, np.empty((1, *Q.shape)),
-                             False)  # fmt: skip
+            # The augmented recursion without forming the augmented pairs (compiled, releases the GIL).
+            L = np.empty((m, B.shape[2], Q.shape[0]))
+            if riccati_augmented(A, B, self.dt, 3 if self.cfg.integral else 0, Q, R, QT, L) < 0:
+                raise ConfigError("the Riccati recursion met an input weight that is not positive definite")
             return L
+        Az, Bz = self._augment(A, B)
         nz = Az.shape[1]
         grid = self.dt * np.arange(m + 1)
         L, _ = riccati_ode((Az - np.eye(nz)) / self.dt, Bz / self.dt, Q / self.dt, R / self.dt, QT, grid)
         return L
+
+
+def _repeats(rows: np.ndarray, tol: float) -> np.ndarray:
+    """Each row's source: the last row not re-used when the row is within ``tol`` of it (each component), else itself.
+
+    ``tol = 0``: exact repeats only (a run of equal rows goes back to its first).
+    """
+    src = np.empty(len(rows), dtype=np.int64)
+    if tol == 0.0:  # exact repeats: a run of equal rows goes back to its first
+        new = np.ones(len(rows), dtype=bool)
+        new[1:] = np.any(rows[1:] != rows[:-1], axis=1)
+        first = np.flatnonzero(new)
+        return first[np.cumsum(new) - 1]
+    last = 0
+    for i in range(len(rows)):
+        if i and np.abs(rows[i] - rows[last]).max() <= tol:
+            src[i] = last
+        else:
+            src[i] = last = i
+    return src
 
 
 def _rows(ref: Reference, i0: int, i1: int) -> Reference:

@@ -13,7 +13,8 @@ recursion is not the cost-to-go of eq. 3.) The seed's continuous Riccati differe
 ``-P' = A'P + PA - P B R^-1 B' P + Q`` (its Sec. II.B.2) is available too, integrated backward with
 ``scipy.integrate.solve_ivp``, and the infinite-horizon DARE is the terminal cost and the long-horizon check.
 
-With integral action the pairs are first augmented with the position integral (:func:`augment_integral`).
+With integral action the pairs are first augmented with the position integral (:func:`augment_integral`);
+:func:`riccati_augmented` is the same recursion on the augmented pairs without forming them (the gain window's).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = [
     "augment_integral",
     "riccati_recursion",
     "riccati_backward",
+    "riccati_augmented",
     "riccati_ode",
     "dare_gain",
     "dare_doubling",
@@ -120,6 +122,134 @@ def riccati_backward(
             P[k] = K
     if not keep_all:
         P[0] = K
+
+
+@njit(nogil=True)  # releases the GIL: the gain window's recursion, on its worker thread
+def riccati_augmented(
+    A: np.ndarray, B: np.ndarray, dt: float, ni: int, Q: np.ndarray, R: np.ndarray, QT: np.ndarray, L: np.ndarray,
+) -> int:  # fmt: skip
+    """Seed eqs. 13-15 on the pairs augmented with ``ni`` integral states, without forming them; 0 or -1.
+
+    The augmented pairs are ``Az = [[A_k, 0], [dt E, I]]``, ``Bz = [B_k; 0]`` with ``E`` the first ``ni``
+    tangent coordinates (:func:`augment_integral`; ``ni = 0``: the plain pairs). Their zero and identity
+    blocks are used as such, exactly: ``M = K Az``, ``G = S^-1 Bz' M`` with ``S = R + Bz' K Bz``,
+    ``K <- Q + Az' M - (Bz' M)' G`` (symmetric, so its upper triangle is computed and mirrored), about half the
+    products of :func:`riccati_backward` and no allocation per step. ``S`` is factored by Cholesky.
+
+    Parameters
+    ----------
+    A, B : numpy.ndarray
+        (N, nx, nx), (N, nx, m) tangent pairs.
+    dt : float
+        Control step [s] (the integral's ``xi+ = xi + dt dp``).
+    ni : int
+        Integral states (3 with integral action, else 0).
+    Q, R, QT : numpy.ndarray
+        Stage and terminal weights of the augmented state (nz = nx + ni).
+    L : numpy.ndarray
+        (N, m, nz) output gains, ``du_k = L_k z_k``.
+
+    Returns
+    -------
+    int
+        0, or -1 when ``S`` is not positive definite at some step (R not positive definite).
+    """
+    N, nx, m = B.shape
+    nz = nx + ni
+    K = QT.copy()
+    KB = np.empty((nx, m))
+    M = np.empty((nz, nz))
+    BtM = np.empty((m, nz))
+    S = np.empty((m, m))
+    C = np.empty((m, m))
+    G = np.empty((m, nz))
+    for k in range(N - 1, -1, -1):
+        Ak = A[k]
+        Bk = B[k]
+        # M = K Az: the columns of the tangent block see A_k and the integral's dt E; the integral's are K's own
+        for i in range(nz):
+            for j in range(nx):
+                M[i, j] = 0.0
+            for p in range(nx):
+                kip = K[i, p]
+                for j in range(nx):
+                    M[i, j] += kip * Ak[p, j]
+            for q in range(ni):
+                M[i, q] += dt * K[i, nx + q]
+                M[i, nx + q] = K[i, nx + q]
+        # K Bz (its first nx rows suffice for S) and S = R + Bz' K Bz, Bz' M
+        for i in range(nx):
+            for j in range(m):
+                s = 0.0
+                for p in range(nx):
+                    s += K[i, p] * Bk[p, j]
+                KB[i, j] = s
+        for i in range(m):
+            for j in range(nz):
+                BtM[i, j] = 0.0
+            for p in range(nx):
+                bpi = Bk[p, i]
+                for j in range(nz):
+                    BtM[i, j] += bpi * M[p, j]
+            for j in range(m):
+                s = R[i, j]
+                for p in range(nx):
+                    s += Bk[p, i] * KB[p, j]
+                S[i, j] = s
+        if not _cholesky_solve(S, BtM, C, G):
+            return -1
+        for i in range(m):
+            for j in range(nz):
+                L[k, i, j] = -G[i, j]
+        # K = Q + Az' M - BtM' G, upper triangle then mirrored
+        for i in range(nz):
+            for j in range(i, nz):
+                if i < nx:
+                    s = 0.0
+                    for p in range(nx):
+                        s += Ak[p, i] * M[p, j]
+                    if i < ni:
+                        s += dt * M[nx + i, j]
+                else:
+                    s = M[i, j]
+                for p in range(m):
+                    s -= BtM[p, i] * G[p, j]
+                s += Q[i, j]
+                K[i, j] = s
+                K[j, i] = s
+    return 0
+
+
+@njit(nogil=True)
+def _cholesky_solve(S: np.ndarray, Y: np.ndarray, C: np.ndarray, X: np.ndarray) -> bool:
+    """``X = S^-1 Y`` for a symmetric positive definite ``S`` (m, m) by Cholesky ``S = C C'``; False if it is not."""
+    m = S.shape[0]
+    n = Y.shape[1]
+    for j in range(m):
+        s = S[j, j]
+        for p in range(j):
+            s -= C[j, p] * C[j, p]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        C[j, j] = d
+        for i in range(j + 1, m):
+            t = S[i, j]
+            for p in range(j):
+                t -= C[i, p] * C[j, p]
+            C[i, j] = t / d
+    for c in range(n):
+        for i in range(m):
+            t = Y[i, c]
+            for p in range(i):
+                t -= C[i, p] * X[p, c]
+            X[i, c] = t / C[i, i]
+        for i in range(m - 1, -1, -1):
+            t = X[i, c]
+            for p in range(i + 1, m):
+                t -= C[p, i] * X[p, c]
+            X[i, c] = t / C[i, i]
+    return True
 
 
 def riccati_ode(

@@ -54,6 +54,13 @@ def _sensor_site(m: mujoco.MjModel, adr: int) -> int:
     return int(m.sensor_objid[m.sensor_adr.tolist().index(adr)])
 
 
+def _force_scale(m: mujoco.MjModel) -> np.ndarray:
+    """(nu,) 1 / each actuator's force range (``|gain| x`` its control range; 1 where that is not finite or 0)."""
+    span = np.abs(m.actuator_gainprm[:, 0]) * (m.actuator_ctrlrange[:, 1] - m.actuator_ctrlrange[:, 0])
+    ok = (m.actuator_ctrllimited != 0) & np.isfinite(span) & (span > 0)
+    return np.where(ok, 1.0 / np.where(ok, span, 1.0), 1.0)
+
+
 def _site_rot(m: mujoco.MjModel, site: int) -> np.ndarray:
     """(3, 3) rotation of a site's frame in its body's (``site_quat``)."""
     R = np.zeros(9)
@@ -171,6 +178,7 @@ class EKF:
         # large on the damped velocity and yaw-rate states).
         self.lin = Linearizer(plant)
         self.every = cfg.jacobian_every
+        self.jac_tol = cfg.jacobian_tol
         self._out = np.zeros(3)
         self.gate_prob = cfg.nis_gate
         self._init_measurements(sensors, noise)
@@ -345,7 +353,7 @@ class EKF:
             adapt_cap=min(self.gate_imu, 1e3),  # one IMU NIS counts at most the gate (no gate: 1e3)
             drift_keep=self._drift_cfg[0], drift_nis=self._drift_cfg[1], drift_rate=self._drift_cfg[2],
             drift_on=self._drift_cfg[3],
-            bias_k=self._bias_cfg[0], bias_h=self._bias_cfg[1], fbar_keep=self._bias_cfg[2],
+            bias_k=self._bias_cfg[0], bias_h=self._bias_cfg[1], fbar_keep=self._bias_cfg[2], jac_tol=self.jac_tol,
         )  # fmt: skip
         H_full = np.zeros((nx, ne))
         H_full[:, :nx] = np.eye(nx)
@@ -363,7 +371,7 @@ class EKF:
             h_pred=np.zeros(nsd), dx=np.zeros(ne), stats=np.zeros(len(stages.EkfStat)),
             imu_mocap=self._imu_mocap_model(), last_mp=np.full(3, np.nan), last_mq=np.full(4, np.nan),
             R_full=np.zeros((nx, nx)) if imu else self.R_full, H_full=H_full, nu_full=np.zeros(nx),
-            cnt=np.zeros(6, dtype=np.int64),
+            cnt=np.zeros(stages.N_CNT, dtype=np.int64),
             # the delayed-fusion history
             hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)), hH=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)),
             himu=np.zeros((nh, 6)), hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh),
@@ -371,6 +379,8 @@ class EKF:
             # the process noise and its adaptive levels
             Q=self.Q, q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift, work=np.zeros(ne),
             adapt=stages.adapt_initial(), ip=ip, fp=fp,
+            # the Jacobian's re-use test (stages.jacobian_distance)
+            lin_x=np.zeros(p.ns), lin_f=np.zeros(m.nu), act_force=d.actuator_force, f_scale=_force_scale(m),
         )  # fmt: skip
 
     # ------------------------------------------------------------------ state of the filter
@@ -383,6 +393,11 @@ class EKF:
     def h_pred(self) -> np.ndarray:
         """(nsensordata,) the sensor outputs predicted at the prior."""
         return self.pack.h_pred
+
+    @property
+    def jacobian_refreshes(self) -> int:
+        """Finite-difference Jacobians taken so far (one per step with ``ekf.jacobian_tol = 0``)."""
+        return int(self.pack.cnt[stages.CNT_REFRESHES])
 
     @property
     def rejected_total(self) -> int:

@@ -17,11 +17,16 @@ from quadmj.plant.compiled import MjView
 from quadmj.plant.linearize import FdModel
 
 __all__ = ["EkfI", "EkfF", "EkfStat", "EkfAdapt", "ImuMocapModel", "EkfPack", "adapt_initial", "CNT_K", "CNT_REJ_IMU",
-           "CNT_REJ_MOCAP", "CNT_GATE_RESETS", "CNT_STALE", "CNT_REJECTED"]  # fmt: skip
+           "CNT_REJ_MOCAP", "CNT_GATE_RESETS", "CNT_STALE", "CNT_REJECTED", "CNT_LIN_K", "CNT_REFRESHES",
+           "CNT_POS_DEP", "N_CNT"]  # fmt: skip
 
 
-# EkfPack.cnt entries
-CNT_K, CNT_REJ_IMU, CNT_REJ_MOCAP, CNT_GATE_RESETS, CNT_STALE, CNT_REJECTED = range(6)
+# EkfPack.cnt entries: the step count, rejection and reset counters, and the Jacobian's re-use state (the step of
+# its last refresh, the refreshes so far, 1 while the last one showed position-dependent forces such as contacts)
+CNT_K, CNT_REJ_IMU, CNT_REJ_MOCAP, CNT_GATE_RESETS, CNT_STALE, CNT_REJECTED, CNT_LIN_K, CNT_REFRESHES, CNT_POS_DEP = (
+    range(9)
+)
+N_CNT = 9
 
 
 class EkfI(IntEnum):
@@ -63,6 +68,7 @@ class EkfF(IntEnum):
     FBAR_KEEP = 11  # fading-memory factor, per IMU step, of the force's slow mean (exp(-dt / ekf.bias_test_tau))
     MASS = 12  # the vehicle's mass [kg] (a force's specific force)
     MOCAP_DT = 13  # the motion capture's sample period [s]
+    JAC_TOL = 14  # re-use the Jacobian while the prior moved less than this from its point (ekf.jacobian_tol; 0: off)
 
 
 class EkfStat(IntEnum):
@@ -188,6 +194,10 @@ class EkfPack(NamedTuple):
     q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
     q_drift: np.ndarray  # (n_par,) ... at the full drift level (the force's only)
     work: np.ndarray  # (ne,) a work vector of adapt.bias_test
+    lin_x: np.ndarray  # (ns,) the prior the Jacobian was last taken at
+    lin_f: np.ndarray  # (nu,) ... and its actuator forces (MuJoCo's actuator_force, the actuators' units)
+    act_force: np.ndarray  # (nu,) view of the filter's actuator_force (current after each forward pass)
+    f_scale: np.ndarray  # (nu,) 1 / each actuator's force range (what one unit of the re-use distance is)
     adapt: np.ndarray  # (len(EkfAdapt),) by EkfAdapt
     ip: np.ndarray  # (len(EkfI),) int64, by EkfI
     fp: np.ndarray  # (len(EkfF),) float64, by EkfF

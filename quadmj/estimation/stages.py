@@ -32,10 +32,14 @@ from quadmj.estimation.kalman import cov_predict_aug, imu_mocap_update, kalman_u
 from quadmj.estimation.pack import (
     CNT_GATE_RESETS,
     CNT_K,
+    CNT_LIN_K,
+    CNT_POS_DEP,
+    CNT_REFRESHES,
     CNT_REJ_IMU,
     CNT_REJ_MOCAP,
     CNT_REJECTED,
     CNT_STALE,
+    N_CNT,
     EkfAdapt,
     EkfF,
     EkfI,
@@ -61,6 +65,11 @@ __all__ = [
     "EkfPack",
     "disturbance_jacobians",
     "ekf_linearize",
+    "jacobian_distance",
+    "CNT_REFRESHES",
+    "CNT_LIN_K",
+    "CNT_POS_DEP",
+    "N_CNT",
     "ekf_update",
     "ekf_prior_sensors",
     "ekf_predict",
@@ -127,21 +136,108 @@ def disturbance_jacobians(e: EkfPack) -> None:
 
 
 @njit
-def ekf_linearize(e: EkfPack) -> None:
-    """Refresh ``A`` (and the sensor Jacobian ``H_sens``) at the prior held in the estimator's MjData.
+def jacobian_distance(e: EkfPack) -> float:
+    """How far the prior moved from the point the Jacobian was last taken at, in the re-use test's units.
 
-    Every ``jacobian_every`` updates. ``A`` of one control step (``nsub`` physics steps, the disturbance
+    The largest of: the attitude change [rad], the body-rate and velocity changes over 10 rad/s and 10 m/s
+    (Euclidean), every other joint's position [rad or m] and velocity (over 10) change, and each actuator's force
+    change over its force range. ``A`` depends on the state through the thrust's direction and size (attitude,
+    actuator forces: the velocity rows' attitude columns are ``-R [F_B]x / m``, of size ``g``, so a change
+    ``dtheta`` moves them by ``g dtheta``), the rates (the gyroscopic and attitude-kinematics blocks, entries of
+    size ``|omega|``: a change ``domega`` over the filter's ~0.1 s memory moves the attitude by ``0.1 domega``)
+    and the velocity (the fluid forces' damping); it does not depend on the position in free flight. One unit of
+    distance therefore moves ``A``'s entries by about that fraction of their size.
+    """
+    ip = e.ip
+    nq, nv = ip[EkfI.NQ], ip[EkfI.NV]
+    qa, va = ip[EkfI.QPOS_ADR], ip[EkfI.DOF_ADR]
+    x, x0 = e.x, e.lin_x
+    dot = 0.0
+    for i in range(4):
+        dot += x[qa + 3 + i] * x0[qa + 3 + i]
+    worst = 2.0 * np.arccos(min(1.0, abs(dot)))
+    sw = 0.0
+    sv = 0.0
+    for i in range(3):
+        dv = x[nq + va + i] - x0[nq + va + i]
+        dw = x[nq + va + 3 + i] - x0[nq + va + 3 + i]
+        sv += dv * dv
+        sw += dw * dw
+    worst = max(worst, 0.1 * np.sqrt(sw), 0.1 * np.sqrt(sv))
+    for i in range(nq):  # other joints (the free joint's 7 coordinates are above)
+        if i < qa or i >= qa + 7:
+            worst = max(worst, abs(x[i] - x0[i]))
+    for i in range(nv):
+        if i < va or i >= va + 6:
+            worst = max(worst, 0.1 * abs(x[nq + i] - x0[nq + i]))
+    for i in range(e.act_force.shape[0]):
+        worst = max(worst, abs(e.act_force[i] - e.lin_f[i]) * e.f_scale[i])
+    return worst
+
+
+@njit
+def _jacobian_due(e: EkfPack, k: int) -> bool:
+    """Refresh the Jacobian at step ``k``? Every ``jacobian_every`` steps, and sooner when the prior moved.
+
+    With ``ekf.jacobian_tol`` = 0 the schedule is the fixed one. Above 0, also when :func:`jacobian_distance` exceeds
+    the tolerance, and at every step while the last Jacobian showed a force that depends on the position (a
+    contact: its velocity rows' position columns are not zero, as they are in free flight; :func:`_position_dependent`).
+    """
+    ip = e.ip
+    cnt = e.cnt
+    if k == 0 or k - cnt[CNT_LIN_K] >= ip[EkfI.JACOBIAN_EVERY]:
+        return True
+    tol = e.fp[EkfF.JAC_TOL]
+    if tol <= 0.0:
+        return False
+    if cnt[CNT_POS_DEP] != 0:
+        return True
+    return jacobian_distance(e) > tol
+
+
+@njit
+def _position_dependent(e: EkfPack) -> bool:
+    """Whether ``A_fd``'s velocity rows have a position column (a contact, a position-dependent field).
+
+    In free flight these entries are zero (to the bit for a single body; rounding of the subtree's centre of mass,
+    ~1e-10, for vehicles of several bodies); a contact makes them ``h k / m`` for its stiffness ``k``, of order 1.
+    Above 1e-6 counts.
+    """
+    ip = e.ip
+    nv, va = ip[EkfI.NV], ip[EkfI.DOF_ADR]
+    A = e.A_fd
+    for r in range(nv, A.shape[0]):
+        for c in range(va, va + 3):
+            if abs(A[r, c]) > 1e-6:
+                return True
+    return False
+
+
+@njit
+def ekf_linearize(e: EkfPack) -> None:
+    """Refresh ``A`` (and the sensor Jacobian ``H_sens``) at the prior held in the estimator's MjData, when due.
+
+    When :func:`_jacobian_due`. ``A`` of one control step (``nsub`` physics steps, the disturbance
     held) is ``[[A1^nsub, sum_i A1^i G1], [0, I]]`` with ``A1`` from :func:`fd_linearize` and ``G1`` the
-    disturbance's effect (:func:`disturbance_jacobians`).
+    disturbance's effect (:func:`disturbance_jacobians`). The finite differences leave MuJoCo's derived fields at
+    their last perturbed evaluation; the accelerometer site's rotation, which the update reads
+    (:func:`bias_test`), is put back to the prior's.
     """
     ip = e.ip
     k = e.cnt[CNT_K]
-    if k % ip[EkfI.JACOBIAN_EVERY] == 0:
+    if _jacobian_due(e, k):
         nd = ip[EkfI.N_WRENCH]
         nx = e.A_fd.shape[0]
         if nd > 0:
             disturbance_jacobians(e)  # before the FD call: it leaves the derived fields perturbed
+        e.lin_x[:] = e.x
+        e.lin_f[:] = e.act_force
+        sxm = e.site_xmat.copy()
         fd_linearize(e.mj, e.fd, e.A_fd, e.A_fd, e.H_fd, False, ip[EkfI.NEED_SENSORS] != 0)
+        e.site_xmat[:] = sxm
+        e.cnt[CNT_LIN_K] = k
+        e.cnt[CNT_REFRESHES] += 1
+        e.cnt[CNT_POS_DEP] = 1 if _position_dependent(e) else 0
         if ip[EkfI.NEED_SENSORS] != 0:
             e.H_sens[:, :nx] = e.H_fd
         nsub = ip[EkfI.NSUB]

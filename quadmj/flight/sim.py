@@ -577,6 +577,7 @@ class Flight:
             metrics["error"] = error
         metrics["nees_dof"] = self.plant.nx
         metrics["gate_resets"] = ekf.gate_resets
+        metrics["jacobian_refresh_frac"] = ekf.jacobian_refreshes / max(self.n_rows, 1)
         metrics["wrench_adapt_s"] = ekf.wrench_adapt_steps * setup.source.dt
         metrics["wrench_drift_s"] = ekf.wrench_drift_steps * setup.source.dt
         metrics["bias_alarms"] = ekf.bias_alarms

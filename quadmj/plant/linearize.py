@@ -27,7 +27,10 @@ from quadmj.plant import Plant, _skew, mixer_deficiency, mjc
 from quadmj.plant.compiled import MjView, apply_drag, drag_force_jacobian, mj_view, set_state
 from quadmj.plant.mjc import timers_off
 
-__all__ = ["continuous", "Linearizer", "FdModel", "fd_linearize", "controllability_report", "check_controllable"]
+__all__ = [
+    "continuous", "Linearizer", "FdModel", "fd_linearize", "interpolate_knots", "controllability_report",
+    "check_controllable",
+]  # fmt: skip
 
 
 class FdModel(NamedTuple):
@@ -314,3 +317,45 @@ def linearize_points(
                 Ai = Ai @ A1
             A[k] = Ai
             B[k] = acc
+
+
+@njit(nogil=True)  # releases the GIL: the gain window's worker thread
+def interpolate_knots(knots: np.ndarray, KA: np.ndarray, KB: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
+    """``(A_k, B_k)`` at every row ``0 .. len(A)-1`` from linearizations at the rows ``knots``: the cubic between.
+
+    ``knots`` are sorted, the first 0, the last ``len(A) - 1``; each row between gets the cubic through its four
+    nearest knots (Lagrange; the three or two there are on a short grid).
+
+    A knot's row is its linearization exactly. The cubic's error is of the fourth order in the knots' spacing
+    where ``(A, B)`` is smooth along the reference (the gain window states the gains' measured difference).
+    """
+    nk = len(knots)
+    npts = min(4, nk)
+    j = 0
+    w = np.empty(4)
+    for k in range(len(A)):
+        while j < nk - 2 and knots[j + 1] <= k:
+            j += 1
+        if k == knots[j] or k == knots[nk - 1]:
+            i = j if k == knots[j] else nk - 1
+            A[k] = KA[i]
+            B[k] = KB[i]
+            continue
+        j0 = min(max(j - (npts // 2 - 1), 0), nk - npts)
+        for a in range(npts):
+            wa = 1.0
+            for b in range(npts):
+                if b != a:
+                    wa *= (k - knots[j0 + b]) / (knots[j0 + a] - knots[j0 + b])
+            w[a] = wa
+        for r in range(A.shape[1]):
+            for c in range(A.shape[2]):
+                v = 0.0
+                for a in range(npts):
+                    v += w[a] * KA[j0 + a, r, c]
+                A[k, r, c] = v
+            for c in range(B.shape[2]):
+                v = 0.0
+                for a in range(npts):
+                    v += w[a] * KB[j0 + a, r, c]
+                B[k, r, c] = v

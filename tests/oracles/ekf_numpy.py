@@ -215,8 +215,36 @@ def _held(ekf: EKF) -> np.ndarray:
     return np.array(ekf.d.xfrc_applied[ekf.plant.body_id])
 
 
+def _jacobian_distance_reference(ekf: EKF) -> float:
+    """:func:`quadmj.estimation.stages.jacobian_distance` in NumPy: attitude angle [rad], body-rate and velocity
+    changes over 10, other joints, each actuator's force change over its range."""
+    e, ip = ekf.pack, ekf.pack.ip
+    nq = int(ip[stages.EkfI.NQ])
+    qa, va = int(ip[stages.EkfI.QPOS_ADR]), int(ip[stages.EkfI.DOF_ADR])
+    x, x0 = np.asarray(ekf.x), e.lin_x
+    dot = abs(float(x[qa + 3 : qa + 7] @ x0[qa + 3 : qa + 7]))
+    parts = [2.0 * np.arccos(min(1.0, dot)), 0.1 * np.linalg.norm(x[nq + va : nq + va + 3] - x0[nq + va : nq + va + 3]),
+             0.1 * np.linalg.norm(x[nq + va + 3 : nq + va + 6] - x0[nq + va + 3 : nq + va + 6])]  # fmt: skip
+    other_q = np.r_[0:qa, qa + 7 : nq]
+    other_v = nq + np.r_[0:va, va + 6 : int(ip[stages.EkfI.NV])]
+    parts += list(np.abs(x[other_q] - x0[other_q])) + list(0.1 * np.abs(x[other_v] - x0[other_v]))
+    parts += list(np.abs(np.asarray(ekf.d.actuator_force) - e.lin_f) * e.f_scale)
+    return float(max(parts))
+
+
+def _jacobian_due_reference(ekf: EKF, k: int) -> bool:
+    """The re-use rule (:func:`quadmj.estimation.stages.jacobian_distance`): the fixed schedule's refresh, or a
+    prior farther than ``ekf.jacobian_tol`` from the last Jacobian's point, or a contact at the last one."""
+    cnt, ip, tol = ekf.pack.cnt, ekf.pack.ip, float(ekf.pack.fp[stages.EkfF.JAC_TOL])
+    if k == 0 or k - cnt[stages.CNT_LIN_K] >= ip[stages.EkfI.JACOBIAN_EVERY]:
+        return True
+    if tol <= 0.0:
+        return False
+    return bool(cnt[stages.CNT_POS_DEP]) or _jacobian_distance_reference(ekf) > tol
+
+
 def linearize_reference(ekf: EKF, u: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The prior's predicted sensors ``h`` and, every ``jacobian_every`` updates, ``A`` and ``C`` (the oracle's).
+    """The prior's predicted sensors ``h`` and, when the re-use rule says (``_jacobian_due_reference``), ``A``, ``C``.
 
     ``A`` is written into the filter's (the Jacobian its next prediction, compiled or the oracle's, uses) and the
     linearization counter advances as the filter's does. ``u``: the command the Jacobian is taken at (the last
@@ -227,9 +255,16 @@ def linearize_reference(ekf: EKF, u: np.ndarray | None = None) -> tuple[np.ndarr
     cnt, ip = ekf.pack.cnt, ekf.pack.ip
     held = _held(ekf)
     u = np.array(ekf.d.ctrl) if u is None else u
-    if cnt[stages.CNT_K] % ip[stages.EkfI.JACOBIAN_EVERY] == 0:
+    k = int(cnt[stages.CNT_K])
+    if _jacobian_due_reference(ekf, k):
+        ekf.pack.lin_x[:] = ekf.x
+        ekf.pack.lin_f[:] = ekf.d.actuator_force
         om.linearize(ekf.x, u, ekf.dist, held, ekf.suite == SensorSuite.IMU_MOCAP)
         ekf.pack.A[:] = om.A
+        cnt[stages.CNT_LIN_K] = k
+        cnt[stages.CNT_REFRESHES] += 1
+        nv, va, nx = ekf.plant.model.nv, int(ip[stages.EkfI.DOF_ADR]), ekf.plant.nx
+        cnt[stages.CNT_POS_DEP] = int(np.abs(om.A[nv:nx, va : va + 3]).max() > 1e-6)
     cnt[stages.CNT_K] += 1
     return om.sensors(ekf.x, ekf.dist, held), om.C
 

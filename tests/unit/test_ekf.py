@@ -282,8 +282,8 @@ def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> Non
     x0 = plant.add(plant.hover_state([0, 0, 1.0]), np.r_[np.zeros(6), 0.5, np.zeros(plant.nx - 7)])
     # The wrench's adaptive level is off: it is decided from the IMU's NIS against the prior of the moment, which a
     # late sample changes (the on-time filter would raise it at other steps); the oracle test below covers it.
-    opts = {"nis_gate": 1.0, "jacobian_every": 1 if aero else 1_000_000, "sigma0": 1e-5, "wrench_adapt_force": 0.0,
-            "wrench_adapt_torque": 0.0}  # fmt: skip
+    opts = {"nis_gate": 1.0, "jacobian_every": 1 if aero else 1_000_000, "jacobian_tol": 0.0, "sigma0": 1e-5,
+            "wrench_adapt_force": 0.0, "wrench_adapt_torque": 0.0}  # fmt: skip
     late_cfg = SensorConfig(mocap_latency=latency * dt)
 
     def meas(k: int, s: int | None) -> Measurement:  # IMU of step k, the sample taken at s (None: no sample)
@@ -398,10 +398,9 @@ def _phantom_run(os4: Plant, late: bool) -> tuple[EKF, EKF, list]:
         np.testing.assert_array_equal(a.pack.adapt[counts], b.pack.adapt[counts])
         cusum = EkfAdapt.CUSUM
         np.testing.assert_allclose(a.pack.adapt[cusum], b.pack.adapt[cusum], rtol=1e-9, atol=1e-12)
-        # On time the filter's bias test reads the accelerometer site's rotation after its mjd_transitionFD call has
-        # left it perturbed (by 8.7e-7), the oracle at the prior: the alarm's jump differs by that much (measured
-        # 9.5e-7 of P, 8.2e-7 N in the force by step 80); late, the test runs before that call (measured 2e-11).
-        tol_P, tol_d = (1e-7, 1e-9) if late else (2e-6, 2e-6)
+        # The bias test reads the accelerometer site's rotation at the prior, on time (the FD call's perturbed
+        # evaluation is undone after it) and late (the test runs before that call): measured 2e-11.
+        tol_P, tol_d = 1e-7, 1e-9
         assert np.abs(a.P - b.P).max() <= tol_P * np.abs(b.P).max(), k
         np.testing.assert_allclose(a.dist, b.dist, atol=tol_d, err_msg=str(k))
         log.append((a.bias_alarms, a.dist.copy()))

@@ -7,15 +7,17 @@ Oracles: the NumPy recursion (``tests/oracles/riccati_numpy.py``), the whole-fli
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from quadmj.config import LQRConfig, ReferenceConfig, ReferenceKind, YawPolicy, load_scenario
 from quadmj.control.gain_window import GainWindow, SegmentFeed, segment_bounds
-from quadmj.control.riccati import riccati_recursion
+from quadmj.control.riccati import augment_integral, riccati_augmented, riccati_recursion
 from quadmj.errors import InfeasibleReference
 from quadmj.plant import Plant
+from quadmj.plant.linearize import interpolate_knots
 from quadmj.reference import FlatOutputs, ReferenceSource, build_reference, flat_outputs
 from tests.oracles.riccati_numpy import riccati_recursion as riccati_numpy
 
@@ -126,7 +128,10 @@ def test_replace_flies_the_new_reference_from_its_step_on(os4: Plant) -> None:
     np.testing.assert_array_equal(s1.ref.state[200:, z], 1.5)
     assert np.array_equal(s0.ref.state[:, z], np.full(500, 1.0))
     fresh = GainWindow(os4, new, lqr, 1, 200).segment(1000, 1400)
-    np.testing.assert_array_equal(win.segment(1000, 1400).L, fresh.L)  # past the splice: the new reference's gains
+    # past the splice: the new reference's gains (to rounding: the two caches' knots sit on different rows, and the
+    # cubic between knots sums four weights whose total is 1 to rounding)
+    got = win.segment(1000, 1400).L
+    assert np.abs(got - fresh.L).max() <= 1e-10 * np.abs(fresh.L).max()
 
 
 def test_the_threaded_feed_gives_the_same_segments(os4: Plant) -> None:
@@ -261,3 +266,56 @@ def test_a_ramped_helix_flies() -> None:
     assert np.abs(setup.first.ref.state[0, nq + 3 : nq + 6]).max() < 1e-3  # rates from the smoothed attitude
     res = fly(setup)
     assert res.status == "ok" and res.metrics["pos_rmse_m"] < 0.005
+
+
+@pytest.mark.parametrize("ni", [0, 3])
+def test_the_augmented_recursion_is_the_recursion_on_the_formed_pairs(ni: int) -> None:
+    """:func:`riccati_augmented` (structure used, never formed) gives the gains of the recursion on
+    :func:`augment_integral`'s pairs to rounding; an input weight that is not positive definite is refused."""
+    rng = np.random.default_rng(7)
+    N, nx, m, dt = 60, 10, 3, 0.01
+    A = np.eye(nx) + 0.05 * rng.standard_normal((N, nx, nx))
+    B = 0.1 * rng.standard_normal((N, nx, m))
+    nz = nx + ni
+    Q, R = np.diag(rng.uniform(0.5, 2, nz)), np.diag(rng.uniform(0.5, 2, m))
+    QT = 3 * np.eye(nz)
+    Az, Bz = augment_integral(A, B, dt) if ni else (A, B)
+    L0, _ = riccati_recursion(np.ascontiguousarray(Az), np.ascontiguousarray(Bz), Q, R, QT)
+    L = np.empty((N, m, nz))
+    assert riccati_augmented(A, B, dt, ni, Q, R, QT, L) == 0
+    np.testing.assert_allclose(L, L0, rtol=1e-10, atol=1e-12 * np.abs(L0).max())
+    assert riccati_augmented(A, B, dt, ni, Q, -R, QT, L) == -1
+
+
+def test_knot_interpolation_is_exact_at_knots_and_for_cubics() -> None:
+    """The cubic through four knots: a knot's row is its linearization, and entries cubic in the row number are
+    reproduced everywhere (uneven knots, the short last interval included)."""
+    n = 103
+    knots = np.r_[np.arange(0, n, 25), n - 1]
+    k = np.arange(n, dtype=float)
+    cubic = 0.3 + 0.01 * k - 2e-4 * k**2 + 1e-6 * k**3
+    full_A = cubic[:, None, None] * np.ones((n, 2, 2))
+    full_B = -cubic[:, None, None] * np.ones((n, 2, 1))
+    A, B = np.empty_like(full_A), np.empty_like(full_B)
+    interpolate_knots(knots, full_A[knots], full_B[knots], A, B)
+    np.testing.assert_array_equal(A[knots], full_A[knots])
+    np.testing.assert_allclose(A, full_A, rtol=1e-12)
+    np.testing.assert_allclose(B, full_B, rtol=1e-12)
+
+
+@pytest.mark.parametrize("scenario, bound", [("helix-a", 5e-6), ("helix-b", 2e-5)])
+def test_knot_linearization_moves_the_gains_within_the_stated_bound(os4: Plant, scenario: str, bound: float) -> None:
+    """The default window (MuJoCo linearized every ``lqr.lin_every`` = 25 rows, the cubic between) against every
+    row linearized: the gains' relative difference stays within the bound docs/guide/lqg.md states (measured 1.8e-6
+    on helix A, 9.1e-6 on helix B), and it is not zero (the knots are in use)."""
+    cfg = load_scenario(scenario, overrides=["run.duration=6"])
+    src = ReferenceSource(os4, flat_outputs(cfg.reference), 6.0, DT, cfg.reference.tilt_max_deg)
+    assert cfg.lqr.lin_every == 25
+    coarse = GainWindow(os4, src, cfg.lqr, 1, 500)
+    exact = GainWindow(os4, src, replace(cfg.lqr, lin_every=1), 1, 500)
+    bounds = segment_bounds(src.n, 1000)
+    Lc = np.concatenate([coarse.segment(a, b).L for a, b in bounds])
+    Le = np.concatenate([exact.segment(a, b).L for a, b in bounds])
+    rel = np.linalg.norm(Lc - Le, axis=(1, 2)) / np.linalg.norm(Le, axis=(1, 2))
+    assert 0 < rel.max() < bound
+

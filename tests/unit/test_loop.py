@@ -143,11 +143,15 @@ def test_compiled_loop_reproduces_the_python_loop(case: str, monkeypatch) -> Non
     through two doors (bindings / C API); 1e-12 leaves room only for nothing to be different. The Python loop
     flies the whole flight as one segment; the compiled one flies it segment by segment.
     """
+    over = []
     if case in SEGMENTED:
         case, seg_s = SEGMENTED[case]
         monkeypatch.setattr(flight_setup, "SEGMENT_S", seg_s)
         monkeypatch.setattr(flight_setup, "FIRST_SEGMENT_S", seg_s / 2)
-    cfg = load_scenario("helix-a", overrides=CASES[case])
+        # Every reference row linearized: the window's knots (lqr.lin_every) sit where each batch of rows starts,
+        # so segments of another length move the gains by ~1e-6 (tests/unit/test_gain_window.py bounds that).
+        over = ["lqr.lin_every=1"]
+    cfg = load_scenario("helix-a", overrides=[*CASES[case], *over])
     plant = Plant.from_path(cfg.run.model, aero=cfg.run.aero)
     setup = prepare(plant, cfg)
     ref_log = _python_loop(setup)
