@@ -21,6 +21,13 @@ range: a rotor commanded near zero says nothing), every other asked rotor reads 
 most :data:`SATURATED_MAX` of the window's commands sit at a limit (a diverging flight, where every column is
 garbage and the commands saturate, is not a rotor loss).
 
+One low window is enough when the EKF's gate rejected the measurements in at least :data:`LOCKED_OUT` of its
+rows: the filter's model is then as wrong as the monitor says (a second, independent witness), and the estimate
+coasts on the healthy model while the vehicle tumbles, so a second window's wait costs the most. Measured on the
+x250 losing rotor 0 in hover: the gyro is gated out from 4 ms after the loss to the gate timeout (0.1 s), a
+verdict after one window (0.048 s instead of 0.098 s) cuts the relaxed hover's peak deviation from 1.11 m to
+0.39 m. No fault of the reliability campaign gates the IMU out while one rotor reads lost.
+
 With the full-state suite (the seed's: no IMU) the measured wrench comes from the measured state instead: the
 body rates and the central difference of the world velocity.
 
@@ -40,12 +47,13 @@ from quadmj.plant import Plant
 from quadmj.plant.compiled import quat_to_mat
 
 __all__ = ["RotorMonitor", "RotorLoss", "MonitorModel", "MonitorWork", "drop_map", "collective", "hover_margin",
-           "monitor_window", "normal_equations", "LOST_BELOW", "CONFIRM", "WINDOW_S"]  # fmt: skip
+           "monitor_window", "normal_equations", "LOST_BELOW", "CONFIRM", "LOCKED_OUT", "WINDOW_S"]  # fmt: skip
 
 WINDOW_S = 0.05  # a check's window of control steps [s]
 STRIDE_S = 0.01  # central-difference half-width for the angular acceleration [s]
 LOST_BELOW = 0.3  # effectiveness below which a rotor is taken for lost
 CONFIRM = 2  # consecutive windows
+LOCKED_OUT = 0.8  # ... or one, when the EKF's gate rejected measurements in this fraction of its rows
 ASKED_MIN = 0.1  # a rotor says something only when asked for this fraction of its thrust range
 EXPLAINED_MIN = 0.8  # the lost rotor's hypothesis explains at least this fraction of the wrench deficit
 FLYABLE_MARGIN = 0.05  # hover without the rotor must leave every other actuator this fraction of its range
@@ -178,11 +186,14 @@ class RotorMonitor:
         self.margins = np.array([hover_margin(plant, int(col)) for col in self.rotor_cols])
         self._flyable = [bool(m >= FLYABLE_MARGIN) for m in self.margins]
 
-    def check(self, t: np.ndarray, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> RotorLoss | None:
+    def check(self, t: np.ndarray, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray,
+              rejected: np.ndarray | None = None) -> RotorLoss | None:  # fmt: skip
         """Check one window of rows; the loss the first time one is confirmed, else None.
 
         Rows: times ``t`` (n,) [s], estimates ``est`` (n, ns), commands ``ctrl`` (n, nu), measurements ``meas``
-        (n, m). One compiled call (:func:`monitor_window`).
+        (n, m), and (optional) the EKF's rejected measurement groups per row ``rejected`` (n,): a low window
+        whose rows the filter mostly rejected confirms at once (module docstring). One compiled call
+        (:func:`monitor_window`).
         """
         if self.lost is not None:
             return None
@@ -201,7 +212,8 @@ class RotorMonitor:
         best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
         hit = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
         self._low[:] = 0 if not hit else np.where(np.arange(len(s)) == best, self._low + 1, 0)
-        if self._low[best] < CONFIRM:
+        locked = rejected is not None and len(rejected) > 0 and float(np.mean(rejected > 0)) >= LOCKED_OUT
+        if self._low[best] < (1 if locked else CONFIRM):
             return None
         self.lost = RotorLoss(best, p.rotors[best].name, float(t[-1]), float(s[best]), self._flyable[best],
                               float(self.margins[best]))  # fmt: skip

@@ -233,8 +233,8 @@ class _RotorWatch:
         self.relaxed: dict = {}  # the relaxed phase's metrics (quadmj.flight.relaxed_landing)
 
     def chunk(self, chunk: int) -> int:
-        """Stretch length with the monitor: two of its windows at most (a loss is found within 0.15 s)."""
-        return chunk if self.monitor is None else min(chunk, 2 * self.monitor.window)
+        """Stretch length with the monitor: one of its windows at most (a verdict acts at the window's end)."""
+        return chunk if self.monitor is None else min(chunk, self.monitor.window)
 
     def remap_segment(self, seg: Segment) -> Segment:
         """A new segment re-allocated for a rotor lost earlier (unchanged without one)."""
@@ -252,7 +252,7 @@ class _RotorWatch:
         f, lg, mon = self.flight, self.flight.lg, self.monitor
         while m_done - self.j >= mon.window:
             j0, j1 = self.j, self.j + mon.window
-            loss = mon.check(f.seg.ref.t[j0:j1], lg.est[j0:j1], lg.ctrl[j0:j1], lg.meas[j0:j1])
+            loss = mon.check(f.seg.ref.t[j0:j1], lg.est[j0:j1], lg.ctrl[j0:j1], lg.meas[j0:j1], lg.rejected[j0:j1])
             self.j = j1
             if loss is not None:
                 self._lost(loss, m_done)
