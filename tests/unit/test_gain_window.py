@@ -319,3 +319,19 @@ def test_knot_linearization_moves_the_gains_within_the_stated_bound(os4: Plant, 
     rel = np.linalg.norm(Lc - Le, axis=(1, 2)) / np.linalg.norm(Le, axis=(1, 2))
     assert 0 < rel.max() < bound
 
+
+@pytest.mark.parametrize("model", ["os4", "x250", "cf2"])
+def test_the_reference_inverse_without_collisions_is_the_full_models(model: str) -> None:
+    """The reference's fixed point runs MuJoCo's inverse dynamics on a copy of the model without collision detection
+    and sensors: along a contact-free helix its rows are the full model's to the bit."""
+    import mujoco
+
+    plant = Plant.from_path(model)
+    cfg = ReferenceConfig(kind=ReferenceKind.HELIX, radius=1.0, period=5.0, climb_rate=0.1, height=1.0)
+    fast = ReferenceSource(plant, flat_outputs(cfg), 2.0, DT)
+    full = ReferenceSource(plant, flat_outputs(cfg), 2.0, DT)
+    full._inv_model, full._inv_data = plant.model, mujoco.MjData(plant.model)
+    assert fast._inv_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    a, b = fast.window(0, fast.n), full.window(0, full.n)
+    np.testing.assert_array_equal(a.state, b.state)
+    np.testing.assert_array_equal(a.u, b.u)
