@@ -464,13 +464,15 @@ class ReferenceSource:
         T, residual = self._actuator_forces(Rm, F, tau_o, rows)
 
         # Commands: invert the exact discrete lag T_{k+1} = T_k e^{-dt/tau} + u_k (1 - e^{-dt/tau}) of the
-        # actuators that have one; an actuator without dynamics is commanded what it must give. (Step k's
-        # command is the inversion between grid samples k-1 and k, as the whole-grid computation has it.)
+        # actuators that have one; an actuator without dynamics is commanded what it must give. The loop holds
+        # step k's command from t_k to t_{k+1} (the truth advances after the control), so u_k is the command
+        # that takes T(t_k) to T(t_{k+1}): the inversion between grid samples k and k+1. The grid reaches the
+        # sample k1 of the last row's end (it pads the flight by two samples, a window by its halo).
         tau = plant.motor_tau
         with np.errstate(divide="ignore"):
             decay = np.where(tau > 0, np.exp(-dt / np.where(tau > 0, tau, 1.0)), 0.0)
         U = (T[1:] - T[:-1] * decay) / (1 - decay)
-        U = U[k0 - a - 1 : k1 - a - 1]
+        U = U[k0 - a : k1 - a]
         T = T[rows]
         U[:, tau <= 0] = T[:, tau <= 0]
 
