@@ -181,7 +181,11 @@ def _jacobian_due(e: EkfPack, k: int) -> bool:
 
     With ``ekf.jacobian_tol`` = 0 the schedule is the fixed one. Above 0, also when :func:`jacobian_distance` exceeds
     the tolerance, and at every step while the last Jacobian showed a force that depends on the position (a
-    contact: its velocity rows' position columns are not zero, as they are in free flight; :func:`_position_dependent`).
+    contact: its velocity rows' position columns are not zero, as they are in free flight; :func:`_position_dependent`)
+    or while the IMU's innovations say the model misses something (the wrench's fast adaptive level is above 0,
+    :func:`~quadmj.estimation.adapt.adapt_wrench_noise`: a rotor weakening, a gust): the state then moves in ways
+    the last Jacobian did not see (measured: a rotor at 80 % mid helix B peaked at 33.5 mm instead of 20.3 mm on
+    one seed of 50 with the distance test alone).
     """
     ip = e.ip
     cnt = e.cnt
@@ -190,7 +194,7 @@ def _jacobian_due(e: EkfPack, k: int) -> bool:
     tol = e.fp[EkfF.JAC_TOL]
     if tol <= 0.0:
         return False
-    if cnt[CNT_POS_DEP] != 0:
+    if cnt[CNT_POS_DEP] != 0 or e.adapt[EkfAdapt.FAST_LEVEL] > 0.0:
         return True
     return jacobian_distance(e) > tol
 

@@ -234,13 +234,16 @@ def _jacobian_distance_reference(ekf: EKF) -> float:
 
 def _jacobian_due_reference(ekf: EKF, k: int) -> bool:
     """The re-use rule (:func:`quadmj.estimation.stages.jacobian_distance`): the fixed schedule's refresh, or a
-    prior farther than ``ekf.jacobian_tol`` from the last Jacobian's point, or a contact at the last one."""
+    prior farther than ``ekf.jacobian_tol`` from the last Jacobian's point, a contact at the last one, or the wrench's
+    fast adaptive level above 0."""
     cnt, ip, tol = ekf.pack.cnt, ekf.pack.ip, float(ekf.pack.fp[stages.EkfF.JAC_TOL])
     if k == 0 or k - cnt[stages.CNT_LIN_K] >= ip[stages.EkfI.JACOBIAN_EVERY]:
         return True
     if tol <= 0.0:
         return False
-    return bool(cnt[stages.CNT_POS_DEP]) or _jacobian_distance_reference(ekf) > tol
+    if cnt[stages.CNT_POS_DEP] or ekf.pack.adapt[stages.EkfAdapt.FAST_LEVEL] > 0.0:  # a contact; a maneuver
+        return True
+    return _jacobian_distance_reference(ekf) > tol
 
 
 def linearize_reference(ekf: EKF, u: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
