@@ -29,6 +29,7 @@ _ROOT = Path(__file__).resolve().parent
 
 # Every module of quadmj with compiled code, relative to the package (the group that shares one stamp).
 COMPILED: tuple[str, ...] = (
+    "dense.py",
     "plant/mjc.py",
     "plant/compiled.py",
     "plant/linearize.py",

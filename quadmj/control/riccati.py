@@ -23,6 +23,7 @@ import numpy as np
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
+from quadmj.dense import chol_solve_rows, cholesky
 from quadmj.errors import ConfigError
 from quadmj.jitcache import njit
 
@@ -196,8 +197,10 @@ def riccati_augmented(
                 for p in range(nx):
                     s += Bk[p, i] * KB[p, j]
                 S[i, j] = s
-        if not _cholesky_solve(S, BtM, C, G):
+        if not cholesky(S, C):
             return -1
+        G[:] = BtM
+        chol_solve_rows(C, G)
         for i in range(m):
             for j in range(nz):
                 L[k, i, j] = -G[i, j]
@@ -218,38 +221,6 @@ def riccati_augmented(
                 K[i, j] = s
                 K[j, i] = s
     return 0
-
-
-@njit(nogil=True)
-def _cholesky_solve(S: np.ndarray, Y: np.ndarray, C: np.ndarray, X: np.ndarray) -> bool:
-    """``X = S^-1 Y`` for a symmetric positive definite ``S`` (m, m) by Cholesky ``S = C C'``; False if it is not."""
-    m = S.shape[0]
-    n = Y.shape[1]
-    for j in range(m):
-        s = S[j, j]
-        for p in range(j):
-            s -= C[j, p] * C[j, p]
-        if not s > 0.0:
-            return False
-        d = np.sqrt(s)
-        C[j, j] = d
-        for i in range(j + 1, m):
-            t = S[i, j]
-            for p in range(j):
-                t -= C[i, p] * C[j, p]
-            C[i, j] = t / d
-    for c in range(n):
-        for i in range(m):
-            t = Y[i, c]
-            for p in range(i):
-                t -= C[i, p] * X[p, c]
-            X[i, c] = t / C[i, i]
-        for i in range(m - 1, -1, -1):
-            t = X[i, c]
-            for p in range(i + 1, m):
-                t -= C[p, i] * X[p, c]
-            X[i, c] = t / C[i, i]
-    return True
 
 
 def riccati_ode(
