@@ -216,7 +216,7 @@ class EKFConfig:
     # A Jacobian is taken sooner when the prior has moved more than jacobian_tol from where the last one was taken
     # (attitude [rad], body rates and velocity over 10 rad/s and 10 m/s, each actuator's force over its range:
     # quadmj.estimation.stages.jacobian_distance) or while a contact acts; 0: the fixed schedule of jacobian_every
-    jacobian_tol: float = num(0.01, ge=0, le=1)
+    jacobian_tol: float = num(0.003, ge=0, le=1)
     # The default filter carries both the external wrench and the IMU biases (README, "One filter for forces and
     # sensor errors"): a force moves the vehicle, a bias does not, and the motion capture tells them apart.
     disturbance: bool = True  # estimate an external force (world) and torque (body): 6 more states
