@@ -11,6 +11,8 @@ Two rules keep a run's write-up whole, whatever the instant of the signal:
 - **One signal ends a run.** Once one has been raised, later ones (a second ``kill``, systemd's repeat) are
   noted and not raised: the flight's ``except`` clause has begun writing the run up, and a second
   exception there would leave ``meta.json`` ``running``.
+- **A signal is not lost in a callback from C.** One that lands in numba's LLVM object-cache hook (a ctypes
+  callback, whose exceptions are printed and dropped) is sent again 10 ms later, when the callback is over.
 - **A deferred block is not entered by a signal.** :func:`deferred` holds a signal that arrives inside it
   (an atomic file's write and rename, the recording) until the block ends, then raises it: no stray
   ``.tmp`` file, no half-written ``flight.rrd``.
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import signal
 import threading
 from collections.abc import Callable, Iterator
@@ -31,6 +34,8 @@ from collections.abc import Callable, Iterator
 from quadmj.errors import Terminated
 
 __all__ = ["TERMINATING", "install", "handled", "handling", "deferred", "received", "exception_for", "reset"]
+
+RESEND_S = 0.01  # a signal that landed in a foreign callback is sent again this much later [s]
 
 # The signals that end a run with status "terminated" (SIGINT ends it with "interrupted").
 TERMINATING: tuple[int, ...] = (signal.SIGTERM, signal.SIGHUP)
@@ -55,7 +60,16 @@ def exception_for(signum: int) -> KeyboardInterrupt:
     return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
 
 
-def _handler(signum: int, frame) -> None:  # noqa: ARG001 - signal.signal's signature
+def _in_foreign_callback(frame) -> bool:
+    """Whether ``frame`` is a Python callback that C code called and whose exceptions it swallows.
+
+    numba's LLVM object-cache hook (llvmlite's ``_raw_object_cache_notify``, run through ctypes while the compiled
+    loop's functions are loaded or compiled): an exception raised there is printed as "Exception ignored" and lost.
+    """
+    return frame is not None and str(frame.f_globals.get("__name__", "")).startswith("llvmlite")
+
+
+def _handler(signum: int, frame) -> None:
     st = _STATE
     if st.received is None:
         st.received = signum
@@ -64,6 +78,10 @@ def _handler(signum: int, frame) -> None:  # noqa: ARG001 - signal.signal's sign
     if st.depth > 0:
         if st.pending is None:
             st.pending = signum
+        return
+    if _in_foreign_callback(frame):
+        # Raised here it would be swallowed and the run would fly on: the signal again once the callback is over.
+        threading.Timer(RESEND_S, os.kill, (os.getpid(), signum)).start()
         return
     st.raised = True
     raise exception_for(signum)

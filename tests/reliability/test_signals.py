@@ -146,6 +146,22 @@ def test_a_deferred_block_is_not_entered_by_a_signal(sig) -> None:
     assert isinstance(exc.value, Terminated) == (sig != signal.SIGINT)
 
 
+def test_a_signal_in_a_callback_from_c_is_sent_again_after_it() -> None:
+    """A signal landing in numba's LLVM object-cache hook (llvmlite's code, called from C through ctypes, which
+    prints and drops an exception raised there: the flight would fly on) is not raised there but sent again, and
+    ends the run once the callback is over."""
+    steps = []
+    fake_callback = {"__name__": "llvmlite.binding.executionengine", "os": os, "time": time, "signal": signal,
+                     "steps": steps}  # fmt: skip
+    exec("def notify():\n    os.kill(os.getpid(), signal.SIGTERM)\n    time.sleep(0.005)\n    steps.append('over')",
+         fake_callback)  # fmt: skip
+    with signals.handled(), pytest.raises(Terminated):
+        fake_callback["notify"]()
+        steps.append("returned")
+        time.sleep(5)  # the signal again, 10 ms later
+    assert steps == ["over", "returned"]
+
+
 def test_one_signal_ends_a_run_a_second_does_not_tear_its_write_up() -> None:
     """After the first signal's exception, a second signal is noted, not raised (the write-up runs to its end)."""
     steps = []
