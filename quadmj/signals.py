@@ -11,8 +11,9 @@ Two rules keep a run's write-up whole, whatever the instant of the signal:
 - **One signal ends a run.** Once one has been raised, later ones (a second ``kill``, systemd's repeat) are
   noted and not raised: the flight's ``except`` clause has begun writing the run up, and a second
   exception there would leave ``meta.json`` ``running``.
-- **A signal is not lost in a callback from C.** One that lands in numba's LLVM object-cache hook (a ctypes
-  callback, whose exceptions are printed and dropped) is sent again 10 ms later, when the callback is over.
+- **A signal is not lost in a callback.** One that lands where an exception would be printed and dropped
+  (numba's LLVM object-cache hook, a ctypes callback; the import system's module-lock weakref callback; a
+  finalizer) is sent again 10 ms later, when the callback is over.
 - **A deferred block is not entered by a signal.** :func:`deferred` holds a signal that arrives inside it
   (an atomic file's write and rename, the recording) until the block ends, then raises it: no stray
   ``.tmp`` file, no half-written ``flight.rrd``.
@@ -61,12 +62,16 @@ def exception_for(signum: int) -> KeyboardInterrupt:
 
 
 def _in_foreign_callback(frame) -> bool:
-    """Whether ``frame`` is a Python callback that C code called and whose exceptions it swallows.
+    """Whether ``frame`` is a callback whose exceptions its caller prints as "Exception ignored" and drops.
 
     numba's LLVM object-cache hook (llvmlite's ``_raw_object_cache_notify``, run through ctypes while the compiled
-    loop's functions are loaded or compiled): an exception raised there is printed as "Exception ignored" and lost.
+    loop's functions are loaded or compiled), the import system's module-lock weakref callback (``cb`` in
+    ``importlib._bootstrap``) and finalizers (``__del__``).
     """
-    return frame is not None and str(frame.f_globals.get("__name__", "")).startswith("llvmlite")
+    if frame is None:
+        return False
+    mod, name = str(frame.f_globals.get("__name__", "")), frame.f_code.co_name
+    return mod.startswith("llvmlite") or (mod == "importlib._bootstrap" and name == "cb") or name == "__del__"
 
 
 def _handler(signum: int, frame) -> None:

@@ -146,17 +146,18 @@ def test_a_deferred_block_is_not_entered_by_a_signal(sig) -> None:
     assert isinstance(exc.value, Terminated) == (sig != signal.SIGINT)
 
 
-def test_a_signal_in_a_callback_from_c_is_sent_again_after_it() -> None:
-    """A signal landing in numba's LLVM object-cache hook (llvmlite's code, called from C through ctypes, which
-    prints and drops an exception raised there: the flight would fly on) is not raised there but sent again, and
-    ends the run once the callback is over."""
+@pytest.mark.parametrize("module, name", [("llvmlite.binding.executionengine", "_raw_object_cache_notify"),
+                                          ("importlib._bootstrap", "cb"), ("some.module", "__del__")])  # fmt: skip
+def test_a_signal_in_a_callback_that_drops_exceptions_is_sent_again_after_it(module: str, name: str) -> None:
+    """A signal landing where an exception would be printed and dropped (numba's LLVM object-cache hook, called from
+    C through ctypes; the import system's module-lock weakref callback; a finalizer: the flight would fly on) is not
+    raised there but sent again, and ends the run once the callback is over."""
     steps = []
-    fake_callback = {"__name__": "llvmlite.binding.executionengine", "os": os, "time": time, "signal": signal,
-                     "steps": steps}  # fmt: skip
-    exec("def notify():\n    os.kill(os.getpid(), signal.SIGTERM)\n    time.sleep(0.005)\n    steps.append('over')",
+    fake_callback = {"__name__": module, "os": os, "time": time, "signal": signal, "steps": steps}
+    exec(f"def {name}():\n    os.kill(os.getpid(), signal.SIGTERM)\n    time.sleep(0.005)\n    steps.append('over')",
          fake_callback)  # fmt: skip
     with signals.handled(), pytest.raises(Terminated):
-        fake_callback["notify"]()
+        fake_callback[name]()
         steps.append("returned")
         time.sleep(5)  # the signal again, 10 ms later
     assert steps == ["over", "returned"]
