@@ -39,7 +39,7 @@ run: $(STAMP)
 
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check quadmj viz tests
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist worksteal
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:cacheprovider
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -d site
 
 bench: $(STAMP)
