@@ -222,7 +222,9 @@ def test_a_sweep_ended_by_sigterm_keeps_its_rows_and_writes_its_results(tmp_path
     import pyarrow.parquet as pq
 
     out = tmp_path / "sweep"
-    p = subprocess.Popen([sys.executable, "-m", "quadmj", "sweep", "hover", "--seeds", "0..40", "--duration", "1",
+    # Enough flights that the sweep is still running when its first rows are on disk (41 one-second hovers end in
+    # about 2 s inline on this host: before the signal could come).
+    p = subprocess.Popen([sys.executable, "-m", "quadmj", "sweep", "hover", "--seeds", "0..400", "--duration", "1",
                           "--quiet", "--out", str(out), *scheduler], env=ENV, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 400
@@ -240,5 +242,5 @@ def test_a_sweep_ended_by_sigterm_keeps_its_rows_and_writes_its_results(tmp_path
     summary = json.loads((out / "summary.json").read_text())
     assert meta["status"] == "terminated" and summary["interrupted"] is True
     rows = pq.read_table(out / "results.parquet").num_rows
-    assert rows == summary["done"] and 0 < rows < 41
+    assert rows == summary["done"] and 0 < rows < 401
     assert not (out / "rows").exists()  # every batch is in results.parquet
