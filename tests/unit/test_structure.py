@@ -106,7 +106,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
      ("quadmj.api", "quadmj.bench", "quadmj.campaign", "quadmj.export", "quadmj.viz")),
     ("the flight", ("quadmj.flight",)),
     ("the roles", ("quadmj.control", "quadmj.estimation", "quadmj.guidance", "quadmj.sensors", "quadmj.faults",
-                   "quadmj.faultspec", "quadmj.reference")),
+                   "quadmj.faultspec", "quadmj.reference", "quadmj.reference_contact")),
     ("the plant", ("quadmj.plant",)),
 )  # every other module (runlog, config, errors, budget, metrics, telemetry, ...) lies below them all
 # Edges that cross a layer upward on purpose, each with its reason.
