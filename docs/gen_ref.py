@@ -3,8 +3,9 @@
 Pages written (each begins with a line saying it is generated):
 
 - ``reference/config.md``: every config key with its type, range, default and unit, from the scenario
-  dataclasses of :mod:`quadmj.config` (ranges declared with :mod:`quadmj.config_schema`'s ``num``/``text``;
-  descriptions from the comments beside each field), and the shipped scenarios;
+  dataclasses of :mod:`quadmj.config` (each section's defined in :mod:`quadmj.config_sections`; ranges declared
+  with :mod:`quadmj.config_schema`'s ``num``/``text``; descriptions from the comments beside each field), and the
+  shipped scenarios;
 - ``reference/cli.md``: every command and option, from :func:`quadmj.cli.build_parser`;
 - ``reference/faults.md``: the fault language, from :mod:`quadmj.faultspec` (each term's config entries and
   their units from the config schema);

@@ -1,8 +1,8 @@
 """How a config entry declares its type and range, and is checked: the schema language of :mod:`quadmj.config`.
 
-Every numeric entry of the scenario dataclasses is a :func:`num` field (its :class:`Range` in the field's metadata),
-every string a :func:`text` field; :func:`check_entry` refuses a value outside its declaration in one line naming
-the key, the value and the range.
+Every numeric entry of the scenario dataclasses (:mod:`quadmj.config_sections`) is a :func:`num` field (its
+:class:`Range` in the field's metadata), every string a :func:`text` field; :func:`check_entry` refuses a value
+outside its declaration in one line naming the key, the value and the range.
 """
 
 from __future__ import annotations

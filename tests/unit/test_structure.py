@@ -108,11 +108,11 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("the roles", ("quadmj.control", "quadmj.estimation", "quadmj.guidance", "quadmj.sensors", "quadmj.faults",
                    "quadmj.faultspec", "quadmj.reference", "quadmj.reference_contact")),
     ("the plant", ("quadmj.plant",)),
-)  # every other module (runlog, config, errors, budget, metrics, telemetry, ...) lies below them all
+)  # every other module (runlog, config + config_sections, errors, budget, metrics, telemetry, ...) lies below them all
 # Edges that cross a layer upward on purpose, each with its reason.
 ALLOWED_UP = {
     # the [guidance] section's keep-out zones are checked with the obstacle language's one parser
-    ("quadmj.config", "quadmj.guidance.obstacles"),
+    ("quadmj.config_sections", "quadmj.guidance.obstacles"),
 }
 
 
@@ -150,6 +150,10 @@ def test_the_layer_check_sees_an_upward_import(tmp_path, monkeypatch) -> None:
     got = _imports("quadmj.flight.sim", fake, set(mods))
     assert "quadmj.cli.options" in got and layer_of("quadmj.cli.options")[0] < layer_of("quadmj.flight.sim")[0]
     assert layer_of("quadmj.plant.linearize")[1] == "the plant" and layer_of("quadmj.runlog")[1] == "infrastructure"
+    # the split modules sit in their parents' layers: the relaxed hover's equilibrium a role, the config's sections
+    # below everything (they may not import the roles, bar the one edge in ALLOWED_UP)
+    assert layer_of("quadmj.control.relaxed_equilibrium")[1] == "the roles"
+    assert layer_of("quadmj.config_sections")[1] == "infrastructure"
 
 
 # The one set-up: only these modules turn a config into a flight (prepare, FlightSetup, a flight's plant).
