@@ -335,3 +335,6 @@ class GuidanceConfig:
     # the plans of a flight keep this much farther from each keep-out than its radius [m] (room for the tracking
     # error: the zone itself is what the vehicle must not enter, min_clearance_m)
     keepout_margin: float = num(0.05, ge=0, unit="m")
+    # with keep-outs, SCvx re-plans this often [Hz] (at most replan_hz: every round(replan_hz / scvx_hz)-th re-plan);
+    # the fast convex re-plans between are flown only when they clear every zone, else the plan in force is kept
+    scvx_hz: float = num(5.0, gt=0, unit="Hz")

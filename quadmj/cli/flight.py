@@ -135,9 +135,13 @@ def summary_table(m, fault: FaultSpec | None = None) -> str:
 
 def replan_line(m: dict) -> str:
     """One line on a re-planned flight's re-plans: count, outcomes and times."""
+    zones = ""
+    if m.get("replan_scvx"):
+        zones = f", {m['replan_scvx']} by SCvx, {m['replan_kept']} kept (a keep-out in the way)"
     return (
         f"  re-plans {m['replans']} at {m['replan_hz']:g} Hz (latency {1000 * m['replan_latency_s']:.0f} ms): "
-        f"{m['replan_free_tf']} free-t_f, {m['replan_holds']} held, {m['replan_fallback_clarabel']} by Clarabel; "
+        f"{m['replan_free_tf']} free-t_f, {m['replan_holds']} held, "
+        f"{m['replan_fallback_clarabel']} by Clarabel{zones}; "
         f"{m['replan_ms_median'] or 0:.2f} ms median, {m['replan_ms_max'] or 0:.2f} ms max (solve "
         f"{m['replan_solve_ms_median'] or 0:.2f} ms median); deadline {m['goal_deadline_s']:.2f} s; "
         f"loop waited {m['replan_wait_s']:.3f} s"

@@ -27,6 +27,15 @@ plan flight (``quadmj fly convex --replan HZ``, ``guidance.replan_hz``) re-plans
    ``guidance.replan_lin_every``-th row and interpolated (:class:`~quadmj.control.gain_window.GainWindow`). The README
    ("Re-planning in flight") gives what each choice costs in gains and in tracking.
 
+6. **Around keep-outs, SCvx at a lower rate.** With keep-out zones, re-plans are SCvx
+   (:mod:`quadmj.guidance.scvx`) at ``guidance.scvx_hz`` (every ``round(replan_hz / scvx_hz)``-th re-plan, and
+   the first after the zones or the goal change), warm-started from the plan in force and stopped at its first
+   feasible iterate (a real-time iteration: every plan flown clears the zones, the optimum is approached across
+   re-plans). The re-plans between are the fast convex re-plan above, flown only when its whole path
+   (:func:`~quadmj.guidance.scvx.min_clearance`) clears every zone by ``guidance.keepout_margin``; otherwise the
+   plan in force is kept (status ``keep``), and so it is, without a solve, until the next SCvx re-plan. A fast
+   re-plan costs about a millisecond, an SCvx one about six (docs: results, "Guidance").
+
 Between re-plans the loop flies the rows it was given; the plan in force is continued in the backward
 direction by its first interval's cubic, so the rows near a take-over see one smooth plan.
 
@@ -60,7 +69,9 @@ __all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate
 EARLIEST_MAX_FACTOR = 4.0  # the free-final-time fallback looks up to this many times the time left
 MIN_NODES = 6  # the fewest knots of a re-plan (the thrust-change rows need a few)
 SCVX_REPLAN_NODES = 30  # knots of an SCvx re-plan around keep-outs (fewer as the horizon shrinks)
-SCVX_NODE_STEPS = (30, 24, 18, 12)  # the knot counts SCvx re-plans use above MIN_NODES (each built once)
+# The knot counts SCvx re-plans use (the largest not finer than the first plan's knots; MIN_NODES last): each is
+# built once, before take-off for the config's zones (a build, cvxpy's canonicalization, takes ~30 ms).
+SCVX_NODE_STEPS = (30, 24, 18, 12, 9, MIN_NODES)
 
 
 class ReplanStatus(StrEnum):
@@ -69,6 +80,7 @@ class ReplanStatus(StrEnum):
     REPLAN = "replan"  # re-solved to the goal at its deadline
     FREE_TF = "free_tf"  # the deadline could not be met: re-solved with the best final time (the deadline moved)
     HOLD = "hold"  # no plan found: the current plan is kept
+    KEEP = "keep"  # a fast re-plan between SCvx re-plans crossed a keep-out: the plan in force is kept
     IDLE = "idle"  # past the floor, waiting for a goal change: the rows of the plan in force (not a re-plan)
 
 
@@ -199,6 +211,7 @@ class InFlightGuidance:
         from quadmj.guidance.obstacles import parse_obstacle
 
         self._cfg_obstacles = tuple(parse_obstacle(o) for o in g.obstacles)
+        self.scvx_every = max(1, int(round(g.replan_hz / g.scvx_hz)))  # SCvx at every n-th re-plan around keep-outs
         # The solvers, built once and shared by the flights of a setup (a sweep's seeds).
         self._scvx: dict[tuple, object] = {}
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
@@ -207,6 +220,14 @@ class InFlightGuidance:
         self._replanners = {self.nodes: self.replanner}
         # Re-plans compute their rows on their own source (own MjData: they run on the worker thread).
         self._flat0 = source.flat
+        if self._cfg_obstacles:  # the SCvx subproblems the flight can meet, built now rather than in flight
+            from quadmj.guidance.obstacles import planner_zone
+
+            zones = tuple(planner_zone(o, 0.0, 0.0, g.keepout_margin) for o in self._cfg_obstacles)
+            top = min(SCVX_REPLAN_NODES, max(MIN_NODES, math.floor(self.t_goal0 / self.h0 + 1e-9)))
+            for q in SCVX_NODE_STEPS:
+                if q <= top:
+                    self._scvx_planner(q, zones)
         # The window's tail beyond the flown rows feeds only gains: its limits are not checked, and every row is
         # exact (a right halo shortened by the tail would linearize garbage rows after a moved goal: negative
         # rotor commands at the window's end, no stabilizing terminal cost).
@@ -232,7 +253,10 @@ class InFlightGuidance:
         self.placed_zones: tuple = ()
         self.zone_history: list[tuple[int, tuple]] = []  # (step taken, the zones placed then), in order
         self._pending_zones = None
-        self._zones: tuple = ()  # the planner's zones of the last SCvx job (as seen then, widened by the margin)
+        self._zones: tuple = ()  # the planner's zones of the last job (as seen then, widened by the margin)
+        self._zone_jobs = 0  # re-plans flown around keep-outs (every scvx_every-th is SCvx)
+        self._scvx_due = True  # the next re-plan around keep-outs is SCvx (the zones or the goal changed)
+        self._blocked = False  # a fast re-plan since the last SCvx one met a keep-out
         self.source = source.replaced(self._flat(self.plan0, 0.0), own_data=True, unchecked_tail=self.w_steps)
         self.window = GainWindow(self.plant, self.source, self.cfg.lqr, self.nsub, self.w_steps,
                                  lin_every=self.lin_every, rho_every=self.period)  # fmt: skip
@@ -357,6 +381,7 @@ class InFlightGuidance:
         with self._lock:
             zs, self._pending_zones = self._pending_zones, None
         if zs is not None:
+            self._scvx_due = True
             self.placed_zones = zs
             self.world_obstacles = self._cfg_obstacles + zs
             self.zone_history.append((k, zs))
@@ -399,6 +424,7 @@ class InFlightGuidance:
         self.vf = np.zeros(3)  # hover at the moved goal
         self.t_goal = (k + self.latency) * self.dt + (gd.goal_change_tf if tf is None else float(tf))
         self.goal_changes += 1
+        self._scvx_due = True
         return True
 
     def close(self) -> None:
@@ -469,12 +495,28 @@ class InFlightGuidance:
         rp_n = self._replanner_for(tf_left)
         t1 = time.perf_counter()
         if self.world_obstacles:
-            plan, status, solver, reason, iters, new_goal_t = self._scvx_job(t, t_a, r0, v0, a0, j0, tf_left)
+            from quadmj.guidance.obstacles import planner_zone
+
+            margin = self.cfg.guidance.keepout_margin
+            self._zones = tuple(planner_zone(o, t, t_a, margin) for o in self.world_obstacles)
+            scvx = self._scvx_due or self._zone_jobs % self.scvx_every == 0
+            self._zone_jobs += 1
+            if scvx:
+                plan, status, solver, reason, iters, new_goal_t = self._scvx_job(t_a, r0, v0, a0, j0, tf_left)
+                self._scvx_due = plan is None  # a hold tries SCvx again at the next re-plan
+                self._blocked = False
+            elif self._blocked:  # the last fast re-plan met a keep-out: so would this one, most likely
+                status, solver = ReplanStatus.KEEP, ""
+                reason = "the last fast re-plan met a keep-out: the plan in force is kept until the next SCvx re-plan"
+            else:
+                plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)
+                plan, status, reason = self._clear_or_keep(plan, status, reason)
+                self._blocked = status is ReplanStatus.KEEP
             event["zones"] = [z.to_dict() for z in self._zones]
         else:
             plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)
         solve_ms = (time.perf_counter() - t1) * 1e3
-        event["nodes"] = rp_n.nodes if not self.world_obstacles else (plan.nodes if plan is not None else None)
+        event["nodes"] = plan.nodes if plan is not None else (None if self.world_obstacles else rp_n.nodes)
         k_end = min(self.n, k_apply + self.period)
         t2 = time.perf_counter()
         seg = None
@@ -522,31 +564,38 @@ class InFlightGuidance:
                                f"{type(exc2).__name__}: {exc2}")  # fmt: skip
         return plan, status, solver, reason, iters, new_goal_t
 
-    def _scvx_job(self, t: float, t_a: float, r0, v0, a0, j0, tf_left: float):
-        """SCvx around the keep-outs as seen at flight time ``t``, warm-started from the plan in force.
+    def _clear_or_keep(self, plan: Plan | None, status: ReplanStatus, reason: str):
+        """A fast re-plan around keep-outs: flown when its path clears every zone (``self._zones``), else kept out.
 
-        A moving sphere is predicted at its velocity then. When the deadline cannot be met, at 1.25x and 1.5x the
-        time left (the deadline moves), else a hold. Returns as :meth:`_convex_job`.
+        Returns (plan or None, status, reason).
         """
-        from quadmj.guidance.obstacles import planner_zone
-        from quadmj.guidance.scvx import ScvxPlanner
+        from quadmj.guidance.scvx import min_clearance
 
-        margin = self.cfg.guidance.keepout_margin
-        self._zones = tuple(planner_zone(o, t, t_a, margin) for o in self.world_obstacles)
+        if plan is None:
+            return plan, status, reason
+        clear = min_clearance(plan, self._zones, refine_below=0.0)
+        if np.all(clear >= 0.0):
+            return plan, status, reason
+        j = int(np.argmin(clear))
+        why = (f"the fast re-plan enters the keep-out {self._zones[j]} (widened by the margin) by "
+               f"{-1e3 * float(clear[j]):.1f} mm: the plan in force is kept until the next SCvx re-plan")  # fmt: skip
+        return None, ReplanStatus.KEEP, (reason + "; " if reason else "") + why
+
+    def _scvx_job(self, t_a: float, r0, v0, a0, j0, tf_left: float):
+        """SCvx around the keep-outs of the last job (``self._zones``), warm-started from the plan in force.
+
+        Stopped at the first feasible iterate when warm (a real-time iteration: :meth:`ScvxPlanner.solve`'s
+        ``first_feasible``). A moving sphere is predicted at its velocity. When the deadline cannot be met, at
+        1.25x and 1.5x the time left (the deadline moves), else a hold. Returns as :meth:`_convex_job`.
+        """
         n = int(min(SCVX_REPLAN_NODES, max(MIN_NODES, math.floor(tf_left / self.h0 + 1e-9))))
-        n = max(q for q in SCVX_NODE_STEPS if q <= n) if n >= SCVX_NODE_STEPS[-1] else n  # few distinct builds
-        key = (n, tuple(type(z).__name__ for z in self._zones))  # a subproblem per knot count and zone kinds
-        sc = self._scvx.get(key)
-        if sc is None:
-            sc = self._scvx[key] = ScvxPlanner(self.limits, self._zones, nodes=n, objective=self.plan.objective,
-                                             pin_a0=True)  # fmt: skip
-        sc.obstacles = self._zones  # same zones, where they are seen now (the subproblem's parameters)
+        sc = self._scvx_planner(max(q for q in SCVX_NODE_STEPS if q <= n), self._zones)
         guess = self.plan if self.t_plan + self.plan.tf >= t_a + 1e-9 else None
         reasons = []
         for factor in (1.0, 1.25, 1.5):
             try:
                 plan = sc.solve(r0, self.goal, factor * tf_left, v0, self.vf, explain=False, a0=a0, j0=j0,
-                                guess=guess)  # fmt: skip
+                                guess=guess, first_feasible=True)  # fmt: skip
             except GuidanceError as exc:
                 reasons.append(f"t_f {factor * tf_left:.3g} s: {type(exc).__name__}: {exc}")
                 continue
@@ -554,6 +603,19 @@ class InFlightGuidance:
                 return plan, ReplanStatus.REPLAN, "scvx", "; ".join(reasons), len(sc.history), None
             return plan, ReplanStatus.FREE_TF, "scvx", "; ".join(reasons), len(sc.history), t_a + float(plan.tf)
         return None, ReplanStatus.HOLD, "scvx", "; ".join(reasons), 0, None
+
+    def _scvx_planner(self, n: int, zones: tuple):
+        """The SCvx planner of ``n`` knots for zones of these kinds, built once (its cone program too) and shared."""
+        from quadmj.guidance.scvx import ScvxPlanner
+
+        key = (n, tuple(type(z).__name__ for z in zones))  # a subproblem per knot count and zone kinds
+        sc = self._scvx.get(key)
+        if sc is None:
+            sc = self._scvx[key] = ScvxPlanner(self.limits, zones, nodes=n, objective=self.plan0.objective,
+                                             pin_a0=True)  # fmt: skip
+            sc.sub.resolver  # noqa: B018 -- cvxpy's canonicalization and Clarabel's data map, now (~30 ms)
+        sc.obstacles = zones  # the same kinds, where they are seen now (the subproblem's parameters)
+        return sc
 
     def _idle_job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> Takeover:
         """Past the floor while the goal may still move: the next period's rows along the plan in force."""
@@ -623,6 +685,8 @@ class InFlightGuidance:
             "replans": len(self.events),
             "replan_free_tf": st.count(ReplanStatus.FREE_TF.value),
             "replan_holds": st.count(ReplanStatus.HOLD.value),
+            "replan_kept": st.count(ReplanStatus.KEEP.value),
+            "replan_scvx": sum(1 for e in self.events if e.get("solver") == "scvx"),
             "replan_fallback_clarabel": sum(1 for e in self.events if e.get("solver") == "clarabel"),
             "replan_ms_max": float(job.max()) if len(job) else None,
             "replan_ms_median": float(np.median(job)) if len(job) else None,

@@ -284,7 +284,7 @@ class _Core:
 
 
 def solve_problem(
-    problem: cp.Problem, on_infeasible: Callable[[], str], what: str, careful: bool = False
+    problem: cp.Problem, on_infeasible: Callable[[], str], what: str, careful: bool = False, resolver=None
 ) -> float:
     """Solve with Clarabel; return wall time [ms] or raise a typed error whose message gives the cause.
 
@@ -299,19 +299,26 @@ def solve_problem(
     careful : bool
         Use :data:`CAREFUL_OPTS` at once; otherwise :data:`FAST_OPTS` first and the careful options only
         if the fast pass ends at reduced accuracy.
+    resolver : quadmj.guidance.conic.ClarabelResolver, optional
+        The problem's re-solver (the same cone program without cvxpy's per-solve reductions): used instead of
+        ``problem.solve``.
     """
     t0 = time.perf_counter()
+    status = None
     for opts in (CAREFUL_OPTS,) if careful else (FAST_OPTS, CAREFUL_OPTS):
         try:
-            problem.solve(**opts)
+            if resolver is not None:
+                status = resolver.solve(**opts)
+            else:
+                problem.solve(**opts)
+                status = problem.status
         except cp.error.SolverError as exc:
             if opts is CAREFUL_OPTS:
                 raise GuidanceInaccurate(f"{what}: Clarabel failed ({exc}); likely cause: badly scaled data") from exc
             continue
-        if problem.status in (cp.OPTIMAL, cp.INFEASIBLE, cp.UNBOUNDED):
+        if status in (cp.OPTIMAL, cp.INFEASIBLE, cp.UNBOUNDED):
             break
     ms = (time.perf_counter() - t0) * 1e3
-    status = problem.status
     if status == cp.OPTIMAL:
         return ms
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):

@@ -39,6 +39,7 @@ import cvxpy as cp
 import numpy as np
 
 from quadmj.errors import GuidanceError, GuidanceInaccurate, GuidanceInfeasible
+from quadmj.guidance.conic import ClarabelResolver
 from quadmj.guidance.free_tf import GOLDEN
 from quadmj.guidance.lcvx import (
     Objective,
@@ -60,11 +61,15 @@ __all__ = ["ScvxPlanner", "ScvxStep", "min_clearance", "SAMPLES_PER_INTERVAL"]
 SAMPLES_PER_INTERVAL = 20
 # Clearance shortfall tolerated at the knots and between them [m].
 CLEARANCE_TOL = 1e-6
+# The golden-section refinement stops when its bracket is this short [s] (0.1 µm of path at 1 m/s).
+REFINE_TOL_S = 1e-7
 # A fix-up widens a margin by 1.5x the shortfall plus this floor, so it does not chase micro-metres.
 FIXUP_FLOOR_M = 1e-5
 # Convergence: predicted decrease below this fraction of the (normalized) cost, or a step below this size.
 CONVERGED_RTOL = 1e-4
 CONVERGED_STEP_M = 1e-3
+# A virtual buffer below this [m] is none (the solver's own accuracy).
+NU_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -78,29 +83,63 @@ class ScvxStep:
     cost: float
 
 
-def min_clearance(plan: Plan, obstacles: Sequence[Obstacle], per_interval: int = SAMPLES_PER_INTERVAL) -> np.ndarray:
+def min_clearance(plan: Plan, obstacles: Sequence[Obstacle], per_interval: int = SAMPLES_PER_INTERVAL,
+                  refine_below: float = math.inf) -> np.ndarray:  # fmt: skip
     """Smallest clearance [m] to each obstacle along the exact path (:meth:`Plan.sample`), knots included.
 
-    The path is sampled ``per_interval`` times per knot interval; every local minimum of the samples is
-    then refined by a golden-section search on its two neighbouring sub-intervals, so a dip between
+    The path is sampled ``per_interval`` times per knot interval; every local minimum of the samples that the
+    path could dip below the least sample at (the clearance falls at most at the relative speed between
+    samples) is then refined by a golden-section search on its two neighbouring sub-intervals (one new
+    evaluation per step, all minima at once, until the bracket is below :data:`REFINE_TOL_S`), so a dip between
     samples is measured, not missed.
+
+    ``refine_below`` [m]: refine only where the clearance could fall below it; elsewhere the least sample is
+    returned, which then lies above ``refine_below`` however the path dips (a check ``clearance >= x`` passes the
+    same with ``refine_below = x``, at a fraction of the cost).
     """
     t = np.linspace(0.0, plan.tf, plan.nodes * per_interval + 1)
-    pos = plan.sample(t)[0]
+    pos, vel, acc, _ = plan.sample(t)
+    h = float(t[1] - t[0])
+    # Between samples the clearance falls at most at the speed: |v(t)| <= max|v_i| + max|a_i| h + max|j| h²/2 on
+    # a sample spacing h (the jerk is bounded by the acceleration's change over a knot interval).
+    jerk = float(np.linalg.norm(np.diff(acc, axis=0), axis=1).max()) / h if len(acc) > 1 else 0.0
+    v_bound = float(np.linalg.norm(vel, axis=1).max() + np.linalg.norm(acc, axis=1).max() * h + jerk * h * h / 2)
     out = []
     for o in obstacles:  # a moving sphere is measured where it is at each sample's time
         c = o.clearance(pos, t)
-        i = np.flatnonzero((c[1:-1] <= c[:-2]) & (c[1:-1] <= c[2:])) + 1
-        lo, hi = t[np.maximum(i - 1, 0)], t[np.minimum(i + 1, t.size - 1)]
-        for _ in range(40):  # golden-section, all candidates at once: the bracket shrinks 0.618^40
-            a = hi - GOLDEN * (hi - lo)
-            b = lo + GOLDEN * (hi - lo)
-            left = o.clearance(plan.sample(a)[0], a) < o.clearance(plan.sample(b)[0], b)
-            hi, lo = np.where(left, b, hi), np.where(left, lo, a)
-        mid = 0.5 * (lo + hi)
-        refined = o.clearance(plan.sample(mid)[0], mid) if i.size else np.array([np.inf])
-        out.append(float(min(c.min(), refined.min())))
+        best = float(c.min())
+        # Refine only the local minima that could dip below the least sample (a moving sphere adds its speed).
+        dip = (v_bound + float(np.linalg.norm(getattr(o, "velocity", (0.0, 0.0, 0.0))))) * h
+        low = c[1:-1] - dip < min(best, refine_below)
+        i = np.flatnonzero((c[1:-1] <= c[:-2]) & (c[1:-1] <= c[2:]) & low) + 1
+        if i.size:
+            best = min(best, _golden_min(plan, o, t[i - 1], t[i + 1]))
+        out.append(best)
     return np.array(out)
+
+
+def _golden_min(plan: Plan, o: Obstacle, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Least clearance [m] of ``o`` on the brackets ``[lo, hi]`` [s] (each holds one local minimum)."""
+    knots, r, v, acc = plan.t, plan.r, plan.v, plan.acc  # the path inside [0, t_f], as Plan.sample, lean
+    jerk = np.diff(acc, axis=0) / np.diff(knots)[:, None] if plan.hold == Hold.FOH.value else np.zeros((plan.nodes, 3))
+
+    def f(tt: np.ndarray) -> np.ndarray:
+        k = np.clip(np.searchsorted(knots, tt, side="right") - 1, 0, plan.nodes - 1)
+        tau = (tt - knots[k])[:, None]
+        p = r[k] + tau * (v[k] + tau * (acc[k] / 2 + tau * jerk[k] / 6))
+        return o.clearance(p, tt)
+
+    a, b = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
+    fa, fb = f(a), f(b)
+    steps = int(math.ceil(math.log(REFINE_TOL_S / max(float(np.max(hi - lo)), REFINE_TOL_S)) / math.log(GOLDEN)))
+    for _ in range(max(steps, 1)):
+        left = fa < fb  # the minimum is in [lo, b]: b <- a, a new; else in [a, hi]: a <- b, b new
+        lo, hi = np.where(left, lo, a), np.where(left, b, hi)
+        new = np.where(left, hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo))
+        fn = f(new)
+        a, fa, b, fb = (np.where(left, new, b), np.where(left, fn, fb), np.where(left, a, new),
+                        np.where(left, fa, fn))  # fmt: skip
+    return float(min(fa.min(), fb.min()))
 
 
 def _perpendicular(d: np.ndarray) -> np.ndarray:
@@ -137,13 +176,26 @@ class _Subproblem:
         M = 2 * N + 1
         self.p_A = [cp.Parameter((M, 3), name=f"n{j}") for j in range(n_obs)]
         self.p_b = [cp.Parameter(M, name=f"b{j}") for j in range(n_obs)]
-        self.nu = [cp.Variable(M, nonneg=True, name=f"nu{j}") for j in range(n_obs)]
-        cons = [*core.constraints, mid == mid_expr]
+        # ν >= 0 as constraints (not the variable attribute): the variables then reach the cone program as they
+        # are, so that quadmj.guidance.conic re-solves it without cvxpy's reductions.
+        self.nu = [cp.Variable(M, name=f"nu{j}") for j in range(n_obs)]
+        cons = [*core.constraints, mid == mid_expr, *(nu >= 0 for nu in self.nu)]
         for A, b, nu in zip(self.p_A, self.p_b, self.nu, strict=True):
             cons.append(cp.sum(cp.multiply(A, self.checkpoints), axis=1) + nu >= b)
         cons.append(cp.norm(core.r - self.p_rbar, 2, axis=1) <= self.p_eta)
         self.buffer = sum(cp.sum(nu) for nu in self.nu)
         self.problem = cp.Problem(cp.Minimize(core.cost_expr + planner.penalty * self.buffer), cons)
+        self._resolver: ClarabelResolver | None | bool = None  # built at the first solve (False: not possible)
+
+    @property
+    def resolver(self) -> ClarabelResolver | None:
+        """The subproblem's re-solver without cvxpy's per-solve reductions (:mod:`quadmj.guidance.conic`)."""
+        if self._resolver is None:
+            try:
+                self._resolver = ClarabelResolver(self.problem)
+            except ValueError:
+                self._resolver = False
+        return self._resolver or None
 
     def set_flight(self, bc: tuple, tf: float) -> None:
         """Boundary conditions and every Δt-dependent parameter."""
@@ -276,6 +328,7 @@ class ScvxPlanner:
         a0: Sequence[float] | None = None,
         j0: Sequence[float] | None = None,
         guess: Plan | None = None,
+        first_feasible: bool = False,
     ) -> Plan:
         """Plan around the obstacles from ``start``/``v0`` to ``goal``/``vf`` in ``tf`` seconds.
 
@@ -294,6 +347,12 @@ class ScvxPlanner:
             Warm start (a re-plan in flight): the first linearization is about this plan's path, sampled on the
             new knots after ``guess.tf - tf`` seconds of flight (a shrinking horizon), instead of the bent
             straight line.
+        first_feasible : bool
+            Return the first accepted iterate that meets every check of a converged one (no virtual buffer, the
+            state limits, the keep-outs between knots), with ``status = "feasible"``: a real-time iteration
+            (Diehl, Bock & Schlöder 2005). In flight, warm-started from the plan in force, each re-plan then
+            carries the iteration one step on; every plan flown is safe, the optimum is approached across
+            re-plans. Without a ``guess`` the iteration runs to convergence.
 
         Returns
         -------
@@ -311,7 +370,7 @@ class ScvxPlanner:
         """
         bc, tf, rate = self._checked_boundary(start, goal, v0, vf, a0, j0, tf)
         rbar = self._begin(bc, rate, tf, guess)
-        return self._iterate(bc, rate, tf, rbar, explain)
+        return self._iterate(bc, rate, tf, rbar, explain, first_feasible and guess is not None)
 
     def _checked_boundary(self, start, goal, v0, vf, a0, j0, tf: float) -> tuple[tuple, float, np.ndarray | None]:
         """The boundary conditions, the final time and the thrust rate, refused when the ends are not admissible."""
@@ -353,8 +412,12 @@ class ScvxPlanner:
             return rbar
         return self.initial_guess(a, b, tf)
 
-    def _iterate(self, bc: tuple, rate: np.ndarray | None, tf: float, rbar: np.ndarray, explain: bool) -> Plan:
-        """SCvx from the path ``rbar``: trust-region steps until convergence, then the checks of a converged plan."""
+    def _iterate(self, bc: tuple, rate: np.ndarray | None, tf: float, rbar: np.ndarray, explain: bool,
+                 first_feasible: bool = False) -> Plan:  # fmt: skip
+        """SCvx from the path ``rbar``: trust-region steps until convergence, then the checks of a converged plan.
+
+        With ``first_feasible``, an accepted step without virtual buffer counts as converged.
+        """
         a, b = bc[0], bc[1]
         lim = self.limits
         pts = np.vstack([rbar, 0.5 * (rbar[:-1] + rbar[1:])])
@@ -376,15 +439,18 @@ class ScvxPlanner:
             self._linearize(pts)
             sub.p_rbar.value = rbar
             sub.p_eta.value = eta
-            solve_problem(sub.problem, cause, what)
+            solve_problem(sub.problem, cause, what, resolver=sub.resolver)
             r = np.asarray(sub.core.r.value)
             new_pts = np.asarray(sub.checkpoints.value)
             cost = float(sub.core.cost_expr.value)
             max_nu = float(max(np.max(nu.value) for nu in sub.nu))
             j_new = cost + self.penalty * self._violation(new_pts)
-            l_new = cost + self.penalty * float(sub.buffer.value)
+            l_new = cost + self.penalty * max(0.0, float(sub.buffer.value))  # ν >= 0 to the solver's accuracy
             predicted = j_bar - l_new
-            rho = (j_bar - j_new) / predicted if math.isfinite(j_bar) and predicted > 0 else 1.0
+            # A predicted decrease below the convergence tolerance is none: the ratio of two round-offs would
+            # reject a converged step (then halve the trust region to nothing).
+            negligible = predicted <= CONVERGED_RTOL * max(1.0, abs(j_bar))
+            rho = (j_bar - j_new) / predicted if math.isfinite(j_bar) and not negligible else 1.0
             accepted = rho >= 0.0 or not math.isfinite(j_bar)
             self.history.append(ScvxStep(eta=eta, rho=rho, accepted=accepted, max_nu=max_nu, cost=cost))
             if not accepted:
@@ -395,13 +461,16 @@ class ScvxPlanner:
             step = float(np.linalg.norm(r - rbar, axis=1).max())
             small = predicted <= CONVERGED_RTOL * max(1.0, abs(j_bar)) or step <= CONVERGED_STEP_M
             converged = math.isfinite(j_bar) and small
+            early = first_feasible and not converged and max_nu <= NU_TOL
+            converged = converged or early
             rbar, pts, j_bar, cost_bar = r, new_pts, j_new, cost
             eta = min(eta * 2.0, eta_max) if rho >= 0.7 else (eta * 0.5 if rho < 0.1 else eta)
             if not converged:
                 continue
-            if max_nu > 1e-6:
+            if max_nu > NU_TOL:
                 self._no_path(sub, tf, max_nu)
-            plan = plan_from_core(sub.core, tf, (time.perf_counter() - t0) * 1e3, "converged", self.obstacles)
+            status = "feasible" if early else "converged"
+            plan = plan_from_core(sub.core, tf, (time.perf_counter() - t0) * 1e3, status, self.obstacles)
             if not sub.core.state_limits and not _meets_state_limits(plan, lim):
                 # Screening missed an active speed limit or floor: continue on the full subproblem.
                 if self._full is None:
@@ -410,7 +479,7 @@ class ScvxPlanner:
                 self.sub.set_flight((*bc, rate), tf)
                 j_bar = math.inf
                 continue
-            clear = min_clearance(plan, self.obstacles)
+            clear = min_clearance(plan, self.obstacles, refine_below=-CLEARANCE_TOL)
             if np.all(clear >= -CLEARANCE_TOL):
                 best = plan
                 break

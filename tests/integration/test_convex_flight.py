@@ -76,3 +76,34 @@ def test_plans_for_every_objective(os4: Plant) -> None:
         np.testing.assert_allclose(p[0], [0, 0, 1], atol=1e-6)
         np.testing.assert_allclose(p[1], [3, 1, 1.5], atol=1e-6)
         np.testing.assert_allclose(v, 0.0, atol=1e-6)
+
+
+def test_replanning_around_a_keep_out_is_scvx_at_its_rate_and_fast_between(tmp_path, capsys) -> None:
+    """--replan 20 around a sphere: SCvx at guidance.scvx_hz (5 Hz: every 4th re-plan), the fast convex re-plan
+    between, flown only when it clears; every plan flown clears the planner's zones between knots, the vehicle
+    stays out of the sphere, and the re-plans kept because a fast one crossed the zone are said."""
+    from quadmj.guidance.obstacles import obstacle_from_dict
+    from quadmj.guidance.plan import Plan
+    from quadmj.guidance.scvx import min_clearance
+
+    out = tmp_path / "run"
+    code = main(["fly", "convex", "--start=0,0,1", "--goal=4,2,1.5", "--tf", "4", "--replan", "20", "--obstacle",
+                 "sphere:2,1,1.25,0.4", "--out", str(out), "--quiet", "--no-rrd"])  # fmt: skip
+    assert code == 0
+    assert "by SCvx" in capsys.readouterr().out
+    events = [json.loads(line) for line in (out / "replans.jsonl").read_text().splitlines()]
+    scvx = [e for e in events if e["solver"] == "scvx"]
+    kept = [e for e in events if e["status"] == "keep"]
+    assert scvx and kept and len(scvx) <= len(events) // 4 + 2
+    steps = np.diff([e["k"] for e in scvx])
+    assert steps.max() <= 4 * (events[1]["k"] - events[0]["k"])  # at least every fourth re-plan
+    flown = [e for e in events if e["plan"] is not None]
+    assert any(e["solver"] == "ipm" for e in flown)  # fast re-plans were flown (once past the sphere)
+    for e in flown:
+        zones = [obstacle_from_dict(z) for z in e["zones"]]
+        assert np.all(min_clearance(Plan.from_dict(e["plan"]), zones, per_interval=50) >= -1e-6), e["k"]
+    for e in kept:
+        assert e["plan"] is None and "keep-out" in e["reason"]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["replan_scvx"] == len(scvx) and m["replan_kept"] == len(kept)
+    assert m["keepout_entered"] is False and m["min_clearance_m"] > 0.0

@@ -62,3 +62,40 @@ def test_a_binding_speed_limit_moves_scvx_onto_the_full_subproblem():
     assert planner.sub.core.state_limits
     assert np.linalg.norm(plan.v, axis=1).max() <= 3.0 + 1e-6
     assert np.all(min_clearance(plan, obstacles, per_interval=100) >= -1e-6)
+
+
+def _brute_min(plan, zone, n: int = 200_001) -> float:
+    t = np.linspace(0.0, plan.tf, n)
+    return float(zone.clearance(plan.sample(t)[0], t).min())
+
+
+def test_min_clearance_is_the_least_distance_of_the_exact_path():
+    """Against 200,001 samples of the exact hold (sphere, cylinder, moving sphere): the refinement finds the least
+    clearance to 1e-7 m; with refine_below = x the answer is on the same side of x as the true one."""
+    zones = (Sphere((3.0, 3.0, 1.0), 1.0), Cylinder(5.0, 4.5, 0.6),
+             Sphere((1.5, 4.0, 1.0), 0.5, (0.0, -1.0, 0.0)))  # the last moves at 1 m/s  # fmt: skip
+    plan = ConvexPlanner(LIM, nodes=30).solve(START, GOAL, 4.0)  # flies through the first two
+    for z in zones:
+        truth = _brute_min(plan, z)
+        got = float(min_clearance(plan, [z])[0])
+        assert got == pytest.approx(truth, abs=1e-7)
+        for x in (truth - 0.05, truth - 1e-4, truth + 1e-4, truth + 0.05, 0.0):
+            fast = float(min_clearance(plan, [z], refine_below=x)[0])
+            assert (fast >= x) == (truth >= x), (z, x)
+
+
+def test_a_warm_started_real_time_iteration_stops_at_its_first_feasible_iterate():
+    """first_feasible from the last plan: one subproblem solve, status "feasible", the zone cleared between knots,
+    within 1 % of the converged plan's cost; cold, the iteration still runs to convergence."""
+    obstacles = (Sphere((3.0, 3.0, 1.0), 1.0),)
+    planner = ScvxPlanner(LIM, obstacles, nodes=24)
+    first = planner.solve(START, GOAL, 4.0)
+    r, v, _, _ = first.sample(np.array([0.2]))
+    converged = planner.solve(r[0], GOAL, 3.8, v[0])
+    n_converged = len(planner.history)
+    rti = planner.solve(r[0], GOAL, 3.8, v[0], guess=first, first_feasible=True)
+    assert rti.status == "feasible" and len(planner.history) == 1 < n_converged
+    assert np.all(min_clearance(rti, obstacles, per_interval=100) >= -1e-6)
+    assert converged.cost <= rti.cost * (1 + 1e-6) and rti.cost <= 1.01 * converged.cost
+    cold = planner.solve(r[0], GOAL, 3.8, v[0], first_feasible=True)
+    assert cold.status == "converged"
