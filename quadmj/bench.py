@@ -250,6 +250,9 @@ def bench_sweep(n_flights: int = 12, duration: float = 4.0, scenario: str = "hov
 def bench_replan_flight(hz: float = 20.0) -> dict:
     """``rtf_replan20``: a convex flight re-planned at ``hz`` (headless), beside the same plan flown as planned.
 
+    ``replan_keepout_wait_frac``: the fraction of an 11.5 s flight around a keep-out sphere (re-planned at ``hz``:
+    SCvx at ``guidance.scvx_hz``, fast re-plans between) for which the loop waited for its re-plans.
+
     The move is 0,0,1 -> 5,2,1.5 in 3 s on os4 (+ 1.5 s hold); both flights in this run, same seed. Also the
     re-plans' wall time (median and max, from the estimate to rows and gains ready) and tracking.
     """
@@ -268,7 +271,16 @@ def bench_replan_flight(hz: float = 20.0) -> dict:
     fly(build(cfg(hz), plan, plant=plant), keep_log=False)  # warm: caches loaded, solvers built
     off = fly(build(cfg(0.0), plan, plant=plant), keep_log=False).metrics
     m = fly(build(cfg(hz), plan, plant=plant), keep_log=False).metrics
+    # Around a keep-out: `fly convex --start=0,0,1 --goal=4,2,1.5 --tf 10 --replan 20 --obstacle sphere:2,1,1.25,0.4`.
+    zone = "sphere:2,1,1.25,0.4"
+    ko_cfg = ScenarioConfig(run=RunConfig(duration=11.5, settle_time=0.0), reference=ReferenceConfig(
+        kind=ReferenceKind.PLAN), guidance=GuidanceConfig(replan_hz=hz, obstacles=(zone,)))  # fmt: skip
+    ko_plan = flight_plan(plant, [0.0, 0.0, 1.0], [4.0, 2.0, 1.5], 10.0, obstacles=(zone,))
+    ko = fly(build(ko_cfg, ko_plan, plant=plant), keep_log=False).metrics
     return {
+        "replan_keepout_wait_frac": ko["replan_wait_s"] / ko_cfg.run.duration,
+        "replan_keepout_scvx": ko["replan_scvx"], "replan_keepout_kept": ko["replan_kept"],
+        "replan_keepout_ms_median": ko["replan_ms_median"],
         f"rtf_replan{hz:g}": m["rtf"], "rtf_replan_offline": off["rtf"],
         "replan_flight_ms_median": m["replan_ms_median"],
         "replan_flight_ms_max": m["replan_ms_max"], "replan_flight_wait_s": m["replan_wait_s"],

@@ -299,6 +299,8 @@ class ViserObserver(ViewerControls, SceneLayers):
             note += f", deadline moved to {float(event['t_goal']):.2f} s"
         elif st == "hold":
             note += " (no plan: the last one is kept)"
+        elif st == "keep":
+            note += " (a keep-out in the fast re-plan's way: the plan in force is kept)"
         self._replan_note = note
         goal = event.get("goal")
         if goal is not None and self._goal_gizmo is not None and not self._dragging:

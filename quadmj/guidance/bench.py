@@ -179,7 +179,10 @@ def _free_tf_guess_ms(fast: Replanner, start: np.ndarray, goal: np.ndarray, step
 
 
 def _scvx_replan_ms(lim: Limits, steps: int = 6) -> float:
-    """Median SCvx re-plan (a sphere on the path, N = 30) at 10 Hz along its own plan, warm-started."""
+    """Median SCvx re-plan (a sphere on the path, N = 30) at 10 Hz along its own plan, warm-started.
+
+    As in flight: stopped at the first feasible iterate (``first_feasible``, a real-time iteration).
+    """
     zones = (Sphere((4.6, 0.2, 1.0), 0.8),)
     goal = np.array([9.2, 0.0, 1.0])
     scvx = ScvxPlanner(lim, zones, nodes=30, pin_a0=True)
@@ -188,6 +191,6 @@ def _scvx_replan_ms(lim: Limits, steps: int = 6) -> float:
     times = []
     for r0, v0, a0, j0, left in _replan_states(plan, steps, rng, period=0.1, noise=0.02):
         t0 = time.perf_counter()
-        plan = scvx.solve(r0, goal, left, v0, a0=a0, j0=j0, guess=plan)
+        plan = scvx.solve(r0, goal, left, v0, a0=a0, j0=j0, guess=plan, first_feasible=True)
         times.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(times)

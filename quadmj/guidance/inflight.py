@@ -28,13 +28,14 @@ plan flight (``quadmj fly convex --replan HZ``, ``guidance.replan_hz``) re-plans
    ("Re-planning in flight") gives what each choice costs in gains and in tracking.
 
 6. **Around keep-outs, SCvx at a lower rate.** With keep-out zones, re-plans are SCvx
-   (:mod:`quadmj.guidance.scvx`) at ``guidance.scvx_hz`` (every ``round(replan_hz / scvx_hz)``-th re-plan, and
-   the first after the zones or the goal change), warm-started from the plan in force and stopped at its first
-   feasible iterate (a real-time iteration: every plan flown clears the zones, the optimum is approached across
-   re-plans). The re-plans between are the fast convex re-plan above, flown only when its whole path
-   (:func:`~quadmj.guidance.scvx.min_clearance`) clears every zone by ``guidance.keepout_margin``; otherwise the
-   plan in force is kept (status ``keep``), and so it is, without a solve, until the next SCvx re-plan. A fast
-   re-plan costs about a millisecond, an SCvx one about six (docs: results, "Guidance").
+   (:mod:`quadmj.guidance.scvx`) at most at ``guidance.scvx_hz`` (every ``round(replan_hz / scvx_hz)``-th
+   re-plan, and the first after the zones or the goal change), warm-started from the plan in force and stopped at
+   its first feasible iterate (a real-time iteration: every plan flown clears the zones, the optimum is approached
+   across re-plans). Every re-plan first tries the fast convex re-plan above, flown when its whole path
+   (:func:`~quadmj.guidance.scvx.min_clearance`) clears every zone by ``guidance.keepout_margin`` (it is then the
+   optimum SCvx would converge to); when it does not, SCvx runs if it is its turn, else the plan in force is kept
+   (status ``keep``) -- without a solve until SCvx's next turn. A fast re-plan costs about a millisecond, an SCvx
+   one about six (docs: results, "Guidance").
 
 Between re-plans the loop flies the rows it was given; the plan in force is continued in the backward
 direction by its first interval's cubic, so the rows near a take-over see one smooth plan.
@@ -499,19 +500,22 @@ class InFlightGuidance:
 
             margin = self.cfg.guidance.keepout_margin
             self._zones = tuple(planner_zone(o, t, t_a, margin) for o in self.world_obstacles)
-            scvx = self._scvx_due or self._zone_jobs % self.scvx_every == 0
+            tick = self._scvx_due or self._zone_jobs % self.scvx_every == 0  # SCvx's turn, if the fast one fails
             self._zone_jobs += 1
-            if scvx:
-                plan, status, solver, reason, iters, new_goal_t = self._scvx_job(t_a, r0, v0, a0, j0, tf_left)
-                self._scvx_due = plan is None  # a hold tries SCvx again at the next re-plan
-                self._blocked = False
-            elif self._blocked:  # the last fast re-plan met a keep-out: so would this one, most likely
+            if self._blocked and not tick:  # the last fast re-plan met a keep-out: so would this one, most likely
                 status, solver = ReplanStatus.KEEP, ""
                 reason = "the last fast re-plan met a keep-out: the plan in force is kept until the next SCvx re-plan"
-            else:
+            else:  # the fast re-plan first: when it clears every zone it is the optimum SCvx would converge to
                 plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)
                 plan, status, reason = self._clear_or_keep(plan, status, reason)
-                self._blocked = status is ReplanStatus.KEEP
+                self._blocked = plan is None
+                if plan is None and tick:
+                    fast_reason = reason
+                    plan, status, solver, reason, iters, new_goal_t = self._scvx_job(t_a, r0, v0, a0, j0, tf_left)
+                    reason = "; ".join(r for r in (fast_reason, reason) if r)
+                    self._blocked = False
+                if tick:
+                    self._scvx_due = plan is None  # a hold tries again at the next re-plan
             event["zones"] = [z.to_dict() for z in self._zones]
         else:
             plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)

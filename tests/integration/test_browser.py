@@ -447,7 +447,7 @@ def test_a_goal_dragged_in_the_browser_is_flown_to(tmp_path):
 
 def test_a_keepout_placed_in_the_browser_is_flown_around(tmp_path):
     """A live re-planned flight: the page's "Add keep-out sphere" button (a real click) places a sphere on the
-    path, halfway to the goal; the re-plans after it are SCvx around it and the flown path stays out of it."""
+    path, halfway to the goal; the re-plans after it go around it (SCvx first) and the flown path stays out."""
     from quadmj.guidance.obstacles import Sphere
     from quadmj.runlog import load_run
 
@@ -480,7 +480,17 @@ def test_a_keepout_placed_in_the_browser_is_flown_around(tmp_path):
     assert m["min_clearance_m"] is not None and m["min_clearance_m"] > 0.0 and m["keepout_entered"] is False
     events = [json.loads(x) for x in (tmp_path / "run" / "replans.jsonl").read_text().splitlines()]
     after = [e for e in events if e.get("zones")]
-    assert after and all(e["solver"] == "scvx" for e in after)
+    # The first re-plan after it is SCvx (the fast re-plan crosses the sphere on the path), and every plan flown
+    # from then on clears the zone (widened by the margin) between its knots.
+    from quadmj.guidance.obstacles import obstacle_from_dict
+    from quadmj.guidance.plan import Plan
+    from quadmj.guidance.scvx import min_clearance
+
+    assert after and after[0]["solver"] == "scvx" and after[0]["plan"] is not None
+    for e in after:
+        if e["plan"] is not None:
+            zs = [obstacle_from_dict(z) for z in e["zones"]]
+            assert min_clearance(Plan.from_dict(e["plan"]), zs).min() >= -1e-6, e["k"]
     t_first = min(e["t_apply"] for e in after)
     run = load_run(tmp_path / "run")
     flown = run.pos[run.t >= t_first]
