@@ -26,6 +26,7 @@ import io
 import re
 import sys
 import tokenize
+import types
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
@@ -95,10 +96,12 @@ def _type_words(typ: Any, f: dataclasses.Field) -> str:
         if choices:
             return "one of " + ", ".join(f"`{c}`" for c in choices)
         return "non-empty string" if f.metadata.get("nonempty") else "string"
+    if isinstance(typ, types.UnionType):  # a scalar or a list of them (faults.rotor_index)
+        return " or ".join(_type_words(a, f) for a in get_args(typ))
     if get_origin(typ) is tuple:
         args = get_args(typ)
         if args[-1] is Ellipsis:
-            return "list of strings"
+            return "list of integers" if args[0] is int else "list of strings"
         return f"{len(args)} numbers"
     return str(typ)  # pragma: no cover - a new kind of entry: the page shows it as Python writes it
 
@@ -232,6 +235,7 @@ def cli_page() -> str:
 FAULT_EXAMPLES = {
     "none": "none",
     "rotor:I@TxS": "rotor:0@5x0.8",
+    "rotor:I,J@TxS": "rotor:0,2@5",
     "dropout@T+D": "dropout@5+0.5",
     "stuck@T+D": "stuck@5+0.5",
     "glitch@T:X,Y,Z": "glitch@5:1,0,0",

@@ -18,6 +18,7 @@ import dataclasses
 import math
 import os
 import tomllib
+import types
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -241,9 +242,19 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
-    if origin is tuple and get_args(typ)[-1] is Ellipsis:  # a list of strings (e.g. keep-out specs)
+    if origin is types.UnionType:  # a scalar or a list of them (faults.rotor_index): the arm by the value's shape
+        arms = get_args(typ)
+        seq = next((a for a in arms if get_origin(a) is tuple), None)
+        if seq is not None and isinstance(value, list | tuple):
+            return _coerce(value, seq, where)
+        scalar = next(a for a in arms if get_origin(a) is not tuple)
+        if scalar is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ConfigError(f"{where} must be an integer or a list of integers, got {value!r}")
+        return _coerce(value, scalar, where)
+    if origin is tuple and get_args(typ)[-1] is Ellipsis:  # a list (keep-out specs; a set of rotors)
+        words = "integers" if get_args(typ)[0] is int else "strings"
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where} must be a list of strings, got {value!r}")
+            raise ConfigError(f"{where} must be a list of {words}, got {value!r}")
         return tuple(_coerce(v, get_args(typ)[0], f"{where}[{i}]") for i, v in enumerate(value))
     if origin is tuple:
         args = get_args(typ)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from quadmj.config_schema import num, text
+from quadmj.errors import ConfigError
 
 __all__ = [
     "SensorSuite",
@@ -277,9 +278,11 @@ class EKFConfig:
 class FaultConfig:
     """Scheduled faults (times in seconds from take-off, before the flight's end; -1: no such fault)."""
 
-    rotor_index: int = num(0, ge=0)  # below the airframe's rotor count (checked against the model)
+    # the failed rotor (from 0, actuator order), or a list of rotors that fail together (distinct, at least one);
+    # each below the airframe's rotor count (checked against the model)
+    rotor_index: int | tuple[int, ...] = num(0, ge=0)
     rotor_start: float = num(-1.0, unit="s")
-    rotor_scale: float = num(0.8, ge=0, le=1)  # remaining thrust fraction of the failed rotor
+    rotor_scale: float = num(0.8, ge=0, le=1)  # remaining thrust fraction of each failed rotor
     mocap_dropout_start: float = num(-1.0, unit="s")
     mocap_dropout_duration: float = num(0.5, gt=0, unit="s")
     mocap_stuck_start: float = num(-1.0, unit="s")
@@ -296,6 +299,22 @@ class FaultConfig:
     gyro_bias_step: tuple[float, float, float] = num((0.01, 0.0, 0.0), unit="rad/s")  # [rad/s, gyro frame]
     accel_bias_start: float = num(-1.0, unit="s")
     accel_bias_step: tuple[float, float, float] = num((0.7, 0.0, 0.0), unit="m/s^2")  # [m/s^2, accel frame]
+
+    def __post_init__(self) -> None:
+        # a set of rotors checks itself (the airframe's count is checked against the model: quadmj.faults)
+        idx = self.rotor_index
+        if isinstance(idx, tuple):
+            if not idx:
+                raise ConfigError("faults.rotor_index = [] names no rotor; give an index or a list of distinct ones")
+            twice = sorted({i for i in idx if idx.count(i) > 1})
+            if twice:
+                raise ConfigError(f"faults.rotor_index = {list(idx)} names rotor {twice[0]} twice; a rotor fails once")
+
+    @property
+    def rotor_set(self) -> tuple[int, ...]:
+        """The failed rotors as a tuple (``rotor_index`` given as one index or as a list), in the order given."""
+        idx = self.rotor_index
+        return idx if isinstance(idx, tuple) else (idx,)
 
 
 def _keepout(spec: str):

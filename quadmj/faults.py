@@ -1,4 +1,4 @@
-"""Scheduled faults: rotor loss, motion-capture dropout / stuck reading / glitch, gusts and wind.
+"""Scheduled faults: rotor loss (one rotor or a set), motion-capture dropout / stuck reading / glitch, gusts, wind.
 
 Faults act on the truth only (its own MjModel copy and its sensor stream); the estimator is never told.
 The schedule is part of the scenario config and so is recorded in meta.json.
@@ -43,9 +43,12 @@ class FaultSchedule:
         self.cfg = cfg
         self.truth = truth
         self.dt = dt
+        self.rotors = cfg.rotor_set  # the rotors that fail (indices among truth.rotors), together
         if cfg.rotor_start >= 0:
-            if not 0 <= cfg.rotor_index < truth.n_rotors:
-                raise ConfigError(f"faults.rotor_index must be in 0..{truth.n_rotors - 1}, got {cfg.rotor_index}")
+            beyond = [i for i in self.rotors if not 0 <= i < truth.n_rotors]
+            if beyond:
+                got = cfg.rotor_index if len(self.rotors) == 1 else f"{list(self.rotors)} (rotor {beyond[0]})"
+                raise ConfigError(f"faults.rotor_index must be in 0..{truth.n_rotors - 1}, got {got}")
             if not 0 <= cfg.rotor_scale <= 1:
                 raise ConfigError(f"faults.rotor_scale must be in [0, 1], got {cfg.rotor_scale}")
         self._rotor_k = int(round(cfg.rotor_start / dt)) if cfg.rotor_start >= 0 else -1
@@ -60,10 +63,11 @@ class FaultSchedule:
         self._glitch_done = False
 
     def at_step(self, k: int) -> None:
-        """Apply model changes due at step ``k`` (rotor degradation)."""
+        """Apply model changes due at step ``k`` (rotor degradation: every rotor of the set at once)."""
         if k == self._rotor_k:
-            i = self.truth.rotors[self.cfg.rotor_index].actuator_id
-            self.truth.model.actuator_gear[i] = self._gear0[i] * self.cfg.rotor_scale
+            for r in self.rotors:
+                i = self.truth.rotors[r].actuator_id
+                self.truth.model.actuator_gear[i] = self._gear0[i] * self.cfg.rotor_scale
 
     def wind(self, t: float) -> np.ndarray | None:
         """World air velocity [m/s] at time ``t`` (steady wind plus a 1 - cos gust), or None when calm."""

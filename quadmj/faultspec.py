@@ -6,6 +6,8 @@ Fault specs (``--fault``; join several with ``&``, e.g. ``rotor:0@5x0.8&wind:2,0
 ======================  =====================================================================
 ``none``                the baseline
 ``rotor:I@TxS``         rotor I keeps fraction S of its thrust from t = T s (faults.rotor_*); ``rotor:I@T``: lost (S 0)
+``rotor:I,J@TxS``       rotors I, J, ... (distinct) fail together at T s, each keeping fraction S (faults.rotor_index
+                        a list); ``rotor:I,J@T``: all lost (S 0)
 ``dropout@T+D``         no motion capture for D s from T s (faults.mocap_dropout_*)
 ``stuck@T+D``           motion capture repeats its last reading for D s (faults.mocap_stuck_*)
 ``glitch@T:X,Y,Z``      one motion-capture position sample offset by (X, Y, Z) m (faults.mocap_glitch*)
@@ -45,7 +47,7 @@ def _shown(spec: str) -> str:
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 FAULT_SYNTAX = (
-    "none | rotor:I@T[xS] | dropout@T+D | stuck@T+D | glitch@T:X,Y,Z | gust@T+D:X,Y,Z | wind:X,Y,Z | "
+    "none | rotor:I[,J...]@T[xS] | dropout@T+D | stuck@T+D | glitch@T:X,Y,Z | gust@T+D:X,Y,Z | wind:X,Y,Z | "
     "accel-bias[@T]:X,Y,Z | gyro-bias[@T]:X,Y,Z | rotor-noise:S (join with &)"
 )
 
@@ -171,6 +173,22 @@ def _duration(text: str, spec: str) -> float:
     return v
 
 
+def _rotors(text: str, part: str, spec: str) -> list[int]:
+    """The rotor indices of a ``rotor:`` term (``I`` or ``I,J,...``): distinct integers >= 0, at least one."""
+    where = f"--fault {_shown(spec)}" + ("" if part == spec else f": {shorten(part, quote=True)}")
+    items = [x.strip() for x in text.split(",")] if text.strip() else []
+    if not items:
+        raise ConfigError(f"{where}: names no rotor; give rotor:I@T or rotor:I,J@T (rotors from 0)")
+    bad = next((x for x in items if not x.isdigit()), None)
+    if bad is not None:
+        raise ConfigError(f"{where}: rotor index {bad!r} is not an integer >= 0 (rotors from 0)")
+    rotors = [int(x) for x in items]
+    twice = next((i for i in rotors if rotors.count(i) > 1), None)
+    if twice is not None:
+        raise ConfigError(f"{where}: names rotor {twice} twice; each rotor of a set once")
+    return rotors
+
+
 def _timed(t: float, *entries: tuple[str, str | None]) -> tuple[list[str], float]:
     """Overrides ``faults.<key>=<TOML value>`` of the entries given (value None: left out), onset ``t`` [s]."""
     return [f"faults.{k}={v}" for k, v in entries if v is not None], t
@@ -180,12 +198,14 @@ def _parse_one(part: str, spec: str) -> tuple[list[str], float]:
     """Overrides and onset [s] of one fault term."""
     if part == "none":
         return [], 0.0
-    if m := re.fullmatch(rf"rotor:(\d+)@({_NUM})(?:x({_NUM}))?", part):  # no xS: the rotor is lost (S = 0)
+    if m := re.fullmatch(rf"rotor:([^@]*)@({_NUM})(?:x({_NUM}))?", part):  # no xS: the rotors are lost (S = 0)
+        rotors = _rotors(m[1], part, spec)
         t = _time(m[2], "start time", spec)
         s = _num(m[3], "thrust fraction", spec) if m[3] is not None else 0.0
         if not 0 <= s <= 1:
             raise ConfigError(f"--fault {_shown(spec)}: the remaining thrust fraction must be in [0, 1], got {s}")
-        return [f"faults.rotor_index={int(m[1])}", f"faults.rotor_start={t!r}", f"faults.rotor_scale={s!r}"], t
+        index = str(rotors[0]) if len(rotors) == 1 else "[" + ", ".join(map(str, rotors)) + "]"
+        return [f"faults.rotor_index={index}", f"faults.rotor_start={t!r}", f"faults.rotor_scale={s!r}"], t
     if m := re.fullmatch(rf"(dropout|stuck)@({_NUM})(?:\+({_NUM}))?", part):
         key = "mocap_dropout" if m[1] == "dropout" else "mocap_stuck"
         t = _time(m[2], "start time", spec)
@@ -228,7 +248,9 @@ def parse_fault(spec: str, arm_of: str | None = None) -> FaultSpec:
     Raises
     ------
     ConfigError
-        Unknown syntax, non-finite numbers, negative times, a thrust fraction outside [0, 1].
+        Unknown syntax, non-finite numbers, negative times, a thrust fraction outside [0, 1], a ``rotor:`` term
+        naming no rotor or one rotor twice (an index beyond the airframe's rotors is refused with the airframe:
+        :class:`quadmj.faults.FaultSchedule`).
     """
     text = spec.strip()
     if not text:
