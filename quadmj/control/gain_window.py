@@ -509,8 +509,9 @@ def remap_rows(seg: Segment, P: np.ndarray, plant: Plant, j0: int, j1: int) -> N
         seg.ref.state[rows, a0:] = (full @ P.T)[:, plant.act_ids]
 
 
-def without_actuator(window: GainWindow, seg: Segment, j0: int, col: int) -> tuple[Segment, GainWindow] | None:
-    """Segment ``seg`` flown without actuator ``col`` (a lost rotor) from its row ``j0`` on, and the next window.
+def without_actuator(window: GainWindow, seg: Segment, j0: int,
+                     col: int | tuple[int, ...]) -> tuple[Segment, GainWindow] | None:  # fmt: skip
+    """Segment ``seg`` flown without actuator(s) ``col`` (lost rotors) from its row ``j0`` on, and the next window.
 
     None when the others cannot fly the reference (an :class:`~quadmj.errors.InfeasibleReference`). The window is
     ``window``'s reference and settings with the actuator dead: its allocation zero and its input column zeroed,
@@ -518,7 +519,7 @@ def without_actuator(window: GainWindow, seg: Segment, j0: int, col: int) -> tup
     """
     from quadmj.errors import InfeasibleReference
 
-    src = window.source.replaced(window.source.flat, own_data=True, dead=(col,))
+    src = window.source.replaced(window.source.flat, own_data=True, dead=col if isinstance(col, tuple) else (col,))
     win = GainWindow(window.plant, src, window.cfg, window.nsub, window.window_steps)
     try:
         new = win.segment(seg.k0 + j0, seg.k1)

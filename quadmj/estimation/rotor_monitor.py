@@ -37,6 +37,7 @@ velocities; seconds.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -96,27 +97,56 @@ class MonitorWork(NamedTuple):
     s: np.ndarray  # (n_rotors,) each single-rotor hypothesis's effectiveness
     explained: np.ndarray  # (n_rotors,) ... and the fraction of the wrench deficit it explains
     asked: np.ndarray  # (n_rotors,) int64, 1 when the rotor is asked for thrust in the window
+    deficit: np.ndarray  # (1,) |r|^2 of the weighted wrench deficit r against every rotor working
 
 
 @dataclass(frozen=True)
 class RotorLoss:
-    """A rotor found lost.
+    """A rotor found lost, or a set of rotors found lost together.
 
-    Its index among :attr:`Plant.rotors`, name, the time the monitor decided [s], its effectiveness in the window
-    that decided, and whether the other actuators can still control the vehicle (thrust and three torques).
+    Attributes
+    ----------
+    lost : tuple of int
+        The lost rotors' indices among :attr:`Plant.rotors` (from 0, actuator order): one, or a set.
+    names : tuple of str
+        Their MJCF names.
+    t : float
+        When the monitor decided [s].
+    each : tuple of float
+        Each lost rotor's effectiveness in the window that decided [-] (the set's hypothesis for a set).
+    flyable : bool
+        Whether the other actuators can still control the vehicle (hover thrust and three torques).
+    margin : float
+        Hover without them: the others' least margin, a fraction of their range (-inf: no hover).
     """
 
-    index: int
-    name: str
+    lost: tuple[int, ...]
+    names: tuple[str, ...]
     t: float
-    effectiveness: float
+    each: tuple[float, ...]
     flyable: bool
-    margin: float  # hover without it: the others' least margin, a fraction of their range (-inf: no hover)
+    margin: float
+
+    @property
+    def index(self) -> int:
+        """The lost rotor (the first of a set)."""
+        return self.lost[0]
+
+    @property
+    def effectiveness(self) -> float:
+        """The lost rotor's effectiveness (the largest of a set's) [-]."""
+        return max(self.each)
 
     def message(self) -> str:
-        """One line: which rotor, its effectiveness, when, and why the others cannot fly on (when not flyable)."""
-        line = (f"rotor {self.index} ({self.name}) lost: its effectiveness in the measured wrench is "
-                f"{self.effectiveness:.2f} (detected at t = {self.t:.3f} s)")  # fmt: skip
+        """One line: which rotor(s), the effectiveness, when, and why the others cannot fly on (when not flyable)."""
+        if len(self.lost) == 1:
+            line = (f"rotor {self.index} ({self.names[0]}) lost: its effectiveness in the measured wrench is "
+                    f"{self.each[0]:.2f} (detected at t = {self.t:.3f} s)")  # fmt: skip
+        else:
+            who = " and ".join(f"{i} ({n})" for i, n in zip(self.lost, self.names, strict=True))
+            eff = " and ".join(f"{e:.2f}" for e in self.each)
+            line = (f"rotors {who} lost together: their effectiveness in the measured wrench is {eff} "
+                    f"(detected at t = {self.t:.3f} s)")  # fmt: skip
         if self.flyable:
             return line
         spare = f"{100 * max(self.margin, 0.0):.0f} %"
@@ -125,14 +155,16 @@ class RotorLoss:
         return f"{line}; the other rotors {why}"
 
     def metrics(self, onset: float | None, handling: str | None) -> dict:
-        """The ``rotor_lost_*`` metrics.
+        """The ``rotor_lost_*`` metrics (index, name and effectiveness: lists for a set).
 
         ``onset`` [s]: the scheduled fault's time when known (for the delay); ``handling``: how the others made up
         for it (``re-solved`` / ``re-mapped``; None when the flight ended).
         """
-        return {"rotor_lost_handling": handling if self.flyable else None, "rotor_lost_index": self.index,
-                "rotor_lost_name": self.name, "rotor_lost_detected_s": self.t,
-                "rotor_lost_effectiveness": self.effectiveness,
+        one = len(self.lost) == 1
+        return {"rotor_lost_handling": handling if self.flyable else None,
+                "rotor_lost_index": self.index if one else list(self.lost),
+                "rotor_lost_name": self.names[0] if one else list(self.names), "rotor_lost_detected_s": self.t,
+                "rotor_lost_effectiveness": self.each[0] if one else list(self.each),
                 "rotor_lost_delay_s": None if onset is None else self.t - onset}  # fmt: skip
 
 
@@ -162,7 +194,10 @@ class RotorMonitor:
         self._low = np.zeros(len(plant.rotors), dtype=int)  # consecutive low windows per rotor
         nr = len(plant.rotors)
         self._work = MonitorWork(AtA=np.empty((nr, nr)), Atb=np.empty(nr), s=np.empty(nr), explained=np.empty(nr),
-                                 asked=np.empty(nr, dtype=np.int64))  # fmt: skip
+                                 asked=np.empty(nr, dtype=np.int64), deficit=np.empty(1))  # fmt: skip
+        # the two-rotor hypotheses (every pair) and their consecutive low windows
+        self.pairs = [(i, j) for i in range(nr) for j in range(i + 1, nr)]
+        self._low_pair = np.zeros(len(self.pairs), dtype=int)
         self._model = MonitorModel(
             qa=self.qa, da=self.da, nq=self.nq, imu=self.imu, h=self.stride, dt=self.dt, mass=plant.mass,
             J=np.ascontiguousarray(plant.inertia, dtype=float),
@@ -185,6 +220,7 @@ class RotorMonitor:
         # Can the vehicle fly without rotor i: the others hold hover with room to control (hover_margin).
         self.margins = np.array([hover_margin(plant, int(col)) for col in self.rotor_cols])
         self._flyable = [bool(m >= FLYABLE_MARGIN) for m in self.margins]
+        self._pair_margins: dict[tuple[int, int], float] = {}  # ... and without a pair (found when needed)
 
     def check(self, t: np.ndarray, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray,
               rejected: np.ndarray | None = None) -> RotorLoss | None:  # fmt: skip
@@ -209,15 +245,71 @@ class RotorMonitor:
         if sat > SATURATED_MAX:
             self._low[:] = 0
             return None
+        locked = rejected is not None and len(rejected) > 0 and float(np.mean(rejected > 0)) >= LOCKED_OUT
+        need = 1 if locked else CONFIRM
+        # Two rotors lost together (an opposite pair of a quadrotor): the pair's fit reads both lost and explains
+        # the deficit. A single loss never reads so (the other rotor of any pair fits at ~1), so the single
+        # hypotheses below decide exactly as before whenever no pair does.
+        pair = self._pair_hit(asked)
+        if pair is not None:
+            k, s_pair = pair
+            self._low[:] = 0
+            self._low_pair[:] = np.where(np.arange(len(self.pairs)) == k, self._low_pair + 1, 0)
+            if self._low_pair[k] < need:
+                return None
+            lost = self.pairs[k]
+            margin = self._pair_margin(lost)
+            self.lost = RotorLoss(lost, tuple(p.rotors[i].name for i in lost), float(t[-1]),
+                                  tuple(float(x) for x in s_pair), bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
+            return self.lost
+        self._low_pair[:] = 0
         best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
         hit = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
         self._low[:] = 0 if not hit else np.where(np.arange(len(s)) == best, self._low + 1, 0)
-        locked = rejected is not None and len(rejected) > 0 and float(np.mean(rejected > 0)) >= LOCKED_OUT
-        if self._low[best] < (1 if locked else CONFIRM):
+        if self._low[best] < need:
             return None
-        self.lost = RotorLoss(best, p.rotors[best].name, float(t[-1]), float(s[best]), self._flyable[best],
+        self.lost = RotorLoss((best,), (p.rotors[best].name,), float(t[-1]), (float(s[best]),), self._flyable[best],
                               float(self.margins[best]))  # fmt: skip
         return self.lost
+
+    def pair_fit(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last window's two-rotor hypotheses: ``(s, explained)``, (n_pairs, 2) and (n_pairs,), over :attr:`pairs`.
+
+        Hypothesis (i, j): every rotor works but rotors i and j, whose effectiveness is fitted together (two
+        least-squares unknowns, the others held at 1); ``explained`` is the fraction of the wrench deficit
+        (against all rotors working) the fit removes. From the normal equations of the window last checked.
+        """
+        w = self._work
+        AtA, Atb, rr = w.AtA, w.Atb, float(w.deficit[0])
+        ar = Atb - AtA.sum(axis=1)  # a_i . r, r the deficit against every rotor working
+        s_out = np.full((len(self.pairs), 2), np.nan)
+        ex = np.zeros(len(self.pairs))
+        for k, (i, j) in enumerate(self.pairs):
+            G = AtA[np.ix_((i, j), (i, j))]
+            g = ar[[i, j]]
+            det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+            if not det > 1e-12 * G[0, 0] * G[1, 1]:  # two columns (nearly) parallel: the pair is not separable
+                continue
+            d = np.array([G[1, 1] * g[0] - G[0, 1] * g[1], G[0, 0] * g[1] - G[1, 0] * g[0]]) / det
+            s_out[k] = 1.0 + d
+            ex[k] = float(g @ d) / rr if rr > 0.0 else 0.0
+        return s_out, ex
+
+    def _pair_hit(self, asked: np.ndarray) -> tuple[int, np.ndarray] | None:
+        """The pair hypothesis that reads both rotors lost and explains the deficit (the most so), or None."""
+        s_pair, ex = self.pair_fit()
+        both = np.array([bool(asked[i] and asked[j]) for i, j in self.pairs])
+        ok = both & np.all(s_pair < LOST_BELOW, axis=1) & (ex >= EXPLAINED_MIN)
+        if not ok.any():
+            return None
+        k = int(np.argmax(np.where(ok, ex, -1.0)))
+        return k, s_pair[k]
+
+    def _pair_margin(self, pair: tuple[int, int]) -> float:
+        """Hover without the pair: the others' least margin (:func:`hover_margin`), kept per pair."""
+        if pair not in self._pair_margins:
+            self._pair_margins[pair] = hover_margin(self.plant, [int(self.rotor_cols[i]) for i in pair])
+        return self._pair_margins[pair]
 
     def effectiveness(self, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray) -> tuple | None:
         """The window's fit under each single-rotor hypothesis: ``(s, explained)`` per rotor, or None.
@@ -273,6 +365,7 @@ def monitor_window(est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray, mdl: Mon
         for c in range(nr):
             rr += AtA[a, c]
     rr = max(rr, 0.0)
+    work.deficit[0] = rr
     for a in range(nr):
         aa = AtA[a, a]
         if aa <= 0.0:
@@ -381,19 +474,20 @@ def normal_equations(
     return btb if ok else np.nan
 
 
-def drop_map(plant: Plant, rotor: int) -> np.ndarray:
-    """(nu, nu) re-allocation without rotor ``rotor`` (its index among :attr:`Plant.rotors`).
+def drop_map(plant: Plant, rotor: int | Sequence[int]) -> np.ndarray:
+    """(nu, nu) re-allocation without rotor ``rotor`` (its index among :attr:`Plant.rotors`, or several).
 
     ``P u`` gives the same thrust and torques as ``u`` (:attr:`Plant.mixer` rows) from the other actuators, the
-    lost one commanded 0 (the least-norm controls that do);
+    lost ones commanded 0 (the least-norm controls that do);
     :func:`quadmj.control.gain_window.remap_controls` applies it.
     """
     M = plant.mixer
-    col = plant.rotors[rotor].actuator_id
+    rotors = [rotor] if np.isscalar(rotor) else list(rotor)
+    cols = [plant.rotors[int(r)].actuator_id for r in rotors]
     Mr = M.copy()
-    Mr[:, col] = 0.0
+    Mr[:, cols] = 0.0
     P = np.linalg.pinv(Mr) @ M
-    P[col, :] = 0.0  # exactly nothing for the lost one (the pseudo-inverse leaves ~1e-16)
+    P[cols, :] = 0.0  # exactly nothing for the lost ones (the pseudo-inverse leaves ~1e-16)
     return P
 
 
@@ -406,8 +500,8 @@ def collective(plant: Plant, P: np.ndarray) -> np.ndarray:
     return c / max(float(c.max()), 1e-12)
 
 
-def hover_margin(plant: Plant, col: int) -> float:
-    """How far inside their limits the actuators but ``col`` can stay while giving the hover wrench.
+def hover_margin(plant: Plant, col: int | Sequence[int]) -> float:
+    """How far inside their limits the actuators but ``col`` (one index, or several) stay giving the hover wrench.
 
     The largest margin, a fraction of each actuator's range, with which they give the hover thrust and three
     torques (:attr:`Plant.mixer`); negative or -inf: they cannot.
@@ -420,7 +514,8 @@ def hover_margin(plant: Plant, col: int) -> float:
 
     M = plant.mixer
     rhs = M @ plant.hover_ctrl
-    keep = [j for j in range(plant.nu) if j != col]
+    dead = {int(col)} if np.isscalar(col) else {int(c) for c in col}
+    keep = [j for j in range(plant.nu) if j not in dead]
     lo, hi = plant.ctrl_min[keep], plant.ctrl_max[keep]
     span = hi - lo
     n = len(keep)

@@ -38,7 +38,7 @@ from quadmj.control.relaxed import (
     relaxed_lqr,
     spin_up_schedule,
 )
-from quadmj.errors import DivergenceError
+from quadmj.errors import DivergenceError, UncontrollableError
 from quadmj.plant import Plant
 
 __all__ = ["RelaxedPlan", "solve", "land", "HOLD_S", "DESCENT_M_S", "SETTLE_BAND_M", "NoRelaxedHover"]
@@ -47,6 +47,7 @@ HOLD_S = 4.0  # hold at the point where the loss was found [s] before the descen
 DESCENT_M_S = 0.5  # descent rate of the held point [m/s]
 SETTLE_BAND_M = 0.2  # relaxed_settle_s: within this of the held point [m]
 MAX_S = 120.0  # a relaxed phase longer than this ends as a divergence [s]
+SCHEDULE_RHO_MAX = 1.0 - 1e-9  # a spin-up point whose closed loop's spectral radius is not below this is left out
 _CHUNK = 250  # rows per log chunk
 
 _SOLVED: dict = {}
@@ -68,7 +69,7 @@ def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
         try:
             eq = relaxed_hover(plant, lost)
             final = relaxed_lqr(plant, eq, dt)
-            sched = tuple(relaxed_lqr(plant, e, dt, free_spin=True) for e in spin_up_schedule(plant, eq))
+            sched = _schedule(plant, eq, dt)
             _SOLVED[key] = RelaxedPlan(eq, final, sched)
         except NoRelaxedHover as exc:
             _SOLVED[key] = exc
@@ -76,6 +77,27 @@ def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     if isinstance(got, Exception):
         raise got
     return got
+
+
+def _schedule(plant: Plant, eq, dt: float) -> tuple:
+    """The spin-up schedule's LQRs (:func:`spin_up_schedule`), less the points an LQR cannot hold.
+
+    A point is left out when its DARE has no stabilizing solution or its closed loop keeps a mode at 1 to
+    rounding (:data:`SCHEDULE_RHO_MAX`): without an opposite pair of a quadrotor, the zero-spin point cannot tilt
+    about the remaining arm (no torque there, and no spin yet to couple one in). Its gain, flown, saturated the
+    two rotors against each other and tumbled the x250 at the detection (5 m off in 1 s); the next point's
+    (4.6 rad/s, spectral radius 0.9994) holds it. The single-rotor schedules (the PNPNPN hexacopter's, 0.996 at
+    zero spin) keep every point.
+    """
+    out = []
+    for e in spin_up_schedule(plant, eq):
+        try:
+            lqr = relaxed_lqr(plant, e, dt, free_spin=True)
+        except UncontrollableError:
+            continue
+        if lqr.spectral_radius < SCHEDULE_RHO_MAX:
+            out.append(lqr)
+    return tuple(out)
 
 
 def land(flight, loss, onset: float | None, land_at: np.ndarray | None = None) -> dict:
@@ -88,17 +110,17 @@ def land(flight, loss, onset: float | None, land_at: np.ndarray | None = None) -
     """
     plant, cfg = flight.plant, flight.cfg
     dt, nsub = cfg.run.control_dt, flight.setup.nsub
-    plan = solve(plant, (loss.index,), dt)
-    col = plant.rotors[loss.index].actuator_id
-    gear0 = plant.model.actuator_gear[col].copy()
-    plant.model.actuator_gear[col] = 0.0  # the estimator's model loses the rotor (the setup's: restored below)
+    plan = solve(plant, tuple(loss.lost), dt)
+    cols = [plant.rotors[i].actuator_id for i in loss.lost]
+    gear0 = plant.model.actuator_gear[cols].copy()
+    plant.model.actuator_gear[cols] = 0.0  # the estimator's model loses the rotor(s) (the setup's: restored below)
     ekf = flight.parts.ekf
     if ekf.n_dist:  # the wrench learned for the dead rotor's missing thrust would now count it twice
         ekf.dist[: ekf.n_dist] = 0.0
     try:
         return _fly(flight, plan, loss, onset, land_at, dt, nsub)
     finally:
-        plant.model.actuator_gear[col] = gear0
+        plant.model.actuator_gear[cols] = gear0
 
 
 def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) -> dict:

@@ -210,7 +210,7 @@ class _GiveUpYaw(Exception):  # noqa: N818 - a flow signal inside Flight.run, ne
 
 
 class _RotorWatch:
-    """The rotor monitor's part of a flight: a lost rotor found, and the flight re-allocated without it.
+    """The rotor monitor's part of a flight: a lost rotor (or set) found, and the flight re-allocated without it.
 
     A loss the other rotors can make up for: from the next step on, the reference is allocated and the TVLQR
     re-solved without it (the rest of this segment now, the next ones by a new feed); a re-planned flight, or a
@@ -265,13 +265,13 @@ class _RotorWatch:
         if not loss.flyable:  # no hover with the heading held: give the heading up (issue 27), or end
             raise _GiveUpYaw(loss) if f.cfg.ekf.relaxed_hover else RotorLost(loss.message())
         plant, ctrl = f.plant, f.parts.ctrl
-        drop = drop_map(plant, loss.index)
+        drop = drop_map(plant, loss.lost)
         self.drop = drop
         ctrl.coll[:] = collective(plant, drop)
         if ctrl.Kff.shape[1] == 6:  # the learned wrench fed forward by the others only
             ctrl.Kff[:] = drop @ ctrl.Kff
-        col = plant.rotors[loss.index].actuator_id
-        got = without_actuator(f.setup.window, f.seg, m_done, col) if f.replan is None else None
+        cols = tuple(plant.rotors[i].actuator_id for i in loss.lost)
+        got = without_actuator(f.setup.window, f.seg, m_done, cols) if f.replan is None else None
         if got is None:
             f.seg = remap_controls(f.seg, drop, plant, m_done)
             self.how = "re-mapped"
@@ -292,8 +292,7 @@ class _RotorWatch:
         f = self.flight
         f._flush()  # the rows flown before the loss was found
         f.m_done = 0
-        fc = f.cfg.faults
-        onset = fc.rotor_start if fc.rotor_start >= 0 and fc.rotor_index == loss.index else None
+        onset = self.onset(loss)
         try:
             self.relaxed = land(f, loss, onset)
         except NoRelaxedHover as exc:
@@ -306,9 +305,12 @@ class _RotorWatch:
         """The monitor's verdict and how long after the scheduled rotor fault (truth) it came; {} without a loss."""
         if self.loss is None:
             return {}
+        return {**self.loss.metrics(self.onset(self.loss), self.how), **self.relaxed}
+
+    def onset(self, loss) -> float | None:
+        """The scheduled rotor fault's time [s] when it explains ``loss`` (its rotors are scheduled), else None."""
         fc = self.flight.cfg.faults
-        onset = fc.rotor_start if fc.rotor_start >= 0 and fc.rotor_index == self.loss.index else None
-        return {**self.loss.metrics(onset, self.how), **self.relaxed}
+        return fc.rotor_start if fc.rotor_start >= 0 and set(loss.lost) <= set(fc.rotor_set) else None
 
 
 class Flight:
