@@ -94,3 +94,24 @@ def test_a_rotor_lost_in_hover_is_landed_in_the_relaxed_hover(model: str) -> Non
     qa = plant.qpos_adr
     end = res.log["state"][-1, qa : qa + 3]
     assert end[2] <= 0.05 and np.linalg.norm(end[:2] - np.array(m["relaxed_hold_m"][:2])) < 0.3
+
+
+def test_an_opposite_pair_lost_in_hover_is_landed_in_the_relaxed_hover(x250: Plant) -> None:
+    """Rotors 0 and 3 (an opposite pair) at 0 % from 2 s: found together, held spinning about the thrust axis,
+    landed below (Mueller & D'Andrea's two-propeller case).
+
+    The law: without an opposite pair the two rotors left spin the vehicle up about its thrust axis until the yaw
+    damping balances their reaction moment (the equilibrium's -27.85 rad/s; the hold's last second reads about
+    -26.4, still converging at the damping's time constant). Measured (10 seeds, 2026-12-24): peak 61-74 mm from
+    the held point, touchdown 0.50-0.51 m/s, detection 0.048 s after the loss.
+    """
+    cfg = load_scenario("hover", overrides=["run.duration=4", "faults.rotor_index=[0, 3]", "faults.rotor_start=2",
+                                            "faults.rotor_scale=0"])  # fmt: skip
+    res = fly(prepare(x250, cfg), keep_log=False, raise_on_divergence=False)
+    m = res.metrics
+    assert m["status"] == "rotor_lost_landed", m.get("error")
+    assert m["rotor_lost_index"] == [0, 3] and 0.0 < m["rotor_lost_delay_s"] <= 0.1
+    assert m["relaxed_peak_dev_m"] < 0.2 and m["touchdown_speed_m_s"] <= 1.0
+    eq = relaxed_hover(x250, [0, 3])
+    assert abs(eq.tilt_deg) < 1.0  # the pair's relaxed hover spins about the thrust axis itself
+    assert m["spin_rate_rad_s"] == pytest.approx(eq.spin_rate, rel=0.1)

@@ -328,7 +328,7 @@ def test_bad_sweep_options_are_refused_before_any_cluster(capsys, tmp_path, argv
 
 
 # ---------------------------------------------------------------------------------------------- one flight's fault
-FAULT_SYNTAX_RE = r"expected none \| rotor:I@T\[xS\] \| dropout@T\+D"
+FAULT_SYNTAX_RE = r"expected none \| rotor:I\[,J\.\.\.\]@T\[xS\] \| dropout@T\+D"
 BAD_FLIGHT_FAULTS = [
     (["--fault", "earthquake@3"], rf"--fault 'earthquake@3': cannot parse 'earthquake@3'; {FAULT_SYNTAX_RE}"),
     (["--fault", ""], r"--fault: empty spec; expected none"),
@@ -336,6 +336,10 @@ BAD_FLIGHT_FAULTS = [
     (["--fault", "wind:nan,0,0"], r"--fault 'wind:nan,0,0': wind must be finite, got 'nan'"),
     (["--fault", "wind:1,0,0&wind:0,1,0"], r"sets faults\.wind twice"),
     (["--fault", "rotor:9@0.2x0.8"], r"faults\.rotor_index must be in 0\.\.3, got 9"),  # the airframe's rotors
+    # a set of rotors lost together: each index once, at least one, each within the airframe's rotors
+    (["--fault", "rotor:1,1@0.2"], r"--fault 'rotor:1,1@0\.2': names rotor 1 twice; each rotor of a set once"),
+    (["--fault", "rotor:@0.2"], r"--fault 'rotor:@0\.2': names no rotor; give rotor:I@T or rotor:I,J@T"),
+    (["--fault", "rotor:0,9@0.2"], r"faults\.rotor_index must be in 0\.\.3, got \[0, 9\] \(rotor 9\)"),
     # A flight has one fault arm: repeated --fault is refused (in a sweep it is two arms), not joined.
     (["--fault", "none", "--fault", "wind:1,0,0"],
      r"--fault given 2 times: a flight has one fault arm; join faults with & \(--fault 'none&wind:1,0,0'\)"),
@@ -343,7 +347,8 @@ BAD_FLIGHT_FAULTS = [
     (["--fault", "wind:1,0,0", "--set", "faults.wind=[0.0, 1.0, 0.0]"],
      r"--fault 'wind:1,0,0' sets faults\.wind, which --set sets too: drop one"),
 ]  # fmt: skip
-FAULT_IDS = ["syntax", "empty", "fraction", "nan", "twice-in-one", "rotor-index", "repeated", "campaign", "clash"]
+FAULT_IDS = ["syntax", "empty", "fraction", "nan", "twice-in-one", "rotor-index", "set-repeats", "set-empty",
+             "set-beyond", "repeated", "campaign", "clash"]
 
 
 @pytest.mark.parametrize(("argv", "pattern"), [
@@ -435,6 +440,10 @@ def test_every_config_entry_declares_its_range() -> None:
         ("reference.tilt_max_deg=95", r"reference\.tilt_max_deg must be in \(0, 90\) deg, got 95\.0"),
         ("reference.radius=-2", r"reference\.radius must be > 0 m, got -2\.0"),
         ("faults.rotor_scale=1.5", r"faults\.rotor_scale must be in \[0, 1\], got 1\.5"),
+        ("faults.rotor_index=[]", r"faults\.rotor_index = \[\] names no rotor; give an index or a list"),
+        ("faults.rotor_index=[2, 2]", r"faults\.rotor_index = \[2, 2\] names rotor 2 twice"),
+        ("faults.rotor_index=[0, -1]", r"faults\.rotor_index\[1\] must be >= 0, got -1$"),
+        ("faults.rotor_index=1.5", r"faults\.rotor_index must be an integer or a list of integers, got 1\.5"),
         ("faults.gust_duration=0", r"faults\.gust_duration must be > 0 s, got 0\.0"),
         ("lqr.terminal=\"qq\"", r"lqr\.terminal = 'qq' is not one of \['dare', 'q'\]"),
         ('name=""', r"name must be a non-empty string, got ''"),

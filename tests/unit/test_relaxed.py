@@ -182,3 +182,107 @@ def test_campaign_table_shows_the_landings() -> None:
            "touchdown_speed_max_m_s": 0.59}  # fmt: skip
     text = format_campaign([base, row])
     assert "landed" in text and "2/2" in text and "400.0 / 450.0" in text and "-18.70" in text
+
+
+def test_fault_spec_for_a_set_of_rotors() -> None:
+    """``rotor:I,J@T[xS]``: the rotors fail together, each keeping S; faults.rotor_index holds the list.
+
+    A single rotor stays an integer entry (every existing scenario, TOML file and meta.json reads as before).
+    """
+    from quadmj.config import load_scenario
+    from quadmj.faultspec import parse_fault
+
+    f = parse_fault("rotor:0,2@5")
+    assert f.overrides == ("faults.rotor_index=[0, 2]", "faults.rotor_start=5.0", "faults.rotor_scale=0.0")
+    assert f.onset == 5.0 and f.timed == (("rotor:0,2@5", 5.0),)
+    cfg = load_scenario("hover", overrides=[*parse_fault("rotor:3,1@2x0.5").overrides, "run.duration=3"])
+    assert cfg.faults.rotor_index == (3, 1) and cfg.faults.rotor_set == (3, 1) and cfg.faults.rotor_scale == 0.5
+    one = load_scenario("hover", overrides=list(parse_fault("rotor:2@1").overrides))
+    assert one.faults.rotor_index == 2 and isinstance(one.faults.rotor_index, int) and one.faults.rotor_set == (2,)
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("rotor:0,0@5", r"^--fault 'rotor:0,0@5': names rotor 0 twice; each rotor of a set once$"),
+        ("rotor:@5", r"^--fault 'rotor:@5': names no rotor; give rotor:I@T or rotor:I,J@T \(rotors from 0\)$"),
+        ("rotor:0,@5", r"^--fault 'rotor:0,@5': rotor index '' is not an integer >= 0"),
+        ("wind:1,0,0&rotor:x,1@5", r"^--fault 'wind:1,0,0&rotor:x,1@5': 'rotor:x,1@5': rotor index 'x' is not"),
+        ("rotor:0,2@5x1.5", r"the remaining thrust fraction must be in \[0, 1\], got 1\.5$"),
+    ],
+)
+def test_bad_rotor_sets_are_refused_in_the_words_typed(spec: str, message: str) -> None:
+    """A repeated index, an empty set or a non-integer: one typed line naming the term (ConfigError)."""
+    from quadmj.errors import ConfigError
+    from quadmj.faultspec import parse_fault
+
+    with pytest.raises(ConfigError, match=message):
+        parse_fault(spec)
+
+
+def test_a_set_beyond_the_airframe_is_refused_with_the_rotor_named(x250: Plant) -> None:
+    """Each index of a set is checked against the airframe's rotors (the schedule built on the model)."""
+    from quadmj.config import load_scenario
+    from quadmj.errors import ConfigError
+    from quadmj.faults import FaultSchedule
+
+    cfg = load_scenario("hover", overrides=["faults.rotor_index=[0, 4]", "faults.rotor_start=1"])
+    with pytest.raises(ConfigError, match=r"^faults\.rotor_index must be in 0\.\.3, got \[0, 4\] \(rotor 4\)$"):
+        FaultSchedule(cfg.faults, x250.copy(), cfg.run.control_dt)
+    ok = load_scenario("hover", overrides=["faults.rotor_index=[0, 3]", "faults.rotor_start=1", "faults.rotor_scale=0"])
+    fs = FaultSchedule(ok.faults, x250.copy(), ok.run.control_dt)
+    fs.at_step(fs.rotor_step)
+    gear = fs.truth.model.actuator_gear[:, 0]
+    assert [gear[r.actuator_id] for r in x250.rotors] == [0.0, x250.model.actuator_gear[1, 0],
+                                                          x250.model.actuator_gear[2, 0], 0.0]  # fmt: skip
+
+
+def _open_loop_windows(plant: Plant, lost: list[int], n: int) -> tuple:
+    """Rows of ``n`` control steps from hover with rotors ``lost`` dead in the truth, the hover commands held.
+
+    The full-state suite (the measurement is the true state; the estimate too): the monitor's law alone is
+    checked, not the EKF.
+    """
+    from quadmj.control.relaxed import lost_plant
+
+    dt = 0.002
+    truth = lost_plant(plant, lost) if lost else plant
+    d = truth.make_data(plant.hover_state(np.array([0.0, 0.0, 1.0])))
+    u = plant.hover_ctrl.copy()
+    rows = []
+    for _ in range(n):
+        rows.append(plant.get_state(d))
+        truth.step(d, u, max(1, int(round(dt / plant.timestep))))  # rotor drag applied every physics step
+    S = np.array(rows)
+    return np.arange(n) * dt, S, np.tile(u, (n, 1)), S, dt
+
+
+@pytest.mark.parametrize(("lost", "expect"), [([0, 3], (0, 3)), ([1, 2], (1, 2)), ([0], (0,)), ([], None)])
+def test_the_monitor_finds_a_pair_lost_together(x250: Plant, lost: list[int], expect) -> None:
+    """Two opposite rotors dead: the pair's two-unknown fit reads both ~0 and explains the deficit; one dead
+    rotor is still found alone (the other rotor of every pair fits at ~1); none dead, no verdict.
+
+    The law: with rotors i, j dead the measured wrench is the model's less their columns, so the fit of
+    ``W diag(s) T`` gives ``s_i = s_j = 0`` and every other 1 (to the rotor drag's and the central difference's
+    error). Two windows without the filter's lock-out (the confirmation of :data:`CONFIRM`).
+    """
+    from quadmj.estimation.rotor_monitor import CONFIRM, RotorMonitor
+
+    mon = RotorMonitor(x250, 0.002, imu=False)
+    t, est, ctrl, meas, _ = _open_loop_windows(x250, lost, CONFIRM * mon.window)
+    got = None
+    for k in range(CONFIRM):
+        sl = slice(k * mon.window, (k + 1) * mon.window)
+        got = mon.check(t[sl], est[sl], ctrl[sl], meas[sl]) or got
+    if expect is None:
+        assert got is None and np.all(mon.last > 0.9)
+        return
+    assert got is not None and got.lost == expect
+    assert max(got.each) < 0.1 and not got.flyable  # a quadrotor without a rotor (or a pair) has no hover
+    if len(expect) == 2:
+        s_pair, ex = mon.pair_fit()
+        k = mon.pairs.index(expect)
+        assert np.all(np.abs(s_pair[k]) < 0.1) and ex[k] > 0.95
+        assert "lost together" in got.message() and got.metrics(None, None)["rotor_lost_index"] == list(expect)
+    else:
+        assert got.metrics(None, None)["rotor_lost_index"] == expect[0]
