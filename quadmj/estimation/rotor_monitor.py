@@ -48,7 +48,8 @@ from quadmj.plant import Plant
 from quadmj.plant.compiled import quat_to_mat
 
 __all__ = ["RotorMonitor", "RotorLoss", "MonitorModel", "MonitorWork", "drop_map", "collective", "hover_margin",
-           "monitor_window", "normal_equations", "LOST_BELOW", "CONFIRM", "LOCKED_OUT", "WINDOW_S"]  # fmt: skip
+           "monitor_window", "normal_equations", "LOST_BELOW", "CONFIRM", "LOCKED_OUT", "WINDOW_S",
+           "PAIR_LEAVES"]  # fmt: skip
 
 WINDOW_S = 0.05  # a check's window of control steps [s]
 STRIDE_S = 0.01  # central-difference half-width for the angular acceleration [s]
@@ -57,6 +58,7 @@ CONFIRM = 2  # consecutive windows
 LOCKED_OUT = 0.8  # ... or one, when the EKF's gate rejected measurements in this fraction of its rows
 ASKED_MIN = 0.1  # a rotor says something only when asked for this fraction of its thrust range
 EXPLAINED_MIN = 0.8  # the lost rotor's hypothesis explains at least this fraction of the wrench deficit
+PAIR_LEAVES = 0.5  # a pair's hypothesis leaves at most this fraction of what the best single one leaves unexplained
 FLYABLE_MARGIN = 0.05  # hover without the rotor must leave every other actuator this fraction of its range
 SATURATED_MAX = 0.35  # a window with more of its commands at a limit gives no verdict (a flight going wrong)
 
@@ -250,7 +252,7 @@ class RotorMonitor:
         # Two rotors lost together (an opposite pair of a quadrotor): the pair's fit reads both lost and explains
         # the deficit. A single loss never reads so (the other rotor of any pair fits at ~1), so the single
         # hypotheses below decide exactly as before whenever no pair does.
-        pair = self._pair_hit(asked)
+        pair = self._pair_hit(asked, float(np.max(np.where(asked, explained, 0.0))))
         if pair is not None:
             k, s_pair = pair
             self._low[:] = 0
@@ -295,11 +297,18 @@ class RotorMonitor:
             ex[k] = float(g @ d) / rr if rr > 0.0 else 0.0
         return s_out, ex
 
-    def _pair_hit(self, asked: np.ndarray) -> tuple[int, np.ndarray] | None:
-        """The pair hypothesis that reads both rotors lost and explains the deficit (the most so), or None."""
+    def _pair_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray] | None:
+        """The pair hypothesis that reads both rotors lost and explains the deficit (the most so), or None.
+
+        ``single``: the fraction of the deficit the best single-rotor hypothesis explains; the pair must leave at
+        most :data:`PAIR_LEAVES` of what that one leaves (the simpler explanation wins a tie: on a hexacopter,
+        rotor 0 of PPNNPN lost reads as its two neighbours at 0.28 together, explaining 0.89 against the single
+        hypothesis' 1.00).
+        """
         s_pair, ex = self.pair_fit()
         both = np.array([bool(asked[i] and asked[j]) for i, j in self.pairs])
         ok = both & np.all(s_pair < LOST_BELOW, axis=1) & (ex >= EXPLAINED_MIN)
+        ok &= (1.0 - ex) <= PAIR_LEAVES * (1.0 - single)
         if not ok.any():
             return None
         k = int(np.argmax(np.where(ok, ex, -1.0)))

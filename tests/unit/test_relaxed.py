@@ -257,10 +257,18 @@ def _open_loop_windows(plant: Plant, lost: list[int], n: int) -> tuple:
     return np.arange(n) * dt, S, np.tile(u, (n, 1)), S, dt
 
 
-@pytest.mark.parametrize(("lost", "expect"), [([0, 3], (0, 3)), ([1, 2], (1, 2)), ([0], (0,)), ([], None)])
-def test_the_monitor_finds_a_pair_lost_together(x250: Plant, lost: list[int], expect) -> None:
+@pytest.mark.parametrize(
+    ("model", "lost", "expect"),
+    [("x250", [0, 3], (0, 3)), ("x250", [1, 2], (1, 2)), ("x250", [0], (0,)), ("x250", [], None),
+     ("cf2", [1, 3], (1, 3)), (str(DATA / "hex6_ppnnpn.xml"), [0], (0,))],
+)  # fmt: skip
+def test_the_monitor_finds_a_pair_lost_together(model: str, lost: list[int], expect) -> None:
     """Two opposite rotors dead: the pair's two-unknown fit reads both ~0 and explains the deficit; one dead
     rotor is still found alone (the other rotor of every pair fits at ~1); none dead, no verdict.
+
+    cf2 without 1 and 3: the single hypothesis "rotor 3" alone reads -0.86 and explains 0.93 (a verdict of its
+    own before pairs were fitted); the pair explains 1.00 and wins. PPNNPN hexacopter without rotor 0: its two
+    neighbours together read 0.28 each and explain 0.89, the single hypothesis 1.00: the single one wins.
 
     The law: with rotors i, j dead the measured wrench is the model's less their columns, so the fit of
     ``W diag(s) T`` gives ``s_i = s_j = 0`` and every other 1 (to the rotor drag's and the central difference's
@@ -268,8 +276,9 @@ def test_the_monitor_finds_a_pair_lost_together(x250: Plant, lost: list[int], ex
     """
     from quadmj.estimation.rotor_monitor import CONFIRM, RotorMonitor
 
-    mon = RotorMonitor(x250, 0.002, imu=False)
-    t, est, ctrl, meas, _ = _open_loop_windows(x250, lost, CONFIRM * mon.window)
+    plant = Plant.from_path(model)
+    mon = RotorMonitor(plant, 0.002, imu=False)
+    t, est, ctrl, meas, _ = _open_loop_windows(plant, lost, CONFIRM * mon.window)
     got = None
     for k in range(CONFIRM):
         sl = slice(k * mon.window, (k + 1) * mon.window)
@@ -278,7 +287,8 @@ def test_the_monitor_finds_a_pair_lost_together(x250: Plant, lost: list[int], ex
         assert got is None and np.all(mon.last > 0.9)
         return
     assert got is not None and got.lost == expect
-    assert max(got.each) < 0.1 and not got.flyable  # a quadrotor without a rotor (or a pair) has no hover
+    assert max(got.each) < 0.1
+    assert got.flyable == (plant.n_rotors == 6)  # a quadrotor without a rotor (or a pair) has no hover
     if len(expect) == 2:
         s_pair, ex = mon.pair_fit()
         k = mon.pairs.index(expect)
