@@ -28,6 +28,17 @@ x250 losing rotor 0 in hover: the gyro is gated out from 4 ms after the loss to 
 verdict after one window (0.048 s instead of 0.098 s) cuts the relaxed hover's peak deviation from 1.11 m to
 0.39 m. No fault of the reliability campaign gates the IMU out while one rotor reads lost.
 
+**Two rotors lost together** (an opposite pair of a quadrotor: Mueller and D'Andrea's two-propeller case) read
+as neither: a single-rotor hypothesis explains 0.24-0.30 of the deficit on the x250, the os4 and the PNPNPN
+hexacopter (and on the cf2 without rotors 1 and 3, rotor 3 alone reads -0.86 explaining 0.93). So every pair is
+fitted too, its two effectivenesses together (:meth:`RotorMonitor.pair_fit`, from the same normal equations), and
+a pair is **lost** when both read below :data:`LOST_BELOW` while asked, the pair explains at least
+:data:`EXPLAINED_MIN`, and it leaves at most :data:`PAIR_LEAVES` of what the best single hypothesis leaves (the
+simpler explanation wins a tie: the PPNNPN hexacopter's rotor 0 lost reads as its two neighbours at 0.28 each,
+explaining 0.89 against 1.00). The same confirmation (two windows, or one when locked out) decides. A single loss
+never reads as a pair (the other rotor of every pair fits at about 1), so whenever no pair is lost the single
+hypotheses decide exactly as before.
+
 With the full-state suite (the seed's: no IMU) the measured wrench comes from the measured state instead: the
 body rates and the central difference of the world velocity.
 

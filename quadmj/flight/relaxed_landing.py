@@ -1,10 +1,10 @@
 """The rest of a flight after a rotor loss the others cannot make up for: relaxed hover, hold, descent, landing.
 
-When the rotor monitor (:mod:`quadmj.estimation.rotor_monitor`) finds a rotor lost and the others cannot hold
-hover with the heading held, the flight gives the heading up (issue 27): from its present state (hover or
-mid-manoeuvre) the vehicle is held by the spin-frame LQR about the relaxed hover
-(:mod:`quadmj.control.relaxed`) at the position the estimate gave when the loss was found, for :data:`HOLD_S`;
-then the held point descends at :data:`DESCENT_M_S` to the landing point (the point below, on the ground
+When the rotor monitor (:mod:`quadmj.estimation.rotor_monitor`) finds a rotor lost (or a set, e.g. an opposite
+pair of a quadrotor) and the others cannot hold hover with the heading held, the flight gives the heading up
+(issue 27): from its present state (hover or mid-manoeuvre) the vehicle is held by the spin-frame LQR about the
+relaxed hover (:mod:`quadmj.control.relaxed`) at the position the estimate gave when the loss was found, for
+:data:`HOLD_S`; then the held point descends at :data:`DESCENT_M_S` to the landing point (the point below, on the ground
 plane ``z = 0``, unless given), and the flight ends at touchdown (the body origin at the landing point's
 height) with status ``rotor_lost_landed``.
 
@@ -21,7 +21,7 @@ the held point for the rest of the hold), ``spin_rate_rad_s`` (mean true spin ra
 axis over the hold's last second), ``touchdown_speed_m_s`` (true speed at touchdown), ``relaxed_margin``.
 
 Cost: the equilibrium, its LQR and the spin-up schedule take 1-10 s to find; they are kept per airframe, lost
-rotor and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first reuse them.
+rotors and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first reuse them.
 """
 
 from __future__ import annotations
@@ -101,7 +101,9 @@ def _schedule(plant: Plant, eq, dt: float) -> tuple:
 
 
 def land(flight, loss, onset: float | None, land_at: np.ndarray | None = None) -> dict:
-    """Fly the relaxed phase of ``flight`` (a :class:`quadmj.flight.sim.Flight`) after ``loss``; its metrics.
+    """Fly the relaxed phase of ``flight`` (a :class:`quadmj.flight.sim.Flight`) after ``loss`` (its rotors).
+
+    Returns the phase's metrics (module docstring).
 
     ``onset`` [s]: the scheduled fault's time when known (``relaxed_settle_s`` counts from it). Writes its rows to
     the flight's log and metrics accumulator. Raises :class:`NoRelaxedHover` (none exists) or
