@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Sequence
 
+from quadmj import signals
 from quadmj.budget import check_sweep
 from quadmj.campaign.faultspec import parse_faults
 from quadmj.campaign.output import RowLog, open_sweep_dir, sweep_meta, write_sweep
@@ -85,18 +86,23 @@ def run_campaign(
         # The cluster starts (or the scheduler answers) before a sweep directory exists.
         client = None if inline else stack.enter_context(start_client(None if inline else scheduler, workers))
         progress = sweep_progress(quiet)
-        rd = open_sweep_dir(out, tasks)
-        try:  # from the first meta.json on, a Ctrl-C or an error leaves the sweep directory with its status
-            rd.write_meta(sweep_meta(tasks, {"options": dict(options or {})}))
+        rd: RunDir | None = None
+        try:  # from the claim on, a Ctrl-C or an error leaves the sweep directory with its status
+            # Claimed and its meta.json written whole: a signal that came meanwhile is raised here, inside the try
+            # (raised at the claim, before it, the sweep directory was left "running").
+            with signals.deferred():
+                rd = open_sweep_dir(out, tasks)
+                rd.write_meta(sweep_meta(tasks, {"options": dict(options or {})}))
             with RowLog(rd.path) as rows:  # each finished flight's row on disk within 2 s: a kill keeps them
                 result = run_sweep(tasks, client=client, progress=progress, inline=inline, sink=rows.add)
             progress.end()  # an interrupted sweep's bar ends before the table and the message
             write_sweep(None, result, run_dir=rd)
         except BaseException as exc:
             progress.end()
-            if rd.meta.get("status") in (None, "running"):  # a signal after the write-up leaves its status
+            if rd is not None and rd.meta.get("status") in (None, "running"):  # a signal after the write-up leaves it
                 status = ("terminated" if isinstance(exc, Terminated) else "interrupted"
                           if isinstance(exc, KeyboardInterrupt) else "crashed")  # fmt: skip
-                rd.set_status(status, str(exc) or None)
+                with signals.deferred():  # a signal after an error waits for its status
+                    rd.set_status(status, str(exc) or None)
             raise
     return result, rd

@@ -95,20 +95,29 @@ def fly_to_dir(
         The set-up error, its message followed by the run directory; anything else propagates unchanged.
     """
     cfg = setup.cfg
-    run_dir = RunDir.at(Path(out)) if out else RunDir.create(default_runs_dir(), f"{cfg.name}_s{cfg.run.seed}")
-    run_dir.add_meta(meta or {})
+    run_dir: RunDir | None = None
     try:
+        # The claim is inside the try that writes the run up: a signal that came while the directory was made and
+        # claimed is held until meta.json (status running, with the caller's entries) is in place, then raised
+        # here, and the run ends "terminated" like one signalled in flight. (Raised before the try, it left the
+        # claim "running": a window as long as the claim's fsync, wide on a loaded machine.)
+        with signals.deferred():
+            run_dir = RunDir.at(Path(out)) if out else RunDir.create(default_runs_dir(), f"{cfg.name}_s{cfg.run.seed}")
+            run_dir.add_meta(meta or {})
         # The rows stream to the run directory; none are kept in memory (any flight length fits).
         result = fly(setup, observers=observers, run_dir=run_dir, progress=progress, keep_log=False)
     except BaseException as exc:
-        if run_dir.finish_error(exc, {"scenario": cfg.name, "seed": cfg.run.seed, "config": to_dict(cfg)}):
-            if isinstance(exc, QuadmjError):
-                raise type(exc)(f"{exc} (run directory {run_dir.path}: status error)") from exc
+        if run_dir is None:  # refused (or signalled) before the directory was claimed: nothing to write up
+            raise
+        with signals.deferred():  # an error's write-up is not torn by a signal either: it is raised once written
+            recorded = run_dir.finish_error(exc, {"scenario": cfg.name, "seed": cfg.run.seed, "config": to_dict(cfg)})
+        if recorded and isinstance(exc, QuadmjError):
+            raise type(exc)(f"{exc} (run directory {run_dir.path}: status error)") from exc
         raise
     finally:
         with signals.deferred():  # the recording ends the write-up: a signal (SIGTERM, Ctrl-C) waits until it is whole
             if progress is not None and hasattr(progress, "done"):
                 progress.done()
-            if finish is not None and run_dir.has_log:
+            if finish is not None and run_dir is not None and run_dir.has_log:
                 finish(run_dir)
     return result

@@ -131,14 +131,15 @@ def _unwritable(d: Path) -> str | None:
     Tried, not guessed: a probe directory is made and removed, because permission bits do not tell a
     read-only file system, ``/proc`` or a superuser's rights apart.
     """
-    try:
-        probe = tempfile.mkdtemp(prefix=".quadmj-probe-", dir=d)
-    except OSError as exc:
-        return exc.strerror or str(exc)
-    try:
-        os.rmdir(probe)
-    except OSError:
-        pass
+    with signals.deferred():  # made and removed whole: a signal between the two would leave the probe behind
+        try:
+            probe = tempfile.mkdtemp(prefix=".quadmj-probe-", dir=d)
+        except OSError as exc:
+            return exc.strerror or str(exc)
+        try:
+            os.rmdir(probe)
+        except OSError:
+            pass
     return None
 
 
@@ -413,7 +414,12 @@ class RunDir:
 
     @classmethod
     def create(cls, base: Path | None, label: str) -> RunDir:
-        """Make a fresh directory ``base/<UTC time>_<label>`` (suffixed when it exists)."""
+        """Make a fresh directory ``base/<UTC time>_<label>`` (suffixed when it exists), claimed for this process.
+
+        A signal that comes while it is made and claimed is raised once the claim is in place, as this returns:
+        call it inside the ``try`` that writes the run up (:func:`quadmj.flight.rundir.fly_to_dir`), or a signal
+        then leaves the claim ``running``.
+        """
         base = Path(base) if base is not None else default_runs_dir()
         try:
             base.mkdir(parents=True, exist_ok=True)
@@ -423,17 +429,18 @@ class RunDir:
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
         path = base / f"{stamp}_{safe}"
         i = 1
-        while True:  # mkdir is exclusive: two processes in the same second get two directories
-            try:
-                path.mkdir()
-                break
-            except FileExistsError:
-                i += 1
-                path = base / f"{stamp}_{safe}_{i}"
-            except OSError as exc:
-                raise RunLogError(f"cannot create the run directory {path}: {exc.strerror or exc}") from None
-        rd = cls(path)
-        rd.claim = claim(path, "run directory")
+        with signals.deferred():  # made and claimed whole: a signal is raised once meta.json is in place
+            while True:  # mkdir is exclusive: two processes in the same second get two directories
+                try:
+                    path.mkdir()
+                    break
+                except FileExistsError:
+                    i += 1
+                    path = base / f"{stamp}_{safe}_{i}"
+                except OSError as exc:
+                    raise RunLogError(f"cannot create the run directory {path}: {exc.strerror or exc}") from None
+            rd = cls(path)
+            rd.claim = claim(path, "run directory")
         return rd
 
     @classmethod
@@ -441,7 +448,7 @@ class RunDir:
         """Use ``path`` as the run directory (created if missing; new or empty), claimed for this process.
 
         The claim (:func:`claim`) is atomic: of two processes given the same ``path`` at the same instant,
-        one flies and the other is refused before it writes anything.
+        one flies and the other is refused before it writes anything. A signal is held as for :meth:`create`.
 
         Raises
         ------
@@ -450,12 +457,13 @@ class RunDir:
         """
         p = Path(path)
         check_out_dir(p)
-        try:
-            p.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RunLogError(f"--out {p}: cannot create the run directory: {exc.strerror or exc}") from None
-        rd = cls(p)
-        rd.claim = claim(p, "--out")
+        with signals.deferred():  # made and claimed whole: a signal is raised once meta.json is in place
+            try:
+                p.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RunLogError(f"--out {p}: cannot create the run directory: {exc.strerror or exc}") from None
+            rd = cls(p)
+            rd.claim = claim(p, "--out")
         return rd
 
     def write_meta(self, meta: dict) -> None:

@@ -214,6 +214,82 @@ def test_a_signal_in_the_atomic_write_leaves_no_temporary_file(tmp_path) -> None
     assert sorted(p.name for p in tmp_path.iterdir()) == ["meta.json"]
 
 
+@pytest.fixture(scope="module")
+def hover_setup():
+    """A prepared half-second hover (what fly_config hands fly_to_dir once its checks pass)."""
+    from quadmj.config import load_scenario
+    from quadmj.flight.setup import prepare
+    from quadmj.plant import Plant
+
+    cfg = load_scenario("hover", overrides=["run.duration=0.5"])
+    return prepare(Plant.from_path(cfg.run.model), cfg)
+
+
+@pytest.mark.parametrize("instant", ["before-the-claim", "in-the-claim", "after-the-claim"])
+def test_a_signal_at_the_claim_of_the_run_directory_leaves_a_true_status(tmp_path, monkeypatch, hover_setup,
+                                                                         instant) -> None:  # fmt: skip
+    """A SIGTERM as the run directory is made and claimed (its ``meta.json`` written ``running``) is written up.
+
+    The claim's write holds a signal until ``meta.json`` is in place, then raises it: under load (a slow
+    ``fsync``) that is a wide window, and it was outside the flight's finalizing ``try`` (a run left
+    ``running``, exit 143). The signal is sent before the claim (the directory made, empty), during its write
+    (the exclusive link that creates ``meta.json``) and just after it (before the flight's set-up).
+    """
+    from quadmj.flight.rundir import fly_to_dir
+    from quadmj.runlog import directory
+
+    real_claim, real_link = directory.claim, os.link
+
+    def sigterm() -> None:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the handler runs at the next bytecode
+
+    def claim(path, option="--out"):
+        if instant == "before-the-claim":
+            sigterm()
+        got = real_claim(path, option)
+        if instant == "after-the-claim":
+            sigterm()
+        return got
+
+    def link(a, b):  # only the claim links (meta.json created exclusively)
+        real_link(a, b)
+        if instant == "in-the-claim":
+            sigterm()
+
+    monkeypatch.setattr(directory, "claim", claim)
+    monkeypatch.setattr(directory.os, "link", link)
+    run = tmp_path / "r"
+    with signals.handled(), pytest.raises(Terminated):
+        fly_to_dir(hover_setup, str(run))
+    meta = json.loads((run / "meta.json").read_text())
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert meta["status"] == metrics["status"] == "terminated", (meta, metrics)
+    assert meta["error"] == metrics["error"] == "terminated by SIGTERM"
+    assert sorted(p.name for p in run.iterdir()) == ["meta.json", "metrics.json"]  # no log: none was flown
+
+
+def test_a_signal_at_the_claim_of_a_sweep_directory_leaves_a_true_status(tmp_path, monkeypatch) -> None:
+    """A SIGTERM during the sweep directory's claim: status terminated, raised once written (no flight flown)."""
+    import quadmj
+    from quadmj.runlog import directory
+
+    real_link = os.link
+
+    def link(a, b):  # only the claim links (meta.json created exclusively)
+        real_link(a, b)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+
+    monkeypatch.setattr(directory.os, "link", link)
+    out = tmp_path / "sweep"
+    with pytest.raises(Terminated):
+        quadmj.sweep("hover", range(1), duration=0.5, out=out, scheduler="inline")
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["status"] == "terminated" and meta["error"] == "terminated by SIGTERM", meta
+    assert meta["kind"] == "sweep" and meta["seeds"] == [0]  # the sweep's own meta.json, written before the raise
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scheduler", [["--scheduler", "inline"], ["--workers", "1"]], ids=["inline", "local-cluster"])
 def test_a_sweep_ended_by_sigterm_keeps_its_rows_and_writes_its_results(tmp_path, scheduler) -> None:
