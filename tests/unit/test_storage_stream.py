@@ -266,9 +266,13 @@ def test_appending_a_chunk_costs_milliseconds(tmp_path) -> None:
 
 
 def test_iter_chunks_holds_one_chunk_in_memory(tmp_path) -> None:
-    """A 240 MB log iterated in a fresh process grows its peak RSS by a bounded amount; read whole, by the log.
+    """A 240 MB log iterated holds a few 3 MB chunks at its peak; read whole, the log: the reader's own allocations.
 
-    The peak is VmHWM (this process image's), not ru_maxrss, which Linux carries over exec from the parent.
+    Measured in a fresh process, as what the reader allocates: Arrow's memory pool (its peak: the Parquet pages and
+    the columns, which the arrays share) plus what tracemalloc sees (Python objects and NumPy arrays). Not the
+    process's RSS: that also holds pandas, which pyarrow imports on the first ``to_numpy`` (~27 MB), the libraries'
+    code pages (~21 MB) and what the allocators keep for their threads, which under a loaded machine (the suite on
+    both cores) varied from 77 to 115 MB for the same iteration, against the 80 MB bound this test had.
     """
     n, per = 200_000, 150
     code = textwrap.dedent(f"""
@@ -283,29 +287,32 @@ def test_iter_chunks_holds_one_chunk_in_memory(tmp_path) -> None:
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=300)
     probe = textwrap.dedent(f"""
         import sys
+        import tracemalloc
+        import pyarrow as pa
         from quadmj.runlog import storage
 
-        def hwm():
-            with open("/proc/self/status") as f:
-                return next(int(x.split()[1]) * 1024 for x in f if x.startswith("VmHWM:"))
-
-        base = hwm()
+        next(storage.iter_chunks({str(tmp_path)!r}))  # the imports of a first read (pandas), before the count
+        tracemalloc.start()
+        base = tracemalloc.get_traced_memory()[0]
         if sys.argv[1] == "iter":
             rows = sum(len(c["t"]) for c in storage.iter_chunks({str(tmp_path)!r}))
         else:
             rows = len(storage.read_arrays({str(tmp_path)!r})["t"])
-        print(rows, hwm() - base)
+        print(rows, tracemalloc.get_traced_memory()[1] - base, pa.default_memory_pool().max_memory())
     """)
-    grow = {}
+    held = {}
     for mode in ("iter", "whole"):
         out = subprocess.run([sys.executable, "-c", probe, mode], check=True, cwd=ROOT, capture_output=True,
                              text=True, timeout=300).stdout.split()  # fmt: skip
         assert int(out[0]) == n
-        grow[mode] = int(out[1])
-    log_bytes = n * per * 8
-    assert grow["whole"] > 0.9 * log_bytes  # the test can see a whole log being held
-    # A chunk is 3 MB; the allocators keep 40-60 MB whatever the log's length (measured up to 1.9 GB, 640 chunks).
-    assert grow["iter"] < 80e6, grow
+        traced, arrow = int(out[1]), int(out[2])
+        assert arrow > 0, out  # the pool counts (a pool that did not would hide a log held in Arrow buffers)
+        held[mode] = traced + arrow  # each peak on its own: an upper bound of the two at one instant
+    log_bytes, chunk_bytes = n * per * 8, 2500 * per * 8
+    assert held["whole"] > 0.9 * log_bytes, held  # the test can see a whole log being held
+    # Measured 13.4 MB (Arrow's, 4.5 chunks: the chunk read, the one the caller holds) + 0.04 MB traced, on any load
+    # and with any of Arrow's pools (mimalloc, jemalloc, system); a log's worth would be 80 chunks.
+    assert held["iter"] < 10 * chunk_bytes, held
 
 
 _KILLED_WRITER = """
