@@ -59,7 +59,7 @@ from quadmj.plant import Plant
 from quadmj.plant.compiled import quat_to_mat
 
 __all__ = ["RotorMonitor", "RotorLoss", "MonitorModel", "MonitorWork", "drop_map", "collective", "hover_margin",
-           "monitor_window", "normal_equations", "LOST_BELOW", "CONFIRM", "LOCKED_OUT", "WINDOW_S",
+           "monitor_window", "normal_equations", "pair_fits", "LOST_BELOW", "CONFIRM", "LOCKED_OUT", "WINDOW_S",
            "PAIR_LEAVES"]  # fmt: skip
 
 WINDOW_S = 0.05  # a check's window of control steps [s]
@@ -210,6 +210,10 @@ class RotorMonitor:
                                  asked=np.empty(nr, dtype=np.int64), deficit=np.empty(1))  # fmt: skip
         # the two-rotor hypotheses (every pair) and their consecutive low windows
         self.pairs = [(i, j) for i in range(nr) for j in range(i + 1, nr)]
+        self._pair_i = np.array([i for i, _ in self.pairs], dtype=np.int64)  # the pairs' members, as index arrays
+        self._pair_j = np.array([j for _, j in self.pairs], dtype=np.int64)
+        self._pair_s = np.full((len(self.pairs), 2), np.nan)  # pair_fits' outputs, re-used every window
+        self._pair_ex = np.zeros(len(self.pairs))
         self._low_pair = np.zeros(len(self.pairs), dtype=int)
         self._model = MonitorModel(
             qa=self.qa, da=self.da, nq=self.nq, imu=self.imu, h=self.stride, dt=self.dt, mass=plant.mass,
@@ -292,21 +296,14 @@ class RotorMonitor:
         least-squares unknowns, the others held at 1); ``explained`` is the fraction of the wrench deficit
         (against all rotors working) the fit removes. From the normal equations of the window last checked.
         """
+        s_out, ex = self._pair_fits()
+        return s_out.copy(), ex.copy()
+
+    def _pair_fits(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`pair_fit` into the monitor's own arrays (over-written by the next window's)."""
         w = self._work
-        AtA, Atb, rr = w.AtA, w.Atb, float(w.deficit[0])
-        ar = Atb - AtA.sum(axis=1)  # a_i . r, r the deficit against every rotor working
-        s_out = np.full((len(self.pairs), 2), np.nan)
-        ex = np.zeros(len(self.pairs))
-        for k, (i, j) in enumerate(self.pairs):
-            G = AtA[np.ix_((i, j), (i, j))]
-            g = ar[[i, j]]
-            det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
-            if not det > 1e-12 * G[0, 0] * G[1, 1]:  # two columns (nearly) parallel: the pair is not separable
-                continue
-            d = np.array([G[1, 1] * g[0] - G[0, 1] * g[1], G[0, 0] * g[1] - G[1, 0] * g[0]]) / det
-            s_out[k] = 1.0 + d
-            ex[k] = float(g @ d) / rr if rr > 0.0 else 0.0
-        return s_out, ex
+        pair_fits(w.AtA, w.Atb, float(w.deficit[0]), self._pair_i, self._pair_j, self._pair_s, self._pair_ex)
+        return self._pair_s, self._pair_ex
 
     def _pair_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray] | None:
         """The pair hypothesis that reads both rotors lost and explains the deficit (the most so), or None.
@@ -316,14 +313,14 @@ class RotorMonitor:
         rotor 0 of PPNNPN lost reads as its two neighbours at 0.28 together, explaining 0.89 against the single
         hypothesis' 1.00).
         """
-        s_pair, ex = self.pair_fit()
-        both = np.array([bool(asked[i] and asked[j]) for i, j in self.pairs])
+        s_pair, ex = self._pair_fits()
+        both = asked[self._pair_i] & asked[self._pair_j]
         ok = both & np.all(s_pair < LOST_BELOW, axis=1) & (ex >= EXPLAINED_MIN)
         ok &= (1.0 - ex) <= PAIR_LEAVES * (1.0 - single)
         if not ok.any():
             return None
         k = int(np.argmax(np.where(ok, ex, -1.0)))
-        return k, s_pair[k]
+        return k, s_pair[k].copy()
 
     def _pair_margin(self, pair: tuple[int, int]) -> float:
         """Hover without the pair: the others' least margin (:func:`hover_margin`), kept per pair."""
@@ -348,6 +345,32 @@ class RotorMonitor:
         if len(est) < 2 * self.stride + 3:
             return np.nan
         return monitor_window(est, ctrl, meas, self._model, self._work)
+
+
+@njit
+def pair_fits(AtA: np.ndarray, Atb: np.ndarray, rr: float, pi: np.ndarray, pj: np.ndarray, s_out: np.ndarray,
+              ex: np.ndarray) -> None:  # fmt: skip
+    """Every pair hypothesis of one window from its normal equations (:meth:`RotorMonitor.pair_fit`), in place.
+
+    ``AtA`` (n, n), ``Atb`` (n,): the window's normal equations in the rotors' effectiveness; ``rr``: the squared
+    deficit against every rotor working; ``pi``, ``pj`` (n_pairs,): the pairs. Writes ``s_out`` (n_pairs, 2), the
+    pair's effectiveness (NaN where its two columns are nearly parallel: not separable), and ``ex`` (n_pairs,),
+    the fraction of the deficit the pair's fit removes (its 2 x 2 normal equations solved by Cramer's rule).
+    """
+    for k in range(pi.size):
+        i, j = pi[k], pj[k]
+        ai = Atb[i] - AtA[i].sum()  # a_i . r, r the deficit against every rotor working
+        aj = Atb[j] - AtA[j].sum()
+        gii, gjj, gij, gji = AtA[i, i], AtA[j, j], AtA[i, j], AtA[j, i]
+        det = gii * gjj - gij * gji
+        if not det > 1e-12 * gii * gjj:
+            s_out[k, 0] = s_out[k, 1] = np.nan
+            ex[k] = 0.0
+            continue
+        d0 = (gjj * ai - gij * aj) / det
+        d1 = (gii * aj - gji * ai) / det
+        s_out[k, 0], s_out[k, 1] = 1.0 + d0, 1.0 + d1
+        ex[k] = (ai * d0 + aj * d1) / rr if rr > 0.0 else 0.0
 
 
 @njit
