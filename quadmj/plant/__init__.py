@@ -452,7 +452,10 @@ class Plant:
         half = 0.5 * (self.ctrl_max - self.ctrl_min)
         Wd = W * half
         r = np.asarray(rhs, dtype=float)
-        v = np.linalg.lstsq(Wd, (r - mid @ W.T).T, rcond=None)[0].T
+        # The least-norm solution through the pseudo-inverse (lstsq's own cut-off): one small SVD, then a product
+        # per row (lstsq on a window's thousands of right-hand sides took 10 us a row on the gain window's thread).
+        pinv = np.linalg.pinv(Wd, rcond=np.finfo(float).eps * max(Wd.shape))
+        v = (r - mid @ W.T) @ pinv.T
         return mid + v * half
 
     @property
