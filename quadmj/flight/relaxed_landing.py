@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from quadmj import signals
 from quadmj.control.relaxed import (
     NoRelaxedHover,
     RelaxedController,
@@ -246,10 +247,15 @@ class _Rows:
         c["energy"] = flight.energy + np.cumsum(c["power"]) * flight.cfg.run.control_dt
         if flight.step_us is not None:
             c["step_us"] = np.full(len(c["t"]), np.nan)
-        flight.energy = float(c["energy"][-1])
-        if flight.writer is not None:
-            flight.writer.append(c)
-        flight.acc.add(c)
+        # On disk, in the metrics and counted whole: a signal held while the chunk is written is raised after.
+        with signals.deferred():
+            flight.energy = float(c["energy"][-1])
+            if flight.writer is not None:
+                flight.writer.append(c)
+            flight.acc.add(c)
+            flight.n_rows += len(c["t"])
+            if flight.keep_log:
+                flight.kept.append(c)
         if flight.observers:  # live viewers see the spin (the attitude) and the thrust arrows, row by row
             from quadmj.telemetry import Frame
 
@@ -262,6 +268,3 @@ class _Rows:
                            c["ctrl"][j], float(c["energy"][j]), float(c["nis"][j]), float(c["nees"][j]))  # fmt: skip
                 for ob in flight.observers:
                     ob.update(fr)
-        flight.n_rows += len(c["t"])
-        if flight.keep_log:
-            flight.kept.append(c)

@@ -36,6 +36,7 @@ from typing import TextIO
 
 import numpy as np
 
+from quadmj import signals
 from quadmj.budget import check_disk, check_flight, log_bytes_per_step
 from quadmj.config import ReferenceKind, SensorSuite, to_dict
 from quadmj.control.gain_window import (
@@ -291,7 +292,6 @@ class _RotorWatch:
 
         f = self.flight
         f._flush()  # the rows flown before the loss was found
-        f.m_done = 0
         fc = f.cfg.faults
         onset = fc.rotor_start if fc.rotor_start >= 0 and fc.rotor_index == loss.index else None
         try:
@@ -394,7 +394,6 @@ class Flight:
                     self._begin_segment()
                     self._fly_segment()
                     self._flush()
-                    self.m_done = 0
         except _GiveUpYaw as exc:  # the relaxed hover, then a landing (or rotor_lost when there is none)
             status, error = self.rotors.land(exc.loss)
         except RotorLost as exc:
@@ -552,22 +551,27 @@ class Flight:
                               f"{self.cfg.run.diverge_distance} m at t = {tk:.3f} s")  # fmt: skip
 
     def _flush(self) -> None:
-        """The segment's rows flown so far to the log, the metrics and (with keep_log) memory."""
+        """The segment's rows flown so far to the log, the metrics and (with keep_log) memory; none are left after."""
         if self.m_done == 0:
             return
         seg, m, plant = self.seg, self.m_done, self.plant
         c = chunk_rows(seg, m, self.lg, plant, self.parts.ekf.n_dist, self.cfg.run.control_dt, self.energy,
                        self.step_us)  # fmt: skip
-        self.energy = float(c["energy"][-1])
-        if self.writer is not None:
-            self.writer.append(c)
-        self.acc.add(c)
-        if self.pos_goal is not None:
-            qa = plant.qpos_adr
-            self.pos_goal[seg.k0 : seg.k0 + m] = c["state"][:, qa : qa + 3]
-        self.n_rows += m
-        if self.keep_log:
-            self.kept.append(c)
+        # The rows on disk, in the metrics and marked flushed whole: a signal that comes meanwhile (held while the
+        # chunk is written) is raised after, and the unfinished-segment flush that follows it finds nothing left
+        # to write. (Raised between the append and the count, it left the log holding the rows twice.)
+        with signals.deferred():
+            self.energy = float(c["energy"][-1])
+            if self.writer is not None:
+                self.writer.append(c)
+            self.acc.add(c)
+            if self.pos_goal is not None:
+                qa = plant.qpos_adr
+                self.pos_goal[seg.k0 : seg.k0 + m] = c["state"][:, qa : qa + 3]
+            self.n_rows += m
+            if self.keep_log:
+                self.kept.append(c)
+            self.m_done = 0
 
     # ------------------------------------------------------------------ the end
     def _metrics(self, status: str, error: str | None, wall: float) -> dict:

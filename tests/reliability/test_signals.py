@@ -269,6 +269,40 @@ def test_a_signal_at_the_claim_of_the_run_directory_leaves_a_true_status(tmp_pat
     assert sorted(p.name for p in run.iterdir()) == ["meta.json", "metrics.json"]  # no log: none was flown
 
 
+def test_a_signal_while_a_log_chunk_is_written_leaves_it_in_the_log_once(tmp_path, monkeypatch, hover_setup) -> None:
+    """A SIGTERM during a chunk's write: raised once the chunk is committed and counted in the metrics, and the
+    unfinished segment's rows are not written again (the campaign found a run whose log held its 250 rows twice
+    beside metrics of 250 steps: the signal was raised between the log's append and the metrics' count)."""
+    import pyarrow.parquet as pq
+
+    from quadmj.flight.rundir import fly_to_dir
+    from quadmj.runlog import storage
+
+    real = pq.write_table
+    sent = []
+
+    def write_with_a_signal(*a, **k):
+        real(*a, **k)
+        if not sent:  # the first chunk only
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+
+    monkeypatch.setattr(storage.pq, "write_table", write_with_a_signal)
+    run = tmp_path / "r"
+    with signals.handled(), pytest.raises(Terminated):
+        fly_to_dir(hover_setup, str(run))
+    assert sent
+    meta = json.loads((run / "meta.json").read_text())
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert meta["status"] == metrics["status"] == "terminated"
+    got = load_run(run, allow_empty=True)
+    t = got.log["t"]
+    assert np.all(np.diff(t) > 0), f"{len(t)} rows, t from {t[0]} to {t[-1]}"  # each step once
+    assert metrics["steps"] == got.n_logged == len(t) > 0, (metrics["steps"], got.n_logged)
+    assert metrics["sim_time_s"] == pytest.approx(t[-1] + hover_setup.cfg.run.control_dt)
+
+
 def test_a_signal_at_the_claim_of_a_sweep_directory_leaves_a_true_status(tmp_path, monkeypatch) -> None:
     """A SIGTERM during the sweep directory's claim: status terminated, raised once written (no flight flown)."""
     import quadmj
