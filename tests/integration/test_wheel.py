@@ -1,5 +1,8 @@
 """The installable package: a wheel holds every airframe and scenario and flies from any directory.
 
+Its first flight, in a scratch numba cache, also shows the compiled loop cached on disk after it (one compile
+for both tests).
+
 Offline by construction: the wheel is built from a copy of the tree with the project's own setuptools
 (``--no-build-isolation --no-index``), and the fresh virtual environment gets the project's dependencies
 through a ``.pth`` line naming this environment's ``site-packages`` (``.pth`` files inside that directory,
@@ -97,13 +100,38 @@ def test_wheel_holds_every_module_airframe_and_scenario(wheel) -> None:
     assert tops == {"quadmj", wheel.name.split("-py3")[0] + ".dist-info"}, tops
 
 
-def test_installed_wheel_reports_and_flies_from_another_directory(installed, tmp_path) -> None:
+@pytest.fixture(scope="module")
+def first_flight(installed, tmp_path_factory) -> dict:
+    """The installed wheel's first flight (a 1 s hover from another directory), numba's cache probed around it.
+
+    In a scratch ``NUMBA_CACHE_DIR`` the flight compiles the loop (1-2 min on 2 idle cores, many more on busy
+    ones): one compile for the two tests that need a first flight, the install's
+    (:func:`test_installed_wheel_reports_and_flies_from_another_directory`) and the cache's
+    (:func:`test_the_compiled_loop_is_cached_on_disk_after_a_flight`). ``cache_ready`` is asked in a fresh process
+    before the flight and in another after it.
+    """
+    tmp = tmp_path_factory.mktemp("first_flight")
+    env = _env(tmp)
+    work = tmp / "elsewhere"
+    work.mkdir()
+    probe = [str(installed / "bin" / "python"), "-c", "from quadmj.flight import loop; print(loop.cache_ready())"]
+    before = _run(probe, cwd=work, env=env).stdout.strip()
+    indexes_before = sorted(p.name for p in (tmp / "numba").rglob("*.nbi"))
+    out = tmp / "run"
+    t0 = time.perf_counter()
+    _run([str(installed / "bin" / "quadmj"), "fly", "hover", "--duration", "1", "--quiet", "--out", str(out)],
+         cwd=work, env=env, timeout=1800)  # fmt: skip
+    wall = time.perf_counter() - t0
+    after = _run(probe, cwd=work, env=env).stdout.strip()
+    return {"before": before, "indexes_before": indexes_before, "after": after, "out": out, "wall": wall,
+            "work": work, "env": env, "cache": tmp / "numba"}  # fmt: skip
+
+
+def test_installed_wheel_reports_and_flies_from_another_directory(installed, first_flight) -> None:
     """``quadmj info --json`` and a 1 s hover from a directory that is not the repository's."""
     exe = installed / "bin" / "quadmj"
     py = installed / "bin" / "python"
-    env = _env(tmp_path)
-    work = tmp_path / "elsewhere"
-    work.mkdir()
+    env, work = first_flight["env"], first_flight["work"]
     where = _run([str(py), "-c", "import quadmj, quadmj.airframes as a; print(quadmj.__file__); print(a.assets_dir())"],
                  cwd=work, env=env).stdout.split()  # fmt: skip
     # The installed copy, not the source tree's, and its airframes are the packaged ones.
@@ -121,10 +149,7 @@ def test_installed_wheel_reports_and_flies_from_another_directory(installed, tmp
         assert desc["mass_kg"] == pytest.approx(mass, rel=1e-9)  # the MJCF's mass, read from the packaged file
         assert desc["controllable"] is True
 
-    out = tmp_path / "run"
-    t0 = time.perf_counter()
-    _run([str(exe), "fly", "hover", "--duration", "1", "--quiet", "--out", str(out)], cwd=work, env=env, timeout=600)
-    wall = time.perf_counter() - t0
+    out = first_flight["out"]  # `quadmj fly hover --duration 1 --quiet --out run` from `work`
     for f in ("meta.json", "log/chunk-000000.parquet", "metrics.json", "flight.rrd"):
         assert (out / f).is_file(), f
     metrics = json.loads((out / "metrics.json").read_text())
@@ -137,4 +162,21 @@ def test_installed_wheel_reports_and_flies_from_another_directory(installed, tmp
     # No run output written into the installed package (site-packages) or the working directory.
     assert not list(installed.rglob("runs"))
     assert not (work / "runs").exists()
-    print(f"installed flight wall time {wall:.1f} s (includes the numba compile of a fresh install)")
+    print(f"installed flight wall time {first_flight['wall']:.1f} s (includes the numba compile of a fresh install)")
+
+
+@pytest.mark.slow
+def test_the_compiled_loop_is_cached_on_disk_after_a_flight(first_flight) -> None:
+    """After one flight numba's cache holds the loop, so the CLI's one-line 'compiling' notice is not shown again.
+
+    In a scratch ``NUMBA_CACHE_DIR`` (so no earlier flight of the suite can have filled it): a fresh process says
+    not cached, a process that flies compiles and writes it, and a third fresh process says cached. The flight is
+    the installed wheel's first one (:func:`first_flight`: the fresh install this check is for), which the test
+    of the install shares. Shown to fail: a one-off run with a ``sitecustomize`` that makes ``numba.njit`` drop
+    ``cache=True`` (no cache to read: ``cache_ready`` answers its fallback, True, before any flight).
+    """
+    assert first_flight["before"] == "False"  # an empty cache
+    assert not first_flight["indexes_before"], first_flight["indexes_before"]
+    assert json.loads((first_flight["out"] / "metrics.json").read_text())["status"] == "ok"
+    assert any(first_flight["cache"].rglob("loop.fly_chunk-*.nbi"))  # the loop's index, in the scratch folder
+    assert first_flight["after"] == "True"

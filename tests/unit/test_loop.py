@@ -203,36 +203,3 @@ def test_the_glitch_table_lands_on_the_first_delivered_sample() -> None:
     assert glitch.tolist() == [20]
     assert np.all(modes[8:18] == MocapMode.DROPOUT)
     assert f.mocap(0.05) == MocapMode.GLITCH  # the table did not consume the live schedule's glitch
-
-
-@pytest.mark.slow
-def test_the_compiled_loop_is_cached_on_disk_after_a_flight(tmp_path) -> None:
-    """After one flight numba's cache holds the loop, so the CLI's one-line 'compiling' notice is not shown again.
-
-    In a scratch ``NUMBA_CACHE_DIR`` (so no earlier flight of the suite can have filled it): a fresh process says
-    not cached, a process that flies compiles (1-2 min on 2 idle cores, 15 on busy ones) and writes it, and a third
-    fresh process says cached. Shown to fail: a one-off run with a ``sitecustomize`` that makes ``numba.njit`` drop
-    ``cache=True`` (no cache to read: ``cache_ready`` answers its fallback, True, before any flight).
-    """
-    import json
-    import os
-    import subprocess
-    import sys
-
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "MUJOCO_GL": "egl"}
-    probe = "from quadmj.flight import loop; print(loop.cache_ready())"
-    out = tmp_path / "run"
-    argv = ["fly", "hover", "--duration", "0.05", "--quiet", "--no-rrd", "--out", str(out)]
-    flight = f"import sys; from quadmj.cli import main; sys.exit(main({argv!r}))"
-
-    def run(code: str) -> str:
-        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=1800)
-        assert p.returncode == 0, p.stderr
-        return p.stdout.strip()
-
-    assert run(probe) == "False"  # an empty cache
-    assert not any((tmp_path / "numba").rglob("*.nbi"))
-    run(flight)
-    assert json.loads((out / "metrics.json").read_text())["status"] == "ok"
-    assert any((tmp_path / "numba").rglob("loop.fly_chunk-*.nbi"))  # the loop's index, in the scratch folder
-    assert run(probe) == "True"
