@@ -25,3 +25,15 @@ def x250() -> Plant:
 def os4_paper() -> Plant:
     """The seed's airframe with the seed's physics: no fluid drag, no rotor drag."""
     return Plant.from_path("os4", aero=False)
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """The modules that hold a long campaign (a test marked ``slow``) run first, each whole, in their own order.
+
+    On both cores (``make test``: pytest-xdist's worksteal) the first worker starts with them and the other worker
+    takes tests from the end of its queue when its own run out: a campaign started last would end the suite alone
+    on one core (the installed wheel's first flight compiles the loop for 1-2 min). Nothing else changes: a
+    module's tests keep their order and stay together (their module fixtures are set up once).
+    """
+    heavy = {item.nodeid.split("::")[0] for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.nodeid.split("::")[0] not in heavy)  # stable: the order is kept otherwise
