@@ -37,9 +37,10 @@ sysdeps:
 run: $(STAMP)
 	$(BIN)/quadmj fly helix-a --viewer viser
 
+# The suite on both cores (pytest-xdist; worksteal: a worker that runs out takes half of the other's queue).
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check quadmj viz tests
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:cacheprovider
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist worksteal
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -d site
 
 bench: $(STAMP)
