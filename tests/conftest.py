@@ -3,10 +3,19 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# A suite started as a background job of a script (`make test &`, nohup) inherits SIGINT (and under nohup SIGHUP)
+# ignored, and so would every process it starts: the Ctrl-C and hang-up tests would then test nohup, not quadmj.
+# The tests ask what quadmj does with the signals a terminal sends, so they start from the default dispositions.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 from quadmj.plant import Plant  # noqa: E402
 
