@@ -59,6 +59,7 @@ from quadmj.config import ScenarioConfig
 from quadmj.control.gain_window import GainWindow, Segment
 from quadmj.errors import GuidanceError, InfeasibleReference
 from quadmj.guidance.fast import Replanner
+from quadmj.guidance.inflight_zones import ZonePlanners, blocked_by, knots_for
 from quadmj.guidance.limits import Limits
 from quadmj.guidance.plan import Plan
 from quadmj.plant import Plant, rotation_matrix
@@ -68,11 +69,6 @@ __all__ = ["InFlightGuidance", "Takeover", "ReplanStatus", "PlanFlat", "estimate
            "goal_metrics", "log_takeover", "GOAL_CHECK_S"]  # fmt: skip
 
 EARLIEST_MAX_FACTOR = 4.0  # the free-final-time fallback looks up to this many times the time left
-MIN_NODES = 6  # the fewest knots of a re-plan (the thrust-change rows need a few)
-SCVX_REPLAN_NODES = 30  # knots of an SCvx re-plan around keep-outs (fewer as the horizon shrinks)
-# The knot counts SCvx re-plans use (the largest not finer than the first plan's knots; MIN_NODES last): each is
-# built once, before take-off for the config's zones (a build, cvxpy's canonicalization, takes ~30 ms).
-SCVX_NODE_STEPS = (30, 24, 18, 12, 9, MIN_NODES)
 
 
 class ReplanStatus(StrEnum):
@@ -214,21 +210,18 @@ class InFlightGuidance:
         self._cfg_obstacles = tuple(parse_obstacle(o) for o in g.obstacles)
         self.scvx_every = max(1, int(round(g.replan_hz / g.scvx_hz)))  # SCvx at every n-th re-plan around keep-outs
         # The solvers, built once and shared by the flights of a setup (a sweep's seeds).
-        self._scvx: dict[tuple, object] = {}
         self.replanner = Replanner(limits, nodes=g.replan_nodes, objective=plan.objective, warm=True)
         self.nodes = int(g.replan_nodes)
         self.h0 = float(plan.tf) / plan.nodes  # the first plan's knot spacing [s]: re-plans keep at least it
         self._replanners = {self.nodes: self.replanner}
         # Re-plans compute their rows on their own source (own MjData: they run on the worker thread).
         self._flat0 = source.flat
+        self.zone_planners = ZonePlanners(limits, plan.objective, self.h0)
         if self._cfg_obstacles:  # the SCvx subproblems the flight can meet, built now rather than in flight
             from quadmj.guidance.obstacles import planner_zone
 
             zones = tuple(planner_zone(o, 0.0, 0.0, g.keepout_margin) for o in self._cfg_obstacles)
-            top = min(SCVX_REPLAN_NODES, max(MIN_NODES, math.floor(self.t_goal0 / self.h0 + 1e-9)))
-            for q in SCVX_NODE_STEPS:
-                if q <= top:
-                    self._scvx_planner(q, zones)
+            self.zone_planners.prebuild(zones, self.t_goal0)
         # The window's tail beyond the flown rows feeds only gains: its limits are not checked, and every row is
         # exact (a right halo shortened by the tail would linearize garbage rows after a moved goal: negative
         # rotor commands at the window's end, no stabilizing terminal cost).
@@ -573,53 +566,25 @@ class InFlightGuidance:
 
         Returns (plan or None, status, reason).
         """
-        from quadmj.guidance.scvx import min_clearance
-
-        if plan is None:
+        why = None if plan is None else blocked_by(plan, self._zones)
+        if why is None:
             return plan, status, reason
-        clear = min_clearance(plan, self._zones, refine_below=0.0)
-        if np.all(clear >= 0.0):
-            return plan, status, reason
-        j = int(np.argmin(clear))
-        why = (f"the fast re-plan enters the keep-out {self._zones[j]} (widened by the margin) by "
-               f"{-1e3 * float(clear[j]):.1f} mm: the plan in force is kept until the next SCvx re-plan")  # fmt: skip
         return None, ReplanStatus.KEEP, (reason + "; " if reason else "") + why
 
     def _scvx_job(self, t_a: float, r0, v0, a0, j0, tf_left: float):
         """SCvx around the keep-outs of the last job (``self._zones``), warm-started from the plan in force.
 
-        Stopped at the first feasible iterate when warm (a real-time iteration: :meth:`ScvxPlanner.solve`'s
-        ``first_feasible``). A moving sphere is predicted at its velocity. When the deadline cannot be met, at
-        1.25x and 1.5x the time left (the deadline moves), else a hold. Returns as :meth:`_convex_job`.
+        :meth:`ZonePlanners.solve`: a moving sphere is predicted at its velocity; when the deadline cannot be met,
+        at 1.25x and 1.5x the time left (the deadline moves), else a hold. Returns as :meth:`_convex_job`.
         """
-        n = int(min(SCVX_REPLAN_NODES, max(MIN_NODES, math.floor(tf_left / self.h0 + 1e-9))))
-        sc = self._scvx_planner(max(q for q in SCVX_NODE_STEPS if q <= n), self._zones)
         guess = self.plan if self.t_plan + self.plan.tf >= t_a + 1e-9 else None
-        reasons = []
-        for factor in (1.0, 1.25, 1.5):
-            try:
-                plan = sc.solve(r0, self.goal, factor * tf_left, v0, self.vf, explain=False, a0=a0, j0=j0,
-                                guess=guess, first_feasible=True)  # fmt: skip
-            except GuidanceError as exc:
-                reasons.append(f"t_f {factor * tf_left:.3g} s: {type(exc).__name__}: {exc}")
-                continue
-            if factor == 1.0:
-                return plan, ReplanStatus.REPLAN, "scvx", "; ".join(reasons), len(sc.history), None
-            return plan, ReplanStatus.FREE_TF, "scvx", "; ".join(reasons), len(sc.history), t_a + float(plan.tf)
-        return None, ReplanStatus.HOLD, "scvx", "; ".join(reasons), 0, None
-
-    def _scvx_planner(self, n: int, zones: tuple):
-        """The SCvx planner of ``n`` knots for zones of these kinds, built once (its cone program too) and shared."""
-        from quadmj.guidance.scvx import ScvxPlanner
-
-        key = (n, tuple(type(z).__name__ for z in zones))  # a subproblem per knot count and zone kinds
-        sc = self._scvx.get(key)
-        if sc is None:
-            sc = self._scvx[key] = ScvxPlanner(self.limits, zones, nodes=n, objective=self.plan0.objective,
-                                             pin_a0=True)  # fmt: skip
-            sc.sub.resolver  # noqa: B018 -- cvxpy's canonicalization and Clarabel's data map, now (~30 ms)
-        sc.obstacles = zones  # the same kinds, where they are seen now (the subproblem's parameters)
-        return sc
+        plan, factor, reason, iters = self.zone_planners.solve(self._zones, r0, v0, a0, j0, self.goal, self.vf,
+                                                                tf_left, guess)  # fmt: skip
+        if plan is None:
+            return None, ReplanStatus.HOLD, "scvx", reason, 0, None
+        if factor == 1.0:
+            return plan, ReplanStatus.REPLAN, "scvx", reason, iters, None
+        return plan, ReplanStatus.FREE_TF, "scvx", reason, iters, t_a + float(plan.tf)
 
     def _idle_job(self, k: int, x_hat: np.ndarray, u_last: np.ndarray, x_ref: np.ndarray) -> Takeover:
         """Past the floor while the goal may still move: the next period's rows along the plan in force."""
@@ -638,7 +603,7 @@ class InFlightGuidance:
         tail, re-solved on 50 knots with 1 s to go). Re-planners of fewer knots are built on first use (cheap:
         no cvxpy); the Clarabel fallback is the full one's.
         """
-        n = int(min(self.nodes, max(MIN_NODES, math.floor(tf_left / self.h0 + 1e-9))))
+        n = knots_for(tf_left, self.h0, self.nodes)
         rp = self._replanners.get(n)
         if rp is None:
             rp = self._replanners[n] = Replanner(self.limits, nodes=n, objective=self.replanner.objective, warm=False)
