@@ -27,15 +27,10 @@ plan flight (``quadmj fly convex --replan HZ``, ``guidance.replan_hz``) re-plans
    ``guidance.replan_lin_every``-th row and interpolated (:class:`~quadmj.control.gain_window.GainWindow`). The README
    ("Re-planning in flight") gives what each choice costs in gains and in tracking.
 
-6. **Around keep-outs, SCvx at a lower rate.** With keep-out zones, re-plans are SCvx
-   (:mod:`quadmj.guidance.scvx`) at most at ``guidance.scvx_hz`` (every ``round(replan_hz / scvx_hz)``-th
-   re-plan, and the first after the zones or the goal change), warm-started from the plan in force and stopped at
-   its first feasible iterate (a real-time iteration: every plan flown clears the zones, the optimum is approached
-   across re-plans). Every re-plan first tries the fast convex re-plan above, flown when its whole path
-   (:func:`~quadmj.guidance.scvx.min_clearance`) clears every zone by ``guidance.keepout_margin`` (it is then the
-   optimum SCvx would converge to); when it does not, SCvx runs if it is its turn, else the plan in force is kept
-   (status ``keep``) -- without a solve until SCvx's next turn. A fast re-plan costs about a millisecond, an SCvx
-   one about six (docs: results, "Guidance").
+6. **Around keep-outs, SCvx at a lower rate.** Each re-plan first tries the fast re-plan, flown when its whole
+   path clears every zone by ``guidance.keepout_margin``; else SCvx runs if it is its turn (at most
+   ``guidance.scvx_hz``, and at once after the zones or the goal change: :mod:`quadmj.guidance.inflight_zones`),
+   else the plan in force is kept (status ``keep``), without a solve until SCvx's next turn.
 
 Between re-plans the loop flies the rows it was given; the plan in force is continued in the backward
 direction by its first interval's cubic, so the rows near a take-over see one smooth plan.
