@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import pickle
 from enum import IntEnum
 from pathlib import Path
 
@@ -36,6 +37,7 @@ COMPILED: tuple[str, ...] = (
     "estimation/kalman.py",
     "estimation/pack.py",  # the enums the compiled stages fold in (as faults.py's)
     "estimation/adapt.py",
+    "estimation/late.py",
     "estimation/stages.py",
     "estimation/rotor_monitor.py",
     "control/riccati.py",
@@ -46,6 +48,7 @@ COMPILED: tuple[str, ...] = (
     "guidance/ipm_algebra.py",
     "guidance/ipm.py",
     "guidance/fast.py",
+    "bench.py",  # compiles the filter's two calls per step (bench_filter)
 )
 _FILES = tuple(str(_ROOT / f) for f in COMPILED)
 
@@ -92,6 +95,24 @@ class _GroupUserWide(_GroupMixin, caching.UserWideCacheLocator):
 
 
 _REAL = {os.path.realpath(p) for p in _FILES}
+
+_load_index = caching.IndexDataCacheFile._load_index
+
+
+def _load_index_tolerant(self):
+    """The index loader of numba, for which an index that cannot be unpickled is an empty one (then rewritten).
+
+    numba checks the source stamp only after unpickling the index, and the index pickles the compiled signatures'
+    types: an index written by code that had a type this code no longer has (a renamed record of a pack) raised
+    ``AttributeError`` on import instead of recompiling.
+    """
+    try:
+        return _load_index(self)
+    except (AttributeError, ImportError, EOFError, pickle.UnpicklingError, TypeError, ValueError):
+        return {}
+
+
+caching.IndexDataCacheFile._load_index = _load_index_tolerant
 _LOCATORS = [_GroupUserProvided, _GroupInTree, _GroupUserWide]
 for _cls in reversed(_LOCATORS):
     if _cls not in caching.CacheImpl._locator_classes:

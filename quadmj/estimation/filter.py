@@ -28,6 +28,7 @@ import numpy as np
 from quadmj.chisq import chi2_ppf
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
 from quadmj.estimation import stages
+from quadmj.estimation.pack import late_work
 from quadmj.jitcache import table
 from quadmj.plant import Plant
 from quadmj.plant.compiled import mj_view
@@ -375,7 +376,7 @@ class EKF:
             # the delayed-fusion history
             hP=np.zeros((nh, ne, ne)), hh=np.zeros((nh, nsd)), hH=np.zeros((nh, nsd, ne)), hA=np.zeros((nh, ne, ne)),
             himu=np.zeros((nh, 6)), hk=np.zeros(nh, dtype=np.int64), hdx=np.zeros((nh, ne)), hf=np.ones(nh),
-            hq=np.zeros((nh, ne - nx)),
+            hq=np.zeros((nh, ne - nx)), late=late_work(nh, ne),
             # the process noise and its adaptive levels
             Q=self.Q, q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift, work=np.zeros(ne),
             adapt=stages.adapt_initial(), ip=ip, fp=fp,
@@ -423,6 +424,15 @@ class EKF:
     def bias_alarms(self) -> int:
         """Alarms so far of the test for a sensor error that appeared in flight (:func:`.adapt.bias_test`)."""
         return int(self.pack.adapt[stages.EkfAdapt.ALARMS])
+
+    @property
+    def late_full_total(self) -> int:
+        """Late motion-capture samples whose re-propagation ran in full rather than on the low-rank factor.
+
+        :func:`quadmj.estimation.stages._fuse_late`: a bias-test alarm or the motion capture's gate timeout at the
+        sample's step, or an IMU gate deciding otherwise on the corrected chain.
+        """
+        return int(self.pack.cnt[stages.CNT_LATE_FULL])
 
     @property
     def stale_total(self) -> int:

@@ -59,12 +59,14 @@ def _nis_block(S: np.ndarray, nu: np.ndarray, i0: int, m: int) -> float:
 
 @njit
 def _fused_update(
-    P: np.ndarray, Ht: np.ndarray, nu: np.ndarray, S: np.ndarray, PHt: np.ndarray, rows: np.ndarray, dx: np.ndarray
-) -> float:
+    P: np.ndarray, Ht: np.ndarray, nu: np.ndarray, S: np.ndarray, PHt: np.ndarray, rows: np.ndarray, dx: np.ndarray,
+    Kt_out: np.ndarray, keep: bool,
+) -> float:  # fmt: skip
     """Kalman update with the measurement rows ``rows`` of (Ht, nu, S, PHt) (seed eqs. 20-22); returns the NIS.
 
     ``dx = PHt_a S_a^-1 nu_a`` and ``P <- P - PHt_a S_a^-1 PHt_a'`` (symmetrized), ``_a`` the selected rows.
-    ``dx`` is left zero and NaN returned when ``S_a`` is not positive definite.
+    ``dx`` is left zero and NaN returned when ``S_a`` is not positive definite. With ``keep``, ``Kt_out``
+    (``len(rows)``, n) receives the gain's transpose ``K_a' = S_a^-1 PHt_a'``.
     """
     n = P.shape[0]
     ma = rows.shape[0]
@@ -83,6 +85,10 @@ def _fused_update(
             X[i, j] = PHt[j, r]
         X[i, n] = nu[r]
     _chol_solve_rows(Lc, X)
+    if keep:
+        for i in range(ma):
+            for j in range(n):
+                Kt_out[i, j] = X[i, j]
     nis = 0.0
     for i in range(ma):
         nis += nu[rows[i]] * X[i, n]
@@ -128,11 +134,11 @@ def kalman_update(P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray, g
     dx[:] = 0.0
     if not np.isfinite(nis) or nis > gate:
         return nis
-    return _fused_update(P, Ht, nu, S, PHt, np.arange(m), dx)
+    return _fused_update(P, Ht, nu, S, PHt, np.arange(m), dx, PHt, False)
 
 
 @njit
-def _quat_log_conj_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+def quat_log_conj_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """``out = log(conj(a) * b)``: rotation vector from a to b in a's frame (short arc)."""
     aw, ax, ay, az = a[0], a[1], a[2], a[3]
     bw, bx, by, bz = b[0], b[1], b[2], b[3]
@@ -152,7 +158,8 @@ def _quat_log_conj_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 @njit
 def imu_mocap_update(
     P: np.ndarray, H_sens: np.ndarray, h_pred: np.ndarray, mm: ImuMocapModel, imu: np.ndarray, has_mocap: bool,
-    mocap_pos: np.ndarray, mocap_quat: np.ndarray, dx: np.ndarray, stats: np.ndarray,
+    mocap_pos: np.ndarray, mocap_quat: np.ndarray, dx: np.ndarray, stats: np.ndarray, keep: bool, S_out: np.ndarray,
+    nu_out: np.ndarray, Kt_out: np.ndarray,
 ) -> None:  # fmt: skip
     """The IMU (+ motion capture) update of :class:`quadmj.estimation.EKF`, gated per group, fused in one solve.
 
@@ -160,7 +167,10 @@ def imu_mocap_update(
     measurement model (rows, noise, gates). One innovation covariance ``S`` of all the step's rows serves both the
     per-group gates (its diagonal blocks) and the fused update of the accepted groups. ``stats`` receives the
     step's outcome by :class:`~quadmj.estimation.pack.EkfStat` (the NIS NaN when nothing was accepted; per-group
-    NIS against the prior, NaN when the group is absent).
+    NIS against the prior, NaN when the group is absent). With ``keep`` (an IMU-only update), ``S_out`` (6, 6),
+    ``nu_out`` (6,) and ``Kt_out`` (6, n) (not touched otherwise) receive its innovation covariance, innovation
+    and, when the update was applied, its gain's transpose: what the delayed fusion's low-rank re-propagation
+    re-uses (:mod:`quadmj.estimation.late`).
     """
     n = P.shape[0]
     m = 12 if has_mocap else 6
@@ -182,7 +192,7 @@ def imu_mocap_update(
                 Ht[j, 9 + i] = mm.H_att[i, j]
             nu[6 + i] = mocap_pos[i] - h_pred[r]
         att = np.empty(3)
-        _quat_log_conj_mul(h_pred[mm.mq0 : mm.mq0 + 4], mocap_quat, att)
+        quat_log_conj_mul(h_pred[mm.mq0 : mm.mq0 + 4], mocap_quat, att)
         nu[9:12] = att
         for i in range(6):
             for j in range(6):
@@ -190,6 +200,11 @@ def imu_mocap_update(
     PHt = np.empty((n, m))
     S = np.empty((m, m))
     _innovation_cov(P, Ht, R, PHt, S)
+    if keep:
+        for i in range(6):
+            nu_out[i] = nu[i]
+            for j in range(6):
+                S_out[i, j] = S[i, j]
     nis_i = _nis_block(S, nu, 0, 6)
     ok_imu = np.isfinite(nis_i) and nis_i <= mm.gate_imu
     stats[EkfStat.NIS_IMU] = nis_i
@@ -217,7 +232,7 @@ def imu_mocap_update(
         stats[EkfStat.NIS] = np.nan
         stats[EkfStat.DOF] = 0
         return
-    stats[EkfStat.NIS] = _fused_update(P, Ht, nu, S, PHt, rows[:ma], dx)
+    stats[EkfStat.NIS] = _fused_update(P, Ht, nu, S, PHt, rows[:ma], dx, Kt_out, keep)
     stats[EkfStat.DOF] = ma
 
 

@@ -16,17 +16,17 @@ import numpy as np
 from quadmj.plant.compiled import MjView
 from quadmj.plant.linearize import FdModel
 
-__all__ = ["EkfI", "EkfF", "EkfStat", "EkfAdapt", "ImuMocapModel", "EkfPack", "adapt_initial", "CNT_K", "CNT_REJ_IMU",
-           "CNT_REJ_MOCAP", "CNT_GATE_RESETS", "CNT_STALE", "CNT_REJECTED", "CNT_LIN_K", "CNT_REFRESHES",
-           "CNT_POS_DEP", "N_CNT"]  # fmt: skip
+__all__ = ["EkfI", "EkfF", "EkfStat", "EkfAdapt", "ImuMocapModel", "LateWork", "EkfPack", "late_work",
+           "adapt_initial", "CNT_K", "CNT_REJ_IMU", "CNT_REJ_MOCAP", "CNT_GATE_RESETS", "CNT_STALE",
+           "CNT_REJECTED", "CNT_LIN_K", "CNT_REFRESHES", "CNT_POS_DEP", "CNT_LATE_FULL", "N_CNT"]  # fmt: skip
 
 
 # EkfPack.cnt entries: the step count, rejection and reset counters, and the Jacobian's re-use state (the step of
-# its last refresh, the refreshes so far, 1 while the last one showed position-dependent forces such as contacts)
-CNT_K, CNT_REJ_IMU, CNT_REJ_MOCAP, CNT_GATE_RESETS, CNT_STALE, CNT_REJECTED, CNT_LIN_K, CNT_REFRESHES, CNT_POS_DEP = (
-    range(9)
-)
-N_CNT = 9
+# its last refresh, the refreshes so far, 1 while the last one showed position-dependent forces such as contacts),
+# and the late motion-capture samples whose re-propagation ran in full (stages._fuse_late)
+(CNT_K, CNT_REJ_IMU, CNT_REJ_MOCAP, CNT_GATE_RESETS, CNT_STALE, CNT_REJECTED, CNT_LIN_K, CNT_REFRESHES, CNT_POS_DEP,
+ CNT_LATE_FULL) = range(10)  # fmt: skip
+N_CNT = 10
 
 
 class EkfI(IntEnum):
@@ -127,6 +127,39 @@ class ImuMocapModel(NamedTuple):
     gate_mocap: float  # ... of the motion capture's
 
 
+class LateWork(NamedTuple):
+    """The delayed fusion's low-rank re-propagation: per-step history beside ``EkfPack.h*``, and scratch.
+
+    History slot ``k % L`` for step ``k``, as the ``h*`` arrays: ``hnu`` (L, 6) the IMU update's innovation,
+    ``h66`` (L, 2, 6, 6) its innovation covariance ``S`` and a pending correction's core ``C``, ``h6n`` (L, 2, 6, ne)
+    its gain ``K'`` and the pending correction's factor ``U'``, ``hflag`` (L, 2) int64: 1 when the update was applied
+    (the gate passed), 1 when a correction ``U C U'`` of the stored prior ``hP`` is pending (not yet added).
+    Scratch (no allocation in the loop): ``Ps`` (ne, ne); ``f6n`` (3, 6, ne): the correction's factor ``U'``, then
+    ``V'`` and ``T``; ``m66`` (6, 6, 6): its core ``C`` (``Delta P = U C U'``), then ``Z``, ``S1``, ``Lc``, ``W``,
+    ``M``; ``vn`` (2, ne): the mean's changes ``dp``, ``dm``; ``v6`` (4, 6): ``r``, ``y``, ``hd``, ``g``. (Few
+    arrays: each array of the filter's pack costs the compiled step time.)
+    """
+
+    hnu: np.ndarray
+    h66: np.ndarray
+    h6n: np.ndarray
+    hflag: np.ndarray
+    Ps: np.ndarray
+    f6n: np.ndarray
+    m66: np.ndarray
+    vn: np.ndarray
+    v6: np.ndarray
+
+
+def late_work(nh: int, ne: int) -> LateWork:
+    """A zeroed :class:`LateWork` for ``nh`` history slots and ``ne`` error states."""
+    return LateWork(
+        hnu=np.zeros((nh, 6)), h66=np.zeros((nh, 2, 6, 6)), h6n=np.zeros((nh, 2, 6, ne)),
+        hflag=np.zeros((nh, 2), dtype=np.int64), Ps=np.zeros((ne, ne)), f6n=np.zeros((3, 6, ne)),
+        m66=np.zeros((6, 6, 6)), vn=np.zeros((2, ne)), v6=np.zeros((4, 6)),
+    )  # fmt: skip
+
+
 class EkfPack(NamedTuple):
     """Everything the compiled EKF stages read and write (see :class:`quadmj.estimation.EKF`).
 
@@ -190,6 +223,7 @@ class EkfPack(NamedTuple):
     hf: np.ndarray
     hdx: np.ndarray
     hq: np.ndarray  # (L, n_par) the parameter block of Q's diagonal that step's prediction used (its level's)
+    late: LateWork  # the low-rank re-propagation's history and scratch
     q_base: np.ndarray  # (n_par,) the parameter states' own per-step random-walk variances
     q_adapt: np.ndarray  # (n_par,) the wrench's per-step variances at the full adaptive level (biases: 0)
     q_drift: np.ndarray  # (n_par,) ... at the full drift level (the force's only)

@@ -29,9 +29,11 @@ import numpy as np
 
 from quadmj.estimation.adapt import adapt_wrench_noise, bias_test
 from quadmj.estimation.kalman import cov_predict_aug, imu_mocap_update, kalman_update
+from quadmj.estimation.late import add_factor, factor_update, keep_factor, propagate_factor, sample_factor, settle_slot
 from quadmj.estimation.pack import (
     CNT_GATE_RESETS,
     CNT_K,
+    CNT_LATE_FULL,
     CNT_LIN_K,
     CNT_POS_DEP,
     CNT_REFRESHES,
@@ -359,7 +361,9 @@ def ekf_update(
         st = e.stats
         if has_mocap:
             bias_test(e, e.P, e.H_sens, e.h_pred, mocap_pos)
-        imu_mocap_update(e.P, e.H_sens, e.h_pred, e.imu_mocap, imu, has_mocap, mocap_pos, mocap_quat, e.dx, st)
+        lw = e.late  # (its arrays are not written: keep is False)
+        imu_mocap_update(e.P, e.H_sens, e.h_pred, e.imu_mocap, imu, has_mocap, mocap_pos, mocap_quat, e.dx, st, False,
+                         lw.h66[0, 0], lw.hnu[0], lw.h6n[0, 0])  # fmt: skip
         cnt[CNT_STALE] += stale
         rejected = int(st[EkfStat.REJECTED]) + stale
         cnt[CNT_REJECTED] += rejected
@@ -423,6 +427,7 @@ def _update_late(
     # step k's prior and what its update and prediction use, for the late samples still to come
     j = k % lat
     e.hP[j] = e.P
+    e.late.hflag[j, 1] = 0  # the slot's previous step and its pending correction are gone
     e.hh[j] = e.h_pred
     e.hH[j] = e.H_sens
     e.hA[j] = e.A
@@ -437,7 +442,10 @@ def _update_late(
         _report(out, (nis_m if dof_m > 0 else np.nan), float(dof_m), float(rej_m + stale))
         return
     st = e.stats
-    imu_mocap_update(e.P, e.H_sens, e.h_pred, e.imu_mocap, imu, False, mocap_pos, mocap_quat, e.dx, st)
+    lw = e.late  # the update's S, innovation and gain, for the low-rank re-propagation (quadmj.estimation.late)
+    imu_mocap_update(e.P, e.H_sens, e.h_pred, e.imu_mocap, imu, False, mocap_pos, mocap_quat, e.dx, st, True,
+                     lw.h66[j, 0], lw.hnu[j], lw.h6n[j, 0])  # fmt: skip
+    lw.hflag[j, 0] = 1 if st[EkfStat.IMU_REJECTED] == 0 else 0
     if st[EkfStat.DOF] > 0:
         _add_estimate(e, ip[EkfI.NQ], ip[EkfI.NV])
     e.hdx[j] = e.dx
@@ -461,14 +469,17 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
     """Fuse a motion-capture sample taken ``L`` steps ago at its step ``s = k - L``, and re-propagate to step ``k``.
 
     Restores the covariance of step ``s``'s prior and fuses the sample with that step's IMU reading at that prior
-    (gated per group as on time; the motion capture's gate timeout counts here). The change ``dp`` of step
-    ``s``'s posterior is then carried forward, step by step with the stored Jacobians: the covariance exactly
-    (``P <- A P A' + Q``, then the stored IMU reading fused with the stored ``C``), the mean to first order
-    (``dm = A dp`` for the next prior, predicted sensor outputs ``+ C dm``, and ``dp = dm + dx_new - dx_old`` from
-    the IMU update), rewriting each step's stored prior and correction. Finally the current prior moves by ``dm``
-    and its sensor outputs are recomputed by a forward pass (the next linearization is at it). Returns ``(nis,
-    dof, rejected)`` of the motion capture's share. The sample's test for a sensor error (:func:`bias_test`) acts
-    on the restored prior, so the re-propagation carries its re-initialization forward.
+    (gated per group as on time; the motion capture's gate timeout counts here). The change of step ``s``'s
+    posterior is then carried forward with the stored Jacobians to the current prior: the covariance exactly
+    (as if ``P <- A P A' + Q`` and the stored IMU readings were re-run with the stored ``C``), the mean to first
+    order (``dm = A dp`` for the next prior, predicted sensor outputs ``+ C dm``, ``dp = dm + dx_new - dx_old``
+    from the IMU update), rewriting each step's stored prior and correction. The covariance's change is of rank 6
+    and is carried as a factor (:mod:`quadmj.estimation.late`, ``O(n^2)`` a step); the full re-propagation
+    (:func:`_repropagate`, ``O(n^3)`` a step) takes over where that form does not hold: a bias-test alarm or the
+    motion capture's gate timeout at ``s`` (``P`` changed otherwise than by the sample), or an IMU gate that
+    decides otherwise on the corrected chain. Finally the current prior moves by ``dm`` and its sensor outputs
+    are recomputed by a forward pass (the next linearization is at it). Returns ``(nis, dof, rejected)`` of the
+    motion capture's share. The sample's test for a sensor error (:func:`bias_test`) acts on the restored prior.
 
     The mean's first order is what the stored Jacobians give anyway; re-running MuJoCo's prediction at every
     re-propagated step instead changed no flight metric in its 4th digit (helix A and B at 10 and 20 ms) and cost
@@ -485,29 +496,133 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
     j = s % lat
     if e.hk[j] == 0:  # no IMU reading at that step, so no update then (as on time): the sample is dropped
         return 0.0, 0, 0
-    P = e.P
-    P[:] = e.hP[j]
+    lw = e.late
+    settle_slot(e.hP, lw, j)
+    Ps = lw.Ps
+    Ps[:] = e.hP[j]
     st = e.stats
-    nis_m, dof_m, rej_m = 0.0, 0, 0
-    bias_test(e, P, e.hH[j], e.hh[j], mocap_pos)
-    imu_mocap_update(P, e.hH[j], e.hh[j], e.imu_mocap, e.himu[j], True, mocap_pos, mocap_quat, e.dx, st)
-    dp = np.empty(ne)  # the correction of the posterior, tangent
-    dm = np.zeros(ne)  # ... of the next prior
-    for r in range(ne):
-        dp[r] = e.dx[r] - e.hdx[j, r]
+    alarms = e.adapt[EkfAdapt.ALARMS]
+    bias_test(e, Ps, e.hH[j], e.hh[j], mocap_pos)
+    dp, dm = lw.vn[0], lw.vn[1]
+    dm[:] = 0.0
+    status, nis_prior, share = -1, np.nan, np.nan
+    if e.adapt[EkfAdapt.ALARMS] == alarms:  # (an alarm changed P otherwise than the sample does: in full)
+        status, nis_prior, share = sample_factor(Ps, e.hH[j], e.hh[j], e.imu_mocap, lw, j, e.hdx[j], mocap_pos,
+                                                 mocap_quat, e.hf[j])  # fmt: skip
+    fast = status >= 0
+    if not fast:  # the joint update on the restored prior, as on time
+        imu_mocap_update(Ps, e.hH[j], e.hh[j], e.imu_mocap, e.himu[j], True, mocap_pos, mocap_quat, e.dx, st, False,
+                         lw.h66[j, 0], lw.hnu[j], lw.h6n[j, 0])  # fmt: skip
+        status = 0 if st[EkfStat.MOCAP_REJECTED] != 0 else 1
+        nis_prior = st[EkfStat.NIS_MOCAP]
+        # the joint NIS less the IMU's: the sample's share
+        share = st[EkfStat.NIS] - (st[EkfStat.NIS_IMU] if st[EkfStat.IMU_REJECTED] == 0 else 0.0)
+        for r in range(ne):
+            dp[r] = e.dx[r] - e.hdx[j, r]
+    nis_m, dof_m, rej_m = (share, 6, 0) if status == 1 else (0.0, 0, 1)
+    cnt[CNT_REJ_MOCAP] = cnt[CNT_REJ_MOCAP] + 1 if rej_m != 0 else 0
+    reopen = ip[EkfI.TIMEOUT_MOCAP] > 0 and cnt[CNT_REJ_MOCAP] >= ip[EkfI.TIMEOUT_MOCAP]
+    if fast and reopen:  # the step's posterior is inflated: its change is not of low rank
+        fast = False
+        imu_mocap_update(Ps, e.hH[j], e.hh[j], e.imu_mocap, e.himu[j], True, mocap_pos, mocap_quat, e.dx, st, False,
+                         lw.h66[j, 0], lw.hnu[j], lw.h6n[j, 0])  # fmt: skip
+        for r in range(ne):
+            dp[r] = e.dx[r] - e.hdx[j, r]
+    if fast and rej_m == 1:  # the sample rejected: the step's update is the one the filter made then
+        return nis_m, dof_m, rej_m
+    if not fast:
+        cnt[CNT_LATE_FULL] += 1
+        e.P[:] = Ps
+        if e.hf[j] != 1.0:
+            _scale_P(e, e.hf[j])
+        if reopen:
+            _reopen(e, nis_prior, 6)
+            cnt[CNT_REJ_MOCAP] = 0
+        _repropagate(e, s, k, mocap_pos, mocap_quat)
+    else:
+        rows, gate = e.imu_mocap.rows_imu, e.imu_mocap.gate_imu
+        full = False
+        i = s + 1
+        while True:  # the steps since, each from its stored prior, on the factor
+            propagate_factor(e.hA[(i - 1) % lat], nx, lw, dp, dm)
+            if i == k:
+                break
+            jj = i % lat
+            keep_factor(e.hP, lw, jj)  # the stored prior's correction, added when it is read again
+            H = e.hH[jj]
+            h = e.hh[jj]
+            for r in range(H.shape[0]):
+                v = 0.0
+                for c in range(ne):
+                    v += H[r, c] * dm[c]
+                h[r] += v
+            if e.hk[jj] != 0:
+                if not factor_update(H, rows, gate, lw, jj, dm, dp, e.hdx[jj]):
+                    # the gate decides otherwise on the corrected chain: the rest in full, from this step's prior
+                    cnt[CNT_LATE_FULL] += 1
+                    settle_slot(e.hP, lw, jj)
+                    e.P[:] = e.hP[jj]
+                    _repropagate_update(e, jj, mocap_pos, mocap_quat)
+                    _repropagate(e, i, k, mocap_pos, mocap_quat)
+                    full = True
+                    break
+            else:
+                dp[:] = dm
+            if e.hf[jj] != 1.0:
+                for a in range(6):
+                    for b in range(6):
+                        lw.m66[0, a, b] *= e.hf[jj]
+            i += 1
+        if not full:
+            add_factor(e.P, lw)
+    # the current prior, corrected; MuJoCo at it (the linearization and this step's IMU update follow)
+    state_add(e.mj.mptr, e.x, dm, nq, nv)
+    for r in range(nx, ne):
+        e.dist[r - nx] += dm[r]
+    set_state(e.mj.qpos, e.mj.qvel, e.mj.act, e.x)
+    ekf_prior_sensors(e)
+    return nis_m, dof_m, rej_m
+
+
+@njit
+def _repropagate_update(e: EkfPack, j: int, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> None:
+    """The stored IMU reading of history slot ``j`` fused at ``e.P`` (that step's corrected prior), in full.
+
+    ``dm`` (``e.late``) is the mean's change at the prior; ``dp`` receives it after the update. The slot's
+    correction and kept update are rewritten, the gate-timeout factor re-applied.
+    """
+    lw = e.late
+    dp, dm = lw.vn[0], lw.vn[1]
+    if e.hk[j] != 0:
+        st = e.stats
+        imu_mocap_update(e.P, e.hH[j], e.hh[j], e.imu_mocap, e.himu[j], False, mocap_pos, mocap_quat, e.dx, st, True,
+                         lw.h66[j, 0], lw.hnu[j], lw.h6n[j, 0])  # fmt: skip
+        lw.hflag[j, 0] = 1 if st[EkfStat.IMU_REJECTED] == 0 else 0
+        for r in range(e.P.shape[0]):
+            dp[r] = dm[r] + e.dx[r] - e.hdx[j, r]
+        e.hdx[j] = e.dx
+    else:
+        dp[:] = dm
     if e.hf[j] != 1.0:
         _scale_P(e, e.hf[j])
-    if st[EkfStat.MOCAP_REJECTED] == 0:
-        dof_m = 6
-        # the joint NIS less the IMU's: the sample's share
-        nis_m = st[EkfStat.NIS] - (st[EkfStat.NIS_IMU] if st[EkfStat.IMU_REJECTED] == 0 else 0.0)
-    else:
-        rej_m = 1
-    cnt[CNT_REJ_MOCAP] = cnt[CNT_REJ_MOCAP] + 1 if st[EkfStat.MOCAP_REJECTED] != 0 else 0
-    if ip[EkfI.TIMEOUT_MOCAP] > 0 and cnt[CNT_REJ_MOCAP] >= ip[EkfI.TIMEOUT_MOCAP]:
-        _reopen(e, st[EkfStat.NIS_MOCAP], 6)
-        cnt[CNT_REJ_MOCAP] = 0
-    for i in range(s + 1, k + 1):  # the steps since, each from its stored prior
+
+
+@njit
+def _repropagate(e: EkfPack, i: int, k: int, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> None:
+    """The full re-propagation from step ``i``'s corrected posterior (``e.P``, mean change ``dp``) to step ``k``.
+
+    Each step from its stored prior: ``P <- A P A' + Q`` with the stored Jacobian and that step's process noise,
+    the mean's change ``dm = A dp``, the stored prior and sensor outputs rewritten, the stored IMU reading fused
+    (:func:`_repropagate_update`). Leaves ``e.P`` the current prior and ``dm`` its mean change (``e.late.vn``).
+    """
+    lat = e.ip[EkfI.LATENCY]
+    nx = e.A_fd.shape[0]
+    ne = e.P.shape[0]
+    lw = e.late
+    dp, dm = lw.vn[0], lw.vn[1]
+    P = e.P
+    while True:
+        i += 1
         A = e.hA[(i - 1) % lat]
         for r in range(nx, ne):  # that step's process noise (the wrench's level as it was then)
             e.Q[r, r] = e.hq[(i - 1) % lat, r - nx]
@@ -520,9 +635,10 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
         for r in range(nx, ne):
             dm[r] = dp[r]
         if i == k:
-            break
+            return
         j = i % lat
         e.hP[j] = P
+        lw.hflag[j, 1] = 0
         H = e.hH[j]
         h = e.hh[j]
         for r in range(H.shape[0]):
@@ -530,22 +646,7 @@ def _fuse_late(e: EkfPack, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tup
             for c in range(ne):
                 v += H[r, c] * dm[c]
             h[r] += v
-        if e.hk[j] != 0:
-            imu_mocap_update(P, H, h, e.imu_mocap, e.himu[j], False, mocap_pos, mocap_quat, e.dx, st)
-            for r in range(ne):
-                dp[r] = dm[r] + e.dx[r] - e.hdx[j, r]
-            e.hdx[j] = e.dx
-        else:
-            dp[:] = dm
-        if e.hf[j] != 1.0:
-            _scale_P(e, e.hf[j])
-    # the current prior, corrected; MuJoCo at it (the linearization and this step's IMU update follow)
-    state_add(e.mj.mptr, e.x, dm, nq, nv)
-    for r in range(nx, ne):
-        e.dist[r - nx] += dm[r]
-    set_state(e.mj.qpos, e.mj.qvel, e.mj.act, e.x)
-    ekf_prior_sensors(e)
-    return nis_m, dof_m, rej_m
+        _repropagate_update(e, j, mocap_pos, mocap_quat)
 
 
 @njit

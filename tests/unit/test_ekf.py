@@ -8,7 +8,7 @@ from oracles.ekf_numpy import DelayedFusionReference, update_reference
 
 from quadmj.config import EKFConfig, NoiseConfig, SensorConfig, SensorSuite
 from quadmj.estimation import EKF, quat_log
-from quadmj.estimation.pack import EkfAdapt
+from quadmj.estimation.pack import CNT_LATE_FULL, EkfAdapt
 from quadmj.plant import Plant
 from quadmj.sensors import Measurement
 
@@ -319,6 +319,38 @@ def test_a_late_sample_is_fused_at_its_own_time(aero: bool, latency: int) -> Non
     assert err_naive >= 0.5 * 0.5 * latency * dt  # at least half the distance flown in the latency
 
 
+def _late_against_oracle(os4: Plant, cfg: EKFConfig, lat: int, every: int, imus, pos, quats, us) -> EKF:
+    """The compiled late filter and the NumPy oracle's full re-propagation on one recorded flight, step by step.
+
+    Every counter, NIS, the state and P must agree at every step; returns the compiled filter.
+    """
+    dt = os4.timestep
+    x0 = os4.add(os4.hover_state([0, 0, 1.0]), np.r_[np.zeros(6), 0.3, np.zeros(os4.nx - 7)])
+    a = EKF(os4, x0, SensorConfig(mocap_latency=lat * dt), NoiseConfig(), cfg, dt=dt)
+    ref = DelayedFusionReference(EKF(os4, x0, ON_TIME, NoiseConfig(), cfg, dt=dt), lat)
+    b = ref.ekf
+    assert a.latency == lat
+    for k in range(len(imus)):
+        s = k - lat
+        has = s >= 0 and s % every == 0
+        j = s if has else k
+        meas = Measurement(True, has, False, imus[k].copy(), pos[j].copy(), quats[j].copy(), np.zeros(os4.ns))
+        st_a = a.update(meas)
+        st_b = ref.update(meas)
+        assert (st_a.dof, st_a.rejected) == (st_b.dof, st_b.rejected), k
+        np.testing.assert_allclose(st_a.nis, st_b.nis, rtol=1e-7, equal_nan=True, err_msg=str(k))
+        np.testing.assert_array_equal(a.pack.cnt[:CNT_LATE_FULL], b.pack.cnt[:CNT_LATE_FULL])
+        # P's entries span 1e-20 .. 3e-3: compared as a whole. The two updates round differently and 28 states with
+        # weakly observable biases amplify it (1e-8 after the gates' inflations); a stored Jacobian one step off
+        # would differ by ~1e-4.
+        assert np.abs(a.P - b.P).max() <= 1e-7 * np.abs(b.P).max(), k
+        np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-7, err_msg=str(k))
+        np.testing.assert_allclose(a.dist, b.dist, atol=1e-7, err_msg=str(k))
+        a.predict(us[k])
+        ref.predict(us[k])
+    return a
+
+
 def test_delayed_fusion_matches_the_numpy_oracle(os4: Plant) -> None:
     """The compiled delayed fusion, step by step against ``tests/oracles/ekf_numpy.DelayedFusionReference``.
 
@@ -330,7 +362,6 @@ def test_delayed_fusion_matches_the_numpy_oracle(os4: Plant) -> None:
     state and P at every step.
     """
     lat, every, n = 7, 5, 130
-    dt = os4.timestep
     imus, pos, quats, us = _recorded_flight(os4, n, 0.3, seed=2)
     for k in (60, 65):
         pos[k] = pos[k] + [0.05, 0.0, 0.0]  # rejected samples: the second reopens the gate (at step 65)
@@ -338,32 +369,27 @@ def test_delayed_fusion_matches_the_numpy_oracle(os4: Plant) -> None:
     quats[40] = quats[35]
     for k in range(95, 106):
         imus[k] = imus[k] + [0, 0, 0, 1.0, 0, 0]  # IMU rejected: its timeout fires at step 104
-    x0 = os4.add(os4.hover_state([0, 0, 1.0]), np.r_[np.zeros(6), 0.3, np.zeros(os4.nx - 7)])
     cfg = EKFConfig(gate_timeout=0.02, disturbance=True, imu_bias=True, sigma0=1e-5)
-    a = EKF(os4, x0, SensorConfig(mocap_latency=lat * dt), NoiseConfig(), cfg, dt=dt)
-    ref = DelayedFusionReference(EKF(os4, x0, ON_TIME, NoiseConfig(), cfg, dt=dt), lat)
-    b = ref.ekf
-    assert a.latency == lat
-    for k in range(n):
-        s = k - lat
-        has = s >= 0 and s % every == 0
-        j = s if has else k
-        meas = Measurement(True, has, False, imus[k].copy(), pos[j].copy(), quats[j].copy(), np.zeros(os4.ns))
-        st_a = a.update(meas)
-        st_b = ref.update(meas)
-        assert (st_a.dof, st_a.rejected) == (st_b.dof, st_b.rejected), k
-        np.testing.assert_allclose(st_a.nis, st_b.nis, rtol=1e-7, equal_nan=True, err_msg=str(k))
-        np.testing.assert_array_equal(a.pack.cnt, b.pack.cnt)
-        # P's entries span 1e-20 .. 3e-3: compared as a whole. The two updates round differently and 28 states with
-        # weakly observable biases amplify it (1e-8 after the gates' inflations); a stored Jacobian one step off
-        # would differ by ~1e-4.
-        assert np.abs(a.P - b.P).max() <= 1e-7 * np.abs(b.P).max(), k
-        np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-7, err_msg=str(k))
-        np.testing.assert_allclose(a.dist, b.dist, atol=1e-7, err_msg=str(k))
-        a.predict(us[k])
-        ref.predict(us[k])
+    a = _late_against_oracle(os4, cfg, lat, every, imus, pos, quats, us)
     assert a.stale_total == 1
     assert a.gate_resets >= 2  # the motion capture's (at a late sample's step, on its arrival) and the IMU's (step 104)
+    assert 1 <= a.late_full_total < 25  # the reopened sample ran in full, the others on the low-rank factor
+
+
+def test_the_low_rank_re_propagation_falls_back_where_the_gate_flips(os4: Plant) -> None:
+    """IMU gates at their median NIS: the corrected chain's innovations often fall on the other side of the gate.
+
+    Half the IMU readings are rejected, and a late sample's correction moves the later steps' innovations by
+    ``H dm``, so the re-propagated chain keeps or drops updates the stored one did not — the case the low-rank
+    form cannot carry (:mod:`quadmj.estimation.late`), re-run in full from that step. Both paths must agree with
+    the oracle's full re-propagation; both must be taken.
+    """
+    lat, every = 7, 5
+    imus, pos, quats, us = _recorded_flight(os4, 200, 0.3, seed=5)
+    cfg = EKFConfig(nis_gate=0.5, gate_timeout=0.0, disturbance=True, imu_bias=True, sigma0=1e-5)
+    a = _late_against_oracle(os4, cfg, lat, every, imus, pos, quats, us)
+    samples = (200 - lat - 1) // every + 1
+    assert 0 < a.late_full_total < samples, (a.late_full_total, samples)
 
 
 # ---------------------------------------------------------------------------------------------- the bias test

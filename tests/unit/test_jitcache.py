@@ -22,7 +22,8 @@ def test_every_module_with_compiled_code_is_in_the_cache_group() -> None:
     compiled = set()
     for p in ROOT.rglob("*.py"):
         text = p.read_text()
-        if re.search(r"^@njit\b", text, re.M) or "mjc." in text and "@njit" in text:
+        # a decorated function, or one compiled by a call (``njit(f)``, as the bench compiles the filter's steps)
+        if re.search(r"^@njit\b|\bnjit\(_?[a-z]\w*\)", text, re.M) or "mjc." in text and "@njit" in text:
             compiled.add(p.relative_to(ROOT).as_posix())
     # mjc.py declares the externals every compiled function calls; faults.py and estimation/pack.py hold enums the
     # compiled code folds in.
@@ -55,3 +56,28 @@ def test_the_group_stamp_changes_with_any_member(member: str, tmp_path, monkeypa
         fh.write(b"\n# edited\n")
     os.utime(tmp_path / member, ns=(1, 1))  # a different mtime too, as an editor leaves it
     assert jitcache.group_stamp() != before
+
+
+def test_an_index_naming_a_type_the_code_no_longer_has_is_read_as_empty(tmp_path: Path) -> None:
+    """An on-disk index written by code with a type this code lacks is stale: read as empty (recompiled), not raised.
+
+    numba unpickles the index (which pickles the compiled signatures' types) before it checks the source stamp;
+    without the tolerant loader a renamed record of a pack raised ``AttributeError`` at import.
+    """
+    import pickle
+    import sys
+
+    from numba.core import caching
+
+    mod = sys.modules[jitcache.__name__]
+    gone = type("RecordThatWasRenamed", (), {"__module__": mod.__name__})
+    mod.RecordThatWasRenamed = gone
+    try:
+        payload = pickle.dumps(("stamp", {("sig",): gone}))
+    finally:
+        del mod.RecordThatWasRenamed
+    index = caching.IndexDataCacheFile(cache_path=str(tmp_path), filename_base="f", source_stamp="stamp")
+    with open(index._index_path, "wb") as f:
+        pickle.dump(index._version, f, protocol=-1)
+        f.write(payload)
+    assert index._load_index() == {}
