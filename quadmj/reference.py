@@ -10,7 +10,7 @@ centre of mass — is compensated, not only the seed's drag-free equations:
    the attitude ``R = [x_B, y_B, z_B]`` (x_B in the vertical plane of the heading);
 3. body rates and angular accelerations by central differences of ``R`` along the grid (second order);
 4. ``mj_inverse`` at ``(q, v, a)`` gives the generalized force the rotors must supply; steps 2-4 are
-   iterated because aerodynamic forces depend on the attitude;
+   iterated because aerodynamic forces depend on the attitude (from a first guess with the rotor drag);
 5. rotor thrusts from the wrench by the airframe's mixer (least squares for more than four rotors), and
    the rotor commands by inverting the exact discrete motor lag.
 
@@ -31,7 +31,8 @@ from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.plant import Plant, _skew
 from quadmj.plant.compiled import flatness_rows
-from quadmj.reference_contact import _ContactScreen, _FixedSolids, _inverse_model, _refuse_contact
+from quadmj.plant.mjc import timers_off
+from quadmj.reference_contact import _ContactScreen, _FixedSolids, _inverse_model, _refuse_contact, inverse_by_stages
 
 __all__ = [
     "Reference", "ReferenceSource", "FlatOutputs", "build_reference", "flat_outputs", "helix", "point_to_point",
@@ -278,7 +279,8 @@ def build_reference(
     tilt_max_deg : float
         Largest acceptable tilt [deg].
     iterations : int
-        Fixed-point iterations between attitude and aerodynamic force.
+        Fixed-point passes between attitude and aerodynamic force, each with MuJoCo's inverse dynamics at every
+        row, after a first guess with the rotor drag (:func:`quadmj.plant.compiled.flatness_rows`).
     margin : float
         Fraction of the thrust range kept free for feedback at both ends.
 
@@ -331,17 +333,18 @@ class ReferenceSource:
         # commands would otherwise carry the impulses themselves.
         self.win = max(1, int(round(max(float(plant.motor_tau.max()), _SMOOTH_MIN_S) / dt)) | 1)
         # Reach of one row's dependence on its neighbours. The angular acceleration spans its rates' central
-        # difference (1), its own gradient (1) and the two smoothing passes (win // 2 each). With the CoM off the
-        # body origin the origin's acceleration carries it, so every fixed-point iteration's force reaches that
-        # far. With the CoM at the origin the force (inverse dynamics m (a - g), the rotor drag, MuJoCo's fluid
-        # forces: pointwise in the attitude, velocity and rates) reaches only through the rates (1 per
-        # iteration), and the angular acceleration enters once, in the last iteration's torque. Then the lag
-        # inversion (1), plus a margin. (Measured on os4: windows are exact from a left halo of 20; this is 27.)
+        # difference (1), its own gradient (1) and the two smoothing passes (win // 2 each). The first guess's
+        # force reaches through the rates (1). With the CoM off the body origin the origin's acceleration carries
+        # the angular acceleration, so every pass's force reaches that far. With the CoM at the origin the force
+        # (inverse dynamics m (a - g), the rotor drag, MuJoCo's fluid forces: pointwise in the attitude, velocity
+        # and rates) reaches only through the rates (1 per pass), and the angular acceleration enters once, in the
+        # last pass's torque. Then the lag inversion (1), plus a margin. (Measured on os4 with three passes from
+        # the drag-free force: windows are exact from a left halo of 20; this is 27.)
         smooth = 2 + 2 * (self.win // 2)
         if np.any(plant.com_offset != 0.0):
-            self.halo = self.iterations * smooth + 8
+            self.halo = 1 + self.iterations * smooth + 8
         else:
-            self.halo = (self.iterations - 1) + smooth + 1 + 8
+            self.halo = 1 + (self.iterations - 1) + smooth + 1 + 8
         self.unchecked_tail = 0  # a window's last rows not checked against the limits (a re-plan's gain-only tail)
         self.dead: tuple[int, ...] = ()  # actuators that give nothing (a lost rotor): allocated zero
         # The heading at t = 0 places the CoM path (see window); computed as the whole grid does it.
@@ -353,6 +356,9 @@ class ReferenceSource:
         # ~20 % less of the window's work.
         self._inv_model = _inverse_model(plant.model)
         self._inv_data = mujoco.MjData(self._inv_model)
+        # Without constraints, tendons and flexes in the copy, only the stages qfrc_inverse depends on are run (the
+        # RNE, the passive forces): the engine's numbers to rounding at 40 % of mj_inverse's work (tested).
+        self._inv_stages = inverse_by_stages(self._inv_model)
         self._screen = _ContactScreen(plant)
         self._solids = _FixedSolids(plant)
 
@@ -428,17 +434,20 @@ class ReferenceSource:
         if has_offset:
             p = p + Rotation.from_euler("z", self.yaw0).apply(c)
         # The fixed point between attitude and aerodynamic force, compiled (plant.compiled.flatness_rows): the
-        # drag-free guess m (acc - g), then per iteration attitude, rates, smoothed angular acceleration, the
-        # origin's motion, rotor drag and MuJoCo's inverse dynamics (its passive fluid forces included).
+        # guess m (acc - g) less the rotor drag at its attitude, then per pass attitude, rates, smoothed angular
+        # acceleration, the origin's motion, rotor drag and MuJoCo's inverse dynamics (its passive fluid forces
+        # included).
         nr = len(tt)
         p_o, v_o, a_o, w, alpha, F, tau_o = (np.empty((nr, 3)) for _ in range(7))
         quat, Rm, qfrc = np.empty((nr, 4)), np.empty((nr, 3, 3)), np.empty((nr, nv))
-        ok = flatness_rows(
-            m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, qa, da, np.ascontiguousarray(p),
-            np.ascontiguousarray(v), np.ascontiguousarray(acc), np.ascontiguousarray(yaw, dtype=float), c,
-            has_offset, np.ascontiguousarray(plant.drag_matrix), float(mass), np.ascontiguousarray(g, dtype=float),
-            self.iterations, self.win, dt, p_o, quat, v_o, w, a_o, alpha, Rm, F, tau_o, qfrc,
-        )  # fmt: skip
+        with timers_off():  # MuJoCo's profiling clock reads: a fifth of each inverse-dynamics call, never read
+            ok = flatness_rows(
+                m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, d.qfrc_passive, m.dof_armature,
+                self._inv_stages, qa, da, np.ascontiguousarray(p), np.ascontiguousarray(v), np.ascontiguousarray(acc),
+                np.ascontiguousarray(yaw, dtype=float), c, has_offset, np.ascontiguousarray(plant.drag_matrix),
+                float(mass), np.ascontiguousarray(g, dtype=float), self.iterations, self.win, dt, p_o, quat, v_o, w,
+                a_o, alpha, Rm, F, tau_o, qfrc,
+            )  # fmt: skip
         if not ok:
             raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
         rows = slice(k0 - a, k1 - a)  # grid indices of steps k0 .. k1-1

@@ -136,6 +136,25 @@ def _inverse_model(model: mujoco.MjModel) -> mujoco.MjModel:
     return m
 
 
+def inverse_by_stages(m: mujoco.MjModel) -> bool:
+    """Whether ``qfrc_inverse`` of the inverse model ``m`` (:func:`_inverse_model`) is its RNE, armature, passive terms.
+
+    ``mj_inverse`` computes ``M qacc + qfrc_bias - qfrc_passive - qfrc_constraint`` (plus the tendon armature's bias,
+    and a discrete-time or flex correction when enabled). Without constraint rows (contacts are off in ``m``; no
+    equality, no limited joint, no dof friction loss), tendons, flexes, sleeping bodies, the discrete inverse and IPC,
+    that is ``mj_rne`` with the acceleration term plus the armature term, less ``qfrc_passive``: what
+    :func:`quadmj.plant.compiled.inverse_rows` computes with ``stages`` (tested against ``mj_inverse`` on the
+    shipped and generated airframes). A model with any of those keeps ``mj_inverse``.
+    """
+    E = mujoco.mjtEnableBit  # noqa: N806 - MuJoCo's name
+    if not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT):
+        return False
+    if m.opt.enableflags & (int(E.mjENBL_INVDISCRETE) | int(E.mjENBL_SLEEP) | int(E.mjENBL_IPC)):
+        return False
+    return bool(m.neq == 0 and m.ntendon == 0 and m.nflex == 0 and not np.any(m.jnt_limited)
+                and not np.any(m.dof_frictionloss > 0))  # fmt: skip
+
+
 class _ContactScreen:
     """Which reference rows could put the vehicle in contact: a conservative test, so only those rows are checked.
 

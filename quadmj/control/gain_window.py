@@ -164,9 +164,23 @@ class GainWindow:
     def _clear(self) -> None:
         self._c0 = self._c1 = 0  # cached rows: steps c0 .. c1-1
         self._ref: Reference | None = None  # their reference rows, one block
-        self._A = np.empty((0, self.plant.nx, self.plant.nx))
-        self._B = np.empty((0, self.plant.nx, self.plant.nu))
+        # Their (A_k, B_k) in the first c1 - c0 rows of two buffers that grow to the largest span asked (segment plus
+        # window, S + W rows): a new segment moves the window's rows it keeps to the front and linearizes into the
+        # rows after them, instead of concatenating the whole cache (6 MB per segment on os4).
+        if not hasattr(self, "_Abuf"):
+            self._Abuf = np.empty((0, self.plant.nx, self.plant.nx))
+            self._Bbuf = np.empty((0, self.plant.nx, self.plant.nu))
         self._L_full: np.ndarray | None = None  # the full horizon's gains, once computed
+
+    @property
+    def _A(self) -> np.ndarray:
+        """(c1 - c0, nx, nx) the cached rows' A_k (a view of the buffer)."""
+        return self._Abuf[: self._c1 - self._c0]
+
+    @property
+    def _B(self) -> np.ndarray:
+        """(c1 - c0, nx, nu) the cached rows' B_k (a view of the buffer)."""
+        return self._Bbuf[: self._c1 - self._c0]
 
     def replace(self, k_from: int, source: ReferenceSource) -> None:
         """Fly ``source`` from step ``k_from`` on: cached rows from there are dropped, later segments follow it.
@@ -186,7 +200,6 @@ class GainWindow:
             elif k_from < self._c1:
                 keep = k_from - self._c0
                 self._ref = _rows(self._ref, 0, keep)
-                self._A, self._B = self._A[:keep], self._B[:keep]
                 self._c1 = k_from
 
     def _extend(self, k0: int, e: int) -> None:
@@ -195,26 +208,33 @@ class GainWindow:
             self._clear()
             self._c0 = self._c1 = k0
         if k0 > self._c0:
-            drop = k0 - self._c0
-            self._ref = _rows(self._ref, drop, len(self._ref.t)) if drop < len(self._ref.t) else None
-            self._A, self._B = self._A[drop:], self._B[drop:]
+            drop, keep = k0 - self._c0, self._c1 - k0
+            self._ref = _rows(self._ref, drop, len(self._ref.t)) if keep > 0 else None
+            self._Abuf[:keep] = self._Abuf[drop : drop + keep]
+            self._Bbuf[:keep] = self._Bbuf[drop : drop + keep]
             self._c0 = k0
         if e > self._c1:
             new = self.source.window(self._c1, e)
-            A, B = self._linearize(new)
+            have, size = self._c1 - self._c0, e - self._c0
+            if size > len(self._Abuf):  # grow to the span asked, keeping the cached rows
+                for name in ("_Abuf", "_Bbuf"):
+                    old = getattr(self, name)
+                    buf = np.empty((size, *old.shape[1:]))
+                    buf[:have] = old[:have]
+                    setattr(self, name, buf)
+            A, B = self._Abuf[have:size], self._Bbuf[have:size]
+            self._linearize(new, A, B)
             if self.source.dead:  # a lost actuator: the gains are re-solved without it (its input does nothing)
                 B[:, :, list(self.source.dead)] = 0.0
             self._ref = new if self._ref is None else join_references([self._ref, new])
-            self._A = np.concatenate([self._A, A]) if len(self._A) else A
-            self._B = np.concatenate([self._B, B]) if len(self._B) else B
             self._c1 = e
 
-    def _linearize(self, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
-        """MuJoCo's (A_k, B_k) at each row: at the knots (every ``lin_every``-th row and the last), the cubic between.
+    def _linearize(self, ref: Reference, A: np.ndarray, B: np.ndarray) -> None:
+        """MuJoCo's (A_k, B_k) at each row, into ``A`` and ``B``: at the knots, the cubic between.
 
-        A knot whose row repeats the last linearized one within ``lin_tol`` re-uses its linearization: the
-        linearization is a function of the row's state and feed-forward alone, so with ``lin_tol = 0`` (a hover's
-        repeated rows) the re-use is exact.
+        The knots are every ``lin_every``-th row and the last. A knot whose row repeats the last linearized one within
+        ``lin_tol`` re-uses its linearization: the linearization is a function of the row's state and feed-forward
+        alone, so with ``lin_tol = 0`` (a hover's repeated rows) the re-use is exact.
         """
         st, u = ref.state, ref.u
         n = len(st)
@@ -225,11 +245,9 @@ class GainWindow:
         slot = np.cumsum(src == np.arange(len(knots))) - 1  # position of each knot's source among the new ones
         KA, KB = A1[slot[src]], B1[slot[src]]
         if len(knots) == n:
-            return KA, KB
-        A = np.empty((n, *KA.shape[1:]))
-        B = np.empty((n, *KB.shape[1:]))
+            A[:], B[:] = KA, KB
+            return
         interpolate_knots(knots, KA, KB, A, B)
-        return A, B
 
     def segment(self, k0: int, k1: int) -> Segment:
         """Reference rows and gains of steps ``k0 .. k1-1`` (``k1 - k0 >= 1``)."""

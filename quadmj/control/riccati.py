@@ -134,13 +134,16 @@ def riccati_augmented(
     The augmented pairs are ``Az = [[A_k, 0], [dt E, I]]``, ``Bz = [B_k; 0]`` with ``E`` the first ``ni``
     tangent coordinates (:func:`augment_integral`; ``ni = 0``: the plain pairs). Their zero and identity
     blocks are used as such, exactly: ``M = K Az``, ``G = S^-1 Bz' M`` with ``S = R + Bz' K Bz``,
-    ``K <- Q + Az' M - (Bz' M)' G`` (symmetric, so its upper triangle is computed and mirrored), about half the
-    products of :func:`riccati_backward` and no allocation per step. ``S`` is factored by Cholesky.
+    ``K <- Q + Az' M - (Bz' M)' G`` (symmetric, so its upper triangle is kept and mirrored). The two products with
+    ``A_k`` (``K[:, :nx] A_k`` and ``A_k' M[:nx]``, nine tenths of the arithmetic) are BLAS calls into preallocated
+    arrays; the products with ``B_k`` skip its zero entries (a rotor with a motor lag enters only its own rotor
+    state: 4 of 64 entries on os4), which leaves every sum as it was. ``S`` is factored by Cholesky. No allocation
+    per step. Equal to the recursion on the formed pairs (:func:`riccati_backward`) to rounding.
 
     Parameters
     ----------
     A, B : numpy.ndarray
-        (N, nx, nx), (N, nx, m) tangent pairs.
+        (N, nx, nx), (N, nx, m) tangent pairs (C-contiguous).
     dt : float
         Control step [s] (the integral's ``xi+ = xi + dt dp``).
     ni : int
@@ -158,44 +161,55 @@ def riccati_augmented(
     N, nx, m = B.shape
     nz = nx + ni
     K = QT.copy()
-    KB = np.empty((nx, m))
+    Kx = np.ascontiguousarray(K[:, :nx])  # K's tangent columns, the BLAS operand of K Az
+    KA = np.empty((nz, nx))
     M = np.empty((nz, nz))
+    AtM = np.empty((nx, nz))
+    KB = np.empty((nx, m))
     BtM = np.empty((m, nz))
     S = np.empty((m, m))
     C = np.empty((m, m))
     G = np.empty((m, nz))
+    rows = np.empty((m, nx), dtype=np.int64)  # rows[j, :cnt[j]]: the p with B_k[p, j] != 0, ascending
+    vals = np.empty((m, nx))
+    cnt = np.empty(m, dtype=np.int64)
     for k in range(N - 1, -1, -1):
         Ak = A[k]
         Bk = B[k]
-        # M = K Az: the columns of the tangent block see A_k and the integral's dt E; the integral's are K's own
+        for j in range(m):
+            t = 0
+            for p in range(nx):
+                b = Bk[p, j]
+                if b != 0.0:
+                    rows[j, t] = p
+                    vals[j, t] = b
+                    t += 1
+            cnt[j] = t
+        # M = K Az: the tangent columns K[:, :nx] A_k plus the integral's dt K[:, nx+q]; the integral's are K's own
+        np.dot(Kx, Ak, KA)
         for i in range(nz):
             for j in range(nx):
-                M[i, j] = 0.0
-            for p in range(nx):
-                kip = K[i, p]
-                for j in range(nx):
-                    M[i, j] += kip * Ak[p, j]
+                M[i, j] = KA[i, j]
             for q in range(ni):
                 M[i, q] += dt * K[i, nx + q]
                 M[i, nx + q] = K[i, nx + q]
-        # K Bz (its first nx rows suffice for S) and S = R + Bz' K Bz, Bz' M
+        # K Bz (its first nx rows suffice for S), S = R + Bz' K Bz and Bz' M, over B_k's entries
         for i in range(nx):
             for j in range(m):
                 s = 0.0
-                for p in range(nx):
-                    s += K[i, p] * Bk[p, j]
+                for t in range(cnt[j]):
+                    s += K[i, rows[j, t]] * vals[j, t]
                 KB[i, j] = s
         for i in range(m):
             for j in range(nz):
-                BtM[i, j] = 0.0
-            for p in range(nx):
-                bpi = Bk[p, i]
-                for j in range(nz):
-                    BtM[i, j] += bpi * M[p, j]
+                s = 0.0
+                for t in range(cnt[i]):
+                    s += vals[i, t] * M[rows[i, t], j]
+                BtM[i, j] = s
             for j in range(m):
                 s = R[i, j]
-                for p in range(nx):
-                    s += Bk[p, i] * KB[p, j]
+                for t in range(cnt[i]):
+                    s += vals[i, t] * KB[rows[i, t], j]
                 S[i, j] = s
         if not cholesky(S, C):
             return -1
@@ -204,13 +218,13 @@ def riccati_augmented(
         for i in range(m):
             for j in range(nz):
                 L[k, i, j] = -G[i, j]
-        # K = Q + Az' M - BtM' G, upper triangle then mirrored
+        # K = Q + Az' M - BtM' G, upper triangle then mirrored: Az' M is A_k' M[:nx] (+ dt M[nx+i]) in the tangent
+        # rows and M's own integral rows
+        np.dot(Ak.T, M[:nx], AtM)
         for i in range(nz):
             for j in range(i, nz):
                 if i < nx:
-                    s = 0.0
-                    for p in range(nx):
-                        s += Ak[p, i] * M[p, j]
+                    s = AtM[i, j]
                     if i < ni:
                         s += dt * M[nx + i, j]
                 else:
@@ -220,6 +234,9 @@ def riccati_augmented(
                 s += Q[i, j]
                 K[i, j] = s
                 K[j, i] = s
+        for i in range(nz):
+            for j in range(nx):
+                Kx[i, j] = K[i, j]
     return 0
 
 

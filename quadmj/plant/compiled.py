@@ -258,16 +258,23 @@ def apply_drag(
 
 @njit(nogil=True)  # releases the GIL: the gain window's worker computes references while the loop flies
 def inverse_rows(
-    mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, qfrc_inverse: np.ndarray, qa: int,
-    va: int, p: np.ndarray, quat: np.ndarray, v: np.ndarray, w: np.ndarray, a: np.ndarray, alpha: np.ndarray,
-    out: np.ndarray,
+    mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, qfrc_inverse: np.ndarray,
+    qfrc_passive: np.ndarray, armature: np.ndarray, stages: bool, qa: int, va: int, p: np.ndarray, quat: np.ndarray,
+    v: np.ndarray, w: np.ndarray, a: np.ndarray, alpha: np.ndarray, out: np.ndarray,
 ) -> None:  # fmt: skip
-    """``mj_inverse`` at every row: free-joint pose ``(p, quat)``, twist ``(v, w)`` and its rate ``(a, alpha)``.
+    """MuJoCo's inverse dynamics at every row: free-joint pose ``(p, quat)``, twist ``(v, w)``, its rate ``(a, alpha)``.
 
     Rows are world position [m], quaternion (w, x, y, z), world velocity [m/s], body rates [rad/s], world
     acceleration [m/s^2] and body angular acceleration [rad/s^2]; ``out`` (N, nv) receives ``qfrc_inverse``.
     The other joints stay where the data holds them. (Contacts are the caller's: :mod:`quadmj.reference`
     refuses a reference along which the vehicle touches anything.)
+
+    ``stages``: only the stages of ``mj_inverse`` that ``qfrc_inverse`` depends on in a model without constraints,
+    tendons or flexes (the caller's to decide, :func:`quadmj.reference_contact.inverse_by_stages`): kinematics,
+    ``mj_comPos``, ``mj_comVel``, ``mj_passive`` and ``mj_rne`` with the acceleration term, which is
+    ``M qacc + qfrc_bias`` without the armature ``mj_makeM`` adds to ``M``. So ``qfrc_inverse = rne + armature qacc -
+    qfrc_passive``, the engine's up to rounding, without the mass matrix and its factor, the actuator transmissions,
+    the constraint stages and a second RNE pass (60 % of ``mj_inverse`` here). False: ``mj_inverse`` itself.
     """
     nv = out.shape[1]
     for k in range(p.shape[0]):
@@ -279,9 +286,18 @@ def inverse_rows(
             qacc[va + 3 + i] = alpha[k, i]
         for i in range(4):
             qpos[qa + 3 + i] = quat[k, i]
-        mjc.mj_inverse(mptr, dptr)
-        for i in range(nv):
-            out[k, i] = qfrc_inverse[i]
+        if stages:
+            mjc.mj_kinematics(mptr, dptr)
+            mjc.mj_comPos(mptr, dptr)
+            mjc.mj_comVel(mptr, dptr)
+            mjc.mj_passive(mptr, dptr)
+            mjc.mj_rne(mptr, dptr, np.int32(1), qfrc_inverse.ctypes.data)
+            for i in range(nv):
+                out[k, i] = qfrc_inverse[i] + armature[i] * qacc[i] - qfrc_passive[i]
+        else:
+            mjc.mj_inverse(mptr, dptr)
+            for i in range(nv):
+                out[k, i] = qfrc_inverse[i]
 
 
 @njit
@@ -318,12 +334,22 @@ def mat_to_quat_rows(Rm: np.ndarray, out: np.ndarray) -> None:
 @njit
 def _rotvec_between(Ra: np.ndarray, Rb: np.ndarray, out: np.ndarray, j: int, scale: float) -> None:
     """``out[j] = scale * log(Ra' Rb)`` (a body-frame rotation vector [rad]) for rotations under pi."""
-    m = Ra.T @ Rb
-    vx, vy, vz = 0.5 * (m[2, 1] - m[1, 2]), 0.5 * (m[0, 2] - m[2, 0]), 0.5 * (m[1, 0] - m[0, 1])
+    # The five entries of Ra' Rb that the log needs, by hand: `Ra.T @ Rb` was a BLAS call and an allocation per row
+    # (a quarter of a fixed-point pass without MuJoCo's share).
+    m01, m02, m10, m12, m20, m21 = (_col_dot(Ra, Rb, 0, 1), _col_dot(Ra, Rb, 0, 2), _col_dot(Ra, Rb, 1, 0),
+                                    _col_dot(Ra, Rb, 1, 2), _col_dot(Ra, Rb, 2, 0), _col_dot(Ra, Rb, 2, 1))  # fmt: skip
+    tr = _col_dot(Ra, Rb, 0, 0) + _col_dot(Ra, Rb, 1, 1) + _col_dot(Ra, Rb, 2, 2)
+    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
     s = np.sqrt(vx * vx + vy * vy + vz * vz)  # sin(angle)
-    c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)  # cos(angle)
+    c = 0.5 * (tr - 1.0)  # cos(angle)
     f = np.arctan2(s, c) / s if s > 1e-300 else 1.0  # angle / sin(angle), -> 1 at 0
     out[j, 0], out[j, 1], out[j, 2] = scale * f * vx, scale * f * vy, scale * f * vz
+
+
+@njit(inline="always")
+def _col_dot(Ra: np.ndarray, Rb: np.ndarray, i: int, j: int) -> float:
+    """``(Ra' Rb)[i, j]``: column ``i`` of ``Ra`` dotted with column ``j`` of ``Rb`` (both (3, 3))."""
+    return Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
 
 
 @njit
@@ -367,41 +393,71 @@ def attitude_rows(force: np.ndarray, yaw: np.ndarray, out: np.ndarray) -> bool:
 def box_twice_rows(x: np.ndarray, win: int, out: np.ndarray) -> None:
     """Two passes of a centred box of ``win`` (odd) samples along axis 0, the ends padded with the edge rows.
 
-    The same sums as ``np.convolve(np.pad(x, win // 2, mode="edge"), ones(win) / win, "valid")`` twice.
+    The same sums as ``np.convolve(np.pad(x, win // 2, mode="edge"), ones(win) / win, "valid")`` twice. Each output
+    is the sum of its ``win`` inputs in their order from 0 (then divided by ``win``), as a row-by-row loop adds them,
+    so the numbers do not depend on where a window of rows starts (a running sum's rounding would); the sums run
+    over whole columns at once, one offset at a time.
     """
     n, m = x.shape
     h = win // 2
-    tmp = np.empty((n, m))
-    src = x
-    for p in range(2):
-        dst = tmp if p == 0 else out
-        for j in range(m):
+    col = np.empty(n)
+    acc = np.empty(n)
+    for j in range(m):
+        for k in range(n):
+            col[k] = x[k, j]
+        for _ in range(2):
+            _box_column(col, h, acc)
             for k in range(n):
-                s = 0.0
-                for i in range(k - h, k + h + 1):
-                    s += src[min(max(i, 0), n - 1), j]
-                dst[k, j] = s / win
-        src = tmp
+                col[k] = acc[k] / win
+        for k in range(n):
+            out[k, j] = col[k]
+
+
+@njit
+def _box_column(src: np.ndarray, h: int, acc: np.ndarray) -> None:
+    """``acc[k] = sum_{d=-h..h} src[clamp(k + d)]`` (``clamp`` to ``0 .. n-1``), added in the order of ``d``."""
+    n = src.shape[0]
+    for k in range(n):
+        acc[k] = 0.0
+    first, last = src[0], src[n - 1]
+    for d in range(-h, h + 1):
+        lo = min(n, max(0, -d))  # rows k < lo read before the first sample
+        hi = max(lo, min(n, n - d))  # rows k >= hi read after the last
+        for k in range(lo):
+            acc[k] += first
+        for k in range(lo, hi):
+            acc[k] += src[k + d]
+        for k in range(hi, n):
+            acc[k] += last
 
 
 @njit(nogil=True)  # releases the GIL: a re-plan's worker computes its rows while the loop flies
 def flatness_rows(
-    mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, qfrc_inverse: np.ndarray, qa: int,
-    va: int, p: np.ndarray, v: np.ndarray, acc: np.ndarray, yaw: np.ndarray, c: np.ndarray, has_offset: bool,
-    Dm: np.ndarray, mass: float, g: np.ndarray, iterations: int, win: int, dt: float,
-    p_o: np.ndarray, quat: np.ndarray, v_o: np.ndarray, w: np.ndarray, a_o: np.ndarray, alpha: np.ndarray,
-    Rm: np.ndarray, F: np.ndarray, tau_o: np.ndarray, qfrc: np.ndarray,
+    mptr: int, dptr: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, qfrc_inverse: np.ndarray,
+    qfrc_passive: np.ndarray, armature: np.ndarray, stages: bool, qa: int, va: int, p: np.ndarray, v: np.ndarray,
+    acc: np.ndarray, yaw: np.ndarray, c: np.ndarray, has_offset: bool, Dm: np.ndarray, mass: float, g: np.ndarray,
+    iterations: int, win: int, dt: float, p_o: np.ndarray, quat: np.ndarray, v_o: np.ndarray, w: np.ndarray,
+    a_o: np.ndarray, alpha: np.ndarray, Rm: np.ndarray, F: np.ndarray, tau_o: np.ndarray, qfrc: np.ndarray,
 ) -> bool:  # fmt: skip
     """The differential-flatness fixed point of :meth:`quadmj.reference.ReferenceSource.window`, on N rows.
 
-    From the CoM path ``p, v, acc`` [m, m/s, m/s², world] and heading ``yaw`` [rad]: start from the drag-free
-    force ``F = m (acc - g)``; then ``iterations`` times: attitude with ``z_B`` along ``F`` (``Rm``), body rates
-    by central differences (``w``), their gradient smoothed by two boxes of ``win`` samples (``alpha``,
-    body frame), the body origin's pose, velocity and acceleration from the CoM offset ``c`` [m, body], the
-    rotor drag ``D [R' v_o; w]`` (body wrench about the origin), MuJoCo's inverse dynamics at every row, and the
-    force the rotors must supply ``F = qfrc_inverse[force] - R f_drag`` [N, world]. Writes the last iteration's
-    rows into the output arrays and ``tau_o`` [N m, body, about the origin], the rotors' torque. False when the
-    thrust is horizontal along the heading (attitude undefined).
+    From the CoM path ``p, v, acc`` [m, m/s, m/s², world] and heading ``yaw`` [rad]: a first guess of the force the
+    rotors supply, ``F = m (acc - g) - R f_drag`` with the rotor drag ``D [R' v_o; w]`` at the attitude and rates of
+    the drag-free force ``m (acc - g)`` (the rigid body in still air, no MuJoCo call; skipped without rotor drag);
+    then ``iterations`` passes: attitude with ``z_B`` along ``F`` (``Rm``), body rates by central differences
+    (``w``), their gradient smoothed by two boxes of ``win`` samples (``alpha``, body frame), the body origin's pose,
+    velocity and acceleration from the CoM offset ``c`` [m, body], the rotor drag (body wrench about the origin),
+    MuJoCo's inverse dynamics at every row (:func:`inverse_rows`; ``stages`` as there, ``qfrc_passive`` and
+    ``armature`` the inverse data's and model's) and the force the rotors must supply
+    ``F = qfrc_inverse[force] - R f_drag`` [N, world]. Writes the last pass's rows into the output arrays and
+    ``tau_o`` [N m, body, about the origin], the rotors' torque. False when the thrust is horizontal along the
+    heading (attitude undefined).
+
+    The guess leaves out only what MuJoCo adds to the rigid body (its fluid and other passive forces), so the passes
+    start closer to the fixed point than from the drag-free force: three passes from it land 2-40 times nearer than
+    three from the drag-free force (measured on the shipped airframes' helices; ``tests/unit/test_flatness_rows.py``
+    checks it and bounds the rows' change, docs/guide/lqg.md states it). Two passes from it do not: helix B's gains
+    then move by 7e-5.
     """
     n = p.shape[0]
     raw = np.empty((n, 3))
@@ -415,6 +471,24 @@ def flatness_rows(
     for k in range(n):
         for i in range(3):
             F[k, i] = mass * (acc[k, i] - g[i])
+    if np.any(Dm != 0.0):  # the first guess: the rotor drag at the drag-free force's attitude and rates
+        if not attitude_rows(F, yaw, Rm):
+            return False
+        rates_rows(Rm, dt, w)
+        for k in range(n):
+            R = Rm[k]
+            for i in range(3):
+                v_o[k, i] = v[k, i]
+            if has_offset:  # the origin's velocity (the CoM's less w x r); the acceleration is not needed here
+                _mat_vec(R, c, r_w)
+                _mat_vec(R, w[k], w_w)
+                _cross(w_w, r_w, wr)
+                for i in range(3):
+                    v_o[k, i] -= wr[i]
+            _drag_body(R, v_o[k], zero3, w[k], Dm, tw, wb)
+            _mat_vec(R, wb[:3], fw)
+            for i in range(3):
+                F[k, i] -= fw[i]
     for _ in range(iterations):
         if not attitude_rows(F, yaw, Rm):
             return False
@@ -453,7 +527,8 @@ def flatness_rows(
             for i in range(3):
                 f_drag[k, i] = fw[i]
                 tau_drag[k, i] = wb[3 + i] + cf[i]
-        inverse_rows(mptr, dptr, qpos, qvel, qacc, qfrc_inverse, qa, va, p_o, quat, v_o, w, a_o, alpha, qfrc)
+        inverse_rows(mptr, dptr, qpos, qvel, qacc, qfrc_inverse, qfrc_passive, armature, stages, qa, va, p_o, quat, v_o,
+                     w, a_o, alpha, qfrc)  # fmt: skip
         for k in range(n):
             for i in range(3):
                 F[k, i] = qfrc[k, va + i] - f_drag[k, i]

@@ -332,7 +332,11 @@ def interpolate_knots(knots: np.ndarray, KA: np.ndarray, KB: np.ndarray, A: np.n
     nk = len(knots)
     npts = min(4, nk)
     j = 0
-    w = np.empty(4)
+    w = np.zeros(4)
+    # Flat rows: each output entry is the same sum, 0 + w0 K0 + w1 K1 + ..., in the order of the knots, over whole
+    # rows at once (the loop over the entries runs innermost and vectorizes).
+    KAf, KBf = KA.reshape(nk, -1), KB.reshape(nk, -1)
+    Af, Bf = A.reshape(len(A), -1), B.reshape(len(B), -1)
     for k in range(len(A)):
         while j < nk - 2 and knots[j + 1] <= k:
             j += 1
@@ -348,14 +352,21 @@ def interpolate_knots(knots: np.ndarray, KA: np.ndarray, KB: np.ndarray, A: np.n
                 if b != a:
                     wa *= (k - knots[j0 + b]) / (knots[j0 + a] - knots[j0 + b])
             w[a] = wa
-        for r in range(A.shape[1]):
-            for c in range(A.shape[2]):
-                v = 0.0
-                for a in range(npts):
-                    v += w[a] * KA[j0 + a, r, c]
-                A[k, r, c] = v
-            for c in range(B.shape[2]):
-                v = 0.0
-                for a in range(npts):
-                    v += w[a] * KB[j0 + a, r, c]
-                B[k, r, c] = v
+        _weighted_rows(KAf, j0, npts, w, Af[k])
+        _weighted_rows(KBf, j0, npts, w, Bf[k])
+
+
+@njit(inline="always")
+def _weighted_rows(K: np.ndarray, j0: int, npts: int, w: np.ndarray, out: np.ndarray) -> None:
+    """``out = 0 + w[0] K[j0] + ... + w[npts-1] K[j0+npts-1]``, added in that order (rows of a flat (nk, c) array)."""
+    if npts == 4:
+        w0, w1, w2, w3 = w[0], w[1], w[2], w[3]
+        K0, K1, K2, K3 = K[j0], K[j0 + 1], K[j0 + 2], K[j0 + 3]
+        for c in range(out.shape[0]):
+            out[c] = (((0.0 + w0 * K0[c]) + w1 * K1[c]) + w2 * K2[c]) + w3 * K3[c]
+        return
+    for c in range(out.shape[0]):
+        v = 0.0
+        for a in range(npts):
+            v += w[a] * K[j0 + a, c]
+        out[c] = v

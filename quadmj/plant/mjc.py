@@ -33,6 +33,11 @@ __all__ = [
     "mj_implicit",
     "mjd_transitionFD",
     "mj_inverse",
+    "mj_kinematics",
+    "mj_comPos",
+    "mj_comVel",
+    "mj_passive",
+    "mj_rne",
     "mj_solveM",
     "mj_differentiatePos",
     "mj_integratePos",
@@ -69,6 +74,14 @@ mj_implicit = types.ExternalFunction("mj_implicit", _void(_p, _p))
 # void mjd_transitionFD(m, d, mjtNum eps, mjtBool flg_centered, mjtNum* A, mjtNum* B, mjtNum* C, mjtNum* D)
 mjd_transitionFD = types.ExternalFunction("mjd_transitionFD", _void(_p, _p, _f, types.uint8, _p, _p, _p, _p))
 mj_inverse = types.ExternalFunction("mj_inverse", _void(_p, _p))
+# The stages of mj_inverse that qfrc_inverse depends on in a model without constraints, tendons or flexes
+# (quadmj.plant.compiled.inverse_rows): the kinematics, the CoM-based quantities and velocities, the passive forces
+# and the recursive Newton-Euler pass; void mj_rne(m, d, int flg_acc, mjtNum* result).
+mj_kinematics = types.ExternalFunction("mj_kinematics", _void(_p, _p))
+mj_comPos = types.ExternalFunction("mj_comPos", _void(_p, _p))
+mj_comVel = types.ExternalFunction("mj_comVel", _void(_p, _p))
+mj_passive = types.ExternalFunction("mj_passive", _void(_p, _p))
+mj_rne = types.ExternalFunction("mj_rne", _void(_p, _p, _i, _p))
 # void mj_solveM(m, d, mjtNum* x, const mjtNum* y, int n)
 mj_solveM = types.ExternalFunction("mj_solveM", _void(_p, _p, _p, _p, _i))
 # void mj_differentiatePos(m, mjtNum* qvel, mjtNum dt, const mjtNum* qpos1, const mjtNum* qpos2)

@@ -38,17 +38,24 @@ def _box_twice(x: np.ndarray, win: int) -> np.ndarray:
     return x
 
 
-def flatness_numpy(plant, p, v, acc, yaw, iterations: int, win: int, dt: float) -> dict:
+def flatness_numpy(plant, p, v, acc, yaw, iterations: int, win: int, dt: float, guess: bool = True) -> dict:
     """Rows of the fixed point for the CoM path ``p, v, acc`` (N, 3) [m, m/s, m/s², world] and ``yaw`` (N,).
 
-    Returns ``p_o, quat, v_o, w, a_o, alpha, F, tau_o`` (the body origin's pose and twist and their rates, the
-    rotors' world force [N] and body torque about the origin [N m]).
+    ``guess``: start from the drag-free force less the rotor drag at its attitude and rates (else from the drag-free
+    force). Returns ``p_o, quat, v_o, w, a_o, alpha, F, tau_o`` (the body origin's pose and twist and their rates,
+    the rotors' world force [N] and body torque about the origin [N m]).
     """
     m = plant.model
     d = mujoco.MjData(m)
     qa, da = plant.qpos_adr, plant.dof_adr
     c, Dm = plant.com_offset, plant.drag_matrix
     F = plant.mass * (acc - plant.gravity)
+    if guess:
+        Rm = _attitude(F, yaw)
+        w = _rates(Rm, dt)
+        v_o = v - np.cross(np.einsum("nij,nj->ni", Rm, w), Rm @ c)
+        wrench_b = np.concatenate([np.einsum("nji,nj->ni", Rm, v_o), w], axis=1) @ Dm.T
+        F = F - np.einsum("nij,nj->ni", Rm, wrench_b[:, :3])
     for _ in range(iterations):
         Rm = _attitude(F, yaw)
         w = _rates(Rm, dt)

@@ -76,7 +76,7 @@ def test_windows_are_exact_for_any_com_offset(airframe: str) -> None:
     offset = bool(np.any(plant.com_offset != 0))
     assert offset == (airframe != "x250")
     smooth = 2 + 2 * (src.win // 2)
-    assert src.halo == (src.iterations * smooth + 8 if offset else src.iterations + smooth + 8)
+    assert src.halo == 1 + (src.iterations * smooth + 8 if offset else src.iterations + smooth + 8)  # 1: the guess
     cuts = [0, 1, 97, 98, 400, 733, src.n]
     for key in ("state", "u"):
         rows = np.concatenate([getattr(src.window(a, b), key) for a, b in zip(cuts[:-1], cuts[1:], strict=True)])
@@ -323,15 +323,18 @@ def test_knot_linearization_moves_the_gains_within_the_stated_bound(os4: Plant, 
 @pytest.mark.parametrize("model", ["os4", "x250", "cf2"])
 def test_the_reference_inverse_without_collisions_is_the_full_models(model: str) -> None:
     """The reference's fixed point runs MuJoCo's inverse dynamics on a copy of the model without collision detection
-    and sensors: along a contact-free helix its rows are the full model's to the bit."""
+    and sensors, by its stages (:func:`quadmj.reference_contact.inverse_by_stages`): along a contact-free helix its
+    rows are those of ``mj_inverse`` on the full model to rounding (1e-12 of each column's scale; the stages change
+    rows by 1e-15, the collision-free copy not at all)."""
     import mujoco
 
     plant = Plant.from_path(model)
     cfg = ReferenceConfig(kind=ReferenceKind.HELIX, radius=1.0, period=5.0, climb_rate=0.1, height=1.0)
     fast = ReferenceSource(plant, flat_outputs(cfg), 2.0, DT)
     full = ReferenceSource(plant, flat_outputs(cfg), 2.0, DT)
-    full._inv_model, full._inv_data = plant.model, mujoco.MjData(plant.model)
-    assert fast._inv_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    full._inv_model, full._inv_data, full._inv_stages = plant.model, mujoco.MjData(plant.model), False
+    assert fast._inv_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT and fast._inv_stages
     a, b = fast.window(0, fast.n), full.window(0, full.n)
-    np.testing.assert_array_equal(a.state, b.state)
-    np.testing.assert_array_equal(a.u, b.u)
+    for key in ("state", "u"):
+        x, y = getattr(a, key), getattr(b, key)
+        assert np.all(np.abs(x - y) <= 1e-12 * np.abs(y).max(axis=0).clip(1.0)), key
