@@ -136,9 +136,10 @@ def riccati_augmented(
     blocks are used as such, exactly: ``M = K Az``, ``G = S^-1 Bz' M`` with ``S = R + Bz' K Bz``,
     ``K <- Q + Az' M - (Bz' M)' G`` (symmetric, so its upper triangle is kept and mirrored). The two products with
     ``A_k`` (``K[:, :nx] A_k`` and ``A_k' M[:nx]``, nine tenths of the arithmetic) are BLAS calls into preallocated
-    arrays; the products with ``B_k`` skip its zero entries (a rotor with a motor lag enters only its own rotor
-    state: 4 of 64 entries on os4), which leaves every sum as it was. ``S`` is factored by Cholesky. No allocation
-    per step. Equal to the recursion on the formed pairs (:func:`riccati_backward`) to rounding.
+    arrays (0.6 us each where the loops took twice that: numba does not vectorize them); the products with ``B_k``
+    skip the entries that are zero at every step (a rotor with a motor lag enters only its own rotor state: 4 of 64
+    entries on os4), which leaves every sum as it was. ``S`` is factored by Cholesky. No allocation per step. Equal to
+    the recursion on the formed pairs (:func:`riccati_backward`) to rounding.
 
     Parameters
     ----------
@@ -170,21 +171,18 @@ def riccati_augmented(
     S = np.empty((m, m))
     C = np.empty((m, m))
     G = np.empty((m, nz))
-    rows = np.empty((m, nx), dtype=np.int64)  # rows[j, :cnt[j]]: the p with B_k[p, j] != 0, ascending
-    vals = np.empty((m, nx))
-    cnt = np.empty(m, dtype=np.int64)
+    rows = np.empty((m, nx), dtype=np.int64)  # rows[j, :cnt[j]]: the p with B_k[p, j] != 0 at some step, ascending
+    cnt = np.zeros(m, dtype=np.int64)
+    for j in range(m):
+        for p in range(nx):
+            for k in range(N):
+                if B[k, p, j] != 0.0:
+                    rows[j, cnt[j]] = p
+                    cnt[j] += 1
+                    break
     for k in range(N - 1, -1, -1):
         Ak = A[k]
         Bk = B[k]
-        for j in range(m):
-            t = 0
-            for p in range(nx):
-                b = Bk[p, j]
-                if b != 0.0:
-                    rows[j, t] = p
-                    vals[j, t] = b
-                    t += 1
-            cnt[j] = t
         # M = K Az: the tangent columns K[:, :nx] A_k plus the integral's dt K[:, nx+q]; the integral's are K's own
         np.dot(Kx, Ak, KA)
         for i in range(nz):
@@ -198,18 +196,21 @@ def riccati_augmented(
             for j in range(m):
                 s = 0.0
                 for t in range(cnt[j]):
-                    s += K[i, rows[j, t]] * vals[j, t]
+                    p = rows[j, t]
+                    s += K[i, p] * Bk[p, j]
                 KB[i, j] = s
         for i in range(m):
             for j in range(nz):
                 s = 0.0
                 for t in range(cnt[i]):
-                    s += vals[i, t] * M[rows[i, t], j]
+                    p = rows[i, t]
+                    s += Bk[p, i] * M[p, j]
                 BtM[i, j] = s
             for j in range(m):
                 s = R[i, j]
                 for t in range(cnt[i]):
-                    s += vals[i, t] * KB[rows[i, t], j]
+                    p = rows[i, t]
+                    s += Bk[p, i] * KB[p, j]
                 S[i, j] = s
         if not cholesky(S, C):
             return -1

@@ -425,8 +425,9 @@ def _box_column(src: np.ndarray, h: int, acc: np.ndarray) -> None:
         hi = max(lo, min(n, n - d))  # rows k >= hi read after the last
         for k in range(lo):
             acc[k] += first
-        for k in range(lo, hi):
-            acc[k] += src[k + d]
+        mid, shifted = acc[lo:hi], src[lo + d : hi + d]  # views: indices from 0, so the loop vectorizes
+        for i in range(hi - lo):
+            mid[i] += shifted[i]
         for k in range(hi, n):
             acc[k] += last
 
