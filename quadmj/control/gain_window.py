@@ -61,7 +61,8 @@ class Segment:
     window_end : int
         The step after the window's last (its terminal cost sits there); ``n`` for the full horizon.
     spectral_radius : numpy.ndarray
-        Spectral radius of the closed loop ``A_k + B_k L_k`` at every tenth step of the segment.
+        Spectral radius of the closed loop ``A_k + B_k L_k`` at every ``rho_every``-th step of the segment
+        (:class:`GainWindow`; ``lqr.rho_every``, default 250).
     compute_s : float
         Wall time spent on this segment: reference, linearization and recursion [s].
     """
