@@ -339,7 +339,7 @@ class ReferenceSource:
         # (inverse dynamics m (a - g), the rotor drag, MuJoCo's fluid forces: pointwise in the attitude, velocity
         # and rates) reaches only through the rates (1 per pass), and the angular acceleration enters once, in the
         # last pass's torque. Then the lag inversion (1), plus a margin. (Measured on os4 with three passes from
-        # the drag-free force: windows are exact from a left halo of 20; this is 27.)
+        # the drag-free force: windows are exact from a left halo of 20; this is 28.)
         smooth = 2 + 2 * (self.win // 2)
         if np.any(plant.com_offset != 0.0):
             self.halo = 1 + self.iterations * smooth + 8
