@@ -97,18 +97,29 @@ class NoRelaxedHover(QuadmjError, ValueError):
     """No relaxed hover: too little thrust, no yaw damping to bound the spin, or no margin; with the number."""
 
 
+def _cross(a, b) -> np.ndarray:
+    """``a x b`` of two 3-vectors: ``np.cross``'s arithmetic, bit for bit, without its any-axis set-up.
+
+    The equilibrium search evaluates MuJoCo's accelerations some 10^4 times per loss (``quadmj info`` does it
+    for every rotor), and ``np.cross`` on 3-vectors cost more than the physics there.
+    """
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (3x3)."""
-    v = np.cross(a, b)
+    v = _cross(a, b)
     s, c = float(np.linalg.norm(v)), float(a @ b)
     if s < 1e-15:
         if c > 0:
             return np.eye(3)
-        p = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        p = _cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
         p /= np.linalg.norm(p)
         return 2.0 * np.outer(p, p) - np.eye(3)
     K = _skew(v / s)
@@ -137,7 +148,9 @@ def _basis(n: np.ndarray) -> np.ndarray:
     a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = a - (a @ n) * n
     e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(n, e1)], axis=1)
+    E = np.empty((3, 2))
+    E[:, 0], E[:, 1] = e1, _cross(n, e1)
+    return E
 
 
 def lost_plant(plant: Plant, lost: Sequence[int]) -> Plant:
@@ -217,7 +230,7 @@ class RelaxedHover:
         qa, nq = plant.qpos_adr, m.nq
         s[qa : qa + 3] = np.asarray(center, dtype=float) + Rz @ self.offset_m
         s[qa + 3 : qa + 7] = _mat_quat(Rz @ _quat_mat(self.quat0))
-        s[nq : nq + 3] = self.spin_rate * np.cross([0.0, 0.0, 1.0], Rz @ self.offset_m)
+        s[nq : nq + 3] = self.spin_rate * _cross([0.0, 0.0, 1.0], Rz @ self.offset_m)
         s[nq + 3 : nq + 6] = self.spin_rate * self.axis_B
         s[nq + m.nv :] = self.ctrl[plant.act_ids]
         return s
@@ -275,14 +288,14 @@ def spin_frame_derivative(
     v = s[nq : nq + 3]
     P = s[qa : qa + 3] - center
     h = R @ b
-    hd = R @ np.cross(w, b)
+    hd = R @ _cross(w, b)
     psid = (h[0] * hd[1] - h[1] * hd[0]) / (h[0] ** 2 + h[1] ** 2)
     Rt = _rot_z(-np.arctan2(h[1], h[0]))
     ez = np.array([0.0, 0.0, 1.0])
     out = np.empty(11 + m.na)
-    out[0:3] = Rt @ (v - psid * np.cross(ez, P))
-    out[3:5] = E.T @ np.cross(R.T @ ez, w)
-    out[5:8] = Rt @ (d.qacc[:3] - psid * np.cross(ez, v))
+    out[0:3] = Rt @ (v - psid * _cross(ez, P))
+    out[3:5] = E.T @ _cross(R.T @ ez, w)
+    out[5:8] = Rt @ (d.qacc[:3] - psid * _cross(ez, v))
     out[8:11] = d.qacc[3:6]
     out[11:] = d.act_dot
     return out
@@ -342,7 +355,7 @@ class _Problem:
         qa, nq = p.qpos_adr, m.nq
         s[qa : qa + 3] = self.center + rho
         s[qa + 3 : qa + 7] = _mat_quat(R0)
-        s[nq : nq + 3] = w * np.cross([0.0, 0.0, 1.0], rho)
+        s[nq : nq + 3] = w * _cross([0.0, 0.0, 1.0], rho)
         s[nq + 3 : nq + 6] = w * n
         s[nq + m.nv :] = u[p.act_ids]
         return s
@@ -383,7 +396,7 @@ def _limits(plant: Plant, lost: Sequence[int]) -> str | None:
     gamma = yaw_damping(plant, lost, e, 5.0)
     if gamma <= 1e-9 * plant.inertia[2, 2]:
         # least |yaw reaction| while lifting the weight (an LP in the thrusts; u = |sum kappa_i T_i|)
-        k = np.array([r.yaw_per_thrust_m * float(r.axis @ e) + float(np.cross(r.position_m, r.axis) @ e)
+        k = np.array([r.yaw_per_thrust_m * float(r.axis @ e) + float(_cross(r.position_m, r.axis) @ e)
                       for r in keep])  # fmt: skip
         lo = np.array([r.thrust_min_N for r in keep])
         hi = np.array([r.thrust_max_N for r in keep])
@@ -422,7 +435,7 @@ def yaw_damping(plant: Plant, lost: Sequence[int], axis_B: np.ndarray, omega: fl
         d.xfrc_applied[:] = 0.0
         lp.apply_drag(d)
         mujoco.mj_forward(lp.model, d)
-        return float(n @ (lp.inertia @ d.qacc[3:6] + np.cross(s2[nq + 3 : nq + 6], lp.inertia @ s2[nq + 3 : nq + 6])))
+        return float(n @ (lp.inertia @ d.qacc[3:6] + _cross(s2[nq + 3 : nq + 6], lp.inertia @ s2[nq + 3 : nq + 6])))
 
     h = 1e-3 * max(abs(omega), 1.0)
     return -(tau(omega + h) - tau(omega - h)) / (2 * h)
@@ -476,7 +489,7 @@ def relaxed_hover(plant: Plant, lost: Sequence[int], spin_max: float | None = No
 
     def cons_in(y: np.ndarray) -> np.ndarray:
         x, t = y[:na], y[-1]
-        return np.r_[x - t, 1.0 - x - t]
+        return np.concatenate((x - t, 1.0 - x - t))  # np.r_'s values, without its parsing (a hot path)
 
     # starting points: the weight shared evenly by the remaining rotors, both spin signs, a few tilt azimuths
     k_alive = np.array([lp.actuators[j].wrench[:3] @ pb.e for j in pb.alive])

@@ -69,6 +69,21 @@ def test_accelerations_vanish_in_the_spinning_frame(model: str, lost: list[int])
     np.testing.assert_allclose(R.reshape(3, 3) @ eq.axis_B, [0, 0, 1], atol=1e-12)
 
 
+def test_the_search_s_cross_product_is_numpys_bit_for_bit() -> None:
+    """The 3-vector cross product of the equilibrium search (faster than ``np.cross`` on 3-vectors, where the
+    search spends its time) gives ``np.cross``'s bits: signed zeros, infinities, NaN, subnormals, lists of ints."""
+    from quadmj.control.relaxed_equilibrium import _cross
+
+    rng = np.random.default_rng(11)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, -2.2e-308, 1e308, 1.0, -3.0])
+    pairs = [(rng.standard_normal(3) * 10.0 ** rng.integers(-300, 300, 3), rng.standard_normal(3)) for _ in range(300)]
+    pairs += [(rng.choice(special, 3), rng.choice(special, 3)) for _ in range(300)]
+    pairs += [([0, 0, 1], [1, 2, 3]), ([1.0, 0, 0], np.array([0.0, -0.0, 2.0]))]
+    for a, b in pairs:
+        got, want = _cross(a, b), np.cross(a, b).astype(float)
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), (a, b, got, want)
+
+
 def test_pnpnpn_hexacopter_has_a_relaxed_hover_where_hover_with_yaw_has_no_margin() -> None:
     """Yaw given up gives the PNPNPN hexacopter margin: hover with yaw held has 0 (an LP), relaxed ~40 %."""
     plant = Plant.from_path(str(DATA / "hex6_pnpnpn.xml"))
