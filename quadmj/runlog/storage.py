@@ -172,6 +172,17 @@ class _Spec:
         return {_META_KEY: json.dumps(doc).encode()}
 
 
+def _column(a: np.ndarray) -> pa.Array:
+    """The Arrow array of a contiguous 1-D NumPy array of real numbers (no copy but a boolean's bit packing).
+
+    What ``pa.array(a)`` gives, built from ``a``'s buffer: ``pa.array`` asks pandas whether ``a`` is one of its
+    objects, and that imports pandas (0.4 s of every flight's start-up, for a log that holds no pandas object).
+    """
+    if a.dtype.kind == "b":
+        return pa.Array.from_buffers(pa.bool_(), len(a), [None, pa.py_buffer(np.packbits(a, bitorder="little"))])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), len(a), [None, pa.py_buffer(a)])
+
+
 def _rows_of(rows: Mapping[str, np.ndarray], where: str) -> tuple[dict[str, np.ndarray], int]:
     """The arrays of ``rows`` as numpy arrays and their common row count, or the one line saying what is wrong."""
     if not rows:
@@ -281,9 +292,9 @@ class LogWriter:
         for f in spec.fields:
             a = np.ascontiguousarray(arrays[f.name], dtype=spec.items[f.name][1])
             if pa.types.is_fixed_size_list(f.type):
-                cols.append(pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1)), type=f.type))
+                cols.append(pa.FixedSizeListArray.from_arrays(_column(a.reshape(-1)), type=f.type))
             else:
-                cols.append(pa.array(a))
+                cols.append(_column(a))
         schema = pa.schema(spec.fields, metadata=spec.metadata(self._chunks, self._rows))
         table = pa.Table.from_arrays(cols, schema=schema)
         name = _chunk_name(self._chunks)
@@ -434,11 +445,29 @@ def _read_chunk(path: Path, names: set[str] | None, spec0=None) -> tuple[dict[st
         col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
         if shape:
             col = col.flatten()
-        a = col.to_numpy(zero_copy_only=False)
+        a = _values(col, dt)
         if a.size != nrows * width:
             raise RunLogError(f"{path}: column {name!r} holds {a.size} values, the footer's {nrows} rows of {width}")
         out[name] = a.astype(dt, copy=False).reshape((nrows, *shape))
     return out, spec
+
+
+def _values(col: pa.Array, dt: np.dtype) -> np.ndarray:
+    """A column's values as NumPy: ``col.to_numpy(zero_copy_only=False)``, read from its buffer when it has no null.
+
+    ``to_numpy`` imports pandas (0.4 s of every start-up that reads a log); a column without nulls of the
+    type ``dt`` maps to (checked by :func:`_spec_of`) is its data buffer as it is, or bit-packed for booleans.
+    """
+    if col.null_count or not len(col):
+        return col.to_numpy(zero_copy_only=False)  # a foreign file's nulls (a chunk is never empty): Arrow's own
+    data = col.buffers()[1]
+    if pa.types.is_boolean(col.type):
+        bits = np.unpackbits(np.frombuffer(data, dtype=np.uint8), count=col.offset + len(col), bitorder="little")
+        return bits[col.offset :].view(bool)
+    native = np.dtype(dt).newbyteorder("=")  # Arrow's buffers are little-endian, as the hosts quadmj runs on
+    a = np.frombuffer(data, dtype=native, count=len(col), offset=col.offset * native.itemsize)
+    a.flags.writeable = False  # a view of Arrow's memory, read-only as to_numpy's
+    return a
 
 
 def _read_legacy(run_dir: Path) -> dict[str, np.ndarray]:

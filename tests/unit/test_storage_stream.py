@@ -65,6 +65,39 @@ def _assert_same(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> Non
         assert g.tobytes() == np.ascontiguousarray(w).tobytes(), k
 
 
+def test_a_chunk_is_the_file_pa_array_writes_and_no_pandas_is_imported(tmp_path, monkeypatch) -> None:
+    """The columns built from the arrays' buffers give the file ``pa.array`` gives, byte for byte, and read back as
+    ``to_numpy`` reads them; in a fresh process, writing and reading a log import no pandas (``pa.array`` and
+    ``to_numpy`` do: 0.2-0.4 s of the start-up of every flight that writes no recording)."""
+    log = _log(777, seed=5)
+    storage.write_arrays(tmp_path / "ours", log)
+    monkeypatch.setattr(storage, "_column", pa.array)
+    storage.write_arrays(tmp_path / "arrow", log)
+    ours, arrow = storage.chunk_files(tmp_path / "ours"), storage.chunk_files(tmp_path / "arrow")
+    assert len(ours) == len(arrow) == 1 and ours[0].read_bytes() == arrow[0].read_bytes()
+    table = pq.read_table(ours[0])
+    for name in ("t", "state", "nis_dof", "flag", "tiny"):
+        col = table.column(name).chunk(0)
+        col = col.flatten() if pa.types.is_fixed_size_list(col.type) else col
+        want = col.to_numpy(zero_copy_only=False)
+        got = storage._values(col, want.dtype)
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), name
+        assert got.flags.writeable == want.flags.writeable, name  # a view of Arrow's memory is read-only
+    code = textwrap.dedent(f"""
+        import sys
+        import numpy as np
+        from quadmj.runlog import storage
+        from unit.test_storage_stream import _log
+        storage.write_arrays({str(tmp_path / "fresh")!r}, _log(50))
+        got = storage.read_arrays({str(tmp_path / "fresh")!r})
+        print(sorted(m for m in sys.modules if m.split(".")[0] == "pandas"), len(got["t"]))
+    """)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, capture_output=True, text=True, env=env,
+                         timeout=300).stdout.split("]")  # fmt: skip
+    assert out[0] == "[" and out[1].strip() == "50", out
+
+
 @pytest.mark.parametrize("sizes", [[1000], [1, 1, 998], [333, 333, 334], [1] * 40 + [960]], ids=["one", "ones-first",
                                                                                                  "thirds", "many"])
 def test_the_chunks_read_back_as_the_npz_round_trip_does(tmp_path, sizes) -> None:
@@ -291,7 +324,7 @@ def test_iter_chunks_holds_one_chunk_in_memory(tmp_path) -> None:
         import pyarrow as pa
         from quadmj.runlog import storage
 
-        next(storage.iter_chunks({str(tmp_path)!r}))  # the imports of a first read (pandas), before the count
+        next(storage.iter_chunks({str(tmp_path)!r}))  # the imports of a first read, before the count
         tracemalloc.start()
         base = tracemalloc.get_traced_memory()[0]
         if sys.argv[1] == "iter":
