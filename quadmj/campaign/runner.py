@@ -54,10 +54,16 @@ __all__ = [
     "start_client",
     "check_workers",
     "WORKERS_PER_CORE",
+    "LOCAL_CLUSTER_CONFIG",
     "run_sweep",
 ]
 
 LOST = "lost"  # status of a flight whose workers kept dying (Dask gave up on it: no result came back)
+# The local cluster's own bookkeeping, set for its scheduler and workers (the nanny hands it to a restarted one too):
+# without a dashboard nobody reads the workers' statistical profiler (a stack sample every 10 ms), and an event-loop
+# tick every 1 s instead of 20 ms still catches the loop blocked for the 3 s distributed warns about. Measured on
+# two idle workers: 8 CPU-s per minute with distributed's defaults, 2 with these.
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
 SETUP_CACHE_SIZE = 2  # gain schedules kept per worker process (a 100 s helix's is ~30 MB)
 SETUP_MEMO_BYTES = 256e6  # computed segments (reference rows and gains) each kept setup may hold for re-use [B]
 
@@ -169,6 +175,7 @@ def start_client(scheduler: str | None = None, workers: int | None = None) -> It
     ConfigError
         ``workers`` < 1, or the scheduler cannot be reached.
     """
+    import dask
     from distributed import Client, LocalCluster
 
     from quadmj.campaign.probe import probe_scheduler
@@ -196,7 +203,7 @@ def start_client(scheduler: str | None = None, workers: int | None = None) -> It
     # No dashboard; the scheduler's plain HTTP endpoint (health, metrics) that distributed always starts goes on a
     # free 127.0.0.1 port instead of the default 8787, which another cluster on the machine may hold. The workers
     # ignore SIGINT from birth (and, restarted, from the plugin): a Ctrl-C is the client's to handle.
-    with sigint_ignored():
+    with sigint_ignored(), dask.config.set(LOCAL_CLUSTER_CONFIG):
         cluster = LocalCluster(
             n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=logging.ERROR,

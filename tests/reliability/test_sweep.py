@@ -25,6 +25,7 @@ from quadmj.campaign import (
     replot,
     run_sweep,
 )
+from quadmj.campaign.runner import LOCAL_CLUSTER_CONFIG
 from quadmj.cli import main
 from quadmj.config import load_scenario
 from quadmj.errors import ConfigError
@@ -267,6 +268,21 @@ def test_local_cluster_listens_on_localhost_only(dask_client) -> None:
     assert host == "127.0.0.1" and port != 8787
     threads = {w["nthreads"] for w in info["workers"].values()}
     assert threads == {1}  # one thread per worker process: flights do not share an interpreter
+
+
+@pytest.mark.slow
+def test_local_cluster_runs_without_the_bookkeeping_nobody_reads(dask_client) -> None:
+    """No statistical profiler in the workers (no dashboard shows it) and a 1 s event-loop tick in every process.
+
+    distributed's defaults (a stack sample every 10 ms, a tick every 20 ms) cost two idle workers and their
+    scheduler 8 CPU-s a minute; ``LOCAL_CLUSTER_CONFIG``'s 2.
+    """
+    assert LOCAL_CLUSTER_CONFIG == {"distributed.worker.profile.enabled": False,
+                                    "distributed.admin.tick.interval": "1s"}  # fmt: skip
+    workers = dask_client.run(lambda dask_worker: ("profile" in dask_worker.periodic_callbacks,
+                                                   dask_worker._tick_interval))  # fmt: skip
+    assert len(workers) == 2 and set(workers.values()) == {(False, 1.0)}, workers
+    assert dask_client.run_on_scheduler(lambda dask_scheduler: dask_scheduler._tick_interval) == 1.0
 
 
 @pytest.mark.parametrize("spec", ["accel-bias:0.7,0,0", "gyro-bias@1:0.01,0,0"])
