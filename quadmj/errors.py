@@ -95,7 +95,11 @@ class DivergenceError(QuadmjError, RuntimeError):
 
 
 class RotorLost(DivergenceError):
-    """A rotor stopped giving thrust (found by the rotor monitor) and the others cannot control the vehicle."""
+    """A rotor stopped giving thrust (found by the rotor monitor) and the others cannot control the vehicle.
+
+    Also raised when the relaxed hover flew the vehicle down but it touched down faster than a landing allows
+    (status ``rotor_lost_crashed``).
+    """
 
 
 class RunLogError(QuadmjError, ValueError):

@@ -376,9 +376,13 @@ def format_campaign(rows: list[dict]) -> str:
         head = (*head, "clearance mm (min)", "entered")
         body = [(*b, mm(r.get("clearance_min_m")), f"{r.get('keepout_entered', 0)}/{r['survived']}")
                 for b, r in zip(body, rows, strict=True)]  # fmt: skip
-    if any(r.get("landed") for r in rows):  # rotor losses landed in a relaxed hover (issue 27)
-        head = (*head, "landed", "relaxed dev mm (med/max)", "settle s (med)", "spin rad/s", "touchdown m/s (max)")
+    if any(r.get("landed") or r.get("crashed") for r in rows):  # rotor losses flown down in a relaxed hover
+        # landed: touchdown within the landing bound; crashed: on the ground faster (no landing), its worst speed
+        head = (*head, "landed", "crashed (max m/s)", "relaxed dev mm (med/max)", "settle s (med)", "spin rad/s",
+                "touchdown m/s (max)")  # fmt: skip
         body = [(*b, f"{r.get('landed', 0)}/{r['runs']}",
+                 f"{r.get('crashed', 0)}/{r['runs']}" + (f" ({r['crashed_touchdown_max_m_s']:.2f})"
+                                                         if r.get("crashed") else ""),
                  f"{mm(r.get('relaxed_peak_dev_median_m'))} / {mm(r.get('relaxed_peak_dev_max_m'))}",
                  sec(r.get("relaxed_settle_median_s")), sec(r.get("spin_rate_median_rad_s")),
                  sec(r.get("touchdown_speed_max_m_s"))) for b, r in zip(body, rows, strict=True)]  # fmt: skip

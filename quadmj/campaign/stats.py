@@ -217,17 +217,26 @@ def campaign_table(result: SweepResult) -> list[dict]:
 
 
 def _relaxed(group: list[FlightSummary]) -> dict:
-    """Rotor losses landed in a relaxed hover (issue 27): how many, and their metrics over those; {} with none."""
+    """Rotor losses flown down in a relaxed hover (issue 27): landed, crashed, and their metrics; {} with neither.
+
+    ``landed`` counts ``rotor_lost_landed`` (touchdown at most the landing bound), ``crashed`` the
+    ``rotor_lost_crashed`` flights (on the ground faster than that: no landing). The deviation, settle and spin
+    statistics are over the landed flights, as a campaign's errors are over its survivors; the touchdown speed's
+    maximum is over the landed ones and, apart, over the crashed ones.
+    """
     land = [s for s in group if s.status == Status.ROTOR_LOST_LANDED]
-    if not land:
+    crash = [s for s in group if s.status == Status.ROTOR_LOST_CRASHED]
+    if not land and not crash:
         return {}
     m = [s.metrics for s in land]
     return {
         "landed": len(land),
+        "crashed": len(crash),
         "relaxed_peak_dev_median_m": _nanstat([x.get("relaxed_peak_dev_m") for x in m], np.median),
         "relaxed_peak_dev_max_m": _nanstat([x.get("relaxed_peak_dev_m") for x in m], np.max),
         "relaxed_settle_median_s": _nanstat([x.get("relaxed_settle_s") for x in m], np.median),
         "spin_rate_median_rad_s": _nanstat([x.get("spin_rate_rad_s") for x in m], np.median),
         "touchdown_speed_max_m_s": _nanstat([x.get("touchdown_speed_m_s") for x in m], np.max),
-        "rotor_lost_delay_max_s": _nanstat([x.get("rotor_lost_delay_s") for x in m], np.max),
+        "crashed_touchdown_max_m_s": _nanstat([s.metrics.get("touchdown_speed_m_s") for s in crash], np.max),
+        "rotor_lost_delay_max_s": _nanstat([s.metrics.get("rotor_lost_delay_s") for s in land + crash], np.max),
     }

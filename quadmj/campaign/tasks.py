@@ -116,7 +116,9 @@ class FlightSummary:
     fault : str
         The fault label.
     status : str
-        ``ok``, ``diverged``, ``crashed`` (any other exception) or ``lost`` (its workers kept dying: Dask gave up).
+        The flight's (:class:`quadmj.flight.sim.Status`: ``ok``, ``diverged``, ``rotor_lost``,
+        ``rotor_lost_landed``, ``rotor_lost_crashed`` …), ``crashed`` (any other exception) or ``lost`` (its
+        workers kept dying: Dask gave up).
     error : str or None
         One line: what went wrong.
     metrics : dict

@@ -123,6 +123,17 @@ def summary_table(m, fault: FaultSpec | None = None) -> str:
         rows.append(("EKF drift level raised", f"{m['wrench_drift_s']:.2f} s"))
     if m.get("bias_alarms"):  # ... or a sensor error that appeared in flight (adapt.bias_test)
         rows.append(("EKF bias alarms", str(m["bias_alarms"])))
+    if m.get("rotor_lost_index") is not None:  # a rotor found lost (the monitor), and what the flight did then
+        delay = m.get("rotor_lost_delay_s")
+        found = "" if delay is None else f", found {delay:.3f} s after the fault"
+        rows.append(("rotor lost", f"{m['rotor_lost_index']}{found}"))
+    if m.get("touchdown_speed_m_s") is not None:  # flown down in the relaxed hover (heading given up)
+        spin, settle = m.get("spin_rate_rad_s"), m.get("relaxed_settle_s")
+        rows.append(("relaxed hover", f"spin {'-' if spin is None else f'{spin:+.2f}'} rad/s, margin "
+                                      f"{100 * m['relaxed_margin']:.0f} %"))  # fmt: skip
+        rows.append(("largest distance from the held point", mm("relaxed_peak_dev_m")))
+        rows.append(("settled within 0.2 m", "never" if settle is None else f"{settle:.2f} s after the loss"))
+        rows.append(("touchdown speed", f"{m['touchdown_speed_m_s']:.2f} m/s"))
     if "min_clearance_m" in m:  # keep-out zones
         entered = " (entered a keep-out)" if m.get("keepout_entered") else ""
         rows.append(("least keep-out clearance", mm("min_clearance_m") + entered))

@@ -6,7 +6,8 @@ pair of a quadrotor) and the others cannot hold hover with the heading held, the
 relaxed hover (:mod:`quadmj.control.relaxed`) at the position the estimate gave when the loss was found, for
 :data:`HOLD_S`; then the held point descends at :data:`DESCENT_M_S` to the landing point (the point below, on the ground
 plane ``z = 0``, unless given), and the flight ends at touchdown (the body origin at the landing point's
-height) with status ``rotor_lost_landed``.
+height) with status ``rotor_lost_landed`` — when the touchdown is at most :data:`LANDING_MAX_M_S`; a faster one is
+no landing (the vehicle struck the ground): status ``rotor_lost_crashed``, the speed in the error.
 
 The phase runs step by step in Python in the order of the compiled loop (:func:`quadmj.flight.loop.fly_chunk`):
 truth forces (rotor drag and the process wrench) and a forward pass, the sensors (with the motion capture's
@@ -42,10 +43,12 @@ from quadmj.control.relaxed import (
 from quadmj.errors import DivergenceError, UncontrollableError
 from quadmj.plant import Plant
 
-__all__ = ["RelaxedPlan", "solve", "land", "HOLD_S", "DESCENT_M_S", "SETTLE_BAND_M", "NoRelaxedHover"]
+__all__ = ["RelaxedPlan", "solve", "land", "HOLD_S", "DESCENT_M_S", "LANDING_MAX_M_S", "SETTLE_BAND_M",
+           "NoRelaxedHover"]  # fmt: skip
 
 HOLD_S = 4.0  # hold at the point where the loss was found [s] before the descent
 DESCENT_M_S = 0.5  # descent rate of the held point [m/s]
+LANDING_MAX_M_S = 1.0  # a touchdown faster than this [m/s, true speed] is no landing (status rotor_lost_crashed)
 SETTLE_BAND_M = 0.2  # relaxed_settle_s: within this of the held point [m]
 MAX_S = 120.0  # a relaxed phase longer than this ends as a divergence [s]
 SCHEDULE_RHO_MAX = 1.0 - 1e-9  # a spin-up point whose closed loop's spectral radius is not below this is left out

@@ -77,6 +77,9 @@ class Status:
     ERROR = "error"  # a typed error during the flight (e.g. the reference refused ahead of the vehicle)
     ROTOR_LOST = "rotor_lost"  # a rotor found lost (rotor monitor) that the others cannot make up for
     ROTOR_LOST_LANDED = "rotor_lost_landed"  # ... and the vehicle landed in a relaxed hover (heading given up)
+    # ... flown down in the relaxed hover, but it struck the ground faster than the landing bound
+    # (quadmj.flight.relaxed_landing.LANDING_MAX_M_S): not a landing
+    ROTOR_LOST_CRASHED = "rotor_lost_crashed"
 
 
 def peak_rss_mb() -> float:
@@ -288,7 +291,7 @@ class _RotorWatch:
 
     def land(self, loss) -> tuple[str, str | None]:
         """The relaxed hover, hold and landing after ``loss`` (:mod:`quadmj.flight.relaxed_landing`); the status."""
-        from quadmj.flight.relaxed_landing import NoRelaxedHover, land
+        from quadmj.flight.relaxed_landing import LANDING_MAX_M_S, NoRelaxedHover, land
 
         f = self.flight
         f._flush()  # the rows flown before the loss was found
@@ -299,6 +302,10 @@ class _RotorWatch:
             return Status.ROTOR_LOST, f"{loss.message()}; {str(exc).split(': ', 1)[-1]}"
         except DivergenceError as exc:
             return Status.DIVERGED, f"{loss.message()}; {exc}"
+        v = self.relaxed["touchdown_speed_m_s"]
+        if v > LANDING_MAX_M_S:  # on the ground, but at a speed that breaks a vehicle: not a landing
+            return Status.ROTOR_LOST_CRASHED, (f"{loss.message()}; touched down at {v:.2f} m/s in the relaxed hover "
+                                               f"(a landing is at most {LANDING_MAX_M_S:g} m/s)")  # fmt: skip
         return Status.ROTOR_LOST_LANDED, None
 
     def metrics(self) -> dict:
@@ -336,7 +343,8 @@ class Flight:
     keep_log : bool
         Keep every row in memory for :attr:`FlightResult.log` (memory grows with the flight).
     raise_on_divergence : bool
-        Raise :class:`DivergenceError` (or :class:`RotorLost`) after writing up a flight that ended so.
+        Raise :class:`DivergenceError` (or :class:`RotorLost`: ``rotor_lost``, ``rotor_lost_crashed``) after
+        writing up a flight that ended so.
     """
 
     def __init__(
@@ -627,9 +635,9 @@ class Flight:
         for ob in self.observers:
             ob.finish(status)
         result = FlightResult(log=log, metrics=metrics, status=status, run_dir=run_dir, meta=self.meta)
-        if status in (Status.DIVERGED, Status.ROTOR_LOST) and self.raise_on_divergence:
+        if status in (Status.DIVERGED, Status.ROTOR_LOST, Status.ROTOR_LOST_CRASHED) and self.raise_on_divergence:
             where = f" (partial log in {run_dir.path})" if run_dir is not None else ""
-            raise (RotorLost if status == Status.ROTOR_LOST else DivergenceError)(f"{error}{where}")
+            raise (DivergenceError if status == Status.DIVERGED else RotorLost)(f"{error}{where}")
         if crash is not None:
             raise crash
         return result
@@ -654,10 +662,12 @@ def fly(
 
     A divergence (non-finite state, MuJoCo instability warning, or a tracking error beyond
     ``run.diverge_distance``) ends the flight with status ``diverged``: the partial log and metrics are
-    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False). A
-    typed error during the flight (a reference found infeasible ahead of the vehicle) ends it with status
-    ``error`` and is raised after the same write-up; Ctrl-C (``interrupted``) and SIGTERM/SIGHUP
-    (``terminated``) are written up and re-raised; any other exception leaves status ``crashed`` and
-    propagates. ``timing`` adds ``step_us``, the wall time of every control step, to the log (the benchmark).
+    written first, then :class:`DivergenceError` is raised (unless ``raise_on_divergence`` is False); a rotor
+    loss that ends the flight (``rotor_lost``) or whose relaxed hover strikes the ground faster than a landing
+    (``rotor_lost_crashed``) raises :class:`RotorLost` so. A typed error during the flight (a reference found
+    infeasible ahead of the vehicle) ends it with status ``error`` and is raised after the same write-up;
+    Ctrl-C (``interrupted``) and SIGTERM/SIGHUP (``terminated``) are written up and re-raised; any other
+    exception leaves status ``crashed`` and propagates. ``timing`` adds ``step_us``, the wall time of every
+    control step, to the log (the benchmark).
     """
     return Flight(setup, observers, run_dir, progress, timing, keep_log, raise_on_divergence).run()

@@ -115,3 +115,26 @@ def test_an_opposite_pair_lost_in_hover_is_landed_in_the_relaxed_hover(x250: Pla
     eq = relaxed_hover(x250, [0, 3])
     assert abs(eq.tilt_deg) < 1.0  # the pair's relaxed hover spins about the thrust axis itself
     assert m["spin_rate_rad_s"] == pytest.approx(eq.spin_rate, rel=0.1)
+
+
+def test_a_touchdown_faster_than_a_landing_ends_rotor_lost_crashed(tmp_path, capsys, monkeypatch) -> None:
+    """A relaxed-hover touchdown above the landing bound is no landing: ``rotor_lost_crashed``, exit 2, the speed.
+
+    The x250's loss in hover touches down at 0.59 m/s (the 0.5 m/s descent, a few cm/s of the spin's orbit);
+    with the bound lowered to 0.3 m/s that touchdown is a crash, as the os4 pair's 2.4-4.4 m/s ones are with the
+    real bound (1 m/s): the run is written up (its metrics, ``touchdown_speed_m_s`` among them) and the command
+    ends as a flight that lost its rotor does, one line and exit 2.
+    """
+    import quadmj.flight.relaxed_landing as rl
+    from quadmj.cli import main
+    from quadmj.runlog import load_run
+
+    monkeypatch.setattr(rl, "LANDING_MAX_M_S", 0.3)
+    out = tmp_path / "run"
+    code = main(["fly", "hover", "--model", "x250", "--fault", "rotor:0@2", "--duration", "4", "--out", str(out),
+                 "--quiet", "--no-rrd"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "touched down at 0.5" in err and "a landing is at most 0.3 m/s" in err, err
+    run = load_run(out)
+    assert run.status == "rotor_lost_crashed"
+    assert 0.3 < run.metrics["touchdown_speed_m_s"] <= 1.0 and run.metrics["relaxed_peak_dev_m"] < 1.5

@@ -184,6 +184,45 @@ def test_campaign_table_shows_the_landings() -> None:
     assert "landed" in text and "2/2" in text and "400.0 / 450.0" in text and "-18.70" in text
 
 
+def test_a_fast_touchdown_is_counted_apart_from_the_landings() -> None:
+    """A relaxed-hover touchdown above the landing bound (``rotor_lost_crashed``) is no landing.
+
+    The campaign's statistics count it in its own column with its worst speed; the landed flights' deviation and
+    touchdown statistics leave it out (the os4 pair's 2.4-4.4 m/s touchdowns used to read as landings).
+    """
+    from quadmj.campaign.output import format_campaign
+    from quadmj.campaign.stats import _relaxed
+    from quadmj.campaign.tasks import FlightSummary
+
+    def flight(status: str, v: float, dev: float) -> FlightSummary:
+        return FlightSummary(0, 0, "rotor:0,2@3", status, None, {"touchdown_speed_m_s": v, "relaxed_peak_dev_m": dev,
+                                                                "rotor_lost_delay_s": 0.048})  # fmt: skip
+
+    got = _relaxed([flight("rotor_lost_landed", 0.51, 0.14), flight("rotor_lost_landed", 0.52, 0.16),
+                    flight("rotor_lost_crashed", 2.41, 2.07), flight("diverged", 0.0, 5.0)])  # fmt: skip
+    assert got["landed"] == 2 and got["crashed"] == 1
+    assert got["touchdown_speed_max_m_s"] == 0.52 and got["crashed_touchdown_max_m_s"] == 2.41
+    assert got["relaxed_peak_dev_max_m"] == 0.16  # over the landings only
+    assert _relaxed([flight("diverged", 0.0, 5.0)]) == {}
+    base = {"fault": "rotor:0,2@3", "runs": 4, "survived": 0, "peak_err_median_m": None, "peak_err_max_m": None,
+            "recovery_median_s": None, "recovery_max_s": None, "recovered": 0, "pos_rmse_median_m": None}  # fmt: skip
+    text = format_campaign([{**base, **got}])
+    assert "crashed (max m/s)" in text and "1/4 (2.41)" in text and "2/4" in text
+
+
+def test_the_summary_names_the_rotor_loss_and_the_touchdown() -> None:
+    """``quadmj fly``'s summary of a relaxed-hover landing: the rotor, the deviation, the settle, the touchdown."""
+    from quadmj.cli.flight import summary_table
+
+    m = {"status": "rotor_lost_landed", "rotor_lost_index": 2, "rotor_lost_delay_s": 0.048, "relaxed_margin": 0.48,
+         "spin_rate_rad_s": 18.7, "relaxed_peak_dev_m": 0.3861, "relaxed_settle_s": 1.65,
+         "touchdown_speed_m_s": 0.59, "stats_window": "after settle"}  # fmt: skip
+    text = summary_table(m)
+    for part in ("rotor_lost_landed", "found 0.048 s after the fault", "+18.70 rad/s, margin 48 %", "386.10 mm",
+                 "1.65 s after the loss", "touchdown speed", "0.59 m/s"):  # fmt: skip
+        assert part in text, part
+
+
 def test_fault_spec_for_a_set_of_rotors() -> None:
     """``rotor:I,J@T[xS]``: the rotors fail together, each keeping S; faults.rotor_index holds the list.
 
