@@ -8,7 +8,8 @@ re-exported here (``from quadmj.control.relaxed import relaxed_hover`` is the im
 What is here: :func:`reduced_state` and :func:`full_state` (the chart between the full state and the LQR's
 state), :func:`spin_frame_jacobians`, :func:`relaxed_lqr` and :class:`RelaxedLQR` (the LQR about the equilibrium)
 and :class:`RelaxedController` (the flight-time law: position and reduced-attitude hold about a movable axis
-point, gain scheduling on the spin while it grows).
+point, gain scheduling on the spin while it grows), and :func:`rehearse` (a loss in hover flown on the model
+with a controller, before a flight relies on it).
 
 Reduced state and LQR
 ---------------------
@@ -25,6 +26,20 @@ instead of a period's recursion, and its spectral radius is the closed loop's ow
 form). :func:`relaxed_lqr` linearizes :func:`~quadmj.control.relaxed_equilibrium.spin_frame_derivative` by
 central differences (as :func:`quadmj.plant.linearize.continuous` does the tangent state), discretizes it with a
 zero-order hold and solves the DARE of :func:`quadmj.control.riccati.dare_gain`.
+
+Weights
+-------
+Bryson's rule, with the room the equilibrium leaves: the input scale is the relaxed hover's thrust margin (each
+remaining rotor's least distance to its limits, a fraction of its range), and the position scale is
+:data:`POS_SCALE_M` over the square root of that margin (0.079 m on the x250 without one rotor, margin 48 %;
+0.18 m on the os4 without a pair, 9 %): an airframe with little room is asked for less. Measured on losses in
+hover and mid helix B (10 seeds, 2026-12-25), against the fixed scales used before (0.2 m, 0.1, a quarter of the
+range): the x250's peak deviation in hover fell from 0.39 m to 0.31 m, the hexacopter's from 72 mm to 51 mm, and
+the os4's opposite pairs, which swung out 2-4 m on 3 seeds of 20, stayed within 0.23 m; tighter fixed scales
+(0.08 m) that suit the x250 tumbled every os4 pair flight. The attitude scale :data:`ATT_MAX` (0.3) lets the
+recovery take the relaxed hover's tilt (31 degrees on the x250) without fighting it. These are not the best
+weights for every airframe (the cf2's recovery strays further with them): a flight picks, per airframe and lost
+rotors, whichever of two weightings :func:`rehearse` finds straying less (:mod:`quadmj.flight.relaxed_landing`).
 
 Frames and units: world ``z`` up; body frame of :mod:`quadmj.plant`; metres, seconds, radians, newtons.
 """
@@ -74,6 +89,10 @@ __all__ = [
     "reduced_state",
     "full_state",
     "spin_up_schedule",
+    "rehearse",
+    "Rehearsal",
+    "POS_SCALE_M",
+    "ATT_MAX",
     "yaw_damping",
     "opposite_pairs",
     "loss_report",
@@ -82,6 +101,10 @@ __all__ = [
     "SPIN_PENALTY",
     "RESIDUAL_TOL",
 ]
+
+
+POS_SCALE_M = 0.055  # relaxed_lqr's position scale [m] times the square root of the margin (Weights)
+ATT_MAX = 0.3  # relaxed_lqr's scale of the reduced attitude [-] (Weights)
 
 
 # ---------------------------------------------------------------------- the reduced state (the LQR's chart)
@@ -184,11 +207,11 @@ def relaxed_lqr(
     plant: Plant,
     eq: RelaxedHover,
     dt: float,
-    pos_max: float = 0.2,
-    att_max: float = 0.1,
-    vel_max: float = 0.5,
+    pos_max: float | np.ndarray | None = None,
+    att_max: float = ATT_MAX,
+    vel_max: float | np.ndarray = 0.5,
     rate_max: float = 5.0,
-    input_max_frac: float = 0.25,
+    input_max_frac: float | None = None,
     free_spin: bool = False,
 ) -> RelaxedLQR:
     """The LQR about ``eq`` from MuJoCo's linearization in the spin frame (Bryson's rule).
@@ -201,10 +224,13 @@ def relaxed_lqr(
         The equilibrium (:func:`relaxed_hover`).
     dt : float
         Control step [s].
-    pos_max, att_max, vel_max, rate_max : float
-        Bryson scales [m], [-] (of ``delta``, ~rad), [m/s], [rad/s].
-    input_max_frac : float
-        Input scale, a fraction of each actuator's range.
+    pos_max : float or numpy.ndarray, optional
+        Bryson scale of the position [m] (a (3,) array: per spin-frame axis, the third the world vertical); None:
+        :data:`POS_SCALE_M` over the square root of ``eq``'s margin (module docstring, *Weights*).
+    att_max, vel_max, rate_max : float
+        Bryson scales [-] (of ``delta``, ~rad), [m/s] (or (3,)), [rad/s].
+    input_max_frac : float, optional
+        Input scale, a fraction of each actuator's range; None: ``eq``'s margin (the room it leaves).
     free_spin : bool
         Leave the rate along the spin axis out of the LQR's state (a :func:`spin_up_schedule` point, where the
         spin is still growing and schedules the gain).
@@ -234,10 +260,13 @@ def relaxed_lqr(
     Md = scipy.linalg.expm(M * dt)
     A, B = Md[:nr, :nr], Md[:nr, nr:]
     span = plant.ctrl_max - plant.ctrl_min
-    xmax = np.r_[np.full(3, pos_max), np.full(2, att_max), np.full(3, vel_max), np.full(3 - free_spin, rate_max),
-                 span[plant.act_ids]]  # fmt: skip
+    if pos_max is None:
+        pos_max = POS_SCALE_M / np.sqrt(eq.margin)
+    xmax = np.r_[np.broadcast_to(pos_max, 3), np.full(2, att_max), np.broadcast_to(vel_max, 3),
+                 np.full(3 - free_spin, rate_max), span[plant.act_ids]]  # fmt: skip
     Q = np.diag(dt / xmax**2)
-    R = np.diag(dt / (input_max_frac * span[lp_alive]) ** 2)
+    frac = eq.margin if input_max_frac is None else input_max_frac
+    R = np.diag(dt / (frac * span[lp_alive]) ** 2)
     try:
         L, _ = dare_gain(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -308,3 +337,77 @@ class RelaxedController:
         u = g.eq.ctrl.copy()
         u[g.alive] += g.L @ x
         return np.clip(u, p.ctrl_min, p.ctrl_max)
+
+
+# ---------------------------------------------------------------------- a loss in hover, flown on the model
+@dataclass(frozen=True)
+class Rehearsal:
+    """A loss in hover flown on the model with a relaxed-hover controller (:func:`rehearse`).
+
+    Attributes
+    ----------
+    peak_m : float
+        Largest distance of the body origin from the held point [m] (inf when the vehicle was lost).
+    end_m : float
+        Its distance at the end of the rehearsal [m] (inf when lost).
+    lost : bool
+        The vehicle left ``lost_m`` of the held point, or its state stopped being finite.
+    """
+
+    peak_m: float
+    end_m: float
+    lost: bool
+
+
+def rehearse(
+    plant: Plant,
+    final: RelaxedLQR,
+    schedule: Sequence[RelaxedLQR] = (),
+    dt: float | None = None,
+    delay_s: float = 0.048,
+    horizon_s: float = 4.0,
+    lost_m: float = 5.0,
+) -> Rehearsal:
+    """Fly a loss in hover on the model with the controller of ``final`` and ``schedule``; how far it strays.
+
+    The vehicle hovers at its trim (upright, at rest, rotor states settled) when ``final.eq``'s rotors stop; for
+    ``delay_s`` [s] (the rotor monitor's verdict, measured 0.048 s) it is flown on with the trim controls, then
+    by :class:`RelaxedController` about the point where it was, fed the model's own state (a perfect estimate),
+    for ``horizon_s`` [s], with the rotor drag quadmj applies in flight and no noise. It is a rehearsal on the
+    model a flight's estimator predicts with (the lost rotors' gears zero, as the monitor's verdict licenses),
+    not the truth: it ranks controllers and says when none recovers; a real flight strays somewhat more (the
+    x250: 0.29 m rehearsed, 0.31 m median over 50 seeds).
+
+    Parameters
+    ----------
+    plant : Plant
+        The healthy vehicle.
+    final : RelaxedLQR
+        The LQR about the relaxed hover (:func:`relaxed_lqr`).
+    schedule : sequence of RelaxedLQR
+        The spin-up schedule's LQRs, as :class:`RelaxedController` takes them.
+    dt : float, optional
+        Control step [s]; default ``final.dt``.
+    delay_s, horizon_s : float
+        From the loss to the controller's take-over, and how long it flies then [s].
+    lost_m : float
+        Distance from the held point [m] beyond which the vehicle counts as lost (the rehearsal stops).
+    """
+    dt = final.dt if dt is None else float(dt)
+    lp = lost_plant(plant, final.eq.lost)
+    nsub = max(1, int(round(dt / plant.timestep)))
+    qa = plant.qpos_adr
+    center = np.array([0.0, 0.0, 1.0])
+    d = lp.make_data(plant.hover_state(center))
+    ctl = RelaxedController(plant, final, center, schedule)
+    n_delay = int(round(delay_s / dt))
+    peak, dev = 0.0, 0.0
+    for k in range(n_delay + int(round(horizon_s / dt))):
+        u = plant.hover_ctrl if k < n_delay else ctl(plant.get_state(d))
+        lp.step(d, u, nsub)
+        dev = float(np.linalg.norm(d.qpos[qa : qa + 3] - center))
+        if not np.all(np.isfinite(d.qpos)) or dev > lost_m:
+            return Rehearsal(np.inf, np.inf, True)
+        if k >= n_delay:
+            peak = max(peak, dev)
+    return Rehearsal(peak, dev, False)

@@ -3,11 +3,23 @@
 When the rotor monitor (:mod:`quadmj.estimation.rotor_monitor`) finds a rotor lost (or a set, e.g. an opposite
 pair of a quadrotor) and the others cannot hold hover with the heading held, the flight gives the heading up
 (issue 27): from its present state (hover or mid-manoeuvre) the vehicle is held by the spin-frame LQR about the
-relaxed hover (:mod:`quadmj.control.relaxed`) at the position the estimate gave when the loss was found, for
-:data:`HOLD_S`; then the held point descends at :data:`DESCENT_M_S` to the landing point (the point below, on the ground
-plane ``z = 0``, unless given), and the flight ends at touchdown (the body origin at the landing point's
-height) with status ``rotor_lost_landed`` — when the touchdown is at most :data:`LANDING_MAX_M_S`; a faster one is
-no landing (the vehicle struck the ground): status ``rotor_lost_crashed``, the speed in the error.
+relaxed hover (:mod:`quadmj.control.relaxed`) at the *held point* for :data:`HOLD_S`; then the held point
+descends at :data:`DESCENT_M_S` to the landing point (the point below, on the ground plane ``z = 0``, unless
+given), and the flight ends at touchdown (the body origin at the landing point's height) with status
+``rotor_lost_landed`` — when the touchdown is at most :data:`LANDING_MAX_M_S`; a faster one is no landing (the
+vehicle struck the ground): status ``rotor_lost_crashed``, the speed in the error.
+
+The held point is where the vehicle can stop (:func:`held_point`): the estimate's position when the loss was
+found, moved along the estimate's horizontal velocity by the distance it takes to brake from it at
+:data:`BRAKE_M_S2` (a vehicle in hover holds where it is; on helix B, 1.26 m/s, 0.32 m ahead). It is the point
+the controller holds from the detection on, and the one the deviation metric measures from.
+
+Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up schedule) with each weighting of
+:data:`WEIGHTS` and keeps the one whose recovery from a loss in hover, rehearsed on the model
+(:func:`quadmj.control.relaxed.rehearse`), strays least. When no weighting brings the rehearsed vehicle back
+within :data:`REHEARSAL_END_M` of the held point by the end of the hold, the loss is refused before the attempt
+(:class:`NoRelaxedHover`, status ``rotor_lost``) with the rehearsal's number: the relaxed hover exists but is
+not reached from hover.
 
 The phase runs step by step in Python in the order of the compiled loop (:func:`quadmj.flight.loop.fly_chunk`):
 truth forces (rotor drag and the process wrench) and a forward pass, the sensors (with the motion capture's
@@ -17,12 +29,16 @@ truth's did), which the monitor's verdict — made from measurements — license
 for the log and the metrics.
 
 Metrics (``metrics.json``): ``relaxed_peak_dev_m`` (largest true distance from the held point during the hold),
+``relaxed_excursion_m`` (largest true distance during the hold from where the vehicle truly was at the
+detection), ``relaxed_hold_offset_m`` (the held point's distance from the estimate's position at the detection),
 ``relaxed_settle_s`` (from the loss — the scheduled fault when known, else its detection — to within 0.2 m of
 the held point for the rest of the hold), ``spin_rate_rad_s`` (mean true spin rate about the relaxed hover's
-axis over the hold's last second), ``touchdown_speed_m_s`` (true speed at touchdown), ``relaxed_margin``.
+axis over the hold's last second), ``touchdown_speed_m_s`` (true speed at touchdown), ``relaxed_margin``,
+``relaxed_gains`` (the weighting kept) and ``relaxed_rehearsal_m`` (its rehearsed peak deviation).
 
-Cost: the equilibrium, its LQR and the spin-up schedule take 1-10 s to find; they are kept per airframe, lost
-rotors and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first reuse them.
+Cost: the equilibrium, its LQRs, the spin-up schedules and the rehearsals take 2-15 s to find; they are kept
+per airframe, lost rotors and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first
+reuse them.
 """
 
 from __future__ import annotations
@@ -36,6 +52,7 @@ from quadmj import signals
 from quadmj.control.relaxed import (
     NoRelaxedHover,
     RelaxedController,
+    rehearse,
     relaxed_hover,
     relaxed_lqr,
     spin_up_schedule,
@@ -43,13 +60,21 @@ from quadmj.control.relaxed import (
 from quadmj.errors import DivergenceError, UncontrollableError
 from quadmj.plant import Plant
 
-__all__ = ["RelaxedPlan", "solve", "land", "HOLD_S", "DESCENT_M_S", "LANDING_MAX_M_S", "SETTLE_BAND_M",
-           "NoRelaxedHover"]  # fmt: skip
+__all__ = ["RelaxedPlan", "solve", "land", "held_point", "HOLD_S", "DESCENT_M_S", "LANDING_MAX_M_S", "BRAKE_M_S2",
+           "SETTLE_BAND_M", "WEIGHTS", "REHEARSAL_END_M", "NoRelaxedHover"]  # fmt: skip
 
 HOLD_S = 4.0  # hold at the point where the loss was found [s] before the descent
 DESCENT_M_S = 0.5  # descent rate of the held point [m/s]
 LANDING_MAX_M_S = 1.0  # a touchdown faster than this [m/s, true speed] is no landing (status rotor_lost_crashed)
 SETTLE_BAND_M = 0.2  # relaxed_settle_s: within this of the held point [m]
+# The braking the held point allows for [m/s^2]: measured, the x250's relaxed-hover LQR held at the detection's
+# point from helix B's 1.26 m/s overshoots it by 0.2-0.33 m along the velocity (2.4-4 m/s^2)
+BRAKE_M_S2 = 2.5
+# relaxed_lqr's weightings tried (quadmj.control.relaxed, Weights): the margin's rule, and the same with the fixed
+# position and attitude scales used before (the cf2's recovery, whose motors lag 45 ms, strays less with them)
+WEIGHTS = {"margin": {}, "gentle": {"pos_max": 0.2, "att_max": 0.1}}
+REHEARSAL_END_M = 0.5  # a rehearsed recovery from hover must end the hold this close to the held point [m]
+REHEARSAL_LOST_M = 5.0  # ... and a rehearsal that strays this far from it is over (the default run.diverge_distance)
 MAX_S = 120.0  # a relaxed phase longer than this ends as a divergence [s]
 SCHEDULE_RHO_MAX = 1.0 - 1e-9  # a spin-up point whose closed loop's spectral radius is not below this is left out
 _CHUNK = 250  # rows per log chunk
@@ -59,22 +84,28 @@ _SOLVED: dict = {}
 
 @dataclass(frozen=True)
 class RelaxedPlan:
-    """What the relaxed phase flies with: the equilibrium, its LQR and the spin-up schedule's LQRs."""
+    """What the relaxed phase flies with: the equilibrium, its LQR and the spin-up schedule's LQRs.
+
+    ``gains`` names the :data:`WEIGHTS` entry kept; ``rehearsal`` is its :class:`~quadmj.control.relaxed.Rehearsal`.
+    """
 
     eq: object
     final: object
     schedule: tuple
+    gains: str = "margin"
+    rehearsal: object = None
 
 
 def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
-    """The relaxed hover without ``lost`` and its controllers (kept per airframe; raises :class:`NoRelaxedHover`)."""
+    """The relaxed hover without ``lost`` and the controllers that recover it best (kept per airframe).
+
+    Raises :class:`NoRelaxedHover` when there is none, or when no weighting's rehearsed recovery from hover comes
+    back within :data:`REHEARSAL_END_M` (the refusal names the best rehearsal's distance).
+    """
     key = (plant.source, plant.aero, plant.timestep, tuple(sorted(lost)), float(dt))
     if key not in _SOLVED:
         try:
-            eq = relaxed_hover(plant, lost)
-            final = relaxed_lqr(plant, eq, dt)
-            sched = _schedule(plant, eq, dt)
-            _SOLVED[key] = RelaxedPlan(eq, final, sched)
+            _SOLVED[key] = _solve(plant, lost, dt)
         except NoRelaxedHover as exc:
             _SOLVED[key] = exc
     got = _SOLVED[key]
@@ -83,8 +114,34 @@ def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     return got
 
 
-def _schedule(plant: Plant, eq, dt: float) -> tuple:
-    """The spin-up schedule's LQRs (:func:`spin_up_schedule`), less the points an LQR cannot hold.
+def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
+    eq = relaxed_hover(plant, lost)
+    points = spin_up_schedule(plant, eq)
+    plans = []
+    for name, kw in WEIGHTS.items():
+        try:
+            final = relaxed_lqr(plant, eq, dt, **kw)
+        except UncontrollableError:
+            continue
+        sched = _schedule(plant, points, dt, kw)
+        got = rehearse(plant, final, sched, dt, horizon_s=HOLD_S, lost_m=REHEARSAL_LOST_M)
+        plans.append(RelaxedPlan(eq, final, sched, name, got))
+    held = [p for p in plans if p.rehearsal.end_m <= REHEARSAL_END_M]
+    if not held:
+        best = min((p.rehearsal for p in plans), key=lambda r: (r.lost, r.end_m), default=None)
+        what = ("none has an LQR" if best is None else
+                f"each left the held point by more than {REHEARSAL_LOST_M:g} m" if best.lost else
+                f"the best ends the hold {best.end_m:.2f} m from the held point")  # fmt: skip
+        raise NoRelaxedHover(
+            f"{plant.source}: the relaxed hover without rotor(s) {list(eq.lost)} (margin {100 * eq.margin:.0f} %) "
+            f"is not reached from hover: a loss in hover rehearsed on the model with each of the {len(plans)} "
+            f"weightings, {what} within {HOLD_S:g} s (within {REHEARSAL_END_M:g} m needed)"
+        )
+    return min(held, key=lambda p: p.rehearsal.peak_m)
+
+
+def _schedule(plant: Plant, points, dt: float, kw: dict) -> tuple:
+    """The LQRs (weighted by ``kw``) about the spin-up schedule's ``points``, less those an LQR cannot hold.
 
     A point is left out when its DARE has no stabilizing solution or its closed loop keeps a mode at 1 to
     rounding (:data:`SCHEDULE_RHO_MAX`): without an opposite pair of a quadrotor, the zero-spin point cannot tilt
@@ -94,14 +151,25 @@ def _schedule(plant: Plant, eq, dt: float) -> tuple:
     zero spin) keep every point.
     """
     out = []
-    for e in spin_up_schedule(plant, eq):
+    for e in points:
         try:
-            lqr = relaxed_lqr(plant, e, dt, free_spin=True)
+            lqr = relaxed_lqr(plant, e, dt, free_spin=True, **kw)
         except UncontrollableError:
             continue
         if lqr.spectral_radius < SCHEDULE_RHO_MAX:
             out.append(lqr)
     return tuple(out)
+
+
+def held_point(position: np.ndarray, velocity: np.ndarray, brake: float = BRAKE_M_S2) -> np.ndarray:
+    """Where a vehicle at ``position`` [m, world] moving at ``velocity`` [m/s, world] stops braking at ``brake``.
+
+    The horizontal velocity ``v_h`` only (the vertical is the thrust's, braked at once): ``p + v_h |v_h| /
+    (2 brake)`` [m, world]; at rest, the position itself.
+    """
+    p = np.array(position, dtype=float)
+    v = np.array([velocity[0], velocity[1], 0.0], dtype=float)
+    return p + v * (np.linalg.norm(v) / (2.0 * brake))
 
 
 def land(flight, loss, onset: float | None, land_at: np.ndarray | None = None) -> dict:
@@ -135,7 +203,10 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     m, qa = truth.model, plant.qpos_adr
     eq = plan.eq
     t0 = float(loss.t)
-    hold = ekf.x[qa : qa + 3].copy()  # the point held: where the estimate was when the loss was found
+    # the point held: where the vehicle can stop, from the estimate when the loss was found
+    nq = plant.model.nq
+    est0 = ekf.x[qa : qa + 3].copy()
+    hold = held_point(est0, ekf.x[nq : nq + 3])
     goal = np.array([hold[0], hold[1], 0.0]) if land_at is None else np.asarray(land_at, dtype=float)
     ctl = RelaxedController(plant, plan.final, hold, plan.schedule)
     n_max = int(round(MAX_S / dt))
@@ -147,6 +218,7 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     rows = _Rows(_CHUNK, plant, sensors.n_columns, len(ekf.dist))
     k0 = int(round(t0 / dt)) + 1
     peak, settle_t, spins, touchdown = 0.0, None, [], None
+    excursion, start_p = 0.0, d.qpos[qa : qa + 3].copy()  # where the vehicle truly was at the detection
     center = hold.copy()
     for j in range(n_max):
         t = t0 + (j + 1) * dt
@@ -189,6 +261,7 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
             raise DivergenceError(f"relaxed hover lost: {dev:.2f} m from the held point at t = {t:.3f} s")
         if tau <= 0:
             peak = max(peak, dev)
+            excursion = max(excursion, float(np.linalg.norm(p - start_p)))
             if dev > SETTLE_BAND_M:
                 settle_t = None
             elif settle_t is None:
@@ -206,10 +279,14 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     start = onset if onset is not None else t0
     return {
         "relaxed_peak_dev_m": peak,
+        "relaxed_excursion_m": excursion,
+        "relaxed_hold_offset_m": float(np.linalg.norm(hold - est0)),
         "relaxed_settle_s": None if settle_t is None else settle_t - start,
         "spin_rate_rad_s": float(np.mean(spins)) * (1.0 if eq.spin_rate >= 0 else -1.0) if spins else None,
         "touchdown_speed_m_s": touchdown,
         "relaxed_margin": eq.margin,
+        "relaxed_gains": plan.gains,
+        "relaxed_rehearsal_m": plan.rehearsal.peak_m,
         "relaxed_tilt_deg": eq.tilt_deg,
         "relaxed_hold_m": hold.tolist(),
         "relaxed_landing_m": goal.tolist(),

@@ -71,9 +71,9 @@ def test_the_ekf_tracks_the_spin_and_the_lqr_holds_it(model: str, lost: int) -> 
 def test_a_rotor_lost_in_hover_is_landed_in_the_relaxed_hover(model: str) -> None:
     """Rotor 0 at 0 % from 2 s: found in 0.1 s, held in the relaxed hover, landed below at <= 1 m/s.
 
-    Measured (seed 0): x250 peak 1.11 m from the held point (the tumble of the 0.1 s before the detection: the
-    rotor opposite the lost one can only push one way until the spin builds), settled 2.5 s after the loss,
-    spin -18.67 rad/s (equilibrium -18.71), touchdown 0.59 m/s; the PNPNPN hexacopter peak 0.18 m, touchdown 0.53 m/s.
+    Measured (seed 0, 2026-12-25): x250 peak 0.30 m from the held point (the tumble after the loss: the rotor
+    opposite the lost one can only push one way until the spin builds), settled 0.84 s after the loss, spin
+    -18.72 rad/s (equilibrium -18.71), touchdown 0.59 m/s; the PNPNPN hexacopter peak 0.06 m, touchdown 0.52 m/s.
     """
     plant = Plant.from_path(model)
     over = ["run.duration=4", f'run.model="{model}"'] if model.endswith(".xml") else ["run.duration=4"]
@@ -102,8 +102,8 @@ def test_an_opposite_pair_lost_in_hover_is_landed_in_the_relaxed_hover(x250: Pla
 
     The law: without an opposite pair the two rotors left spin the vehicle up about its thrust axis until the yaw
     damping balances their reaction moment (the equilibrium's -27.85 rad/s; the hold's last second reads about
-    -26.4, still converging at the damping's time constant). Measured (10 seeds, 2026-12-24): peak 61-74 mm from
-    the held point, touchdown 0.50-0.51 m/s, detection 0.048 s after the loss.
+    -26.4, still converging at the damping's time constant). Measured (seed 0, 2026-12-25): peak 59 mm from the
+    held point, touchdown 0.50 m/s, detection 0.048 s after the loss.
     """
     cfg = load_scenario("hover", overrides=["run.duration=4", "faults.rotor_index=[0, 3]", "faults.rotor_start=2",
                                             "faults.rotor_scale=0"])  # fmt: skip
@@ -138,3 +138,18 @@ def test_a_touchdown_faster_than_a_landing_ends_rotor_lost_crashed(tmp_path, cap
     run = load_run(out)
     assert run.status == "rotor_lost_crashed"
     assert 0.3 < run.metrics["touchdown_speed_m_s"] <= 1.0 and run.metrics["relaxed_peak_dev_m"] < 1.5
+
+
+def test_a_relaxed_hover_not_reached_from_hover_is_refused_before_the_attempt(os4: Plant) -> None:
+    """The os4 without rotor 0 has a relaxed hover (margin 14 %) that no weighting recovers from hover on the model.
+
+    The flight ends ``rotor_lost`` at the detection, the rehearsal's number in its error, instead of tumbling 5 m
+    away 2.5 s later (what every seed of a hover and a helix B flight did when it was attempted).
+    """
+    cfg = load_scenario("hover", overrides=["run.duration=2", "faults.rotor_index=0", "faults.rotor_start=1",
+                                            "faults.rotor_scale=0"])  # fmt: skip
+    res = fly(prepare(os4, cfg), keep_log=False, raise_on_divergence=False)
+    m = res.metrics
+    assert m["status"] == "rotor_lost" and m["rotor_lost_index"] == 0 and m["rotor_lost_delay_s"] <= 0.1
+    assert "is not reached from hover" in m["error"] and "more than 5 m" in m["error"], m["error"]
+    assert "touchdown_speed_m_s" not in m

@@ -124,6 +124,42 @@ def test_reduced_state_is_zero_on_the_orbit_and_controller_returns_the_trim(x250
         np.testing.assert_allclose(ctl(s), eq.ctrl, atol=1e-12)
 
 
+def test_the_held_point_is_where_the_vehicle_can_stop() -> None:
+    """At rest the held point is the position; moving, it is ``v_h |v_h| / (2 a)`` ahead along the horizontal
+    velocity (helix B's 1.26 m/s at 2.5 m/s^2: 0.318 m); a vertical velocity moves it not at all."""
+    from quadmj.flight.relaxed_landing import BRAKE_M_S2, held_point
+
+    p = np.array([1.0, 0.0, 3.0])
+    np.testing.assert_array_equal(held_point(p, np.zeros(3)), p)
+    np.testing.assert_array_equal(held_point(p, np.array([0.0, 0.0, 0.2])), p)
+    got = held_point(p, np.array([0.0, 1.26, 0.2]))
+    np.testing.assert_allclose(got, [1.0, 1.26**2 / (2 * BRAKE_M_S2), 3.0], atol=1e-15)
+    assert BRAKE_M_S2 == 2.5 and got[1] == pytest.approx(0.318, abs=5e-4)
+
+
+def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover() -> None:
+    """A loss in hover flown on the model: the x250 keeps the margin's weighting (rehearsed 0.29 m against 0.41 m
+    with the fixed scales), the cf2 the fixed scales (its margin's weighting loses rotor 2's loss), and the os4
+    without one rotor is refused before the attempt with the rehearsal's number (the equilibrium exists: 14 %).
+    """
+    from quadmj.control.relaxed import rehearse
+    from quadmj.flight.relaxed_landing import REHEARSAL_END_M, WEIGHTS, solve
+
+    x250 = Plant.from_path("x250")
+    plan = solve(x250, (0,), 0.002)
+    assert plan.gains == "margin" and plan.rehearsal.peak_m < 0.35 and plan.rehearsal.end_m < REHEARSAL_END_M
+    gentle = relaxed_lqr(x250, plan.eq, 0.002, **WEIGHTS["gentle"])
+    assert rehearse(x250, gentle).peak_m > plan.rehearsal.peak_m + 0.05
+    cf2 = Plant.from_path("cf2")
+    assert solve(cf2, (2,), 0.002).gains == "gentle"
+    assert rehearse(cf2, relaxed_lqr(cf2, relaxed_hover(cf2, [2]), 0.002)).lost
+    os4 = Plant.from_path("os4")
+    assert relaxed_hover(os4, [0]).margin == pytest.approx(0.137, abs=0.005)
+    with pytest.raises(NoRelaxedHover, match=r"margin 14 %\) is not reached from hover: .* each left the held "
+                                             r"point by more than 5 m within 4 s"):  # fmt: skip
+        solve(os4, (0,), 0.002)
+
+
 def test_refusals_name_the_number() -> None:
     """Too little thrust, and no yaw damping to bound the spin, are refused in words with the number."""
     os4 = Plant.from_path("os4")
