@@ -79,6 +79,7 @@ __all__ = [
     "spin_frame_derivative",
     "spin_up_schedule",
     "yaw_damping",
+    "level_headroom",
     "opposite_pairs",
     "loss_report",
     "SPIN_MAX",
@@ -400,6 +401,36 @@ def _limits(plant: Plant, lost: Sequence[int]) -> str | None:
                 f"remaining rotors' reaction moment is at least {least:.4g} N m while they lift the weight"
             )
     return None
+
+
+def level_headroom(plant: Plant, lost: Sequence[int]) -> float:
+    """Room left while the spin builds: the largest headroom of the remaining rotors holding the weight level.
+
+    Before a relaxed hover's spin has built up there is no gyroscopic moment to lean on: the remaining rotors
+    must lift the weight along the thrust axis with no moment across it (the yaw reaction is free: it is what
+    spins the vehicle up). Returned: the largest ``h`` such that every remaining rotor's thrust stays at least
+    ``h`` of its range below its maximum there (an LP in the thrusts) [-]; negative when even the maximum
+    cannot (too little thrust), ``-inf`` when no thrusts balance the moments. On the x250 without one rotor the
+    two beside it lift it alone with the opposite one at zero: 0.34; on the os4, 0.09.
+    """
+    keep = [r for i, r in enumerate(plant.rotors) if i not in set(lost)]
+    if not keep:
+        return -np.inf
+    e = _thrust_dir(plant)
+    E = _basis(e)
+    weight = float(plant.mass * np.linalg.norm(plant.gravity))
+    lo = np.array([r.thrust_min_N for r in keep])
+    hi = np.array([r.thrust_max_N for r in keep])
+    az = np.array([float(r.axis @ e) for r in keep])
+    # moment across the thrust axis per newton of each rotor (its lever and its reaction), about the CoM
+    mom = np.array([E.T @ (np.cross(r.position_m, r.axis) + r.yaw_per_thrust_m * r.axis) for r in keep]).T
+    nk = len(keep)
+    c = np.r_[np.zeros(nk), -1.0]  # maximize h
+    A_eq = np.r_[np.c_[az[None], 0.0], np.c_[mom, np.zeros(2)]]
+    A_ub = np.c_[np.eye(nk), hi - lo]  # T_i + h (hi_i - lo_i) <= hi_i
+    res = linprog(c, A_ub=A_ub, b_ub=hi, A_eq=A_eq, b_eq=[weight, 0.0, 0.0],
+                  bounds=[*zip(lo, hi, strict=True), (-1.0, 1.0)], method="highs")  # fmt: skip
+    return float(res.x[-1]) if res.status == 0 else -np.inf
 
 
 def yaw_damping(plant: Plant, lost: Sequence[int], axis_B: np.ndarray, omega: float) -> float:

@@ -18,8 +18,9 @@ Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up sched
 :data:`WEIGHTS` and keeps the one whose recovery from a loss in hover, rehearsed on the model
 (:func:`quadmj.control.relaxed.rehearse`), strays least. When no weighting brings the rehearsed vehicle back
 within :data:`REHEARSAL_END_M` of the held point by the end of the hold, the loss is refused before the attempt
-(:class:`NoRelaxedHover`, status ``rotor_lost``) with the rehearsal's number: the relaxed hover exists but is
-not reached from hover.
+(:class:`NoRelaxedHover`, status ``rotor_lost``) with the rehearsal's number and the room the remaining rotors
+have while the spin builds (:func:`quadmj.control.relaxed.level_headroom`): the relaxed hover exists but is not
+reached from hover.
 
 The phase runs step by step in Python in the order of the compiled loop (:func:`quadmj.flight.loop.fly_chunk`):
 truth forces (rotor drag and the process wrench) and a forward pass, the sensors (with the motion capture's
@@ -52,6 +53,7 @@ from quadmj import signals
 from quadmj.control.relaxed import (
     NoRelaxedHover,
     RelaxedController,
+    level_headroom,
     rehearse,
     relaxed_hover,
     relaxed_lqr,
@@ -132,10 +134,12 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
         what = ("none has an LQR" if best is None else
                 f"each left the held point by more than {REHEARSAL_LOST_M:g} m" if best.lost else
                 f"the best ends the hold {best.end_m:.2f} m from the held point")  # fmt: skip
+        room = level_headroom(plant, eq.lost)
         raise NoRelaxedHover(
             f"{plant.source}: the relaxed hover without rotor(s) {list(eq.lost)} (margin {100 * eq.margin:.0f} %) "
             f"is not reached from hover: a loss in hover rehearsed on the model with each of the {len(plans)} "
-            f"weightings, {what} within {HOLD_S:g} s (within {REHEARSAL_END_M:g} m needed)"
+            f"weightings, {what} within {HOLD_S:g} s (within {REHEARSAL_END_M:g} m needed); until the spin builds, "
+            f"the remaining rotors hold the weight level with {100 * room:.0f} % of their range to spare"
         )
     return min(held, key=lambda p: p.rehearsal.peak_m)
 

@@ -155,9 +155,23 @@ def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover()
     assert rehearse(cf2, relaxed_lqr(cf2, relaxed_hover(cf2, [2]), 0.002)).lost
     os4 = Plant.from_path("os4")
     assert relaxed_hover(os4, [0]).margin == pytest.approx(0.137, abs=0.005)
-    with pytest.raises(NoRelaxedHover, match=r"margin 14 %\) is not reached from hover: .* each left the held "
-                                             r"point by more than 5 m within 4 s"):  # fmt: skip
+    refusal = r"margin 14 %\) is not reached from hover: .* more than 5 m within 4 s .* with 9 % of their range"
+    with pytest.raises(NoRelaxedHover, match=refusal):
         solve(os4, (0,), 0.002)
+
+
+def test_level_headroom_is_the_room_left_before_the_spin() -> None:
+    """Without one rotor of an X quadrotor, the two beside it hold the weight level alone (the opposite one at its
+    minimum: any thrust of it would tip the vehicle): each carries m g / 2, so the headroom is 1 - m g / (2 T_max).
+    """
+    from quadmj.control.relaxed import level_headroom
+
+    for name in ("x250", "os4"):
+        p = Plant.from_path(name)
+        weight = p.mass * np.linalg.norm(p.gravity)
+        t_max = p.rotors[0].thrust_max_N
+        assert level_headroom(p, [0]) == pytest.approx(1.0 - weight / (2.0 * t_max), abs=1e-6), name
+    assert level_headroom(Plant.from_path("os4"), [0]) == pytest.approx(0.092, abs=0.001)
 
 
 def test_refusals_name_the_number() -> None:
