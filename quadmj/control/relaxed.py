@@ -37,9 +37,9 @@ hover and mid helix B (10 seeds, 2026-12-25), against the fixed scales used befo
 range): the x250's peak deviation in hover fell from 0.39 m to 0.31 m, the hexacopter's from 72 mm to 51 mm, and
 the os4's opposite pairs, which swung out 2-4 m on 3 seeds of 20, stayed within 0.23 m; tighter fixed scales
 (0.08 m) that suit the x250 tumbled every os4 pair flight. The attitude scale :data:`ATT_MAX` (0.3) lets the
-recovery take the relaxed hover's tilt (31 degrees on the x250) without fighting it. These are not the best
-weights for every airframe (the cf2's recovery strays further with them): a flight picks, per airframe and lost
-rotors, whichever of two weightings :func:`rehearse` finds straying less (:mod:`quadmj.flight.relaxed_landing`).
+recovery take the relaxed hover's tilt (31 degrees on the x250) without fighting it. These are not the weights
+for every airframe (the cf2's recovery from the loss of rotor 1, 2 or 3 is lost with them): a flight keeps them
+where :func:`rehearse` finds they recover a loss in hover, else the fixed scales (:mod:`quadmj.flight.relaxed_landing`).
 
 Frames and units: world ``z`` up; body frame of :mod:`quadmj.plant`; metres, seconds, radians, newtons.
 """

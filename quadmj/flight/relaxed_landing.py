@@ -14,10 +14,11 @@ found, moved along the estimate's horizontal velocity by the distance it takes t
 :data:`BRAKE_M_S2` (a vehicle in hover holds where it is; on helix B, 1.26 m/s, 0.32 m ahead). It is the point
 the controller holds from the detection on, and the one the deviation metric measures from.
 
-Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up schedule) with each weighting of
-:data:`WEIGHTS` and keeps the one whose recovery from a loss in hover, rehearsed on the model
-(:func:`quadmj.control.relaxed.rehearse`), strays least. When no weighting brings the rehearsed vehicle back
-within :data:`REHEARSAL_END_M` of the held point by the end of the hold, the loss is refused before the attempt
+Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up schedule) with the weightings of
+:data:`WEIGHTS` in turn and keeps the first whose recovery from a loss in hover, rehearsed on the model
+(:func:`quadmj.control.relaxed.rehearse`), comes back within :data:`REHEARSAL_END_M` of the held point by the end
+of the hold: the margin's rule, else the fixed scales used before it. When none does, the loss is refused before
+the attempt
 (:class:`NoRelaxedHover`, status ``rotor_lost``) with the rehearsal's number and the room the remaining rotors
 have while the spin builds (:func:`quadmj.control.relaxed.level_headroom`): the relaxed hover exists but is not
 reached from hover.
@@ -72,9 +73,9 @@ SETTLE_BAND_M = 0.2  # relaxed_settle_s: within this of the held point [m]
 # The braking the held point allows for [m/s^2]: measured, the x250's relaxed-hover LQR held at the detection's
 # point from helix B's 1.26 m/s overshoots it by 0.2-0.33 m along the velocity (2.4-4 m/s^2)
 BRAKE_M_S2 = 2.5
-# relaxed_lqr's weightings tried (quadmj.control.relaxed, Weights): the margin's rule, and the same with the fixed
-# position and attitude scales used before (the cf2's recovery, whose motors lag 45 ms, strays less with them)
-WEIGHTS = {"margin": {}, "gentle": {"pos_max": 0.2, "att_max": 0.1}}
+# relaxed_lqr's weightings, in the order tried (quadmj.control.relaxed, Weights): the margin's rule, and the fixed
+# scales used before it, for an airframe whose rehearsal the margin's rule does not recover (the cf2's rotors 1-3)
+WEIGHTS = {"margin": {}, "fixed": {"pos_max": 0.2, "att_max": 0.1, "input_max_frac": 0.25}}
 REHEARSAL_END_M = 0.5  # a rehearsed recovery from hover must end the hold this close to the held point [m]
 REHEARSAL_LOST_M = 5.0  # ... and a rehearsal that strays this far from it is over (the default run.diverge_distance)
 MAX_S = 120.0  # a relaxed phase longer than this ends as a divergence [s]
@@ -99,10 +100,10 @@ class RelaxedPlan:
 
 
 def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
-    """The relaxed hover without ``lost`` and the controllers that recover it best (kept per airframe).
+    """The relaxed hover without ``lost`` and the controllers that recover it (kept per airframe).
 
     Raises :class:`NoRelaxedHover` when there is none, or when no weighting's rehearsed recovery from hover comes
-    back within :data:`REHEARSAL_END_M` (the refusal names the best rehearsal's distance).
+    back within :data:`REHEARSAL_END_M` (the refusal names the rehearsal's distance and :func:`level_headroom`).
     """
     key = (plant.source, plant.aero, plant.timestep, tuple(sorted(lost)), float(dt))
     if key not in _SOLVED:
@@ -120,7 +121,7 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     eq = relaxed_hover(plant, lost)
     points = spin_up_schedule(plant, eq)
     plans = []
-    for name, kw in WEIGHTS.items():
+    for name, kw in WEIGHTS.items():  # the first whose rehearsal recovers
         try:
             final = relaxed_lqr(plant, eq, dt, **kw)
         except UncontrollableError:
@@ -128,20 +129,19 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
         sched = _schedule(plant, points, dt, kw)
         got = rehearse(plant, final, sched, dt, horizon_s=HOLD_S, lost_m=REHEARSAL_LOST_M)
         plans.append(RelaxedPlan(eq, final, sched, name, got))
-    held = [p for p in plans if p.rehearsal.end_m <= REHEARSAL_END_M]
-    if not held:
-        best = min((p.rehearsal for p in plans), key=lambda r: (r.lost, r.end_m), default=None)
-        what = ("none has an LQR" if best is None else
-                f"each left the held point by more than {REHEARSAL_LOST_M:g} m" if best.lost else
-                f"the best ends the hold {best.end_m:.2f} m from the held point")  # fmt: skip
-        room = level_headroom(plant, eq.lost)
-        raise NoRelaxedHover(
-            f"{plant.source}: the relaxed hover without rotor(s) {list(eq.lost)} (margin {100 * eq.margin:.0f} %) "
-            f"is not reached from hover: a loss in hover rehearsed on the model with each of the {len(plans)} "
-            f"weightings, {what} within {HOLD_S:g} s (within {REHEARSAL_END_M:g} m needed); until the spin builds, "
-            f"the remaining rotors hold the weight level with {100 * room:.0f} % of their range to spare"
-        )
-    return min(held, key=lambda p: p.rehearsal.peak_m)
+        if got.end_m <= REHEARSAL_END_M:
+            return plans[-1]
+    best = min((p.rehearsal for p in plans), key=lambda r: (r.lost, r.end_m), default=None)
+    what = ("none has an LQR" if best is None else
+            f"each left the held point by more than {REHEARSAL_LOST_M:g} m" if best.lost else
+            f"the best ends the hold {best.end_m:.2f} m from the held point")  # fmt: skip
+    room = level_headroom(plant, eq.lost)
+    raise NoRelaxedHover(
+        f"{plant.source}: the relaxed hover without rotor(s) {list(eq.lost)} (margin {100 * eq.margin:.0f} %) "
+        f"is not reached from hover: a loss in hover rehearsed on the model with each of the {len(plans)} "
+        f"weightings, {what} within {HOLD_S:g} s (within {REHEARSAL_END_M:g} m needed); until the spin builds, "
+        f"the remaining rotors hold the weight level with {100 * room:.0f} % of their range to spare"
+    )
 
 
 def _schedule(plant: Plant, points, dt: float, kw: dict) -> tuple:

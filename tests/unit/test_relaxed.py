@@ -138,20 +138,20 @@ def test_the_held_point_is_where_the_vehicle_can_stop() -> None:
 
 
 def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover() -> None:
-    """A loss in hover flown on the model: the x250 keeps the margin's weighting (rehearsed 0.29 m against 0.41 m
-    with the fixed scales), the cf2 the fixed scales (its margin's weighting loses rotor 2's loss), and the os4
-    without one rotor is refused before the attempt with the rehearsal's number (the equilibrium exists: 14 %).
-    """
+    """A loss in hover flown on the model: the x250 keeps the margin's weighting (rehearsed 0.29 m against 0.37 m
+    with the fixed scales), the cf2 without rotor 2 the fixed scales (the margin's weighting loses its rehearsal),
+    and the os4 without one rotor is refused before the attempt with the rehearsal's number (the equilibrium
+    exists: 14 %)."""
     from quadmj.control.relaxed import rehearse
     from quadmj.flight.relaxed_landing import REHEARSAL_END_M, WEIGHTS, solve
 
     x250 = Plant.from_path("x250")
     plan = solve(x250, (0,), 0.002)
     assert plan.gains == "margin" and plan.rehearsal.peak_m < 0.35 and plan.rehearsal.end_m < REHEARSAL_END_M
-    gentle = relaxed_lqr(x250, plan.eq, 0.002, **WEIGHTS["gentle"])
-    assert rehearse(x250, gentle).peak_m > plan.rehearsal.peak_m + 0.05
+    fixed = relaxed_lqr(x250, plan.eq, 0.002, **WEIGHTS["fixed"])
+    assert rehearse(x250, fixed).peak_m > plan.rehearsal.peak_m + 0.05
     cf2 = Plant.from_path("cf2")
-    assert solve(cf2, (2,), 0.002).gains == "gentle"
+    assert solve(cf2, (2,), 0.002).gains == "fixed"
     assert rehearse(cf2, relaxed_lqr(cf2, relaxed_hover(cf2, [2]), 0.002)).lost
     os4 = Plant.from_path("os4")
     assert relaxed_hover(os4, [0]).margin == pytest.approx(0.137, abs=0.005)
