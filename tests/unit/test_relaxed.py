@@ -139,6 +139,56 @@ def test_reduced_state_is_zero_on_the_orbit_and_controller_returns_the_trim(x250
         np.testing.assert_allclose(ctl(s), eq.ctrl, atol=1e-12)
 
 
+def test_the_held_point_is_where_the_vehicle_can_stop() -> None:
+    """At rest the held point is the position; moving, it is ``v_h |v_h| / (2 a)`` ahead along the horizontal
+    velocity (helix B's 1.26 m/s at 2.5 m/s^2: 0.318 m); a vertical velocity moves it not at all."""
+    from quadmj.flight.relaxed_landing import BRAKE_M_S2, held_point
+
+    p = np.array([1.0, 0.0, 3.0])
+    np.testing.assert_array_equal(held_point(p, np.zeros(3)), p)
+    np.testing.assert_array_equal(held_point(p, np.array([0.0, 0.0, 0.2])), p)
+    got = held_point(p, np.array([0.0, 1.26, 0.2]))
+    np.testing.assert_allclose(got, [1.0, 1.26**2 / (2 * BRAKE_M_S2), 3.0], atol=1e-15)
+    assert BRAKE_M_S2 == 2.5 and got[1] == pytest.approx(0.318, abs=5e-4)
+
+
+def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover() -> None:
+    """A loss in hover flown on the model: the x250 keeps the margin's weighting (rehearsed 0.29 m against 0.37 m
+    with the fixed scales), the cf2 without rotor 2 the fixed scales (the margin's weighting loses its rehearsal),
+    and the os4 without one rotor is refused before the attempt with the rehearsal's number (the equilibrium
+    exists: 14 %)."""
+    from quadmj.control.relaxed import rehearse
+    from quadmj.flight.relaxed_landing import REHEARSAL_END_M, WEIGHTS, solve
+
+    x250 = Plant.from_path("x250")
+    plan = solve(x250, (0,), 0.002)
+    assert plan.gains == "margin" and plan.rehearsal.peak_m < 0.35 and plan.rehearsal.end_m < REHEARSAL_END_M
+    fixed = relaxed_lqr(x250, plan.eq, 0.002, **WEIGHTS["fixed"])
+    assert rehearse(x250, fixed).peak_m > plan.rehearsal.peak_m + 0.05
+    cf2 = Plant.from_path("cf2")
+    assert solve(cf2, (2,), 0.002).gains == "fixed"
+    assert rehearse(cf2, relaxed_lqr(cf2, relaxed_hover(cf2, [2]), 0.002)).lost
+    os4 = Plant.from_path("os4")
+    assert relaxed_hover(os4, [0]).margin == pytest.approx(0.137, abs=0.005)
+    refusal = r"margin 14 %\) is not reached from hover: .* more than 5 m within 4 s .* with 9 % of their range"
+    with pytest.raises(NoRelaxedHover, match=refusal):
+        solve(os4, (0,), 0.002)
+
+
+def test_level_headroom_is_the_room_left_before_the_spin() -> None:
+    """Without one rotor of an X quadrotor, the two beside it hold the weight level alone (the opposite one at its
+    minimum: any thrust of it would tip the vehicle): each carries m g / 2, so the headroom is 1 - m g / (2 T_max).
+    """
+    from quadmj.control.relaxed import level_headroom
+
+    for name in ("x250", "os4"):
+        p = Plant.from_path(name)
+        weight = p.mass * np.linalg.norm(p.gravity)
+        t_max = p.rotors[0].thrust_max_N
+        assert level_headroom(p, [0]) == pytest.approx(1.0 - weight / (2.0 * t_max), abs=1e-6), name
+    assert level_headroom(Plant.from_path("os4"), [0]) == pytest.approx(0.092, abs=0.001)
+
+
 def test_refusals_name_the_number() -> None:
     """Too little thrust, and no yaw damping to bound the spin, are refused in words with the number."""
     os4 = Plant.from_path("os4")
@@ -197,6 +247,45 @@ def test_campaign_table_shows_the_landings() -> None:
            "touchdown_speed_max_m_s": 0.59}  # fmt: skip
     text = format_campaign([base, row])
     assert "landed" in text and "2/2" in text and "400.0 / 450.0" in text and "-18.70" in text
+
+
+def test_a_fast_touchdown_is_counted_apart_from_the_landings() -> None:
+    """A relaxed-hover touchdown above the landing bound (``rotor_lost_crashed``) is no landing.
+
+    The campaign's statistics count it in its own column with its worst speed; the landed flights' deviation and
+    touchdown statistics leave it out (the os4 pair's 2.4-4.4 m/s touchdowns used to read as landings).
+    """
+    from quadmj.campaign.output import format_campaign
+    from quadmj.campaign.stats import _relaxed
+    from quadmj.campaign.tasks import FlightSummary
+
+    def flight(status: str, v: float, dev: float) -> FlightSummary:
+        return FlightSummary(0, 0, "rotor:0,2@3", status, None, {"touchdown_speed_m_s": v, "relaxed_peak_dev_m": dev,
+                                                                "rotor_lost_delay_s": 0.048})  # fmt: skip
+
+    got = _relaxed([flight("rotor_lost_landed", 0.51, 0.14), flight("rotor_lost_landed", 0.52, 0.16),
+                    flight("rotor_lost_crashed", 2.41, 2.07), flight("diverged", 0.0, 5.0)])  # fmt: skip
+    assert got["landed"] == 2 and got["crashed"] == 1
+    assert got["touchdown_speed_max_m_s"] == 0.52 and got["crashed_touchdown_max_m_s"] == 2.41
+    assert got["relaxed_peak_dev_max_m"] == 0.16  # over the landings only
+    assert _relaxed([flight("diverged", 0.0, 5.0)]) == {}
+    base = {"fault": "rotor:0,2@3", "runs": 4, "survived": 0, "peak_err_median_m": None, "peak_err_max_m": None,
+            "recovery_median_s": None, "recovery_max_s": None, "recovered": 0, "pos_rmse_median_m": None}  # fmt: skip
+    text = format_campaign([{**base, **got}])
+    assert "crashed (max m/s)" in text and "1/4 (2.41)" in text and "2/4" in text
+
+
+def test_the_summary_names_the_rotor_loss_and_the_touchdown() -> None:
+    """``quadmj fly``'s summary of a relaxed-hover landing: the rotor, the deviation, the settle, the touchdown."""
+    from quadmj.cli.flight import summary_table
+
+    m = {"status": "rotor_lost_landed", "rotor_lost_index": 2, "rotor_lost_delay_s": 0.048, "relaxed_margin": 0.48,
+         "spin_rate_rad_s": 18.7, "relaxed_peak_dev_m": 0.3861, "relaxed_settle_s": 1.65,
+         "touchdown_speed_m_s": 0.59, "stats_window": "after settle"}  # fmt: skip
+    text = summary_table(m)
+    for part in ("rotor_lost_landed", "found 0.048 s after the fault", "+18.70 rad/s, margin 48 %", "386.10 mm",
+                 "1.65 s after the loss", "touchdown speed", "0.59 m/s"):  # fmt: skip
+        assert part in text, part
 
 
 def test_fault_spec_for_a_set_of_rotors() -> None:
