@@ -150,6 +150,11 @@ class GainWindow:
         self._memo: dict[tuple[int, int], Segment] = {}
         self._memo_size = 0.0
         self._dare_last: tuple[tuple[bytes, bytes], np.ndarray] | None = None  # last terminal point, its DARE
+        # The cached rows' (A_k, B_k) in the first c1 - c0 rows of two buffers that grow to the largest span asked
+        # (segment plus window, S + W rows): a new segment moves the window's rows it keeps to the front and
+        # linearizes into the rows after them, instead of concatenating the whole cache (7.7 MB a segment on os4).
+        self._Abuf = np.empty((0, plant.nx, plant.nx))
+        self._Bbuf = np.empty((0, plant.nx, plant.nu))
         self._clear()
 
     @property
@@ -164,13 +169,7 @@ class GainWindow:
 
     def _clear(self) -> None:
         self._c0 = self._c1 = 0  # cached rows: steps c0 .. c1-1
-        self._ref: Reference | None = None  # their reference rows, one block
-        # Their (A_k, B_k) in the first c1 - c0 rows of two buffers that grow to the largest span asked (segment plus
-        # window, S + W rows): a new segment moves the window's rows it keeps to the front and linearizes into the
-        # rows after them, instead of concatenating the whole cache (6 MB per segment on os4).
-        if not hasattr(self, "_Abuf"):
-            self._Abuf = np.empty((0, self.plant.nx, self.plant.nx))
-            self._Bbuf = np.empty((0, self.plant.nx, self.plant.nu))
+        self._ref: Reference | None = None  # their reference rows, one block; their (A_k, B_k): _A, _B
         self._L_full: np.ndarray | None = None  # the full horizon's gains, once computed
 
     @property

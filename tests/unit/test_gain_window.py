@@ -338,3 +338,24 @@ def test_the_reference_inverse_without_collisions_is_the_full_models(model: str)
     for key in ("state", "u"):
         x, y = getattr(a, key), getattr(b, key)
         assert np.all(np.abs(x - y) <= 1e-12 * np.abs(y).max(axis=0).clip(1.0)), key
+
+
+def test_the_row_buffer_gives_each_segment_as_a_fresh_window_does(os4: Plant) -> None:
+    """The window keeps its (A_k, B_k) rows in one buffer (moved to the front, grown, cut by ``replace``): segments in
+    flight order, a longer segment, a jump back and a replaced reference give the gains a fresh window computes for
+    the same segment, bit for bit (every row linearized, so a row's pair depends on that row alone and not on where
+    its batch's knots fell)."""
+    cfg = load_scenario("helix-a", overrides=["run.duration=2"])
+    lqr = replace(cfg.lqr, lin_every=1)
+    src = ReferenceSource(os4, flat_outputs(cfg.reference), 2.0, DT, cfg.reference.tilt_max_deg)
+    hover = _source(os4, 2.0, kind=ReferenceKind.HOVER, position=(1.0, 0.0, 1.0))
+    win = GainWindow(os4, src, lqr, 1, 60)
+    for k0, k1 in [(0, 50), (50, 300), (300, 350), (350, 700), (120, 200), (200, 260)]:
+        fresh = GainWindow(os4, src, lqr, 1, 60).segment(k0, k1)
+        np.testing.assert_array_equal(win.segment(k0, k1).L, fresh.L)
+    win.replace(300, hover)
+    for k0, k1 in [(260, 400), (400, 600)]:
+        fresh = GainWindow(os4, src, lqr, 1, 60)
+        fresh.segment(260, 400)
+        fresh.replace(300, hover)
+        np.testing.assert_array_equal(win.segment(k0, k1).L, fresh.segment(k0, k1).L)
