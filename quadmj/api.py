@@ -510,9 +510,28 @@ def airframe(model: str | os.PathLike | None = None) -> dict:
 
     plant = Plant.from_path(None if model is None else os.fspath(model))
     desc = describe(plant)
-    # per rotor (and opposite pair on a quadrotor): hover with yaw, a relaxed hover (spinning), or none
-    desc["rotor_loss"] = _finite(loss_report(plant))
+    # per rotor (and opposite pair on a quadrotor): hover with yaw, a relaxed hover (spinning), or none; a relaxed
+    # hover's recovery from hover rehearsed on the model as a flight does before relying on it
+    desc["rotor_loss"] = _finite(_rehearsed(plant, loss_report(plant)))
     return desc
+
+
+def _rehearsed(plant, report: list[dict]) -> list[dict]:
+    """``loss_report``'s relaxed entries with ``reached`` (a loss in hover recovers on the model) and its words."""
+    from quadmj.config_sections import RunConfig
+    from quadmj.control.relaxed import level_headroom
+    from quadmj.flight.relaxed_landing import NoRelaxedHover, solve
+
+    for e in report:
+        if e["verdict"] != "relaxed":
+            continue
+        try:
+            got = solve(plant, tuple(e["lost"]), RunConfig().control_dt)
+            e["reached"], e["rehearsal_m"], e["gains"] = True, got.rehearsal.peak_m, got.gains
+        except NoRelaxedHover as exc:
+            e["reached"], e["reason"] = False, str(exc).split("is not reached from hover: ", 1)[-1]
+            e["headroom"] = level_headroom(plant, e["lost"])
+    return report
 
 
 def __getattr__(name: str):

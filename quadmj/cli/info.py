@@ -72,7 +72,11 @@ def _loss_words(e: dict) -> str:
         return f"hover with yaw, margin {100 * e['hover_margin']:.0f} %"
     if e["verdict"] == "relaxed":
         r = e["relaxed"]
-        return (f"relaxed hover: spin {r['spin_rate_rad_s']:+.1f} rad/s, tilt {r['tilt_deg']:.1f} deg, "
+        line = (f"relaxed hover: spin {r['spin_rate_rad_s']:+.1f} rad/s, tilt {r['tilt_deg']:.1f} deg, "
                 f"margin {100 * r['margin']:.0f} %")  # fmt: skip
+        if e.get("reached") is False:  # it exists, but a loss in hover does not recover to it (on the model)
+            line += (f"; not reached from hover (rehearsed on the model; {100 * e['headroom']:.0f} % of the range "
+                     f"to spare until the spin builds)")  # fmt: skip
+        return line
     return f"none: {e['reason']}"
     return 0

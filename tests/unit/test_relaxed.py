@@ -385,3 +385,19 @@ def test_the_monitor_finds_a_pair_lost_together(model: str, lost: list[int], exp
         assert "lost together" in got.message() and got.metrics(None, None)["rotor_lost_index"] == list(expect)
     else:
         assert got.metrics(None, None)["rotor_lost_index"] == expect[0]
+
+
+def test_info_says_which_relaxed_hovers_a_loss_in_hover_reaches() -> None:
+    """``quadmj info``: the os4's single-rotor relaxed hover is listed as not reached from hover (9 % to spare while
+    the spin builds), its opposite pair's as reached (the pair's loss puts no moment on it: the same 9 % suffices)."""
+    from quadmj.api import _rehearsed
+    from quadmj.cli.info import _loss_words
+    from quadmj.control.relaxed import loss_report
+
+    os4 = Plant.from_path("os4")
+    report = [e for e in loss_report(os4) if e["lost"] in ([0], [0, 2])]
+    one, pair = _rehearsed(os4, report)
+    assert one["reached"] is False and one["headroom"] == pytest.approx(0.092, abs=0.001)
+    assert "not reached from hover" in _loss_words(one) and "9 % of the range" in _loss_words(one)
+    assert pair["reached"] is True and pair["gains"] == "margin" and pair["rehearsal_m"] < 0.2
+    assert "not reached" not in _loss_words(pair)
