@@ -369,6 +369,8 @@ def rehearse(
     delay_s: float = 0.048,
     horizon_s: float = 4.0,
     lost_m: float = 5.0,
+    velocity: np.ndarray | None = None,
+    hold_offset: np.ndarray | None = None,
 ) -> Rehearsal:
     """Fly a loss in hover on the model with the controller of ``final`` and ``schedule``; how far it strays.
 
@@ -394,17 +396,27 @@ def rehearse(
         From the loss to the controller's take-over, and how long it flies then [s].
     lost_m : float
         Distance from the held point [m] beyond which the vehicle counts as lost (the rehearsal stops).
+    velocity : numpy.ndarray, optional
+        (3,) velocity of the vehicle when the rotors stop [m/s, world] (a loss mid-manoeuvre); default at rest.
+    hold_offset : numpy.ndarray, optional
+        (3,) the held point from where the vehicle is when the controller takes over [m, world]; default zero.
     """
     dt = final.dt if dt is None else float(dt)
     lp = lost_plant(plant, final.eq.lost)
     nsub = max(1, int(round(dt / plant.timestep)))
     qa = plant.qpos_adr
     center = np.array([0.0, 0.0, 1.0])
-    d = lp.make_data(plant.hover_state(center))
+    x0 = plant.hover_state(center)
+    if velocity is not None:
+        x0[plant.model.nq : plant.model.nq + 3] = velocity
+    d = lp.make_data(x0)
     ctl = RelaxedController(plant, final, center, schedule)
     n_delay = int(round(delay_s / dt))
     peak, dev = 0.0, 0.0
     for k in range(n_delay + int(round(horizon_s / dt))):
+        if k == n_delay:  # the controller takes over: the held point from where the vehicle is then
+            center = d.qpos[qa : qa + 3] + (0.0 if hold_offset is None else np.asarray(hold_offset, dtype=float))
+            ctl.move_to(center)
         u = plant.hover_ctrl if k < n_delay else ctl(plant.get_state(d))
         lp.step(d, u, nsub)
         dev = float(np.linalg.norm(d.qpos[qa : qa + 3] - center))

@@ -15,10 +15,11 @@ found, moved along the estimate's horizontal velocity by the distance it takes t
 the controller holds from the detection on, and the one the deviation metric measures from.
 
 Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up schedule) with the weightings of
-:data:`WEIGHTS` in turn and keeps the first whose recovery from a loss in hover, rehearsed on the model
-(:func:`quadmj.control.relaxed.rehearse`), comes back within :data:`REHEARSAL_END_M` of the held point by the end
-of the hold: the margin's rule, else the fixed scales used before it. When none does, the loss is refused before
-the attempt
+:data:`WEIGHTS` in turn and keeps the first whose recoveries, rehearsed on the model
+(:func:`quadmj.control.relaxed.rehearse`) from a loss in hover and from losses at :data:`REHEARSAL_SPEED_M_S` in
+four directions (each holding where it can stop), all come back within :data:`REHEARSAL_END_M` of the held point
+by the end of the hold: the margin's rule, else the fixed scales used before it (else the first that recovers
+the loss in hover). When none recovers the loss in hover, the loss is refused before the attempt
 (:class:`NoRelaxedHover`, status ``rotor_lost``) with the rehearsal's number and the room the remaining rotors
 have while the spin builds (:func:`quadmj.control.relaxed.level_headroom`): the relaxed hover exists but is not
 reached from hover.
@@ -36,7 +37,8 @@ detection), ``relaxed_hold_offset_m`` (the held point's distance from the estima
 ``relaxed_settle_s`` (from the loss — the scheduled fault when known, else its detection — to within 0.2 m of
 the held point for the rest of the hold), ``spin_rate_rad_s`` (mean true spin rate about the relaxed hover's
 axis over the hold's last second), ``touchdown_speed_m_s`` (true speed at touchdown), ``relaxed_margin``,
-``relaxed_gains`` (the weighting kept) and ``relaxed_rehearsal_m`` (its rehearsed peak deviation).
+``relaxed_gains`` (the weighting kept), ``relaxed_rehearsal_m`` and ``relaxed_rehearsal_moving_m`` (its rehearsed
+peak deviation from a loss in hover, and the largest of those at speed).
 
 Cost: the equilibrium, its LQRs, the spin-up schedules and the rehearsals take 2-15 s to find; they are kept
 per airframe, lost rotors and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first
@@ -64,7 +66,7 @@ from quadmj.errors import DivergenceError, UncontrollableError
 from quadmj.plant import Plant
 
 __all__ = ["RelaxedPlan", "solve", "land", "held_point", "HOLD_S", "DESCENT_M_S", "LANDING_MAX_M_S", "BRAKE_M_S2",
-           "SETTLE_BAND_M", "WEIGHTS", "REHEARSAL_END_M", "NoRelaxedHover"]  # fmt: skip
+           "SETTLE_BAND_M", "WEIGHTS", "REHEARSAL_END_M", "REHEARSAL_SPEED_M_S", "NoRelaxedHover"]  # fmt: skip
 
 HOLD_S = 4.0  # hold at the point where the loss was found [s] before the descent
 DESCENT_M_S = 0.5  # descent rate of the held point [m/s]
@@ -78,6 +80,7 @@ BRAKE_M_S2 = 2.5
 WEIGHTS = {"margin": {}, "fixed": {"pos_max": 0.2, "att_max": 0.1, "input_max_frac": 0.25}}
 REHEARSAL_END_M = 0.5  # a rehearsed recovery from hover must end the hold this close to the held point [m]
 REHEARSAL_LOST_M = 5.0  # ... and a rehearsal that strays this far from it is over (the default run.diverge_distance)
+REHEARSAL_SPEED_M_S = 1.25  # the rehearsals of a loss at speed: helix B's 1.26 m/s, each way of the heading [m/s]
 MAX_S = 120.0  # a relaxed phase longer than this ends as a divergence [s]
 SCHEDULE_RHO_MAX = 1.0 - 1e-9  # a spin-up point whose closed loop's spectral radius is not below this is left out
 _CHUNK = 250  # rows per log chunk
@@ -97,6 +100,7 @@ class RelaxedPlan:
     schedule: tuple
     gains: str = "margin"
     rehearsal: object = None
+    moving: tuple = ()
 
 
 def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
@@ -121,16 +125,24 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     eq = relaxed_hover(plant, lost)
     points = spin_up_schedule(plant, eq)
     plans = []
-    for name, kw in WEIGHTS.items():  # the first whose rehearsal recovers
+    for name, kw in WEIGHTS.items():  # the first whose rehearsals all recover
         try:
             final = relaxed_lqr(plant, eq, dt, **kw)
         except UncontrollableError:
             continue
         sched = _schedule(plant, points, dt, kw)
         got = rehearse(plant, final, sched, dt, horizon_s=HOLD_S, lost_m=REHEARSAL_LOST_M)
-        plans.append(RelaxedPlan(eq, final, sched, name, got))
-        if got.end_m <= REHEARSAL_END_M:
+        moving = ()
+        if got.end_m <= REHEARSAL_END_M:  # and at speed, each way of the heading, holding where it can stop
+            moving = tuple(rehearse(plant, final, sched, dt, horizon_s=HOLD_S, lost_m=REHEARSAL_LOST_M,
+                                    velocity=v, hold_offset=held_point(np.zeros(3), v))
+                           for v in _rehearsal_velocities())  # fmt: skip
+        plans.append(RelaxedPlan(eq, final, sched, name, got, moving))
+        if moving and all(r.end_m <= REHEARSAL_END_M for r in moving):
             return plans[-1]
+    from_hover = [p for p in plans if p.rehearsal.end_m <= REHEARSAL_END_M]
+    if from_hover:  # none recovers a loss at speed: the first that recovers one in hover
+        return from_hover[0]
     best = min((p.rehearsal for p in plans), key=lambda r: (r.lost, r.end_m), default=None)
     what = ("none has an LQR" if best is None else
             f"each left the held point by more than {REHEARSAL_LOST_M:g} m" if best.lost else
@@ -142,6 +154,11 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
         f"weightings, {what} within {HOLD_S:g} s (within {REHEARSAL_END_M:g} m needed); until the spin builds, "
         f"the remaining rotors hold the weight level with {100 * room:.0f} % of their range to spare"
     )
+
+
+def _rehearsal_velocities() -> list[np.ndarray]:
+    """The velocities of the rehearsals at speed: :data:`REHEARSAL_SPEED_M_S` along +-x and +-y [m/s, world]."""
+    return [REHEARSAL_SPEED_M_S * np.array([np.cos(a), np.sin(a), 0.0]) for a in np.arange(4) * np.pi / 2]
 
 
 def _schedule(plant: Plant, points, dt: float, kw: dict) -> tuple:
@@ -291,10 +308,16 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
         "relaxed_margin": eq.margin,
         "relaxed_gains": plan.gains,
         "relaxed_rehearsal_m": plan.rehearsal.peak_m,
+        "relaxed_rehearsal_moving_m": _finite_or_none(max((r.peak_m for r in plan.moving), default=np.inf)),
         "relaxed_tilt_deg": eq.tilt_deg,
         "relaxed_hold_m": hold.tolist(),
         "relaxed_landing_m": goal.tolist(),
     }
+
+
+def _finite_or_none(x: float) -> float | None:
+    """``x``, or None when it is not finite (a rehearsal lost, or none flown)."""
+    return float(x) if np.isfinite(x) else None
 
 
 class _Rows:

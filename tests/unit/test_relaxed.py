@@ -138,12 +138,12 @@ def test_the_held_point_is_where_the_vehicle_can_stop() -> None:
 
 
 def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover() -> None:
-    """A loss in hover flown on the model: the x250 keeps the margin's weighting (rehearsed 0.29 m against 0.37 m
-    with the fixed scales), the cf2 without rotor 2 the fixed scales (the margin's weighting loses its rehearsal),
-    and the os4 without one rotor is refused before the attempt with the rehearsal's number (the equilibrium
-    exists: 14 %)."""
+    """Losses in hover and at speed flown on the model: the x250 keeps the margin's weighting (a loss in hover
+    rehearsed 0.28 m against 0.37 m with the fixed scales), the cf2 the fixed scales (the margin's weighting loses
+    the rehearsal without rotor 2 in hover, without rotor 0 at speed), and the os4 without one rotor is refused
+    before the attempt with the rehearsal's number (the equilibrium exists: 14 %)."""
     from quadmj.control.relaxed import rehearse
-    from quadmj.flight.relaxed_landing import REHEARSAL_END_M, WEIGHTS, solve
+    from quadmj.flight.relaxed_landing import REHEARSAL_END_M, WEIGHTS, _rehearsal_velocities, held_point, solve
 
     x250 = Plant.from_path("x250")
     plan = solve(x250, (0,), 0.002)
@@ -152,6 +152,13 @@ def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover()
     assert rehearse(x250, fixed).peak_m > plan.rehearsal.peak_m + 0.05
     cf2 = Plant.from_path("cf2")
     assert solve(cf2, (2,), 0.002).gains == "fixed"
+    # the cf2 without rotor 0 recovers a loss in hover with the margin's weighting, not one at speed: fixed
+    plan0 = solve(cf2, (0,), 0.002)
+    assert plan0.gains == "fixed" and len(plan0.moving) == 4 and max(r.end_m for r in plan0.moving) < REHEARSAL_END_M
+    margin0 = relaxed_lqr(cf2, plan0.eq, 0.002)
+    assert rehearse(cf2, margin0).end_m < REHEARSAL_END_M
+    assert any(rehearse(cf2, margin0, velocity=v, hold_offset=held_point(np.zeros(3), v)).end_m > REHEARSAL_END_M
+               for v in _rehearsal_velocities())  # fmt: skip
     assert rehearse(cf2, relaxed_lqr(cf2, relaxed_hover(cf2, [2]), 0.002)).lost
     os4 = Plant.from_path("os4")
     assert relaxed_hover(os4, [0]).margin == pytest.approx(0.137, abs=0.005)
