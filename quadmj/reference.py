@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from quadmj.config import ReferenceConfig, ReferenceKind, YawPolicy
 from quadmj.errors import ConfigError, InfeasibleReference
@@ -426,6 +425,8 @@ class ReferenceSource:
         c = np.ascontiguousarray(plant.com_offset, dtype=float)
         has_offset = bool(np.any(c != 0.0))
         if has_offset:
+            from scipy.spatial.transform import Rotation  # here: an airframe without a CoM offset does not need it
+
             p = p + Rotation.from_euler("z", self.yaw0).apply(c)
         # The fixed point between attitude and aerodynamic force, compiled (plant.compiled.flatness_rows): the
         # drag-free guess m (acc - g), then per iteration attitude, rates, smoothed angular acceleration, the

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-from scipy.integrate import solve_ivp
 
 from quadmj.dense import chol_solve_rows, cholesky
 from quadmj.errors import ConfigError
@@ -255,6 +254,10 @@ def riccati_ode(
         PB = P @ B
         dP = -(A.T @ P + P @ A - PB @ Rinv @ PB.T + Qc)
         return dP.ravel()
+
+    # Imported here: scipy.integrate brings scipy.optimize and scipy.spatial, 0.2 s of every command's start-up,
+    # for the one lqr.riccati setting that integrates the ODE.
+    from scipy.integrate import solve_ivp
 
     sol = solve_ivp(rhs, (t[-1], t[0]), PT.ravel(), t_eval=t[::-1], rtol=rtol, atol=atol, method="RK45")
     if not sol.success:

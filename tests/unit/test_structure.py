@@ -181,3 +181,17 @@ def hand_built_flights() -> list[str]:
 def test_flights_are_set_up_in_one_place() -> None:
     bad = hand_built_flights()
     assert not bad, "flights built by hand (use quadmj.flight.setup.build / load_plant):\n" + "\n".join(bad)
+
+
+def test_the_cli_parser_imports_none_of_what_only_a_command_s_work_needs() -> None:
+    """``quadmj --help`` (and every command's parse, before its work) loads none of the libraries a command's work
+    imports when it needs them: the plan's solvers, the sweep's Dask, the viewers, pandas, the ODE integrator and
+    the LP solver (scipy.integrate pulls scipy.optimize and scipy.spatial in: 0.2 s of every start, measured)."""
+    import subprocess
+    import sys
+
+    heavy = ["scipy.integrate", "scipy.optimize", "scipy.spatial", "pandas", "rerun", "cvxpy", "clarabel",
+             "matplotlib", "distributed", "viser"]  # fmt: skip
+    code = f"import sys; import quadmj.cli as c; c.build_parser(); print(sorted({heavy!r} & sys.modules.keys()))"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == "[]", out.stdout
