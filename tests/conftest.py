@@ -41,8 +41,16 @@ def pytest_collection_modifyitems(config, items) -> None:
 
     On both cores (``make test``: pytest-xdist's worksteal) the first worker starts with them and the other worker
     takes tests from the end of its queue when its own run out: a campaign started last would end the suite alone
-    on one core (the installed wheel's first flight compiles the loop for 1-2 min). Nothing else changes: a
+    on one core (the installed wheel's first flight compiles the loop for 1-2 min). Among them the modules whose
+    tests share the Dask cluster (tests/reliability/conftest.py) come last and together, so that one cluster
+    serves them all and is closed after them, not kept idling to the end of the session. Nothing else changes: a
     module's tests keep their order and stay together (their module fixtures are set up once).
     """
     heavy = {item.nodeid.split("::")[0] for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.nodeid.split("::")[0] not in heavy)  # stable: the order is kept otherwise
+    cluster = {item.nodeid.split("::")[0] for item in items if "dask_client" in getattr(item, "fixturenames", ())}
+
+    def rank(item) -> tuple[bool, bool]:
+        module = item.nodeid.split("::")[0]
+        return module not in heavy, module in cluster
+
+    items.sort(key=rank)  # stable: the order is kept otherwise

@@ -65,11 +65,14 @@ def check_run(out: Path, sig: int, code: int, err: str) -> str:
     return "done" if meta["status"] == "ok" else "flight"
 
 
-def signal_campaign(root: Path, sig: int, n: int, seed: int = 0, parallel: int = 2) -> dict[str, int]:
-    """``n`` flights signalled at random instants (a fifth in the last 100 ms of a calibration run); outcome counts."""
-    rng = np.random.default_rng(seed)
-    # Calibration: when the run directory is claimed (the flight's set-up starts) and when the process ends.
-    cal_out = root / "calibration"
+@pytest.fixture(scope="module")
+def calibration(tmp_path_factory) -> tuple[float, float]:
+    """An unsignalled flight: when its run directory is claimed (the set-up starts) and when the process ends [s].
+
+    One for the module's campaigns (they fly the same command on the same machine): the window their instants
+    are drawn from, ``(start, life)``.
+    """
+    cal_out = tmp_path_factory.mktemp("signals") / "calibration"
     t0 = time.monotonic()
     cal = subprocess.Popen([*FLY, "--out", str(cal_out)], env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                            text=True)  # fmt: skip
@@ -80,7 +83,17 @@ def signal_campaign(root: Path, sig: int, n: int, seed: int = 0, parallel: int =
         time.sleep(0.01)
     assert cal.returncode == 0, cal.stderr.read()
     life = time.monotonic() - t0
-    start = max(1.0, (claimed or life / 2) - 0.5)  # from just before the claim: the flight's own life
+    return max(1.0, (claimed or life / 2) - 0.5), life  # from just before the claim: the flight's own life
+
+
+def signal_campaign(root: Path, window: tuple[float, float], sig: int, n: int, seed: int = 0,
+                    parallel: int = 2) -> dict[str, int]:  # fmt: skip
+    """``n`` flights signalled at random instants of ``window`` (:func:`calibration`; a fifth in its last 100 ms).
+
+    Returns the outcome counts (:func:`check_run`).
+    """
+    rng = np.random.default_rng(seed)
+    start, life = window
     late = max(1, n // 5)
     at = np.concatenate([rng.uniform(start, life, n - late), life - rng.uniform(0.0, 0.1, late)])
     counts: dict[str, int] = {}
@@ -103,9 +116,9 @@ def signal_campaign(root: Path, sig: int, n: int, seed: int = 0, parallel: int =
 
 
 @pytest.mark.slow
-def test_sigterm_at_50_random_instants_leaves_true_runs(tmp_path) -> None:
+def test_sigterm_at_50_random_instants_leaves_true_runs(tmp_path, calibration) -> None:
     """50 SIGTERMs over a flight's life, 10 of them in its last 100 ms: every run reads back true."""
-    counts = signal_campaign(tmp_path, signal.SIGTERM, 50)
+    counts = signal_campaign(tmp_path, calibration, signal.SIGTERM, 50)
     print(f"SIGTERM at 50 instants: {counts}")  # none: before the claim; set-up; flight: cut short; done: ok
     assert sum(counts.values()) == 50
     assert counts.get("flight", 0) + counts.get("done", 0) > 0, counts
@@ -113,9 +126,9 @@ def test_sigterm_at_50_random_instants_leaves_true_runs(tmp_path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGINT])
-def test_other_signals_end_runs_alike(tmp_path, sig) -> None:
+def test_other_signals_end_runs_alike(tmp_path, calibration, sig) -> None:
     """SIGHUP (a closed terminal: exit 129, terminated) and Ctrl-C (exit 130, interrupted) at 5 instants each."""
-    counts = signal_campaign(tmp_path, sig, 5, seed=int(sig))
+    counts = signal_campaign(tmp_path, calibration, sig, 5, seed=int(sig))
     assert sum(counts.values()) == 5
 
 
