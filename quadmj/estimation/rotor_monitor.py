@@ -234,10 +234,18 @@ class RotorMonitor:
         self.rotor_cols = self._model.rotor_cols
         self.lost: RotorLoss | None = None
         self.last: np.ndarray | None = None  # the last window's effectiveness per rotor
-        # Can the vehicle fly without rotor i: the others hold hover with room to control (hover_margin).
-        self.margins = np.array([hover_margin(plant, int(col)) for col in self.rotor_cols])
-        self._flyable = [bool(m >= FLYABLE_MARGIN) for m in self.margins]
-        self._pair_margins: dict[tuple[int, int], float] = {}  # ... and without a pair (found when needed)
+        # Can the vehicle fly without rotor i, or without a pair: the others hold hover with room to control
+        # (hover_margin). Found when a loss is confirmed (or asked for): a flight that loses no rotor never needs
+        # the linear programs, nor scipy.optimize's import (0.2 s of every flight's start).
+        self._margins: np.ndarray | None = None
+        self._pair_margins: dict[tuple[int, int], float] = {}
+
+    @property
+    def margins(self) -> np.ndarray:
+        """(n_rotors,) :func:`hover_margin` without each rotor (the fraction of range the others keep)."""
+        if self._margins is None:
+            self._margins = np.array([hover_margin(self.plant, int(col)) for col in self.rotor_cols])
+        return self._margins
 
     def check(self, t: np.ndarray, est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray,
               rejected: np.ndarray | None = None) -> RotorLoss | None:  # fmt: skip
@@ -285,8 +293,9 @@ class RotorMonitor:
         self._low[:] = 0 if not hit else np.where(np.arange(len(s)) == best, self._low + 1, 0)
         if self._low[best] < need:
             return None
-        self.lost = RotorLoss((best,), (p.rotors[best].name,), float(t[-1]), (float(s[best]),), self._flyable[best],
-                              float(self.margins[best]))  # fmt: skip
+        margin = float(self.margins[best])
+        self.lost = RotorLoss((best,), (p.rotors[best].name,), float(t[-1]), (float(s[best]),),
+                              bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
         return self.lost
 
     def pair_fit(self) -> tuple[np.ndarray, np.ndarray]:

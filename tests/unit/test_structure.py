@@ -183,15 +183,19 @@ def test_flights_are_set_up_in_one_place() -> None:
     assert not bad, "flights built by hand (use quadmj.flight.setup.build / load_plant):\n" + "\n".join(bad)
 
 
-def test_the_cli_parser_imports_none_of_what_only_a_command_s_work_needs() -> None:
-    """``quadmj --help`` (and every command's parse, before its work) loads none of the libraries a command's work
-    imports when it needs them: the plan's solvers, the sweep's Dask, the viewers, pandas, the ODE integrator and
-    the LP solver (scipy.integrate pulls scipy.optimize and scipy.spatial in: 0.2 s of every start, measured)."""
+def test_the_cli_and_a_flight_import_none_of_what_only_other_work_needs(tmp_path) -> None:
+    """``quadmj --help`` (every command's parse, before its work), then a hover without a recording, load none of the
+    libraries other work imports when it needs them: the plan's solvers, the sweep's Dask, the viewers, pandas, the
+    ODE integrator, and the LP solver of a lost rotor's margins (scipy.integrate and scipy.optimize, with the
+    scipy.spatial they pull in: 0.2 s of every start each, measured)."""
     import subprocess
     import sys
 
     heavy = ["scipy.integrate", "scipy.optimize", "scipy.spatial", "pandas", "rerun", "cvxpy", "clarabel",
              "matplotlib", "distributed", "viser"]  # fmt: skip
-    code = f"import sys; import quadmj.cli as c; c.build_parser(); print(sorted({heavy!r} & sys.modules.keys()))"
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=300)
-    assert out.stdout.strip() == "[]", out.stdout
+    loaded = f"sorted({heavy!r} & sys.modules.keys())"
+    code = (f"import sys; import quadmj, quadmj.cli as c; c.build_parser(); print({loaded})"
+            f"; r = quadmj.fly('hover', duration=0.5, recording=False, out={str(tmp_path / 'r')!r})"
+            f"; print(r.status, {loaded})")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=600)
+    assert out.stdout.split("\n")[:2] == ["[]", "ok []"], out.stdout
