@@ -68,10 +68,26 @@ def _in_foreign_callback(frame) -> bool:
     loop's functions are loaded or compiled), the import system's module-lock weakref callback (``cb`` in
     ``importlib._bootstrap``) and finalizers (``__del__``).
     """
+    frame = _interrupted(frame)
     if frame is None:
         return False
     mod, name = str(frame.f_globals.get("__name__", "")), frame.f_code.co_name
     return mod.startswith("llvmlite") or (mod == "importlib._bootstrap" and name == "cb") or name == "__del__"
+
+
+def _interrupted(frame):
+    """The frame a signal interrupted, seen past this handler's own frames.
+
+    A re-sent signal can land while the handler that re-sends it is still running (starting the timer's thread
+    waits on it: more than :data:`RESEND_S` on a loaded machine); raised there, it would be raised inside the
+    foreign callback the first one landed in. It is judged by the frame the outermost handler interrupted.
+    """
+    f = frame
+    while f is not None:
+        if f.f_code is _handler.__code__:
+            frame = f.f_back
+        f = f.f_back
+    return frame
 
 
 def _handler(signum: int, frame) -> None:

@@ -176,6 +176,44 @@ def test_a_signal_in_a_callback_that_drops_exceptions_is_sent_again_after_it(mod
     assert steps == ["over", "returned"]
 
 
+def test_a_signal_sent_again_that_lands_while_the_handler_still_runs_is_not_raised_in_the_callback(
+    monkeypatch,
+) -> None:
+    """The re-sent signal can arrive while the handler that re-sends it is still starting its timer's thread (that
+    start waits on the new thread: more than the 10 ms on a loaded machine, where this test once failed for it).
+    Judged by the frame it landed in (threading's), it was raised there, inside the callback: the run flew on.
+    Here it lands there every time: a timer whose start sends it once more before returning."""
+    import threading
+
+    timers = []
+
+    class Reentered(threading.Timer):
+        def start(self) -> None:
+            timers.append(self)
+            super().start()
+            if len(timers) == 1:
+                os.kill(os.getpid(), signal.SIGTERM)  # the handler runs here, inside this start
+                time.sleep(0.001)
+
+    monkeypatch.setattr(threading, "Timer", Reentered)
+    steps = []
+    fake_callback = {"__name__": "importlib._bootstrap", "os": os, "time": time, "signal": signal, "steps": steps}
+    exec("def cb():\n    os.kill(os.getpid(), signal.SIGTERM)\n    time.sleep(0.005)\n    steps.append('over')",
+         fake_callback)  # fmt: skip
+    with signals.handled():
+        with pytest.raises(Terminated):
+            fake_callback["cb"]()
+            steps.append("returned")
+            time.sleep(5)
+        for t in timers:  # every signal sent again is delivered while the handler is installed (one raises)
+            t.join()
+        time.sleep(0.05)
+    # the first landing's re-send and the second's, judged in the callback too (and more: a re-sent signal that
+    # lands while the callback still runs, on a loaded machine, is sent again once more)
+    assert len(timers) >= 2
+    assert steps == ["over", "returned"]
+
+
 def test_one_signal_ends_a_run_a_second_does_not_tear_its_write_up() -> None:
     """After the first signal's exception, a second signal is noted, not raised (the write-up runs to its end)."""
     steps = []
