@@ -339,6 +339,8 @@ class ReferenceSource:
         # and rates) reaches only through the rates (1 per pass), and the angular acceleration enters once, in the
         # last pass's torque. Then the lag inversion (1), plus a margin. (Measured on os4 with three passes from
         # the drag-free force: windows are exact from a left halo of 20; this is 28.)
+        # a constant grid's fixed point is solved on this many rows (its two boxes of win samples and a margin)
+        self._short = 4 * self.win + 8
         smooth = 2 + 2 * (self.win // 2)
         if np.any(plant.com_offset != 0.0):
             self.halo = 1 + self.iterations * smooth + 8
@@ -399,6 +401,28 @@ class ReferenceSource:
         """JSON-ready description for meta.json (the residual is a property of computed windows, not here)."""
         return {"kind": self.flat.kind, **self.flat.params, "n": self.n, "dt": self.dt}
 
+    def _flatness(self, p, v, acc, yaw, c, has_offset) -> tuple[np.ndarray, ...]:
+        """The flatness fixed point on one grid (:func:`~quadmj.plant.compiled.flatness_rows`), its rows' arrays.
+
+        Returns ``(p_o, quat, v_o, w, a_o, alpha, Rm, F, tau_o, qfrc)``.
+        """
+        plant, m, d = self.plant, self._inv_model, self._inv_data
+        nr, nv = len(p), m.nv
+        p_o, v_o, a_o, w, alpha, F, tau_o = (np.empty((nr, 3)) for _ in range(7))
+        quat, Rm, qfrc = np.empty((nr, 4)), np.empty((nr, 3, 3)), np.empty((nr, nv))
+        with timers_off():  # MuJoCo's profiling clock reads: a fifth of each inverse-dynamics call, never read
+            ok = flatness_rows(
+                m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, d.qfrc_passive, m.dof_armature,
+                self._inv_stages, plant.qpos_adr, plant.dof_adr, np.ascontiguousarray(p), np.ascontiguousarray(v),
+                np.ascontiguousarray(acc), np.ascontiguousarray(yaw, dtype=float), c, has_offset,
+                np.ascontiguousarray(plant.drag_matrix), float(plant.mass),
+                np.ascontiguousarray(plant.gravity, dtype=float), self.iterations, self.win, self.dt, p_o, quat, v_o,
+                w, a_o, alpha, Rm, F, tau_o, qfrc,
+            )  # fmt: skip
+        if not ok:
+            raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
+        return p_o, quat, v_o, w, a_o, alpha, Rm, F, tau_o, qfrc
+
     def window(self, k0: int, k1: int) -> Reference:
         """The reference rows of control steps ``k0 .. k1-1`` (``0 <= k0 < k1 <= n``).
 
@@ -421,9 +445,6 @@ class ReferenceSource:
         yaw = self._yaw(tt, v)
 
         m = self._inv_model
-        mass, g = plant.mass, plant.gravity
-        d = self._inv_data
-        nv = m.nv
         qa, da = plant.qpos_adr, plant.dof_adr
         # The flat output of a rigid body is its centre of mass. The requested path is the body origin's in level
         # flight at the initial heading, so the CoM path is that path shifted by the CoM offset rotated by that
@@ -439,18 +460,15 @@ class ReferenceSource:
         # acceleration, the origin's motion, rotor drag and MuJoCo's inverse dynamics (its passive fluid forces
         # included).
         nr = len(tt)
-        p_o, v_o, a_o, w, alpha, F, tau_o = (np.empty((nr, 3)) for _ in range(7))
-        quat, Rm, qfrc = np.empty((nr, 4)), np.empty((nr, 3, 3)), np.empty((nr, nv))
-        with timers_off():  # MuJoCo's profiling clock reads: a fifth of each inverse-dynamics call, never read
-            ok = flatness_rows(
-                m._address, d._address, d.qpos, d.qvel, d.qacc, d.qfrc_inverse, d.qfrc_passive, m.dof_armature,
-                self._inv_stages, qa, da, np.ascontiguousarray(p), np.ascontiguousarray(v), np.ascontiguousarray(acc),
-                np.ascontiguousarray(yaw, dtype=float), c, has_offset, np.ascontiguousarray(plant.drag_matrix),
-                float(mass), np.ascontiguousarray(g, dtype=float), self.iterations, self.win, dt, p_o, quat, v_o, w,
-                a_o, alpha, Rm, F, tau_o, qfrc,
-            )  # fmt: skip
-        if not ok:
-            raise InfeasibleReference("the reference thrust is horizontal along the heading: attitude undefined")
+        # A grid whose flat outputs all repeat its first (a hover, a plan's final hold) has one row repeated: the
+        # fixed point is solved on a short grid, and its rows are used when they all agree, entry for entry.
+        constant = nr > self._short and all(np.all(x == x[:1]) for x in (p, v, acc, yaw))
+        h = self._short
+        out = self._flatness(p[:h], v[:h], acc[:h], yaw[:h], c, has_offset) if constant else None
+        if out is not None and all(np.all(x == x[:1]) for x in out):
+            p_o, quat, v_o, w, a_o, alpha, Rm, F, tau_o, qfrc = (np.repeat(x[:1], nr, axis=0) for x in out)
+        else:
+            p_o, quat, v_o, w, a_o, alpha, Rm, F, tau_o, qfrc = self._flatness(p, v, acc, yaw, c, has_offset)
         rows = slice(k0 - a, k1 - a)  # grid indices of steps k0 .. k1-1
         self._solids.refuse_inside(tt[rows], p_o[rows])  # by geometry: the ground whatever the contact flags
         self._refuse_contacts(tt, p_o, quat, v_o, w, a_o, alpha)
@@ -474,7 +492,7 @@ class ReferenceSource:
         state[:, qa + 3 : qa + 7] = quat[rows]
         state[:, m.nq + da : m.nq + da + 3] = v_o[rows]
         state[:, m.nq + da + 3 : m.nq + da + 6] = w[rows]
-        state[:, m.nq + nv :] = T[:, plant.act_ids]
+        state[:, m.nq + m.nv :] = T[:, plant.act_ids]
         tilt = np.arccos(np.clip(Rm[rows, 2, 2], -1.0, 1.0))
         t = tt[rows]
 

@@ -46,6 +46,12 @@ __all__ = ["Segment", "GainWindow", "SegmentFeed", "segment_bounds", "join_refer
            "write_rows", "remap_controls", "remap_rows", "without_actuator"]  # fmt: skip
 
 
+# A window whose last rows repeat its last pair exactly (a hover, a plan's final hold) takes their gains at the
+# DARE's fixed point when the recursion's first step from the DARE solution moves it by at most this, relative
+# (riccati_augmented's fixed_rtol): the DARE is solved to 1e-13 relative (DARE_RTOL)
+FIXED_RTOL = 1e-10
+
+
 @dataclass(frozen=True)
 class Segment:
     """The reference rows and gains of control steps ``k0 .. k1-1``.
@@ -313,7 +319,8 @@ class GainWindow:
         if self.cfg.riccati == Riccati.DISCRETE:
             # The augmented recursion without forming the augmented pairs (compiled, releases the GIL).
             L = np.empty((m, B.shape[2], Q.shape[0]))
-            if riccati_augmented(A, B, self.dt, 3 if self.cfg.integral else 0, Q, R, QT, L) < 0:
+            fixed = FIXED_RTOL if self.cfg.terminal == "dare" else 0.0  # QT is the last pair's own DARE solution
+            if riccati_augmented(A, B, self.dt, 3 if self.cfg.integral else 0, Q, R, QT, L, fixed) < 0:
                 raise ConfigError("the Riccati recursion met an input weight that is not positive definite")
             return L
         Az, Bz = self._augment(A, B)

@@ -127,6 +127,7 @@ def riccati_backward(
 @njit(nogil=True)  # releases the GIL: the gain window's recursion, on its worker thread
 def riccati_augmented(
     A: np.ndarray, B: np.ndarray, dt: float, ni: int, Q: np.ndarray, R: np.ndarray, QT: np.ndarray, L: np.ndarray,
+    fixed_rtol: float = 0.0,
 ) -> int:  # fmt: skip
     """Seed eqs. 13-15 on the pairs augmented with ``ni`` integral states, without forming them; 0 or -1.
 
@@ -140,6 +141,13 @@ def riccati_augmented(
     entries on os4), which leaves every sum as it was. ``S`` is factored by Cholesky. No allocation per step. Equal to
     the recursion on the formed pairs (:func:`riccati_backward`) to rounding.
 
+    With ``fixed_rtol > 0`` the caller states that ``QT`` is the DARE solution of the last pair (the window's
+    terminal cost): the rows at the end that repeat the last pair exactly (a hover, a plan's final hold) are then at
+    the recursion's fixed point, so their gains are the first step's and ``K`` stays where that step left it,
+    provided that step moved ``K`` by at most ``fixed_rtol`` of its largest entry (the DARE's residual; otherwise
+    every row is recursed). The rows skipped would have moved ``K`` towards the fixed point by no more than that
+    step did (the recursion contracts there), so their gains differ from the recursed ones by the DARE's residual.
+
     Parameters
     ----------
     A, B : numpy.ndarray
@@ -152,6 +160,9 @@ def riccati_augmented(
         Stage and terminal weights of the augmented state (nz = nx + ni).
     L : numpy.ndarray
         (N, m, nz) output gains, ``du_k = L_k z_k``.
+    fixed_rtol : float
+        Largest first-step change of ``K`` (relative to its largest entry) for which the repeated last rows are
+        taken at the fixed point; 0: recurse every row.
 
     Returns
     -------
@@ -172,14 +183,28 @@ def riccati_augmented(
     G = np.empty((m, nz))
     rows = np.empty((m, nx), dtype=np.int64)  # rows[j, :cnt[j]]: the p with B_k[p, j] != 0 at some step, ascending
     cnt = np.zeros(m, dtype=np.int64)
+    nonzero = np.zeros((nx, m), dtype=np.bool_)
+    for k in range(N):  # in memory order
+        for p in range(nx):
+            for j in range(m):
+                if B[k, p, j] != 0.0:
+                    nonzero[p, j] = True
     for j in range(m):
         for p in range(nx):
-            for k in range(N):
-                if B[k, p, j] != 0.0:
-                    rows[j, cnt[j]] = p
-                    cnt[j] += 1
-                    break
+            if nonzero[p, j]:
+                rows[j, cnt[j]] = p
+                cnt[j] += 1
+    tail = 0  # rows at the end that repeat the last pair exactly (used when QT is its fixed point)
+    if fixed_rtol > 0.0:
+        tail = 1
+        while tail < N and _same_pair(A, B, N - 1 - tail, N - 1):
+            tail += 1
     for k in range(N - 1, -1, -1):
+        if tail > 1 and k < N - 1 and k >= N - tail:
+            for i in range(m):
+                for j in range(nz):
+                    L[k, i, j] = L[N - 1, i, j]
+            continue
         Ak = A[k]
         Bk = B[k]
         # M = K Az: the tangent columns K[:, :nx] A_k plus the integral's dt K[:, nx+q]; the integral's are K's own
@@ -237,7 +262,30 @@ def riccati_augmented(
         for i in range(nz):
             for j in range(nx):
                 Kx[i, j] = K[i, j]
+        if tail > 1 and k == N - 1:  # the first step from the DARE solution: is it the fixed point?
+            big = 0.0
+            moved = 0.0
+            for i in range(nz):
+                for j in range(nz):
+                    big = max(big, abs(QT[i, j]))
+                    moved = max(moved, abs(K[i, j] - QT[i, j]))
+            if not moved <= fixed_rtol * big:
+                tail = 0
     return 0
+
+
+@njit(nogil=True)
+def _same_pair(A: np.ndarray, B: np.ndarray, k: int, j: int) -> bool:
+    """True when rows ``k`` and ``j`` of the pairs (C-contiguous) are equal entry for entry."""
+    Af = A.reshape(A.shape[0], -1)
+    Bf = B.reshape(B.shape[0], -1)
+    for q in range(Af.shape[1]):
+        if Af[k, q] != Af[j, q]:
+            return False
+    for q in range(Bf.shape[1]):
+        if Bf[k, q] != Bf[j, q]:
+            return False
+    return True
 
 
 def riccati_ode(

@@ -326,13 +326,19 @@ def interpolate_knots(knots: np.ndarray, KA: np.ndarray, KB: np.ndarray, A: np.n
     ``knots`` are sorted, the first 0, the last ``len(A) - 1``; each row between gets the cubic through its four
     nearest knots (Lagrange; the three or two there are on a short grid).
 
-    A knot's row is its linearization exactly. The cubic's error is of the fourth order in the knots' spacing
-    where ``(A, B)`` is smooth along the reference (the gain window states the gains' measured difference).
+    A knot's row is its linearization exactly, and so is a row whose nearest knots hold one and the same
+    linearization (a hover's re-used one): the cubic through equal values is that value, copied rather than summed
+    (the rows then repeat exactly, which the recursion's fixed point needs, :func:`~quadmj.control.riccati.
+    riccati_augmented`). The cubic's error is of the fourth order in the knots' spacing where ``(A, B)`` is smooth
+    along the reference (the gain window states the gains' measured difference).
     """
     nk = len(knots)
     npts = min(4, nk)
     j = 0
     w = np.zeros(4)
+    same = np.zeros(nk, dtype=np.bool_)  # same[i]: knot i's linearization equals knot i-1's, entry for entry
+    for i in range(1, nk):
+        same[i] = np.array_equal(KA[i], KA[i - 1]) and np.array_equal(KB[i], KB[i - 1])
     # Flat rows: each output entry is the same sum, 0 + w0 K0 + w1 K1 + ..., in the order of the knots, over whole
     # rows at once (the loop over the entries runs innermost and vectorizes).
     KAf, KBf = KA.reshape(nk, -1), KB.reshape(nk, -1)
@@ -346,6 +352,13 @@ def interpolate_knots(knots: np.ndarray, KA: np.ndarray, KB: np.ndarray, A: np.n
             B[k] = KB[i]
             continue
         j0 = min(max(j - (npts // 2 - 1), 0), nk - npts)
+        flat = True
+        for a in range(1, npts):
+            flat = flat and same[j0 + a]
+        if flat:
+            A[k] = KA[j0]
+            B[k] = KB[j0]
+            continue
         for a in range(npts):
             wa = 1.0
             for b in range(npts):

@@ -287,6 +287,71 @@ def test_the_augmented_recursion_is_the_recursion_on_the_formed_pairs(ni: int) -
     assert riccati_augmented(A, B, dt, ni, Q, -R, QT, L) == -1
 
 
+def test_a_repeated_tail_is_taken_at_the_fixed_point_of_its_dare(os4: Plant) -> None:
+    """Rows at a window's end that repeat its last pair (a hold) get the gains of the DARE there, as the recursion
+    through them would to the DARE's residual; where QT is not that pair's fixed point every row is recursed."""
+    from quadmj.control.riccati import dare_gain
+    from quadmj.control.weights import bryson_weights
+
+    lin = GainWindow(os4, _source(os4, 1.0), LQRConfig(), 1, 10)._lin
+    s0, u0 = os4.hover_state([0.0, 0.0, 1.0]), os4.hover_ctrl
+    rng = np.random.default_rng(5)
+    head = 40
+    st = np.tile(s0, (head, 1))
+    st[:, 7:10] += 0.3 * rng.standard_normal((head, 3))  # a varying head: other velocities
+    A1, B1 = lin.along(np.vstack([st, s0]), np.vstack([np.tile(u0, (head, 1)), u0]), 1)
+    N = head + 300
+    A = np.ascontiguousarray(np.concatenate([A1[:head], np.repeat(A1[head:], N - head, axis=0)]))
+    B = np.ascontiguousarray(np.concatenate([B1[:head], np.repeat(B1[head:], N - head, axis=0)]))
+    Q, R = bryson_weights(os4, LQRConfig(), DT)
+    Ae, Be = augment_integral(A[-1], B[-1], DT)
+    QT = dare_gain(Ae, Be, Q, R)[1]
+    every, fixed = np.empty((N, os4.nu, os4.nx + 3)), np.empty((N, os4.nu, os4.nx + 3))
+    assert riccati_augmented(A, B, DT, 3, Q, R, QT, every) == 0
+    assert riccati_augmented(A, B, DT, 3, Q, R, QT, fixed, 1e-10) == 0
+    np.testing.assert_allclose(fixed, every, rtol=1e-9, atol=1e-9 * np.abs(every).max())
+    np.testing.assert_array_equal(fixed[head:], np.broadcast_to(fixed[-1], fixed[head:].shape))
+    assert not np.array_equal(fixed[:head], np.broadcast_to(fixed[-1], fixed[:head].shape))
+    # Q as the terminal cost is no fixed point: the first step moves it, and the rows are recursed as without
+    assert riccati_augmented(A, B, DT, 3, Q, R, Q, every) == 0
+    assert riccati_augmented(A, B, DT, 3, Q, R, Q, fixed, 1e-10) == 0
+    np.testing.assert_array_equal(fixed, every)
+    assert np.abs(every[-1] - every[head]).max() > 1e-3 * np.abs(every).max()  # the recursion moved the gains
+
+
+def test_a_hold_is_solved_on_a_short_grid_with_the_whole_grids_rows(os4: Plant) -> None:
+    """A window whose flat outputs repeat (a hover, a plan's final hold) solves the fixed point on a short grid and
+    gives the rows the whole grid gives, bit for bit; a window that moves is solved on its whole grid."""
+
+    def fn(t):
+        T, d = 2.0, 0.2  # a smooth step of 0.2 m along x over 2 s (a quintic, at rest at both ends), then a hold
+        s = np.clip(t / T, 0.0, 1.0)
+        inside = (t > 0) & (t < T)
+        h = d * s**3 * (10 - 15 * s + 6 * s**2)
+        dh = np.where(inside, d * 30 * s**2 * (1 - s) ** 2 / T, 0.0)
+        ddh = np.where(inside, d * 60 * s * (1 - s) * (1 - 2 * s) / T**2, 0.0)
+        z = np.zeros(len(t))
+        return np.c_[h, z, 1 + z], np.c_[dh, z, z], np.c_[ddh, z, z]
+
+    src = ReferenceSource(os4, FlatOutputs(fn=fn, kind="test"), 4.0, DT)
+    grids = []
+    solve = src._flatness
+
+    def spy(p, *args):
+        grids.append(len(p))
+        return solve(p, *args)
+
+    src._flatness = spy
+    moving, hold = src.window(0, 600), src.window(1200, 2000)
+    assert grids[0] > src._short and grids[1] == src._short  # the hold on the short grid only
+    src._short = 10**9  # no grid is short enough: every window on its whole grid
+    for got, (a, b) in ((moving, (0, 600)), (hold, (1200, 2000))):
+        want = src.window(a, b)
+        for f in ("t", "state", "u", "acc"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
+    assert np.all(hold.state == hold.state[0])
+
+
 def test_knot_interpolation_is_exact_at_knots_and_for_cubics() -> None:
     """The cubic through four knots: a knot's row is its linearization, and entries cubic in the row number are
     reproduced everywhere (uneven knots, the short last interval included)."""
@@ -301,6 +366,13 @@ def test_knot_interpolation_is_exact_at_knots_and_for_cubics() -> None:
     np.testing.assert_array_equal(A[knots], full_A[knots])
     np.testing.assert_allclose(A, full_A, rtol=1e-12)
     np.testing.assert_allclose(B, full_B, rtol=1e-12)
+    # knots that hold one linearization (a hover's re-used one) give it to every row between, exactly
+    KA, KB = full_A[knots].copy(), full_B[knots].copy()
+    KA[2:], KB[2:] = KA[2], KB[2]
+    interpolate_knots(knots, KA, KB, A, B)
+    i = np.searchsorted(np.arange(n), knots[2 + 1])  # the rows whose four nearest knots all hold it
+    np.testing.assert_array_equal(A[i:], np.broadcast_to(KA[2], A[i:].shape))
+    np.testing.assert_array_equal(B[i:], np.broadcast_to(KB[2], B[i:].shape))
 
 
 @pytest.mark.parametrize("scenario, bound", [("helix-a", 5e-6), ("helix-b", 2e-5)])
