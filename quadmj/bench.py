@@ -27,8 +27,11 @@ the same run are not. Keys (``--json``):
 - ``loop_us_latency0`` / ``loop_us_latency20``: the same loop with current motion-capture samples and with 20 ms
   late ones (10 control steps re-propagated per sample; ``loop_us`` is at the default ``sensors.mocap_latency``);
 - ``window_us``: the receding-horizon gain window's work per control step (reference rows, MuJoCo
-  linearization, the recursion over segment + window, spectral radii), on its worker thread;
+  linearization, the recursion over segment + window, spectral radii), on its worker thread, in wall time
+  (``window_cpu_us``: the worker thread's CPU time over the same work, without the waits for the GIL or a core);
   ``window_wait_s`` the time the loop waited for it; ``rtf`` is the whole flight's, waits included;
+- ``setup_s_cold``: the set-up of the process's first flight (a 1 s one, flown before the timed flights so that
+  loading the compiled code is in none of the keys above);
 - ``rtf_full`` / ``setup_s_full``: the same flight with the whole schedule computed before take-off
   (``lqr.horizon = "full"``): its loop alone, and the set-up it needed first (``setup_s`` is the window's);
 - ``sweep_*``: campaign throughput on a local Dask cluster of 1 and 2 workers (:func:`bench_sweep`);
@@ -144,6 +147,10 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
     """The control-loop keys, helix A at 500 Hz (first ``duration`` seconds)."""
     cfg = load_scenario("helix-a", overrides=[f"run.duration={duration}", f"run.seed={seed}"])
     plant = load_plant(cfg)
+    # A 1 s flight first: the process loads its compiled code (numba's cache) once, ~0.1 s that would otherwise
+    # land in the first flight's set-up and first segment (10 us a step of a 20 s flight's window); reported apart.
+    cold = build(load_scenario("helix-a", overrides=["run.duration=1", f"run.seed={seed}"]), plant=plant)
+    fly(cold)
     setup = build(cfg, plant=plant)
     state0, u0 = setup.first.ref.state[0], setup.first.ref.u[0]
     # Machine speed drifts on shared hosts: the bare-MuJoCo reference is taken right before and right after
@@ -192,7 +199,9 @@ def bench_loop(duration: float = 20.0, seed: int = 0) -> dict:
         "loop_us_latency0": lat[0],
         "loop_us_latency20": lat[20],
         "setup_s": setup.setup_time_s,
+        "setup_s_cold": cold.setup_time_s,
         "window_us": res.metrics["window_us_per_step"],
+        "window_cpu_us": res.metrics["window_cpu_us_per_step"],
         "window_wait_s": res.metrics["window_wait_s"],
         "rtf_full": res_f.metrics["rtf"],
         "setup_s_full": setup_f.setup_time_s,

@@ -71,6 +71,9 @@ class Segment:
         (:class:`GainWindow`; ``lqr.rho_every``, default 250).
     compute_s : float
         Wall time spent on this segment: reference, linearization and recursion [s].
+    compute_cpu_s : float
+        The CPU time of the thread that computed it, over the same work [s] (wall time less the waits for the GIL
+        and for a core on a busy host).
     """
 
     k0: int
@@ -80,16 +83,24 @@ class Segment:
     window_end: int
     spectral_radius: np.ndarray
     compute_s: float
+    compute_cpu_s: float = 0.0
 
 
-def segment_bounds(n: int, size: int, first: int | None = None) -> list[tuple[int, int]]:
-    """Split ``n`` steps into segments of ``size`` (the first of ``first`` steps when given)."""
+def segment_bounds(n: int, size: int, first: int | None = None, grow: float | None = None,
+                   unit: int = 1) -> list[tuple[int, int]]:  # fmt: skip
+    """Split ``n`` steps into segments of ``size`` (the first of ``first`` steps when given).
+
+    With ``grow``, the segments after the first grow from it by that factor each until they reach ``size`` (each a
+    multiple of ``unit`` steps, ``size`` and ``first`` being ones): the worker computing segment ``i + 1`` while
+    the loop flies segment ``i`` then keeps ahead from the start, the loop flying a step in about ``grow`` times the
+    window's work for one.
+    """
     out, k = [], 0
     step = first or size
     while k < n:
         out.append((k, min(n, k + step)))
         k = out[-1][1]
-        step = size
+        step = size if grow is None else min(size, max(unit, unit * int(step * grow // unit)))
     return out
 
 
@@ -257,14 +268,14 @@ class GainWindow:
 
     def segment(self, k0: int, k1: int) -> Segment:
         """Reference rows and gains of steps ``k0 .. k1-1`` (``k1 - k0 >= 1``)."""
-        tic = time.perf_counter()
+        tic, cpu = time.perf_counter(), time.thread_time()
         n = self.n
         if not 0 <= k0 < k1 <= n:
             raise ValueError(f"segment {k0}..{k1} outside 0..{n}")
         with self._lock:
             hit = self._memo.get((k0, k1))
             if hit is not None:
-                return dataclasses.replace(hit, compute_s=0.0)
+                return dataclasses.replace(hit, compute_s=0.0, compute_cpu_s=0.0)
             if self.full:
                 if self._L_full is None:
                     self._extend(0, n)
@@ -283,7 +294,8 @@ class GainWindow:
             idx = np.arange(0, k1 - k0, self.rho_every)
             Az, Bz = self._augment(A[idx], B[idx])
             rho = np.abs(np.linalg.eigvals(Az + Bz @ L[idx])).max(axis=1)
-            seg = Segment(k0, k1, ref, np.ascontiguousarray(L), end, rho, time.perf_counter() - tic)
+            seg = Segment(k0, k1, ref, np.ascontiguousarray(L), end, rho, time.perf_counter() - tic,
+                          time.thread_time() - cpu)  # fmt: skip
             size = float(seg.L.nbytes + ref.state.nbytes + ref.u.nbytes + ref.acc.nbytes + 3 * ref.t.nbytes)
             if self._memo_size + size <= self.memo_bytes:
                 self._memo[(k0, k1)] = seg
@@ -404,6 +416,7 @@ class SegmentFeed:
         self.threaded = threaded
         self.wait_s = 0.0  # time the loop waited for a segment [s]
         self.compute_s = 0.0  # worker time spent computing segments [s]
+        self.compute_cpu_s = 0.0  # the worker thread's CPU time over the same [s]
         self._first = first
         self._next = 0
         self._q: queue.Queue = queue.Queue(maxsize=max(1, ahead))
@@ -449,6 +462,7 @@ class SegmentFeed:
                 raise item
             seg = item
         self.compute_s += seg.compute_s
+        self.compute_cpu_s += seg.compute_cpu_s
         return seg
 
     def replace(self, k_from: int, source: ReferenceSource) -> None:
@@ -486,7 +500,8 @@ def owned(seg: Segment) -> Segment:
     r = seg.ref
     ref = Reference(t=r.t.copy(), dt=r.dt, state=r.state.copy(), u=r.u.copy(), acc=r.acc.copy(), tilt=r.tilt.copy(),
                     kind=r.kind, params=r.params, residual=r.residual)  # fmt: skip
-    return Segment(seg.k0, seg.k1, ref, seg.L.copy(), seg.window_end, seg.spectral_radius, seg.compute_s)
+    return Segment(seg.k0, seg.k1, ref, seg.L.copy(), seg.window_end, seg.spectral_radius, seg.compute_s,
+                   seg.compute_cpu_s)  # fmt: skip
 
 
 def blank_segment(plant: Plant, source: ReferenceSource, integral: bool, k0: int, k1: int) -> Segment:

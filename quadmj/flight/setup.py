@@ -58,6 +58,7 @@ __all__ = [
     "toml_str",
     "SEGMENT_S",
     "FIRST_SEGMENT_S",
+    "SEGMENT_GROWTH",
 ]
 
 Progress = Callable[[str, int, int], None]
@@ -69,6 +70,9 @@ PLAN_FIXED_ENTRIES = ("run.duration", "run.settle_time", "reference.kind")
 HOLD_AFTER_S = 1.5  # hover at the goal after t_f by default [s], so the metrics see the arrival settle
 SEGMENT_S = 5.0  # seconds of flight per segment: reference rows, gains, noise and log rows in memory at a time
 FIRST_SEGMENT_S = 0.5  # the first segment's [s]: computed before take-off
+# each later segment up to SEGMENT_S is at most this many times the one before: a step of the loop costs about
+# three of the window's (measured on helix A), so the window's worker stays ahead of the loop from the first segment
+SEGMENT_GROWTH = 3.0
 
 
 @dataclass(frozen=True)
@@ -381,7 +385,7 @@ class FlightSetup:
         segs = [self.window.segment(a, b) for a, b in self.bounds]
         return Segment(0, self.window.n, join_references([g.ref for g in segs]), _cat([g.L for g in segs]),
                        segs[-1].window_end, _cat([g.spectral_radius for g in segs]),
-                       sum(g.compute_s for g in segs))  # fmt: skip
+                       sum(g.compute_s for g in segs), sum(g.compute_cpu_s for g in segs))  # fmt: skip
 
 
 def _cat(arrays: Sequence[np.ndarray]) -> np.ndarray:
@@ -414,7 +418,7 @@ def prepare(
                         progress=cb)  # fmt: skip
     # A short first segment: the work before take-off is small, and the worker is ahead from the start.
     seg, seg0 = (max(1, int(round(s / dt))) for s in (SEGMENT_S, FIRST_SEGMENT_S))
-    guide = None
+    guide, unit = None, 1
     if cfg.guidance.replan_hz > 0:
         from quadmj.guidance.inflight import InFlightGuidance
 
@@ -422,8 +426,8 @@ def prepare(
         # segments start at take-over steps (offset + j period), so a take-over never straddles two
         o, P = guide.period + guide.latency, guide.period
         seg0 = o + P * max(0, -(-(seg0 - o) // P))
-        seg = P * max(1, round(seg / P))
-    bounds = segment_bounds(source.n, seg, first=seg0)
+        seg, unit = P * max(1, round(seg / P)), P
+    bounds = segment_bounds(source.n, seg, first=seg0, grow=SEGMENT_GROWTH, unit=unit)
     first = window.segment(*bounds[0])
     return FlightSetup(plant, cfg, source, window, bounds, first, nsub, plan, time.perf_counter() - t0, guide)
 

@@ -602,6 +602,7 @@ class Flight:
         metrics["first_step_s"] = self.first_step_s
         steps = max(self.n_rows, 1)
         metrics["window_us_per_step"] = sum(f.compute_s for f in self.feeds) / steps * 1e6
+        metrics["window_cpu_us_per_step"] = sum(f.compute_cpu_s for f in self.feeds) / steps * 1e6
         metrics["window_wait_s"] = sum(f.wait_s for f in self.feeds)
         guide = self.replan.guide if self.replan is not None else None
         if self.pos_goal is not None:

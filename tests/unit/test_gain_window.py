@@ -431,3 +431,17 @@ def test_the_row_buffer_gives_each_segment_as_a_fresh_window_does(os4: Plant) ->
         fresh.segment(260, 400)
         fresh.replace(300, hover)
         np.testing.assert_array_equal(win.segment(k0, k1).L, fresh.segment(k0, k1).L)
+
+
+def test_segments_grow_from_the_first_by_the_factor_in_whole_units() -> None:
+    """Growing segments: each at most ``grow`` times the one before, whole multiples of ``unit``, up to ``size``,
+    covering every step once; without ``grow`` every segment after the first is ``size``."""
+    assert segment_bounds(10000, 2500, 250, 3.0) == [(0, 250), (250, 1000), (1000, 3250), (3250, 5750),
+                                                      (5750, 8250), (8250, 10000)]  # fmt: skip
+    assert segment_bounds(10000, 2500, 250) == [(0, 250), (250, 2750), (2750, 5250), (5250, 7750), (7750, 10000)]
+    for n, size, first, grow, unit in ((7000, 2500, 275, 3.0, 25), (333, 100, 7, 1.5, 1), (5, 2500, 250, 3.0, 1)):
+        b = segment_bounds(n, size, first, grow, unit)
+        assert b[0][0] == 0 and b[-1][1] == n and all(x[1] == y[0] for x, y in zip(b[:-1], b[1:], strict=True))
+        sizes = [y - x for x, y in b]
+        assert all(s <= size for s in sizes[1:]) and all(s % unit == 0 for s in sizes[1:-1])
+        assert all(s1 <= grow * s0 for s0, s1 in zip(sizes[:-1], sizes[1:], strict=True))

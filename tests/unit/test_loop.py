@@ -159,7 +159,8 @@ def test_compiled_loop_reproduces_the_python_loop(case: str, monkeypatch) -> Non
     assert res.status == "ok"
     n0 = int(round(flight_setup.FIRST_SEGMENT_S / cfg.run.control_dt))
     seg = round(flight_setup.SEGMENT_S / cfg.run.control_dt)
-    assert len(setup.bounds) == 1 + int(np.ceil((setup.n - n0) / seg - 1e-9))
+    sizes = np.diff([0, *(b for _, b in setup.bounds)])
+    assert sizes[0] == min(n0, setup.n) and np.all(sizes[1:-1] <= seg) and len(setup.bounds) > 1  # segment by segment
     log = res.log
     for key in ("state", "est", "ctrl"):
         np.testing.assert_allclose(log[key], ref_log[key], rtol=0, atol=1e-12, err_msg=key)
