@@ -217,7 +217,7 @@ def campaign_table(result: SweepResult) -> list[dict]:
 
 
 def _relaxed(group: list[FlightSummary]) -> dict:
-    """Rotor losses flown down in a relaxed hover (issue 27): landed, crashed, and their metrics; {} with neither.
+    """Rotor losses flown down in a relaxed hover: landed, crashed, and their metrics; {} with neither.
 
     ``landed`` counts ``rotor_lost_landed`` (touchdown at most the landing bound), ``crashed`` the
     ``rotor_lost_crashed`` flights (on the ground faster than that: no landing). The deviation, settle and spin

@@ -1,8 +1,8 @@
 """The rest of a flight after a rotor loss the others cannot make up for: relaxed hover, hold, descent, landing.
 
 When the rotor monitor (:mod:`quadmj.estimation.rotor_monitor`) finds a rotor lost (or a set, e.g. an opposite
-pair of a quadrotor) and the others cannot hold hover with the heading held, the flight gives the heading up
-(issue 27): from its present state (hover or mid-manoeuvre) the vehicle is held by the spin-frame LQR about the
+pair of a quadrotor) and the others cannot hold hover with the heading held, the flight gives the heading up:
+from its present state (hover or mid-manoeuvre) the vehicle is held by the spin-frame LQR about the
 relaxed hover (:mod:`quadmj.control.relaxed`) at the *held point* for :data:`HOLD_S`; then the held point
 descends at :data:`DESCENT_M_S` to the landing point (the point below, on the ground plane ``z = 0``, unless
 given), and the flight ends at touchdown (the body origin at the landing point's height) with status

@@ -266,7 +266,7 @@ class _RotorWatch:
 
         f = self.flight
         self.loss = loss
-        if not loss.flyable:  # no hover with the heading held: give the heading up (issue 27), or end
+        if not loss.flyable:  # no hover with the heading held: give the heading up (the relaxed hover), or end
             raise _GiveUpYaw(loss) if f.cfg.ekf.relaxed_hover else RotorLost(loss.message())
         plant, ctrl = f.plant, f.parts.ctrl
         drop = drop_map(plant, loss.lost)
