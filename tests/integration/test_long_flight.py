@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from quadmj.config import load_scenario
-from quadmj.flight.setup import prepare
+from quadmj.control.gain_window import segment_bounds
+from quadmj.flight.setup import FIRST_SEGMENT_S, SEGMENT_GROWTH, SEGMENT_S, prepare
 from quadmj.flight.sim import fly
 from quadmj.plant import Plant
 from quadmj.runlog import cut_short, load_run, metrics_from_run
@@ -34,6 +35,12 @@ def _fly_cli(tmp_path: Path, name: str, *args: str) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
+def _segments(n: int) -> list[tuple[int, int]]:
+    """The segments of an ``n``-step flight at 500 Hz without re-planning (what the flight's set-up makes)."""
+    dt = 0.002
+    return segment_bounds(n, round(SEGMENT_S / dt), round(FIRST_SEGMENT_S / dt), SEGMENT_GROWTH)
+
+
 def test_memory_does_not_grow_with_the_flight(tmp_path: Path) -> None:
     """A 120 s hover peaks within 40 MB of a 20 s one (the whole-log design grew 5.1 MB per simulated second:
     510 MB more), and its log is on disk, in segments."""
@@ -42,7 +49,8 @@ def test_memory_does_not_grow_with_the_flight(tmp_path: Path) -> None:
     assert short["status"] == long["status"] == "ok"
     assert long["peak_rss_MB"] - short["peak_rss_MB"] < 40.0, (short["peak_rss_MB"], long["peak_rss_MB"])
     assert committed_rows(tmp_path / "long") == 60_000
-    assert len(list((tmp_path / "long" / "log").glob("chunk-*.parquet"))) == 25  # 0.5 s, then 5 s segments
+    # one chunk a segment: 0.5 s, growing by SEGMENT_GROWTH up to 5 s (26 of them)
+    assert len(list((tmp_path / "long" / "log").glob("chunk-*.parquet"))) == len(_segments(60_000)) == 26
 
 
 def test_a_flight_killed_with_sigkill_leaves_its_finished_segments(tmp_path: Path) -> None:
@@ -69,7 +77,8 @@ def test_a_flight_killed_with_sigkill_leaves_its_finished_segments(tmp_path: Pat
     run = load_run(out)
     assert run.meta["status"] == "running"
     n = committed_rows(out)
-    assert n >= 250 + 2 * 2500 and (n - 250) % 2500 == 0  # whole segments only (the first is 0.5 s)
+    ends = [b for _, b in _segments(300_000)]
+    assert n in ends and n >= ends[2], (n, ends[:5])  # whole segments only, three or more of them
     assert run.n == n
     np.testing.assert_allclose(np.diff(run.t), 0.002, rtol=1e-9)
     assert np.all(np.isfinite(run.state))
