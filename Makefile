@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench sysdeps docs clean
+.PHONY: run test lint bench sysdeps docs clean pyc
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "python3.11 is required"; exit 2; }
@@ -34,11 +34,16 @@ sysdeps:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$need >/dev/null; \
 	fi
 
-run: $(STAMP)
+# The package's byte-code, written ahead: where PYTHONDONTWRITEBYTECODE is set (CI hosts set it) no import writes
+# it, and every command would compile quadmj's modules from source again (0.2-0.4 s of CPU at each start).
+pyc: $(STAMP)
+	@$(BIN)/python -m compileall -q quadmj viz
+
+run: $(STAMP) pyc
 	$(BIN)/quadmj fly helix-a --viewer viser
 
 # The suite on both cores (pytest-xdist; worksteal: a worker that runs out takes half of the other's queue).
-test: $(STAMP) sysdeps
+test: $(STAMP) sysdeps pyc
 	$(BIN)/ruff check quadmj viz tests
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist worksteal
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -d site
