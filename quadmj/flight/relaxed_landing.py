@@ -42,11 +42,13 @@ peak deviation from a loss in hover, and the largest of those at speed).
 
 Cost: the equilibrium, its LQRs, the spin-up schedules and the rehearsals take 2-15 s to find; they are kept
 per airframe, lost rotors and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first
-reuse them.
+reuse them. A flight that schedules a rotor loss starts finding them at take-off on a worker thread
+(:func:`solve_ahead`): the same plan, found before the detection instead of at it.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import mujoco
@@ -65,7 +67,8 @@ from quadmj.control.relaxed import (
 from quadmj.errors import DivergenceError, UncontrollableError
 from quadmj.plant import Plant
 
-__all__ = ["RelaxedPlan", "solve", "land", "held_point", "HOLD_S", "DESCENT_M_S", "LANDING_MAX_M_S", "BRAKE_M_S2",
+__all__ = ["RelaxedPlan", "solve", "solve_ahead", "land", "held_point", "HOLD_S", "DESCENT_M_S", "LANDING_MAX_M_S",
+           "BRAKE_M_S2",
            "SETTLE_BAND_M", "WEIGHTS", "REHEARSAL_END_M", "REHEARSAL_SPEED_M_S", "NoRelaxedHover"]  # fmt: skip
 
 HOLD_S = 4.0  # hold at the point where the loss was found [s] before the descent
@@ -86,6 +89,8 @@ SCHEDULE_RHO_MAX = 1.0 - 1e-9  # a spin-up point whose closed loop's spectral ra
 _CHUNK = 250  # rows per log chunk
 
 _SOLVED: dict = {}
+_AHEAD: dict = {}  # key -> the worker thread solving it ahead of the loss (solve_ahead)
+_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -109,7 +114,11 @@ def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     Raises :class:`NoRelaxedHover` when there is none, or when no weighting's rehearsed recovery from hover comes
     back within :data:`REHEARSAL_END_M` (the refusal names the rehearsal's distance and :func:`level_headroom`).
     """
-    key = (plant.source, plant.aero, plant.timestep, tuple(sorted(lost)), float(dt))
+    key = _key(plant, lost, dt)
+    with _LOCK:
+        ahead = _AHEAD.get(key)
+    if ahead is not None:  # being solved ahead: wait for it rather than solve it twice
+        ahead.join()
     if key not in _SOLVED:
         try:
             _SOLVED[key] = _solve(plant, lost, dt)
@@ -119,6 +128,48 @@ def solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     if isinstance(got, Exception):
         raise got
     return got
+
+
+def solve_ahead(plant: Plant, lost: tuple[int, ...], dt: float) -> None:
+    """Start :func:`solve` for ``lost`` on a worker thread, so that a later loss of those rotors does not wait.
+
+    For a rotor loss the flight schedules (a simulation knows its faults; the controller is still told only by
+    the rotor monitor): :func:`solve` is a function of the airframe, the lost rotors and the control step alone,
+    so what the flight does is the same either way, and only when the work is done moves — from the detection,
+    where a live viewer stopped for those seconds, to the flight before it. Nothing is started when the others
+    can hover without them with the heading held (no relaxed hover is needed) or when it is solved already.
+    """
+    key = _key(plant, lost, dt)
+    with _LOCK:
+        if key in _SOLVED or key in _AHEAD:
+            return
+        t = threading.Thread(target=_solve_ahead, args=(plant, tuple(lost), dt, key), name="quadmj-relaxed-ahead",
+                             daemon=True)  # fmt: skip
+        _AHEAD[key] = t
+    t.start()
+
+
+def _solve_ahead(plant: Plant, lost: tuple[int, ...], dt: float, key: tuple) -> None:
+    from quadmj.estimation.rotor_monitor import FLYABLE_MARGIN, hover_margin
+
+    try:
+        if hover_margin(plant, [plant.rotors[i].actuator_id for i in lost]) >= FLYABLE_MARGIN:
+            return  # it flies on with the heading held
+        try:
+            got: object = _solve(plant, lost, dt)
+        except NoRelaxedHover as exc:
+            got = exc
+        _SOLVED[key] = got
+    except Exception:  # noqa: BLE001 - solved again (and raised) at the detection, in the loop's thread
+        return
+    finally:
+        with _LOCK:
+            _AHEAD.pop(key, None)
+
+
+def _key(plant: Plant, lost, dt: float) -> tuple:
+    """What a relaxed plan is a function of: the airframe, its aerodynamics and time step, the lost rotors, the step."""
+    return (plant.source, plant.aero, plant.timestep, tuple(sorted(int(i) for i in lost)), float(dt))
 
 
 def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:

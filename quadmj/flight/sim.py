@@ -235,6 +235,13 @@ class _RotorWatch:
         self.how: str | None = None  # how the loss was made up for: "re-solved" or "re-mapped"
         self.j = 0  # the monitor's next window starts at this row of the segment
         self.relaxed: dict = {}  # the relaxed phase's metrics (quadmj.flight.relaxed_landing)
+        fc = cfg.faults
+        if self.monitor is not None and cfg.ekf.relaxed_hover and fc.rotor_start >= 0 and fc.rotor_scale == 0:
+            from quadmj.flight.relaxed_landing import solve_ahead
+
+            # the scheduled loss's relaxed plan found on a worker thread from take-off: the same plan the detection
+            # would find (a function of the airframe and the lost rotors), without the wait there
+            solve_ahead(plant, fc.rotor_set, cfg.run.control_dt)
 
     def chunk(self, chunk: int) -> int:
         """Stretch length with the monitor: one of its windows at most (a verdict acts at the window's end)."""

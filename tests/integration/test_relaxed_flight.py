@@ -153,3 +153,41 @@ def test_a_relaxed_hover_not_reached_from_hover_is_refused_before_the_attempt(os
     assert m["status"] == "rotor_lost" and m["rotor_lost_index"] == 0 and m["rotor_lost_delay_s"] <= 0.1
     assert "is not reached from hover" in m["error"] and "more than 5 m" in m["error"], m["error"]
     assert "touchdown_speed_m_s" not in m
+
+
+def test_a_scheduled_loss_is_solved_ahead_on_a_worker_and_flown_the_same(x250: Plant, monkeypatch) -> None:
+    """A flight that schedules a rotor loss finds its relaxed plan on a worker thread from take-off, once; the flight
+    is the same as one that finds it at the detection (the plan is a function of the airframe and the lost rotors).
+    A loss the others fly on with the heading held starts no solve."""
+    import threading
+
+    from quadmj.flight import relaxed_landing as rl
+
+    calls = []
+    real = rl._solve
+
+    def spy(plant, lost, dt):
+        calls.append(threading.current_thread().name)
+        return real(plant, lost, dt)
+
+    monkeypatch.setattr(rl, "_solve", spy)
+    cfg = load_scenario("hover", overrides=["run.duration=4", 'run.model="x250"', "faults.rotor_index=0",
+                                            "faults.rotor_start=2", "faults.rotor_scale=0"])  # fmt: skip
+    keys = ("status", "relaxed_peak_dev_m", "touchdown_speed_m_s", "pos_rmse_m", "relaxed_gains", "spin_rate_rad_s")
+    flown = {}
+    for ahead in (True, False):
+        monkeypatch.setattr(rl, "_SOLVED", {})  # no plan from an earlier test in this process
+        if not ahead:
+            monkeypatch.setattr(rl, "solve_ahead", lambda plant, lost, dt: None)
+        calls.clear()
+        m = fly(prepare(x250, cfg), raise_on_divergence=False).metrics
+        assert m["status"] == "rotor_lost_landed", m.get("error")
+        assert calls == (["quadmj-relaxed-ahead"] if ahead else [threading.current_thread().name]), calls
+        flown[ahead] = {k: m[k] for k in keys}
+    assert flown[True] == flown[False]
+
+    hexa = Plant.from_path(DATA / "hex6_ppnnpn.xml")  # rotor 1 lost: the others hover with the heading held
+    monkeypatch.setattr(rl, "_SOLVED", {})
+    calls.clear()
+    rl._solve_ahead(hexa, (1,), 0.002, rl._key(hexa, (1,), 0.002))
+    assert calls == [] and rl._SOLVED == {}
