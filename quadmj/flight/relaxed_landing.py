@@ -14,12 +14,12 @@ found, moved along the estimate's horizontal velocity by the distance it takes t
 :data:`BRAKE_M_S2` (a vehicle in hover holds where it is; on helix B, 1.26 m/s, 0.32 m ahead). It is the point
 the controller holds from the detection on, and the one the deviation metric measures from.
 
-Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up schedule) with the weightings of
-:data:`WEIGHTS` in turn and keeps the first whose recoveries, rehearsed on the model
-(:func:`quadmj.control.relaxed.rehearse`) from a loss in hover and from losses at :data:`REHEARSAL_SPEED_M_S` in
-four directions (each holding where it can stop), all come back within :data:`REHEARSAL_END_M` of the held point
-by the end of the hold: the margin's rule, else the fixed scales used before it (else the first that recovers
-the loss in hover). When none recovers the loss in hover, the loss is refused before the attempt
+Which gains: :func:`solve` builds the relaxed hover's LQR (and its spin-up schedule) with each weighting of
+:data:`WEIGHTS` and rehearses it on the model (:func:`quadmj.control.relaxed.rehearse`): a loss in hover, and losses
+at :data:`REHEARSAL_SPEED_M_S` in four directions (each holding where it can stop). Of the weightings whose
+recoveries all come back within :data:`REHEARSAL_END_M` of the held point by the end of the hold it keeps the one
+whose rehearsed loss in hover strays least (the first of equals); when none recovers at speed, the first that
+recovers the loss in hover. When none recovers the loss in hover, the loss is refused before the attempt
 (:class:`NoRelaxedHover`, status ``rotor_lost``) with the rehearsal's number and the room the remaining rotors
 have while the spin builds (:func:`quadmj.control.relaxed.level_headroom`): the relaxed hover exists but is not
 reached from hover.
@@ -80,7 +80,10 @@ SETTLE_BAND_M = 0.2  # relaxed_settle_s: within this of the held point [m]
 BRAKE_M_S2 = 2.5
 # relaxed_lqr's weightings, in the order tried (quadmj.control.relaxed, Weights): the margin's rule, and the fixed
 # scales used before it, for an airframe whose rehearsal the margin's rule does not recover (the cf2's rotors 1-3)
-WEIGHTS = {"margin": {}, "fixed": {"pos_max": 0.2, "att_max": 0.1, "input_max_frac": 0.25}}
+# The weightings rehearsed (solve keeps the one that recovers best): Bryson scales from the margin; fixed scales;
+# the margin's with a tight attitude and loose rates (the tumble is fought through the attitude rows)
+WEIGHTS = {"margin": {}, "fixed": {"pos_max": 0.2, "att_max": 0.1, "input_max_frac": 0.25},
+           "attitude": {"att_max": 0.05, "rate_max": 2.0}}  # fmt: skip
 REHEARSAL_END_M = 0.5  # a rehearsed recovery from hover must end the hold this close to the held point [m]
 REHEARSAL_LOST_M = 5.0  # ... and a rehearsal that strays this far from it is over (the default run.diverge_distance)
 REHEARSAL_SPEED_M_S = 1.25  # the rehearsals of a loss at speed: helix B's 1.26 m/s, each way of the heading [m/s]
@@ -176,7 +179,7 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     eq = relaxed_hover(plant, lost)
     points = spin_up_schedule(plant, eq)
     plans = []
-    for name, kw in WEIGHTS.items():  # the first whose rehearsals all recover
+    for name, kw in WEIGHTS.items():  # each rehearsed; the best of those whose rehearsals all recover is kept
         try:
             final = relaxed_lqr(plant, eq, dt, **kw)
         except UncontrollableError:
@@ -189,8 +192,9 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
                                     velocity=v, hold_offset=held_point(np.zeros(3), v))
                            for v in _rehearsal_velocities())  # fmt: skip
         plans.append(RelaxedPlan(eq, final, sched, name, got, moving))
-        if moving and all(r.end_m <= REHEARSAL_END_M for r in moving):
-            return plans[-1]
+    every = [p for p in plans if p.moving and all(r.end_m <= REHEARSAL_END_M for r in p.moving)]
+    if every:  # the least rehearsed peak from hover (the first of equals, in the order of WEIGHTS)
+        return min(every, key=lambda p: p.rehearsal.peak_m)
     from_hover = [p for p in plans if p.rehearsal.end_m <= REHEARSAL_END_M]
     if from_hover:  # none recovers a loss at speed: the first that recovers one in hover
         return from_hover[0]

@@ -154,9 +154,11 @@ def test_the_held_point_is_where_the_vehicle_can_stop() -> None:
 
 def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover() -> None:
     """Losses in hover and at speed flown on the model: the x250 keeps the margin's weighting (a loss in hover
-    rehearsed 0.28 m against 0.37 m with the fixed scales), the cf2 the fixed scales (the margin's weighting loses
-    the rehearsal without rotor 2 in hover, without rotor 0 at speed), and the os4 without one rotor is refused
-    before the attempt with the rehearsal's number (the equilibrium exists: 14 %)."""
+    rehearsed 0.28 m against 0.37 m with the fixed scales), the cf2 without rotor 2 the fixed scales (the margin's
+    weighting loses the rehearsal in hover, the tight attitude's strays 1.49 m against 1.31 m), the cf2 without
+    rotor 0 the tight attitude's (0.89 m against the fixed scales' 1.45 m; the margin's loses a rehearsal at speed),
+    and the os4 without one rotor is refused before the attempt with the rehearsal's number (the equilibrium
+    exists: 14 %)."""
     from quadmj.control.relaxed import rehearse
     from quadmj.flight.relaxed_landing import REHEARSAL_END_M, WEIGHTS, _rehearsal_velocities, held_point, solve
 
@@ -166,10 +168,17 @@ def test_the_rehearsal_ranks_the_weightings_and_refuses_what_it_cannot_recover()
     fixed = relaxed_lqr(x250, plan.eq, 0.002, **WEIGHTS["fixed"])
     assert rehearse(x250, fixed).peak_m > plan.rehearsal.peak_m + 0.05
     cf2 = Plant.from_path("cf2")
-    assert solve(cf2, (2,), 0.002).gains == "fixed"
-    # the cf2 without rotor 0 recovers a loss in hover with the margin's weighting, not one at speed: fixed
+    plan2 = solve(cf2, (2,), 0.002)
+    assert plan2.gains == "fixed"
+    tight2 = relaxed_lqr(cf2, plan2.eq, 0.002, **WEIGHTS["attitude"])
+    assert rehearse(cf2, tight2).peak_m > plan2.rehearsal.peak_m  # recovers, but strays further
+    # the cf2 without rotor 0 recovers a loss in hover with the margin's weighting, not one at speed; of the two
+    # that recover every rehearsal the tight attitude's strays least
     plan0 = solve(cf2, (0,), 0.002)
-    assert plan0.gains == "fixed" and len(plan0.moving) == 4 and max(r.end_m for r in plan0.moving) < REHEARSAL_END_M
+    assert plan0.gains == "attitude" and len(plan0.moving) == 4
+    assert max(r.end_m for r in plan0.moving) < REHEARSAL_END_M
+    fixed0 = relaxed_lqr(cf2, plan0.eq, 0.002, **WEIGHTS["fixed"])
+    assert rehearse(cf2, fixed0).peak_m > plan0.rehearsal.peak_m + 0.3
     margin0 = relaxed_lqr(cf2, plan0.eq, 0.002)
     assert rehearse(cf2, margin0).end_m < REHEARSAL_END_M
     assert any(rehearse(cf2, margin0, velocity=v, hold_offset=held_point(np.zeros(3), v)).end_m > REHEARSAL_END_M
