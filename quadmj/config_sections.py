@@ -215,7 +215,7 @@ class EKFConfig:
     jacobian_every: int = num(25, ge=1, le=1_000_000)  # the most steps one FD Jacobian is used (1: every step)
     # A Jacobian is taken sooner when the prior has moved more than jacobian_tol from where the last one was taken
     # (attitude [rad], body rates and velocity over 10 rad/s and 10 m/s, each actuator's force over its range:
-    # quadmj.estimation.stages.jacobian_distance), and at every step while a contact acts or the IMU's innovations
+    # quadmj.estimation.jacobians.jacobian_distance), and at every step while a contact acts or the IMU's innovations
     # raise the wrench's fast adaptive level; 0: the fixed schedule of jacobian_every
     jacobian_tol: float = num(0.003, ge=0, le=1)
     # The default filter carries both the external wrench and the IMU biases (README, "One filter for forces and

@@ -37,6 +37,7 @@ COMPILED: tuple[str, ...] = (
     "estimation/kalman.py",
     "estimation/pack.py",  # the enums the compiled stages fold in (as faults.py's)
     "estimation/adapt.py",
+    "estimation/jacobians.py",
     "estimation/late.py",
     "estimation/stages.py",
     "estimation/rotor_monitor.py",

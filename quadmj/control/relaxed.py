@@ -66,14 +66,13 @@ from quadmj.control.relaxed_equilibrium import (
     _rot_between,
     _rot_z,
     level_headroom,
-    loss_report,
     lost_plant,
-    opposite_pairs,
     relaxed_hover,
     spin_frame_derivative,
     spin_up_schedule,
     yaw_damping,
 )
+from quadmj.control.relaxed_report import loss_report, opposite_pairs
 from quadmj.errors import UncontrollableError
 from quadmj.plant import Plant
 

@@ -16,9 +16,9 @@ that turns about the world vertical with the vehicle's heading.
 This module finds the equilibrium and says what a loss leaves: :class:`RelaxedHover` (the equilibrium),
 :func:`relaxed_hover` (the search), :func:`spin_up_schedule` (the quasi-equilibria on the way to its spin),
 :func:`spin_frame_derivative` (MuJoCo's accelerations in the spin frame), :func:`lost_plant` (the damaged
-model), :func:`yaw_damping`, :func:`opposite_pairs` and :func:`loss_report` (``quadmj info``), and the refusal
-:class:`NoRelaxedHover`. The LQR that holds the equilibrium and the controller that flies it are in
-:mod:`quadmj.control.relaxed`, which re-exports every public name of this module.
+model), :func:`yaw_damping`, :func:`level_headroom`, and the refusal :class:`NoRelaxedHover`; what each loss leaves
+(``quadmj info``) is :mod:`quadmj.control.relaxed_report`'s. The LQR that holds the equilibrium and the
+controller that flies it are in :mod:`quadmj.control.relaxed`, which re-exports every public name of both.
 
 Spin frame
 ----------
@@ -80,8 +80,6 @@ __all__ = [
     "spin_up_schedule",
     "yaw_damping",
     "level_headroom",
-    "opposite_pairs",
-    "loss_report",
     "SPIN_MAX",
     "MIN_MARGIN",
     "SPIN_PENALTY",
@@ -670,53 +668,3 @@ def _result(plant: Plant, pb: _Problem, z: np.ndarray, margin: float, axial: flo
     return RelaxedHover(lost=pb.lost, axis_B=n, spin_rate=float(w), ctrl=u, thrust_N=thrust, offset_m=rho,
                         quat0=_mat_quat(R0), heading_vec_B=b, basis_B=E, psi0=_heading(R0, b), margin=margin,
                         tilt_deg=tilt, residual=resid, yaw_damping=gamma)  # fmt: skip
-
-
-def opposite_pairs(plant: Plant) -> list[tuple[int, int]]:
-    """Pairs of rotors diametrically opposite about the centre of mass (in the plane across the thrust axis).
-
-    ``|r_i + r_j| < 0.25 * size`` after projecting out the thrust direction; the quadrotor's two-rotor loss case
-    of Mueller and D'Andrea (ICRA 2014).
-    """
-    e = _thrust_dir(plant)
-    P = np.eye(3) - np.outer(e, e)
-    pos = [P @ r.position_m for r in plant.rotors]
-    out = []
-    for i in range(len(pos)):
-        for j in range(i + 1, len(pos)):
-            if np.linalg.norm(pos[i] + pos[j]) < 0.25 * plant.size:
-                out.append((i, j))
-    return out
-
-
-def loss_report(plant: Plant, pairs: bool | None = None) -> list[dict]:
-    """What the loss of each rotor (and, on a quadrotor, of each opposite pair) leaves (``quadmj info``).
-
-    Each entry: ``lost`` (rotor indices from 0), ``verdict`` (``"hover"``: the others still hold hover with its
-    heading, margin from :func:`quadmj.estimation.rotor_monitor.hover_margin`; ``"relaxed"``: a relaxed hover,
-    with its spin rate [rad/s], tilt [deg] and margin; ``"none"``: neither, with the reason in words),
-    ``hover_margin`` and, where found, ``relaxed`` (:meth:`RelaxedHover.to_dict`).
-
-    ``pairs`` (default: on a quadrotor) adds the opposite pairs (:func:`opposite_pairs`).
-    """
-    from quadmj.estimation.rotor_monitor import FLYABLE_MARGIN, hover_margin
-
-    sets = [(i,) for i in range(plant.n_rotors)]
-    if pairs if pairs is not None else plant.n_rotors == 4:
-        sets += opposite_pairs(plant)
-    out = []
-    for lost in sets:
-        hm = hover_margin(plant, plant.rotors[lost[0]].actuator_id) if len(lost) == 1 else -np.inf
-        entry = {"lost": list(lost), "hover_margin": float(hm), "relaxed": None, "reason": None}
-        if hm >= FLYABLE_MARGIN:
-            entry["verdict"] = "hover"
-        else:
-            try:
-                eq = relaxed_hover(plant, lost)
-                entry["verdict"] = "relaxed"
-                entry["relaxed"] = eq.to_dict()
-            except NoRelaxedHover as exc:
-                entry["verdict"] = "none"
-                entry["reason"] = str(exc).split(": ", 2)[-1]
-        out.append(entry)
-    return out

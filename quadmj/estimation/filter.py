@@ -380,7 +380,7 @@ class EKF:
             # the process noise and its adaptive levels
             Q=self.Q, q_base=self.q_base, q_adapt=self.q_adapt, q_drift=self.q_drift, work=np.zeros(ne),
             adapt=stages.adapt_initial(), ip=ip, fp=fp,
-            # the Jacobian's re-use test (stages.jacobian_distance)
+            # the Jacobian's re-use test (jacobians.jacobian_distance)
             lin_x=np.zeros(p.ns), lin_f=np.zeros(m.nu), act_force=d.actuator_force, f_scale=_force_scale(m),
         )  # fmt: skip
 

@@ -216,7 +216,7 @@ def _held(ekf: EKF) -> np.ndarray:
 
 
 def _jacobian_distance_reference(ekf: EKF) -> float:
-    """:func:`quadmj.estimation.stages.jacobian_distance` in NumPy: attitude angle [rad], body-rate and velocity
+    """:func:`quadmj.estimation.jacobians.jacobian_distance` in NumPy: attitude angle [rad], body-rate and velocity
     changes over 10, other joints, each actuator's force change over its range."""
     e, ip = ekf.pack, ekf.pack.ip
     nq = int(ip[stages.EkfI.NQ])
@@ -233,7 +233,7 @@ def _jacobian_distance_reference(ekf: EKF) -> float:
 
 
 def _jacobian_due_reference(ekf: EKF, k: int) -> bool:
-    """The re-use rule (:func:`quadmj.estimation.stages.jacobian_distance`): the fixed schedule's refresh, or a
+    """The re-use rule (:func:`quadmj.estimation.jacobians.jacobian_distance`): the fixed schedule's refresh, or a
     prior farther than ``ekf.jacobian_tol`` from the last Jacobian's point, a contact at the last one, or the wrench's
     fast adaptive level above 0."""
     cnt, ip, tol = ekf.pack.cnt, ekf.pack.ip, float(ekf.pack.fp[stages.EkfF.JAC_TOL])
