@@ -90,10 +90,10 @@ def segment_bounds(n: int, size: int, first: int | None = None, grow: float | No
                    unit: int = 1) -> list[tuple[int, int]]:  # fmt: skip
     """Split ``n`` steps into segments of ``size`` (the first of ``first`` steps when given).
 
-    With ``grow``, the segments after the first grow from it by that factor each until they reach ``size`` (each a
-    multiple of ``unit`` steps, ``size`` and ``first`` being ones): the worker computing segment ``i + 1`` while
-    the loop flies segment ``i`` then keeps ahead from the start, the loop flying a step in about ``grow`` times the
-    window's work for one.
+    With ``grow``, the segments after the first grow from it by that factor each until they reach ``size``, each a
+    whole number of ``unit`` steps (``size`` being one), so every boundary after the first lies a whole number of
+    units after it: the worker computing segment ``i + 1`` while the loop flies segment ``i`` then keeps ahead from
+    the start, the loop flying a step in about ``grow`` times the window's work for one.
     """
     out, k = [], 0
     step = first or size

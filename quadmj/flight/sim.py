@@ -223,7 +223,7 @@ class _RotorWatch:
     """
 
     def __init__(self, flight: Flight) -> None:
-        from quadmj.estimation.rotor_monitor import RotorMonitor
+        from quadmj.estimation.rotor_monitor import LOST_BELOW, RotorMonitor
 
         cfg, plant = flight.cfg, flight.plant
         self.flight = flight
@@ -236,11 +236,12 @@ class _RotorWatch:
         self.j = 0  # the monitor's next window starts at this row of the segment
         self.relaxed: dict = {}  # the relaxed phase's metrics (quadmj.flight.relaxed_landing)
         fc = cfg.faults
-        if self.monitor is not None and cfg.ekf.relaxed_hover and fc.rotor_start >= 0 and fc.rotor_scale == 0:
+        if self.monitor is not None and cfg.ekf.relaxed_hover and fc.rotor_start >= 0 and fc.rotor_scale < LOST_BELOW:
             from quadmj.flight.relaxed_landing import solve_ahead
 
-            # the scheduled loss's relaxed plan found on a worker thread from take-off: the same plan the detection
-            # would find (a function of the airframe and the lost rotors), without the wait there
+            # a scheduled fault the monitor will take for a loss: its relaxed plan found on a worker thread from
+            # take-off, the same plan the detection would find (a function of the airframe and the lost rotors),
+            # without the wait there
             solve_ahead(plant, fc.rotor_set, cfg.run.control_dt)
 
     def chunk(self, chunk: int) -> int:
