@@ -166,6 +166,7 @@ class Plant:
         self.source = source
         self.aero = aero
         self.notices = list(notices)
+        self._pinv_last: tuple[tuple, np.ndarray] | None = None  # balanced()'s last weighted map and its pinv
         if not aero:
             # The seed's physics (its Fig. 2): no air at all, so no fluid forces and no rotor drag.
             model.opt.density = 0.0
@@ -454,7 +455,13 @@ class Plant:
         r = np.asarray(rhs, dtype=float)
         # The least-norm solution through the pseudo-inverse (lstsq's own cut-off): one small SVD, then a product
         # per row (lstsq on a window's thousands of right-hand sides took 10 us a row on the gain window's thread).
-        pinv = np.linalg.pinv(Wd, rcond=np.finfo(float).eps * max(Wd.shape))
+        key = (Wd.shape, Wd.tobytes())
+        hit = self._pinv_last  # (key, pinv) of the last map asked: a flight's windows ask the same one
+        if hit is not None and hit[0] == key:
+            pinv = hit[1]
+        else:
+            pinv = np.linalg.pinv(Wd, rcond=np.finfo(float).eps * max(Wd.shape))
+            self._pinv_last = (key, pinv)  # one assignment: safe to read from the gain window's thread
         v = (r - mid @ W.T) @ pinv.T
         return mid + v * half
 

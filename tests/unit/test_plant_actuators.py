@@ -252,3 +252,22 @@ def test_sensors_are_added_to_an_unnamed_vehicle_body() -> None:
     assert {"gyro", "accel", "mocap_pos", "mocap_quat"} <= set(p.sensor_slices)
     site = p.model.sensor_objid[0]
     assert p.model.site_bodyid[site] == p.body_id
+
+
+@pytest.mark.parametrize("name", sorted(PLANTS))
+def test_balanced_controls_solve_the_wrench_whatever_map_was_asked_before(name: str) -> None:
+    """Law: ``W balanced(W, rhs) = rhs`` for a map with a column zeroed (a lost actuator) asked between two asks of
+    the full map: the pseudo-inverse ``balanced`` keeps for the last map asked is never another map's."""
+    plant = PLANTS[name]
+    W = plant.wrench_map
+    rng = np.random.default_rng(1)
+    rhs = W @ rng.uniform(plant.ctrl_min, plant.ctrl_max, size=(3, plant.nu)).T  # reachable with every actuator
+    W_dead = W.copy()
+    W_dead[:, 0] = 0.0
+    u_dead_rhs = W_dead @ rng.uniform(plant.ctrl_min, plant.ctrl_max, size=(3, plant.nu)).T
+    for Wi, r in ((W, rhs), (W_dead, u_dead_rhs), (W, rhs), (W_dead, u_dead_rhs)):
+        u = plant.balanced(Wi, r.T, about=plant.hover_ctrl)
+        np.testing.assert_allclose(u @ Wi.T, r.T, rtol=1e-9, atol=1e-9)
+    fresh = Plant(plant.model, source=plant.source)  # no map asked before: the same controls
+    np.testing.assert_array_equal(fresh.balanced(W_dead, u_dead_rhs.T, about=plant.hover_ctrl),
+                                  plant.balanced(W_dead, u_dead_rhs.T, about=plant.hover_ctrl))  # fmt: skip
