@@ -30,7 +30,8 @@ plan flight (``quadmj fly convex --replan HZ``, ``guidance.replan_hz``) re-plans
 6. **Around keep-outs, SCvx at a lower rate.** Each re-plan first tries the fast re-plan, flown when its whole
    path clears every zone by ``guidance.keepout_margin``; else SCvx runs if it is its turn (at most
    ``guidance.scvx_hz``, and at once after the zones or the goal change: :mod:`quadmj.guidance.inflight_zones`),
-   else the plan in force is kept (status ``keep``), without a solve until SCvx's next turn.
+   else the plan in force is kept (status ``keep``), without a solve until SCvx's next turn (or while it still
+   serves at a turn due by the clock: ``in_force_clears``).
 
 Between re-plans the loop flies the rows it was given; the plan in force is continued in the backward
 direction by its first interval's cubic, so the rows near a take-over see one smooth plan.
@@ -54,7 +55,7 @@ from quadmj.config import ScenarioConfig
 from quadmj.control.gain_window import GainWindow, Segment
 from quadmj.errors import GuidanceError, InfeasibleReference
 from quadmj.guidance.fast import Replanner
-from quadmj.guidance.inflight_zones import ZonePlanners, blocked_by, knots_for
+from quadmj.guidance.inflight_zones import ZonePlanners, blocked_by, in_force_clears, knots_for
 from quadmj.guidance.limits import Limits
 from quadmj.guidance.plan import Plan
 from quadmj.plant import Plant, rotation_matrix
@@ -497,13 +498,17 @@ class InFlightGuidance:
                 plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)
                 plan, status, reason = self._clear_or_keep(plan, status, reason)
                 self._blocked = plan is None
-                if plan is None and tick:
+                keep = None if self._scvx_due or plan is not None or not tick else in_force_clears(  # still serves
+                    self.plan, self.t_plan, t_a, self.world_obstacles, t, margin, event["deviation_m"])
+                if keep is not None:
+                    status, solver, reason = ReplanStatus.KEEP, "", "; ".join(r for r in (reason, keep) if r)
+                elif plan is None and tick:
                     fast_reason = reason
                     plan, status, solver, reason, iters, new_goal_t = self._scvx_job(t_a, r0, v0, a0, j0, tf_left)
                     reason = "; ".join(r for r in (fast_reason, reason) if r)
                     self._blocked = False
                 if tick:
-                    self._scvx_due = plan is None  # a hold tries again at the next re-plan
+                    self._scvx_due = plan is None and keep is None  # a hold tries again at the next re-plan
             event["zones"] = [z.to_dict() for z in self._zones]
         else:
             plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)

@@ -4,8 +4,9 @@
 SCvx; this module holds *how*: one :class:`~quadmj.guidance.scvx.ScvxPlanner` per knot count and zone kinds,
 built once (cvxpy's canonicalization and Clarabel's data map, ~30 ms each, before take-off for the config's
 zones) and shared by the flights of a setup; the SCvx re-plan itself, warm-started from the plan in force and
-stopped at its first feasible iterate, at 1x, 1.25x and 1.5x the time left; and whether a fast re-plan's whole
-path clears the zones (:func:`~quadmj.guidance.scvx.min_clearance`).
+stopped at its first feasible iterate, at 1x, 1.25x and 1.5x the time left; whether a fast re-plan's whole
+path clears the zones (:func:`~quadmj.guidance.scvx.min_clearance`); and whether the plan in force still does
+(:func:`in_force_clears`: SCvx is then not re-run).
 
 Frames and units: world, z up; m, m/s, m/s², s.
 """
@@ -20,14 +21,19 @@ from quadmj.errors import GuidanceError
 from quadmj.guidance.limits import Limits
 from quadmj.guidance.plan import Plan
 
-__all__ = ["ZonePlanners", "blocked_by", "knots_for", "MIN_NODES", "SCVX_REPLAN_NODES", "SCVX_NODE_STEPS",
-           "SCVX_TF_FACTORS"]  # fmt: skip
+__all__ = ["ZonePlanners", "blocked_by", "in_force_clears", "KEEP_DEVIATION_FRAC", "knots_for", "MIN_NODES",
+           "SCVX_REPLAN_NODES", "SCVX_NODE_STEPS", "SCVX_TF_FACTORS"]  # fmt: skip
 
 MIN_NODES = 6  # the fewest knots of a re-plan (the thrust-change rows need a few)
 SCVX_REPLAN_NODES = 30  # knots of an SCvx re-plan around keep-outs (fewer as the horizon shrinks)
 # The knot counts SCvx re-plans use (the largest not finer than the first plan's knots; MIN_NODES last): each is
 # built once, before take-off for the config's zones (a build, cvxpy's canonicalization, takes ~30 ms).
 SCVX_NODE_STEPS = (30, 24, 18, 12, 9, MIN_NODES)
+# An SCvx re-plan due by the clock (not by a zone placed or a goal moved) is not solved while the plan in force
+# clears every zone as seen now and the vehicle is within this fraction of guidance.keepout_margin of its
+# reference: the zones are widened by the margin for the tracking error, so the world's zones are then still
+# cleared by at least the rest of the margin.
+KEEP_DEVIATION_FRAC = 0.5
 SCVX_TF_FACTORS = (1.0, 1.25, 1.5)  # an SCvx re-plan's final times, in multiples of the time left
 
 
@@ -93,6 +99,30 @@ class ZonePlanners:
                 continue
             return plan, factor, "; ".join(reasons), len(sc.history)
         return None, math.nan, "; ".join(reasons), 0
+
+
+def in_force_clears(plan: Plan, t_plan: float, t_a: float, obstacles: tuple, t_seen: float, margin: float,
+                    deviation: float) -> str | None:  # fmt: skip
+    """Why the plan in force may be kept instead of an SCvx re-plan due by the clock, or None: re-plan.
+
+    It may when it has not ended by the take-over ``t_a`` [s], the deviation from the reference now is at most
+    ``KEEP_DEVIATION_FRAC * margin`` [m], and its whole path clears every zone as seen at ``t_seen`` [s] (widened
+    by ``margin``; a moving sphere predicted at its velocity, in the time of the plan, which started at
+    ``t_plan``). ``margin = 0`` leaves no room: always re-plan.
+    """
+    from quadmj.guidance.obstacles import planner_zone
+    from quadmj.guidance.scvx import min_clearance
+
+    tol = KEEP_DEVIATION_FRAC * margin
+    if margin <= 0.0 or deviation > tol or t_plan + float(plan.tf) < t_a:
+        return None
+    zones = tuple(planner_zone(o, t_seen, t_plan, margin) for o in obstacles)
+    clear = min_clearance(plan, zones, refine_below=0.0)
+    if not np.all(clear >= 0.0):
+        return None
+    return (f"the plan in force clears every keep-out as seen now (by {1e3 * float(clear.min()):.1f} mm, widened by "
+            f"the margin) and the vehicle is {1e3 * deviation:.1f} mm from it (at most {1e3 * tol:.1f}): "
+            "kept, SCvx not re-run")  # fmt: skip
 
 
 def blocked_by(plan: Plan, zones: tuple) -> str | None:

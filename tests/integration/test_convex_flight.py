@@ -79,24 +79,38 @@ def test_plans_for_every_objective(os4: Plant) -> None:
 
 
 def test_replanning_around_a_keep_out_is_scvx_at_its_rate_and_fast_between(tmp_path, capsys) -> None:
-    """--replan 20 around a sphere: SCvx at guidance.scvx_hz (5 Hz: every 4th re-plan), the fast convex re-plan
-    between, flown only when it clears; every plan flown clears the planner's zones between knots, the vehicle
-    stays out of the sphere, and the re-plans kept because a fast one crossed the zone are said."""
+    """--replan 20 around a sphere: at guidance.scvx_hz (5 Hz: every 4th re-plan) SCvx, or the plan in force kept
+    where it still clears the zones as seen and the vehicle is near it; the fast convex re-plan between, flown
+    only when it clears; every plan flown clears the planner's zones between knots, the vehicle stays out of the
+    sphere, and the re-plans kept because a fast one crossed the zone are said. With no margin (no room for the
+    tracking error) nothing is kept at a tick: SCvx at every 4th re-plan."""
+    from quadmj.guidance.inflight_zones import KEEP_DEVIATION_FRAC
     from quadmj.guidance.obstacles import obstacle_from_dict
     from quadmj.guidance.plan import Plan
     from quadmj.guidance.scvx import min_clearance
 
+    argv = ["fly", "convex", "--start=0,0,1", "--goal=4,2,1.5", "--tf", "4", "--replan", "20", "--obstacle",
+            "sphere:2,1,1.25,0.4", "--quiet", "--no-rrd"]  # fmt: skip
+    bare = tmp_path / "no-margin"
+    assert main([*argv, "--out", str(bare), "--set", "guidance.keepout_margin=0"]) == 0
+    events = [json.loads(line) for line in (bare / "replans.jsonl").read_text().splitlines()]
+    scvx = [e for e in events if e["solver"] == "scvx"]
+    assert not any("SCvx not re-run" in e["reason"] for e in events)
+    assert len(scvx) >= 3 and np.diff([e["k"] for e in scvx]).max() <= 4 * (events[1]["k"] - events[0]["k"])
+
     out = tmp_path / "run"
-    code = main(["fly", "convex", "--start=0,0,1", "--goal=4,2,1.5", "--tf", "4", "--replan", "20", "--obstacle",
-                 "sphere:2,1,1.25,0.4", "--out", str(out), "--quiet", "--no-rrd"])  # fmt: skip
-    assert code == 0
+    assert main([*argv, "--out", str(out)]) == 0
     assert "by SCvx" in capsys.readouterr().out
     events = [json.loads(line) for line in (out / "replans.jsonl").read_text().splitlines()]
     scvx = [e for e in events if e["solver"] == "scvx"]
     kept = [e for e in events if e["status"] == "keep"]
-    assert scvx and kept and len(scvx) <= len(events) // 4 + 2
-    steps = np.diff([e["k"] for e in scvx])
-    assert steps.max() <= 4 * (events[1]["k"] - events[0]["k"])  # at least every fourth re-plan
+    in_force = [e for e in kept if "SCvx not re-run" in e["reason"]]
+    assert scvx and in_force and len(scvx) <= len(events) // 4 + 2
+    period = events[1]["k"] - events[0]["k"]
+    # every fourth re-plan at least: SCvx, or the plan in force kept near the vehicle
+    ticks = sorted(e["k"] for e in scvx + in_force)
+    assert np.diff(ticks).max() <= 4 * period
+    assert all(e["deviation_m"] <= KEEP_DEVIATION_FRAC * 0.05 for e in in_force)  # guidance.keepout_margin
     flown = [e for e in events if e["plan"] is not None]
     assert any(e["solver"] == "ipm" for e in flown)  # fast re-plans were flown (once past the sphere)
     for e in flown:
