@@ -20,15 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from quadmj import api
+from quadmj import api, signals
 from quadmj.cli.flight import REQUEST_KEYS, check_viewer, printer, request_options
 from quadmj.cli.options import add_flight_options, parse_vec3
-from quadmj.errors import ConfigError, InfeasibleReference, RunLogError
+from quadmj.errors import ConfigError, InfeasibleReference
 from quadmj.flight.rundir import fly_config
 from quadmj.flight.setup import FlightRequest, Resolved, check, load_plant, resolve
 from quadmj.guidance.planner import FLIGHT_OBJECTIVES, flight_plan
 from quadmj.plant import Plant
-from quadmj.runlog import RunDir, check_out_dir, default_runs_dir, dumps
+from quadmj.runlog import RunDir, check_out_dir, default_runs_dir, dumps, git_commit, versions
 
 __all__ = ["register", "fly_convex", "run_compare", "flight_plan", "plan_request"]
 
@@ -164,15 +164,19 @@ def run_compare(args: argparse.Namespace) -> int:
     plant = load_plant(flights["energy"].cfg)
     check(plant, flights["energy"].cfg)
     plans = {objective: flight_plan(plant, start, goal, tf, objective) for objective in COMPARED}
-    # The output directory is made once the plans exist: a refused plan leaves nothing behind.
-    out = Path(args.out) if args.out else RunDir.create(default_runs_dir(), f"compare_{tf:g}s").path
+    # The output directory is made once the plans exist: a refused plan leaves nothing behind. It is a run
+    # directory of its own (meta.json: kind compare, its status at the end), the three flights inside it.
+    rd: RunDir | None = None
+    ob = None
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RunLogError(f"--out {out}: cannot create it: {exc.strerror or exc}") from None
-    ob = start_viewer(vopts, scenarios=[])
-    finish = None if args.no_rrd else api._write_recording
-    try:
+        with signals.deferred():  # claimed and its meta.json written whole (a signal is raised inside the try)
+            rd = RunDir.at(Path(args.out)) if args.out else RunDir.create(default_runs_dir(), f"compare_{tf:g}s")
+            rd.write_meta({"kind": "compare", "start": start.tolist(), "goal": goal.tolist(), "tf": tf,
+                           "model": plant.source, "flights": list(COMPARED), "versions": versions(),
+                           "git_commit": git_commit()})  # fmt: skip
+        out = rd.path
+        ob = start_viewer(vopts, scenarios=[])
+        finish = None if args.no_rrd else api._write_recording
         observers = [ob] if ob else []
         results = {}
         for objective, plan in plans.items():
@@ -181,10 +185,23 @@ def run_compare(args: argparse.Namespace) -> int:
                                                 finish=finish, recording=finish is not None)  # fmt: skip
             except InfeasibleReference as exc:
                 raise _seed_fuel_hint(f"compare-{objective}", exc) from None
-    except BaseException:
+        rows = _rows(plans, results, plant, tf)
+        _write_compare(out, rows, start, goal, tf, plant)
+        with signals.deferred():
+            rd.set_status("ok")
+    except BaseException as exc:
         if ob is not None:
             ob.close()
+        if rd is not None:
+            with signals.deferred():  # a signal after an error waits for its status
+                rd.finish_error(exc, {})
         raise
+    after_flight(vopts, ob, results["energy"].run_dir.path)
+    return 0
+
+
+def _rows(plans: dict, results: dict, plant: Plant, tf: float) -> list[dict]:
+    """compare.json's rows: each plan's planned and measured energy and its tracking."""
     rows = []
     for objective, plan in plans.items():
         res = results[objective]
@@ -200,9 +217,7 @@ def run_compare(args: argparse.Namespace) -> int:
             "status": m["status"],
             "run_dir": str(res.run_dir.path),
         })  # fmt: skip
-    _write_compare(out, rows, start, goal, tf, plant)
-    after_flight(vopts, ob, results["energy"].run_dir.path)
-    return 0
+    return rows
 
 
 def _write_compare(out: Path, rows: list[dict], start: np.ndarray, goal: np.ndarray, tf: float, plant: Plant) -> None:
@@ -231,7 +246,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", default=None, help=f"start X,Y,Z [m] (default {DEFAULT_START})")
     p.add_argument("--goal", default=None, help=f"goal X,Y,Z [m] (default {DEFAULT_GOAL})")
     p.add_argument("--tf", type=float, default=DEFAULT_TF, help=f"move time [s] (default {DEFAULT_TF:g})")
-    p.add_argument("--out", default=None, help="output directory (default runs/<time>_compare_<tf>s)")
+    p.add_argument("--out", default=None, help="output directory (default runs/<time>_compare_<tf>s): meta.json (kind "
+                   "compare, with its status), compare.json and a run directory per plan")
     p.add_argument("--no-rrd", action="store_true", help="skip the Rerun recordings")
     add_flight_options(p)
     from quadmj.viz.options import add_viewer_options  # the parser is built by the CLI, which ships viz

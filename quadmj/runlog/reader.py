@@ -341,6 +341,10 @@ def load_run(
         raise RunLogError(f"{p}: a sweep directory (status {meta.get('status', 'unknown')}), not one flight's run: "
                           "its results are campaign.csv, results.parquet and the figures in it; to watch a flight, "
                           "fly its seed with quadmj fly")  # fmt: skip
+    if meta.get("kind") == "compare":  # the three flights are its sub-directories
+        flown = [str(p / str(f)) for f in meta.get("flights", []) if (p / str(f) / "meta.json").exists()]
+        raise RunLogError(f"{p}: a quadmj compare directory (status {meta.get('status', 'unknown')}), not one "
+                          f"flight's run: its flights are {', '.join(flown) or 'not written yet'}")  # fmt: skip
     lp = storage.log_path(p)
     if not storage.exists(p):
         why = meta.get("error")

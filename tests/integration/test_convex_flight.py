@@ -22,13 +22,24 @@ def test_flyable_limits_come_from_the_airframe(os4: Plant, x250: Plant) -> None:
     assert b.snap_max > a.snap_max  # x250: smaller inertia, more torque per newton of headroom
 
 
-def test_compare_energy_beats_minsnap_and_tracks(tmp_path, capsys) -> None:
+def test_compare_energy_beats_minsnap_and_tracks(tmp_path, capsys, monkeypatch) -> None:
     """9.2 m rest-to-rest in 3 s: the minimum-energy plan uses less *measured* rotor energy than minimum-snap.
 
-    Measured here: about 5 % (open loop without the flyability limits the saving is ~8 %).
+    Measured here: about 5 % (open loop without the flyability limits the saving is ~8 %). Without ``--out`` the
+    three flights go into one ``runs/<time>_compare_3s`` directory that says it is a compare one and ended ``ok``.
     """
-    out = tmp_path / "cmp"
-    assert main(["compare", "--out", str(out), "--no-rrd"]) == 0
+    from quadmj.errors import RunLogError
+    from quadmj.runlog import load_run
+
+    monkeypatch.setenv("QUADMJ_RUNS", str(tmp_path / "runs"))
+    assert main(["compare", "--no-rrd"]) == 0
+    (out,) = (tmp_path / "runs").iterdir()
+    assert out.name.endswith("_compare_3s")
+    parent = json.loads((out / "meta.json").read_text())
+    assert parent["kind"] == "compare" and parent["status"] == "ok" and parent["flights"] == ["energy", "fuel",
+                                                                                                 "minsnap"]  # fmt: skip
+    with pytest.raises(RunLogError, match="a quadmj compare directory .status ok., not one flight's run"):
+        load_run(out)
     summary = json.loads((out / "compare.json").read_text())
     rows = {r["objective"]: r for r in summary["plans"]}
     assert set(rows) == {"energy", "fuel", "minsnap"}

@@ -1049,8 +1049,9 @@ def _status(path: Path) -> str | None:
           "{out}"], lambda out: _status(out) == "running"),
         (["plan", "--start", "0,0,1", "--goal", "9,0,1", "--free-tf", "--nodes", "3000", "--obstacle",
           "sphere:4,0,1,1", "--out", "{out}.json"], lambda out: False),
+        (["compare", "--tf", "60", "--no-rrd", "--out", "{out}"], lambda out: _flying(out / "energy")),
     ],
-    ids=["fly", "sweep-inline", "plan"],
+    ids=["fly", "sweep-inline", "plan", "compare"],
 )
 def test_ctrl_c_is_exit_130_one_line_and_the_run_is_marked(tmp_path, argv, ready) -> None:
     """Ctrl-C is not an error: exit 130, the one line ``quadmj: interrupted``, the run directory ``interrupted``."""
@@ -1067,6 +1068,8 @@ def test_ctrl_c_is_exit_130_one_line_and_the_run_is_marked(tmp_path, argv, ready
         assert not Path(f"{out}.json").exists()  # no half-written plan
         return
     assert _status(out) == "interrupted"
+    if argv[0] == "compare":  # the directory of the three and the flight under way both say so
+        assert _status(out / "energy") == "interrupted" and not (out / "fuel").exists()
     if argv[0] == "fly":
         r = load_run(out)
         assert r.metrics["status"] == "interrupted" and 0 < r.n < 50_000  # the partial log is kept
