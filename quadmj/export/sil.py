@@ -23,6 +23,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from quadmj import signals
 from quadmj.config import ReferenceKind, ScenarioConfig, to_dict
 from quadmj.errors import ConfigError, DivergenceError
 from quadmj.metrics import MetricsAccumulator
@@ -177,39 +178,46 @@ def fly_sil(
         info = stepper.info
         _check_matches(info, plant, cfg)
     sil = _Sil(build(cfg, plant=plant), stepper, trace is None or bool(trace))  # the default trace: the run's
-    run_dir = RunDir.at(Path(out)) if out else RunDir.create(runs_dir or default_runs_dir(),
-                                                             f"{cfg.name}_s{cfg.run.seed}_sil")  # fmt: skip
     meta = _sil_meta(sil, f"c:{controller_dir}" if controller_dir else "oracle", info)
-    run_dir.write_meta(meta)
-    trace = run_dir.path / "sensor_trace.npz" if trace is None else trace
-    writer = run_dir.open_log()
     radius = cfg.reference.radius if cfg.reference.kind == ReferenceKind.HELIX else None
     acc = MetricsAccumulator(plant.qpos_adr, plant.nx, cfg.run.settle_time, radius)
     status, error = Status.OK, None
     energy, rows = 0.0, None
-    wall0 = time.perf_counter()
-    try:
-        for k0 in range(0, sil.n, CHUNK):
-            rows = _Rows(plant, sil.setup.source.window(k0, min(sil.n, k0 + CHUNK)))
-            for k in range(k0, k0 + rows.n):
-                sil.step(k, rows)
+    run_dir = None
+    try:  # from the claim on, an error, Ctrl-C or a terminating signal leaves the run directory with its status
+        with signals.deferred():  # claimed and its meta.json written whole: a signal is raised inside the try
+            run_dir = RunDir.at(Path(out)) if out else RunDir.create(runs_dir or default_runs_dir(),
+                                                                     f"{cfg.name}_s{cfg.run.seed}_sil")  # fmt: skip
+            run_dir.write_meta(meta)
+        trace = run_dir.path / "sensor_trace.npz" if trace is None else trace
+        writer = run_dir.open_log()
+        wall0 = time.perf_counter()
+        try:
+            for k0 in range(0, sil.n, CHUNK):
+                rows = _Rows(plant, sil.setup.source.window(k0, min(sil.n, k0 + CHUNK)))
+                for k in range(k0, k0 + rows.n):
+                    sil.step(k, rows)
+                energy = _flush(plant, rows, sil.dt, energy, writer, acc)
+        except DivergenceError as exc:
+            status, error = Status.DIVERGED, str(exc)
             energy = _flush(plant, rows, sil.dt, energy, writer, acc)
-    except DivergenceError as exc:
-        status, error = Status.DIVERGED, str(exc)
-        energy = _flush(plant, rows, sil.dt, energy, writer, acc)
-    except KeyboardInterrupt:
-        status, error = Status.INTERRUPTED, "interrupted by the user"
-    finally:
-        writer.close()
-    metrics = acc.result(time.perf_counter() - wall0, status)
-    if error:
-        metrics["error"] = error
-    metrics["controller"] = meta["controller"]
-    metrics["nees_dof"] = plant.nx
-    run_dir.write_metrics(metrics)
-    run_dir.set_status(status, error)
-    if trace:
-        np.savez(trace, t=np.arange(sil.n) * sil.dt, imu=sil.tr_imu, mocap=sil.tr_mc, u=sil.tr_u)
+        finally:
+            writer.close()
+        metrics = acc.result(time.perf_counter() - wall0, status)
+        if error:
+            metrics["error"] = error
+        metrics["controller"] = meta["controller"]
+        metrics["nees_dof"] = plant.nx
+        with signals.deferred():  # the write-up whole: a signal now is raised once the status is written
+            if trace:
+                np.savez(trace, t=np.arange(sil.n) * sil.dt, imu=sil.tr_imu, mocap=sil.tr_mc, u=sil.tr_u)
+            run_dir.write_metrics(metrics)
+            run_dir.set_status(status, error)
+    except BaseException as exc:  # Ctrl-C ("interrupted"), SIGTERM ("terminated"), an error: the log kept, re-raised
+        if run_dir is not None:
+            with signals.deferred():
+                run_dir.finish_error(exc, meta)
+        raise
     metrics["run_dir"] = str(run_dir.path)
     return metrics
 

@@ -227,3 +227,41 @@ def test_generated_c_is_warning_free_c99(helix_b):
                                 "-Wdouble-promotion", "-Werror", "-O2", "-mcpu=cortex-m4", "-mthumb",
                                 "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-c", src, "-o", "/dev/null"], cwd=d,
                                check=True)  # fmt: skip
+
+
+@pytest.mark.parametrize(("sig", "code", "status"), [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")])
+def test_a_sil_flight_ended_by_a_signal_keeps_its_log_and_says_so(tmp_path, sig, code, status):
+    """``fly --controller`` ended mid-flight by SIGTERM or Ctrl-C: exit 128 + signal, one line, the run directory's
+    status and metrics say how it ended, and the chunks flown read back."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from quadmj.runlog import load_run
+
+    cfg = _cfg("hover", 60.0)
+    export_c(cfg, tmp_path / "c", mode="dare")
+    out = tmp_path / "run"
+    quadmj = str(Path(sys.executable).with_name("quadmj"))
+    proc = subprocess.Popen([quadmj, "fly", "hover", "--controller", f"c:{tmp_path / 'c'}", "--duration", "60",
+                             "--no-rrd", "--quiet", "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    try:
+        t_end = time.monotonic() + 120
+        while not any((out / "log").glob("chunk-*.parquet")) and proc.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == code, err
+    assert err.strip().splitlines() == [f"quadmj: {'interrupted' if sig == 'SIGINT' else 'terminated by SIGTERM'}"]
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["status"] == status and meta["controller"].startswith("c:")
+    run = load_run(out, need_metrics=True)
+    assert run.metrics["status"] == status and run.n >= 250  # a chunk of the flight at least, kept
