@@ -98,9 +98,11 @@ def fly_config(cfg: ScenarioConfig) -> tuple[FlightSetup, FlightResult]:
 
 
 def _scalars(metrics: dict) -> dict:
+    """The metrics a results row holds: numbers, and words (the relaxed hover's ``relaxed_gains``), not lists."""
     return {
         k: v for k, v in metrics.items()
-        if k not in ("status", "error") and (v is None or isinstance(v, bool | int | float | np.integer | np.floating))
+        if k not in ("status", "error")
+        and (v is None or isinstance(v, bool | int | float | str | np.integer | np.floating))
     }  # fmt: skip
 
 

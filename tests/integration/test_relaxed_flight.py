@@ -191,3 +191,24 @@ def test_a_scheduled_loss_is_solved_ahead_on_a_worker_and_flown_the_same(x250: P
     calls.clear()
     rl._solve_ahead(hexa, (1,), 0.002, rl._key(hexa, (1,), 0.002))
     assert calls == [] and rl._SOLVED == {}
+
+
+def test_a_sweep_with_a_rotor_loss_reports_the_landings_and_their_metrics(tmp_path, capsys) -> None:
+    """``quadmj sweep hover --model x250 --fault rotor:0@1``: each row says it landed, with the relaxed metrics and
+    the weighting flown (``relaxed_gains``, a word); campaign.csv counts the landings, the printed table shows them."""
+    import csv
+
+    from quadmj.cli import main
+
+    out = tmp_path / "sweep"
+    assert main(["sweep", "hover", "--model", "x250", "--fault", "rotor:0@1", "--seeds", "0..1", "--duration", "5",
+                 "--scheduler", "inline", "--quiet", "--out", str(out)]) == 0  # fmt: skip
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [r["status"] for r in rows] == ["rotor_lost_landed"] * 2
+    for r in rows:
+        assert r["relaxed_gains"] == "margin"  # the x250's weighting (docs/guide/relaxed-hover.md)
+        assert 0.0 < float(r["relaxed_peak_dev_m"]) < 0.5 and float(r["touchdown_speed_m_s"]) <= 1.0
+        assert float(r["rotor_lost_delay_s"]) < 0.1
+    (arm,) = list(csv.DictReader((out / "campaign.csv").open()))
+    assert arm["landed"] == "2" and arm["crashed"] == "0" and arm["survived"] == "0"
+    assert "landed" in capsys.readouterr().out
