@@ -521,12 +521,16 @@ def _rehearsed(plant, report: list[dict]) -> list[dict]:
     from quadmj.config_sections import RunConfig
     from quadmj.control.relaxed import level_headroom
     from quadmj.flight.relaxed_landing import NoRelaxedHover, solve
+    from quadmj.plant.stepping import substeps
 
+    dt = RunConfig().control_dt
+    flown = plant.copy()
+    substeps(flown, dt)  # the physics step a flight at the default control step runs (its plan is the same one)
     for e in report:
         if e["verdict"] != "relaxed":
             continue
         try:
-            got = solve(plant, tuple(e["lost"]), RunConfig().control_dt)
+            got = solve(flown, tuple(e["lost"]), dt)
             e["reached"], e["rehearsal_m"], e["gains"] = True, got.rehearsal.peak_m, got.gains
         except NoRelaxedHover as exc:
             e["reached"], e["reason"] = False, str(exc).split("is not reached from hover: ", 1)[-1]

@@ -75,6 +75,7 @@ from quadmj.control.relaxed_equilibrium import (
 from quadmj.control.relaxed_report import loss_report, opposite_pairs
 from quadmj.errors import UncontrollableError
 from quadmj.plant import Plant
+from quadmj.plant.stepping import substeps
 
 __all__ = [
     "NoRelaxedHover",
@@ -402,7 +403,9 @@ def rehearse(
     """
     dt = final.dt if dt is None else float(dt)
     lp = lost_plant(plant, final.eq.lost)
-    nsub = max(1, int(round(dt / plant.timestep)))
+    # the flight's physics step under this control step (quadmj.plant.stepping.substeps), on the copy: a model
+    # whose own step does not divide dt (a 10 ms MJCF flown at 2 ms) was stepped 10 ms per 2 ms control step
+    nsub = substeps(lp, dt)
     qa = plant.qpos_adr
     center = np.array([0.0, 0.0, 1.0])
     x0 = plant.hover_state(center)

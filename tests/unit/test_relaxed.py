@@ -432,3 +432,21 @@ def test_info_says_which_relaxed_hovers_a_loss_in_hover_reaches() -> None:
     assert "not reached from hover" in _loss_words(one) and "9 % of the range" in _loss_words(one)
     assert pair["reached"] is True and pair["gains"] == "margin" and pair["rehearsal_m"] < 0.2
     assert "not reached" not in _loss_words(pair)
+
+
+def test_a_model_stepped_coarser_than_the_control_is_rehearsed_and_reported_as_it_flies() -> None:
+    """An MJCF whose own physics step (10 ms) does not divide the 2 ms control step is flown at 2 ms
+    (quadmj.plant.stepping.substeps): its rehearsal and ``quadmj info``'s verdict are those of that step — the same
+    as on the model stepped at 2 ms to begin with — not of one 10 ms step per control step."""
+    from quadmj.api import _rehearsed
+    from quadmj.control.relaxed import loss_report, rehearse
+
+    x250 = Plant.from_path("x250")  # its own step: 2 ms
+    coarse = x250.copy()
+    coarse.use_timestep(0.010)
+    lqr = relaxed_lqr(x250, relaxed_hover(x250, [0]), 0.002)
+    assert rehearse(coarse, lqr) == rehearse(x250, lqr)  # bit for bit: both stepped at 2 ms
+    assert coarse.timestep == 0.010  # the caller's plant keeps its step (the rehearsal steps a copy)
+    (entry,) = _rehearsed(coarse, [e for e in loss_report(coarse) if e["lost"] == [0]])
+    (ref,) = _rehearsed(x250, [e for e in loss_report(x250) if e["lost"] == [0]])
+    assert entry["reached"] is True and entry["rehearsal_m"] == ref["rehearsal_m"] and entry["gains"] == ref["gains"]
