@@ -440,6 +440,8 @@ class _Rows:
             if flight.writer is not None:
                 flight.writer.append(c)
             flight.acc.add(c)
+            flight.keep_positions(int(round(c["t"][0] / flight.cfg.run.control_dt)),
+                                  c["state"][:, plant.qpos_adr : plant.qpos_adr + 3])  # fmt: skip
             flight.n_rows += len(c["t"])
             if flight.keep_log:
                 flight.kept.append(c)

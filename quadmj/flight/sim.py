@@ -583,13 +583,25 @@ class Flight:
             if self.writer is not None:
                 self.writer.append(c)
             self.acc.add(c)
-            if self.pos_goal is not None:
-                qa = plant.qpos_adr
-                self.pos_goal[seg.k0 : seg.k0 + m] = c["state"][:, qa : qa + 3]
+            self.keep_positions(seg.k0, c["state"][:, plant.qpos_adr : plant.qpos_adr + 3])
             self.n_rows += m
             if self.keep_log:
                 self.kept.append(c)
             self.m_done = 0
+
+    def keep_positions(self, k0: int, pos: np.ndarray) -> None:
+        """Keep the true positions [m, world] of rows ``k0 ..`` for a plan's goal and keep-out metrics.
+
+        None are kept without a plan; the rows grow past the plan's when the flight goes on (a relaxed landing).
+        """
+        if self.pos_goal is None:
+            return
+        end = k0 + len(pos)
+        if end > len(self.pos_goal):
+            grown = np.full((max(end, 2 * len(self.pos_goal)), 3), np.nan)
+            grown[: len(self.pos_goal)] = self.pos_goal
+            self.pos_goal = grown
+        self.pos_goal[k0:end] = pos
 
     # ------------------------------------------------------------------ the end
     def _metrics(self, status: str, error: str | None, wall: float) -> dict:

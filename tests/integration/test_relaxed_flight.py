@@ -212,3 +212,23 @@ def test_a_sweep_with_a_rotor_loss_reports_the_landings_and_their_metrics(tmp_pa
     (arm,) = list(csv.DictReader((out / "campaign.csv").open()))
     assert arm["landed"] == "2" and arm["crashed"] == "0" and arm["survived"] == "0"
     assert "landed" in capsys.readouterr().out
+
+
+def test_a_rotor_lost_on_a_replanned_path_around_a_keepout_is_landed_and_measured(tmp_path) -> None:
+    """A convex flight re-planned at 20 Hz around a sphere loses rotor 3 at 1 s: re-planning stops, the relaxed hover
+    lands it, and the goal and keep-out metrics cover the landing's rows too (they ended the flight with an
+    IndexError: the landing outlasts the plan's rows)."""
+    import json
+
+    from quadmj.cli import main
+
+    out = tmp_path / "run"
+    assert main(["fly", "convex", "--model", "x250", "--start=0,0,1", "--goal=3,1,1.5", "--tf", "4", "--replan", "20",
+                 "--obstacle", "sphere:1.5,0.5,1.25,0.3", "--fault", "rotor:3@1.0", "--no-rrd", "--quiet", "--out",
+                 str(out)]) == 0  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "rotor_lost_landed" and m["touchdown_speed_m_s"] <= 1.0
+    assert m["keepout_entered"] is False and m["min_clearance_m"] > 0.0
+    assert m["final_goal_err_m"] > 0.5  # landed below where it was, not at the goal
+    events = [json.loads(line) for line in (out / "replans.jsonl").read_text().splitlines()]
+    assert max(e["t"] for e in events) < 1.1  # no re-plan after the loss
