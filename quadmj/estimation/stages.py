@@ -145,7 +145,7 @@ def ekf_update(
     Linearizes at the prior first. IMU + motion capture: a motion-capture sample identical to the bit to
     the previous one is stale (a frozen tracker; real samples carry noise) and refused; each group has an
     NIS gate and a gate timeout (PX4 EKF2-style recovery, see :class:`quadmj.estimation.EKF`). Full state: one
-    gated update with ``H = I``.
+    gated update with ``H = I``, its gate timeout the same.
 
     With a motion-capture latency of ``L > 0`` steps (``ip[EkfI.LATENCY]``) the delivered sample is the one taken
     ``L`` steps ago and is fused at that step (:func:`_update_late`).
@@ -197,8 +197,15 @@ def ekf_update(
     nis = kalman_update(e.P, e.H_full, nu, e.R_full, gate, e.dx)
     if not np.isfinite(nis) or nis > gate:
         cnt[CNT_REJECTED] += 1
+        # the one group's gate timeout (ekf.gate_timeout in steps: ip[TIMEOUT_MOCAP], counted in CNT_REJ_MOCAP):
+        # without it a filter the truth left behind (a rotor lost) rejected every sample from then on
+        cnt[CNT_REJ_MOCAP] += 1
+        if ip[EkfI.TIMEOUT_MOCAP] > 0 and cnt[CNT_REJ_MOCAP] >= ip[EkfI.TIMEOUT_MOCAP]:
+            _reopen(e, nis, nu.shape[0])
+            cnt[CNT_REJ_MOCAP] = 0
         _report(out, np.nan, 0.0, 1.0)
         return
+    cnt[CNT_REJ_MOCAP] = 0
     _add_estimate(e, nq, nv)
     _report(out, nis, float(nu.shape[0]), 0.0)
 

@@ -325,6 +325,15 @@ def update_reference(ekf: EKF, meas: Measurement) -> UpdateStats:
                     P *= g / 6
                 cnt[stages.CNT_GATE_RESETS] += 1
                 cnt[c] = 0
+    elif "full" in group_nis:  # the full state's one group: the same timeout, counted where the motion capture's is
+        c = stages.CNT_REJ_MOCAP
+        cnt[c] = cnt[c] + 1 if group_rej["full"] else 0
+        if ip[stages.EkfI.TIMEOUT_MOCAP] > 0 and cnt[c] >= ip[stages.EkfI.TIMEOUT_MOCAP]:
+            g, n = group_nis["full"], om.nx
+            if np.isfinite(g) and g > n:
+                P *= g / n
+            cnt[stages.CNT_GATE_RESETS] += 1
+            cnt[c] = 0
     return UpdateStats(nis, dof, rejected + stale)
 
 

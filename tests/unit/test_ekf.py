@@ -238,6 +238,37 @@ def test_stale_samples_and_gate_timeout_match_the_numpy_oracle(os4: Plant) -> No
     assert a.pack.cnt[stages.CNT_REJECTED] >= 4
 
 
+def test_the_full_state_gate_times_out_as_the_numpy_oracle(os4: Plant) -> None:
+    """The full-state suite's one group has the gate timeout too: a state measured 0.5 m off the prior is rejected
+    step after step until ``gate_timeout`` (here 3 steps) inflates P by NIS / dof, and the next one is fused;
+    compiled and oracle agree on every counter, P and the state. (Without it a filter the truth left — a rotor
+    lost — rejected every sample from then on and the flight diverged on a coasting estimate.)"""
+    from quadmj.estimation import stages
+
+    sensors = SensorConfig(suite=SensorSuite.FULL)
+    s0 = os4.hover_state([0.0, 0.0, 1.0])
+    cfg = EKFConfig(gate_timeout=0.006)  # 3 steps at 500 Hz
+    a = EKF(os4, s0, sensors, NoiseConfig(), cfg, dt=0.002)
+    b = EKF(os4, s0, sensors, NoiseConfig(), cfg, dt=0.002)
+    z = np.zeros(6)
+    fused = []
+    for i in range(8):
+        a.predict(os4.hover_ctrl)
+        b.predict(os4.hover_ctrl)
+        full = s0.copy()
+        full[os4.qpos_adr] += 0.5 + 1e-6 * i
+        meas = Measurement(False, False, True, z, z[:3], z[:4], full)
+        st_a, st_b = a.update(meas), update_reference(b, meas)
+        assert (st_a.dof, st_a.rejected) == (st_b.dof, st_b.rejected)
+        np.testing.assert_array_equal(a.pack.cnt, b.pack.cnt)
+        np.testing.assert_allclose(a.P, b.P, rtol=1e-9, atol=1e-12 * np.abs(b.P).max())
+        np.testing.assert_allclose(os4.diff(a.x, b.x), 0.0, atol=1e-11)
+        b.x[:], b.P[:], b.A[:] = a.x, a.P, a.A
+        fused.append(st_a.dof > 0)
+    assert fused[:3] == [False] * 3 and fused[3]  # rejected 3 times, reopened, then fused
+    assert a.gate_resets == 1 and a.pack.cnt[stages.CNT_REJECTED] == 3
+
+
 # ---------------------------------------------------------------------------------------------- late motion capture
 def _recorded_flight(plant: Plant, n: int, speed: float, seed: int) -> tuple[list, list, list, list]:
     """IMU readings, motion-capture samples and commands of an open-loop flight from hover moving at ``speed``
