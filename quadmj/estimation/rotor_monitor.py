@@ -37,7 +37,9 @@ a pair is **lost** when both read below :data:`LOST_BELOW` while asked, the pair
 simpler explanation wins a tie: the PPNNPN hexacopter's rotor 0 lost reads as its two neighbours at 0.28 each,
 explaining 0.89 against 1.00). The same confirmation (two windows, or one when locked out) decides. A single loss
 never reads as a pair (the other rotor of every pair fits at about 1), so whenever no pair is lost the single
-hypotheses decide exactly as before.
+hypotheses decide exactly as before. **Three** rotors lost together are fitted the same way (every triple, three
+unknowns, :meth:`RotorMonitor.triple_fit`), and win only where they leave at most :data:`PAIR_LEAVES` of what the
+best pair or single leaves: the x250 without rotors 0, 1 and 2 read as the pair 0, 3 (-0.93 and 0.08) before.
 
 With the full-state suite (the seed's: no IMU) the measured wrench comes from the measured state instead: the
 body rates and the central difference of the world velocity.
@@ -50,6 +52,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import combinations
 from typing import NamedTuple
 
 import numpy as np
@@ -113,6 +116,11 @@ class MonitorWork(NamedTuple):
     deficit: np.ndarray  # (1,) |r|^2 of the weighted wrench deficit r against every rotor working
 
 
+def _and(words: list[str]) -> str:
+    """``a and b``, ``a, b and c``."""
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
 @dataclass(frozen=True)
 class RotorLoss:
     """A rotor found lost, or a set of rotors found lost together.
@@ -156,8 +164,8 @@ class RotorLoss:
             line = (f"rotor {self.index} ({self.names[0]}) lost: its effectiveness in the measured wrench is "
                     f"{self.each[0]:.2f} (detected at t = {self.t:.3f} s)")  # fmt: skip
         else:
-            who = " and ".join(f"{i} ({n})" for i, n in zip(self.lost, self.names, strict=True))
-            eff = " and ".join(f"{e:.2f}" for e in self.each)
+            who = _and([f"{i} ({n})" for i, n in zip(self.lost, self.names, strict=True)])
+            eff = _and([f"{e:.2f}" for e in self.each])
             line = (f"rotors {who} lost together: their effectiveness in the measured wrench is {eff} "
                     f"(detected at t = {self.t:.3f} s)")  # fmt: skip
         if self.flyable:
@@ -215,6 +223,9 @@ class RotorMonitor:
         self._pair_s = np.full((len(self.pairs), 2), np.nan)  # pair_fits' outputs, re-used every window
         self._pair_ex = np.zeros(len(self.pairs))
         self._low_pair = np.zeros(len(self.pairs), dtype=int)
+        # the three-rotor hypotheses (a vehicle with four or more rotors), tried after the pairs
+        self.triples = [tuple(c) for c in combinations(range(nr), 3)] if nr >= 4 else []
+        self._low_triple = np.zeros(len(self.triples), dtype=int)
         self._model = MonitorModel(
             qa=self.qa, da=self.da, nq=self.nq, imu=self.imu, h=self.stride, dt=self.dt, mass=plant.mass,
             J=np.ascontiguousarray(plant.inertia, dtype=float),
@@ -238,7 +249,7 @@ class RotorMonitor:
         # (hover_margin). Found when a loss is confirmed (or asked for): a flight that loses no rotor never needs
         # the linear programs, nor scipy.optimize's import (0.2 s of every flight's start).
         self._margins: np.ndarray | None = None
-        self._pair_margins: dict[tuple[int, int], float] = {}
+        self._pair_margins: dict[tuple[int, ...], float] = {}
 
     @property
     def margins(self) -> np.ndarray:
@@ -275,7 +286,22 @@ class RotorMonitor:
         # Two rotors lost together (an opposite pair of a quadrotor): the pair's fit reads both lost and explains
         # the deficit. A single loss never reads so (the other rotor of any pair fits at ~1), so the single
         # hypotheses below decide exactly as before whenever no pair does.
-        pair = self._pair_hit(asked, float(np.max(np.where(asked, explained, 0.0))))
+        single = float(np.max(np.where(asked, explained, 0.0)))
+        triple = self._triple_hit(asked, max(single, float(np.max(self._pair_fits()[1], initial=0.0))))
+        if triple is not None:  # three lost together: read so only when no pair (nor single) explains it as well
+            k, s_set = triple
+            self._low[:] = 0
+            self._low_pair[:] = 0
+            self._low_triple[:] = np.where(np.arange(len(self.triples)) == k, self._low_triple + 1, 0)
+            if self._low_triple[k] < need:
+                return None
+            lost = self.triples[k]
+            margin = self._pair_margin(lost)
+            self.lost = RotorLoss(lost, tuple(p.rotors[i].name for i in lost), float(t[-1]),
+                                  tuple(float(x) for x in s_set), bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
+            return self.lost
+        self._low_triple[:] = 0
+        pair = self._pair_hit(asked, single)
         if pair is not None:
             k, s_pair = pair
             self._low[:] = 0
@@ -331,8 +357,47 @@ class RotorMonitor:
         k = int(np.argmax(np.where(ok, ex, -1.0)))
         return k, s_pair[k].copy()
 
-    def _pair_margin(self, pair: tuple[int, int]) -> float:
-        """Hover without the pair: the others' least margin (:func:`hover_margin`), kept per pair."""
+    def triple_fit(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last window's three-rotor hypotheses: ``(s, explained)``, (n_triples, 3) and (n_triples,).
+
+        Over :attr:`triples`, as :meth:`pair_fit` (three unknowns, the others held at 1; NaN where the three
+        columns are nearly dependent: not separable).
+        """
+        w = self._work
+        a = w.Atb - w.AtA.sum(axis=1)  # a_i . r, r the deficit against every rotor working
+        rr = float(w.deficit[0])
+        s_out = np.full((len(self.triples), 3), np.nan)
+        ex = np.zeros(len(self.triples))
+        for k, idx in enumerate(self.triples):
+            ix = list(idx)
+            G = w.AtA[np.ix_(ix, ix)]
+            if not np.all(np.isfinite(G)) or np.linalg.cond(G) > 1e12:
+                continue
+            d = np.linalg.solve(G, a[ix])
+            s_out[k] = 1.0 + d
+            ex[k] = float(a[ix] @ d) / rr if rr > 0.0 else 0.0
+        return s_out, ex
+
+    def _triple_hit(self, asked: np.ndarray, smaller: float) -> tuple[int, np.ndarray] | None:
+        """The three-rotor hypothesis that reads all three lost and explains the deficit, or None.
+
+        ``smaller``: the most any single or pair hypothesis explains; the three must leave at most
+        :data:`PAIR_LEAVES` of what that leaves (the simpler explanation wins a tie, as for pairs). Measured on the
+        x250 without rotors 0, 1 and 2: the best pair (0, 3) reads -0.93 and 0.08, the three read 0 each.
+        """
+        if not self.triples:
+            return None
+        s_set, ex = self.triple_fit()
+        ok = np.array([bool(np.all(asked[list(c)])) for c in self.triples])
+        ok &= np.all(s_set < LOST_BELOW, axis=1) & (ex >= EXPLAINED_MIN)
+        ok &= (1.0 - ex) <= PAIR_LEAVES * (1.0 - smaller)
+        if not ok.any():
+            return None
+        k = int(np.argmax(np.where(ok, ex, -1.0)))
+        return k, s_set[k].copy()
+
+    def _pair_margin(self, pair: tuple[int, ...]) -> float:
+        """Hover without the set: the others' least margin (:func:`hover_margin`), kept per set."""
         if pair not in self._pair_margins:
             self._pair_margins[pair] = hover_margin(self.plant, [int(self.rotor_cols[i]) for i in pair])
         return self._pair_margins[pair]

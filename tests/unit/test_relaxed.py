@@ -380,11 +380,13 @@ def _open_loop_windows(plant: Plant, lost: list[int], n: int) -> tuple:
 @pytest.mark.parametrize(
     ("model", "lost", "expect"),
     [("x250", [0, 3], (0, 3)), ("x250", [1, 2], (1, 2)), ("x250", [0], (0,)), ("x250", [], None),
-     ("cf2", [1, 3], (1, 3)), (str(DATA / "hex6_ppnnpn.xml"), [0], (0,))],
+     ("cf2", [1, 3], (1, 3)), (str(DATA / "hex6_ppnnpn.xml"), [0], (0,)), ("x250", [0, 1, 2], (0, 1, 2)),
+     ("cf2", [1, 2, 3], (1, 2, 3)), (str(DATA / "hex6_ppnnpn.xml"), [0, 2, 4], (0, 2, 4))],
 )  # fmt: skip
 def test_the_monitor_finds_a_pair_lost_together(model: str, lost: list[int], expect) -> None:
     """Two opposite rotors dead: the pair's two-unknown fit reads both ~0 and explains the deficit; one dead
-    rotor is still found alone (the other rotor of every pair fits at ~1); none dead, no verdict.
+    rotor is still found alone (the other rotor of every pair fits at ~1); none dead, no verdict; three dead, the
+    three (the x250 without 0, 1 and 2 read as the pair 0, 3 at -0.93 and 0.08 before triples were fitted).
 
     cf2 without 1 and 3: the single hypothesis "rotor 3" alone reads -0.86 and explains 0.93 (a verdict of its
     own before pairs were fitted); the pair explains 1.00 and wins. PPNNPN hexacopter without rotor 0: its two
@@ -408,8 +410,14 @@ def test_the_monitor_finds_a_pair_lost_together(model: str, lost: list[int], exp
         return
     assert got is not None and got.lost == expect
     assert max(got.each) < 0.1
-    assert got.flyable == (plant.n_rotors == 6)  # a quadrotor without a rotor (or a pair) has no hover
-    if len(expect) == 2:
+    # a quadrotor without a rotor (or a pair) has no hover, nor a hexacopter without three
+    assert got.flyable == (plant.n_rotors == 6 and len(expect) == 1)
+    if len(expect) == 3:  # three: the best pair explains less, the three read ~0 and explain it (one message)
+        s_set, ex = mon.triple_fit()
+        k = mon.triples.index(expect)
+        assert np.all(np.abs(s_set[k]) < 0.1) and ex[k] > 0.95
+        assert ", " in got.message() and got.metrics(None, None)["rotor_lost_index"] == list(expect)
+    elif len(expect) == 2:
         s_pair, ex = mon.pair_fit()
         k = mon.pairs.index(expect)
         assert np.all(np.abs(s_pair[k]) < 0.1) and ex[k] > 0.95
