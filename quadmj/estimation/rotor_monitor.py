@@ -225,6 +225,7 @@ class RotorMonitor:
         self._low_pair = np.zeros(len(self.pairs), dtype=int)
         # the three-rotor hypotheses (a vehicle with four or more rotors), tried after the pairs
         self.triples = [tuple(c) for c in combinations(range(nr), 3)] if nr >= 4 else []
+        self._tri = np.array(self.triples, dtype=np.int64).reshape(-1, 3)
         self._low_triple = np.zeros(len(self.triples), dtype=int)
         self._model = MonitorModel(
             qa=self.qa, da=self.da, nq=self.nq, imu=self.imu, h=self.stride, dt=self.dt, mass=plant.mass,
@@ -287,7 +288,7 @@ class RotorMonitor:
         # the deficit. A single loss never reads so (the other rotor of any pair fits at ~1), so the single
         # hypotheses below decide exactly as before whenever no pair does.
         single = float(np.max(np.where(asked, explained, 0.0)))
-        triple = self._triple_hit(asked, max(single, float(np.max(self._pair_fits()[1], initial=0.0))))
+        triple = self._triple_hit(asked, single)
         if triple is not None:  # three lost together: read so only when no pair (nor single) explains it as well
             k, s_set = triple
             self._low[:] = 0
@@ -366,27 +367,29 @@ class RotorMonitor:
         w = self._work
         a = w.Atb - w.AtA.sum(axis=1)  # a_i . r, r the deficit against every rotor working
         rr = float(w.deficit[0])
-        s_out = np.full((len(self.triples), 3), np.nan)
-        ex = np.zeros(len(self.triples))
-        for k, idx in enumerate(self.triples):
-            ix = list(idx)
-            G = w.AtA[np.ix_(ix, ix)]
-            if not np.all(np.isfinite(G)) or np.linalg.cond(G) > 1e12:
-                continue
-            d = np.linalg.solve(G, a[ix])
-            s_out[k] = 1.0 + d
-            ex[k] = float(a[ix] @ d) / rr if rr > 0.0 else 0.0
+        T = self._tri  # (n_triples, 3) the triples' members
+        G = w.AtA[T[:, :, None], T[:, None, :]]  # (n_triples, 3, 3) each triple's normal equations
+        b = a[T]
+        scale = np.prod(np.abs(np.diagonal(G, axis1=1, axis2=2)), axis=1)
+        ok = np.all(np.isfinite(G), axis=(1, 2)) & (np.abs(np.linalg.det(G)) > 1e-12 * scale)
+        s_out = np.full((len(T), 3), np.nan)
+        ex = np.zeros(len(T))
+        if ok.any():
+            d = np.linalg.solve(G[ok], b[ok][..., None])[..., 0]
+            s_out[ok] = 1.0 + d
+            ex[ok] = np.einsum("ij,ij->i", b[ok], d) / rr if rr > 0.0 else 0.0
         return s_out, ex
 
-    def _triple_hit(self, asked: np.ndarray, smaller: float) -> tuple[int, np.ndarray] | None:
+    def _triple_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray] | None:
         """The three-rotor hypothesis that reads all three lost and explains the deficit, or None.
 
-        ``smaller``: the most any single or pair hypothesis explains; the three must leave at most
+        ``single``: the most a single hypothesis explains; with the pairs' most, the three must leave at most
         :data:`PAIR_LEAVES` of what that leaves (the simpler explanation wins a tie, as for pairs). Measured on the
         x250 without rotors 0, 1 and 2: the best pair (0, 3) reads -0.93 and 0.08, the three read 0 each.
         """
-        if not self.triples:
-            return None
+        if not self.triples or not np.any(asked & (self._work.s < LOST_BELOW)):
+            return None  # no rotor reads low alone: three lost would read so (a healthy window costs no fit)
+        smaller = max(single, float(np.max(self._pair_fits()[1], initial=0.0)))
         s_set, ex = self.triple_fit()
         ok = np.array([bool(np.all(asked[list(c)])) for c in self.triples])
         ok &= np.all(s_set < LOST_BELOW, axis=1) & (ex >= EXPLAINED_MIN)
