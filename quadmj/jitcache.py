@@ -42,6 +42,7 @@ COMPILED: tuple[str, ...] = (
     "estimation/stages.py",
     "estimation/rotor_monitor.py",
     "control/riccati.py",
+    "control/relaxed_kernel.py",
     "control/tracking.py",
     "sensors.py",
     "flight/loop.py",

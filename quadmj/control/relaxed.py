@@ -72,6 +72,7 @@ from quadmj.control.relaxed_equilibrium import (
     spin_up_schedule,
     yaw_damping,
 )
+from quadmj.control.relaxed_kernel import relaxed_control
 from quadmj.control.relaxed_report import loss_report, opposite_pairs
 from quadmj.errors import UncontrollableError
 from quadmj.plant import Plant
@@ -123,7 +124,8 @@ def reduced_state(plant: Plant, eq: RelaxedHover, s: np.ndarray, center: np.ndar
     x = np.empty(11 + m.na)
     x[0:3] = Rt @ (s[qa : qa + 3] - center) - eq.offset_m
     x[3:5] = eq.basis_B.T @ R[2]  # R^T e_z is the third row of R
-    x[5:8] = Rt @ s[nq : nq + 3] - eq.spin_rate * np.cross([0.0, 0.0, 1.0], eq.offset_m)
+    o = eq.offset_m  # e_z x rho, written out: np.cross was 40 % of a rehearsal's time
+    x[5:8] = Rt @ s[nq : nq + 3] - eq.spin_rate * np.array([-o[1], o[0], 0.0])
     x[8:11] = s[nq + 3 : nq + 6] - eq.spin_rate * eq.axis_B
     x[11:] = s[nq + m.nv :] - eq.ctrl[plant.act_ids]
     return x
@@ -313,6 +315,17 @@ class RelaxedController:
         self.center = np.array(center, dtype=float)
         self.center_vel = np.zeros(3)
         self.active = len(self.entries) - 1  # the entry used last (for logs)
+        m = plant.model
+        # each entry's constants for the compiled step (quadmj.control.relaxed_kernel), and its scratch
+        self._args = [(plant.qpos_adr, m.nq, m.nq + m.nv, np.asarray(plant.act_ids, dtype=np.int64),
+                       np.ascontiguousarray(e.eq.heading_vec_B, dtype=float), float(e.eq.psi0),
+                       np.ascontiguousarray(e.eq.offset_m, dtype=float), np.ascontiguousarray(e.eq.basis_B.T),
+                       float(e.eq.spin_rate), np.ascontiguousarray(e.eq.axis_B, dtype=float),
+                       np.ascontiguousarray(e.eq.ctrl, dtype=float), np.asarray(e.alive, dtype=np.int64),
+                       np.ascontiguousarray(e.L, dtype=float)) for e in self.entries]  # fmt: skip
+        self._R, self._x = np.empty((3, 3)), np.empty(11 + m.na)
+        self._lo = np.ascontiguousarray(plant.ctrl_min, dtype=float)
+        self._hi = np.ascontiguousarray(plant.ctrl_max, dtype=float)
 
     def move_to(self, center: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Set the axis point [m, world] and its velocity [m/s, world] (zero when not given)."""
@@ -330,15 +343,10 @@ class RelaxedController:
         w = self.spin(est)
         j = len(self.entries) - 1 if w >= self.rates[-1] else int(np.argmin(np.abs(self.rates - w)))
         self.active = j
-        g = self.entries[j]
-        x = reduced_state(p, g.eq, est, self.center)
-        if np.any(self.center_vel):
-            qa = p.qpos_adr
-            R = _quat_mat(est[qa + 3 : qa + 7])
-            x[5:8] -= _rot_z(-(_heading(R, g.eq.heading_vec_B) - g.eq.psi0)) @ self.center_vel
-        u = g.eq.ctrl.copy()
-        u[g.alive] += g.L @ x
-        return np.clip(u, p.ctrl_min, p.ctrl_max)
+        u = np.empty(p.nu)
+        relaxed_control(np.ascontiguousarray(est, dtype=float), *self._args[j], self.center, self.center_vel, self._lo,
+                        self._hi, self._R, self._x, u)  # fmt: skip
+        return u
 
 
 # ---------------------------------------------------------------------- a loss in hover, flown on the model
@@ -422,7 +430,7 @@ def rehearse(
         u = plant.hover_ctrl if k < n_delay else ctl(plant.get_state(d))
         lp.step(d, u, nsub)
         dev = float(np.linalg.norm(d.qpos[qa : qa + 3] - center))
-        if not np.all(np.isfinite(d.qpos)) or dev > lost_m:
+        if not dev <= lost_m:  # beyond lost_m, or not finite (a NaN anywhere reaches the position in a step)
             return Rehearsal(np.inf, np.inf, True)
         if k >= n_delay:
             peak = max(peak, dev)

@@ -40,7 +40,7 @@ axis over the hold's last second), ``touchdown_speed_m_s`` (true speed at touchd
 ``relaxed_gains`` (the weighting kept), ``relaxed_rehearsal_m`` and ``relaxed_rehearsal_moving_m`` (its rehearsed
 peak deviation from a loss in hover, and the largest of those at speed).
 
-Cost: the equilibrium, its LQRs, the spin-up schedules and the rehearsals take 0.5-2.7 s to find (one rotor of the
+Cost: the equilibrium, its LQRs, the spin-up schedules and the rehearsals take 0.4-1.7 s to find (one rotor of the
 shipped airframes and the hexacopter, measured 2026-12-25); they are kept
 per airframe, lost rotors and control step for the process (:data:`_SOLVED`), so a sweep's seeds after the first
 reuse them. A flight that schedules a rotor loss starts finding them at take-off on a worker thread

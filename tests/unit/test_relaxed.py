@@ -458,3 +458,31 @@ def test_a_model_stepped_coarser_than_the_control_is_rehearsed_and_reported_as_i
     (entry,) = _rehearsed(coarse, [e for e in loss_report(coarse) if e["lost"] == [0]])
     (ref,) = _rehearsed(x250, [e for e in loss_report(x250) if e["lost"] == [0]])
     assert entry["reached"] is True and entry["rehearsal_m"] == ref["rehearsal_m"] and entry["gains"] == ref["gains"]
+
+
+def test_the_compiled_control_step_is_the_reduced_state_law(x250: Plant) -> None:
+    """RelaxedController's compiled step (quadmj.control.relaxed_kernel) is ``clip(u* + L x)`` with ``x`` the
+    :func:`reduced_state` chart (less the moving axis point's velocity, turned into the spin frame), to rounding:
+    at 50 states scattered about the orbit and a descending axis point."""
+    from quadmj.control.relaxed import RelaxedController, reduced_state
+    from quadmj.control.relaxed_equilibrium import _heading, _quat_mat, _rot_z
+
+    eq = relaxed_hover(x250, [1])
+    lqr = relaxed_lqr(x250, eq, 0.002)
+    center, vel = np.array([0.3, -0.2, 1.1]), np.array([0.05, -0.02, -0.5])
+    ctl = RelaxedController(x250, lqr, center)
+    ctl.move_to(center, vel)
+    rng = np.random.default_rng(3)
+    qa, nq = x250.qpos_adr, x250.model.nq
+    for _ in range(50):
+        dx = np.r_[rng.normal(0, 0.1, 3), rng.normal(0, 0.2, 3), rng.normal(0, 0.3, 3), rng.normal(0, 2.0, 3),
+                   rng.normal(0, 0.2 * x250.thrust_max.mean(), x250.nx - 12)]  # fmt: skip
+        est = x250.add(eq.state(x250, center), dx)
+        x = reduced_state(x250, eq, est, center)
+        R = _quat_mat(est[qa + 3 : qa + 7])
+        x[5:8] -= _rot_z(-(_heading(R, eq.heading_vec_B) - eq.psi0)) @ vel
+        u = eq.ctrl.copy()
+        u[lqr.alive] += lqr.L @ x
+        want = np.clip(u, x250.ctrl_min, x250.ctrl_max)
+        np.testing.assert_allclose(ctl(est), want, rtol=1e-11, atol=1e-11 * float(np.abs(x250.ctrl_max).max()))
+    assert np.any(want > x250.ctrl_min) and nq == 7
