@@ -138,9 +138,9 @@ def fly_controller(args: argparse.Namespace, opts: dict) -> int:
         raise ConfigError("--controller flies without a live viewer (replay the run with quadmj view)")
     d = parse_controller(args.controller)
     res = resolve(FlightRequest(scenario=args.scenario, **{k: opts[k] for k in REQUEST_KEYS}))
-    m = fly_sil(res.cfg, controller_dir=d, out=args.out)
+    m = fly_sil(res.cfg, controller_dir=d, out=args.out, extra_meta=res.meta)
     print(f"{res.cfg.name}: C step of {d} (software in the loop), {res.cfg.run.duration:g} s at "
           f"{1 / res.cfg.run.control_dt:g} Hz")  # fmt: skip
-    print(summary_table(m))
+    print(summary_table(m, res.fault))
     print(f"run directory: {m['run_dir']}")
     return 0 if m["status"] == "ok" else 1

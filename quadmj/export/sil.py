@@ -26,6 +26,7 @@ import numpy as np
 from quadmj import signals
 from quadmj.config import ReferenceKind, ScenarioConfig, to_dict
 from quadmj.errors import ConfigError, DivergenceError
+from quadmj.faults import MocapMode
 from quadmj.metrics import MetricsAccumulator
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, git_commit, versions
@@ -142,6 +143,7 @@ def _check_matches(info: dict, plant: Plant, cfg: ScenarioConfig) -> None:
 def fly_sil(
     cfg: ScenarioConfig, stepper: Stepper | None = None, controller_dir: str | Path | None = None,
     out: str | Path | None = None, runs_dir: Path | None = None, trace: str | Path | None = None,
+    extra_meta: dict | None = None,
 ) -> dict:  # fmt: skip
     """Fly ``cfg`` with a compiled C step (or any :class:`Stepper`); write a run directory; return the metrics.
 
@@ -161,6 +163,9 @@ def fly_sil(
         Where to write the sensor trace the step saw (``.npz``: ``t``, ``imu`` (n, 6), ``mocap`` (n, 7) NaN where
         none, ``u`` (n, nu) the commands): the emulated target's input (:mod:`quadmj.export.target`). Default: the
         run directory's ``sensor_trace.npz``.
+    extra_meta : dict, optional
+        ``meta.json`` entries of the request (``fault``: the ``--fault`` flown, as :func:`~quadmj.flight.setup.resolve`
+        gives it). The scenario's faults act on the truth and its sensors as in the default stack's flight.
 
     Returns
     -------
@@ -178,7 +183,7 @@ def fly_sil(
         info = stepper.info
         _check_matches(info, plant, cfg)
     sil = _Sil(build(cfg, plant=plant), stepper, trace is None or bool(trace))  # the default trace: the run's
-    meta = _sil_meta(sil, f"c:{controller_dir}" if controller_dir else "oracle", info)
+    meta = {**_sil_meta(sil, f"c:{controller_dir}" if controller_dir else "oracle", info), **(extra_meta or {})}
     radius = cfg.reference.radius if cfg.reference.kind == ReferenceKind.HELIX else None
     acc = MetricsAccumulator(plant.qpos_adr, plant.nx, cfg.run.settle_time, radius)
     status, error = Status.OK, None
@@ -244,7 +249,10 @@ class _Sil:
         self.setup, self.stepper = setup, stepper
         self.parts = flight_parts(setup)  # the same draws as the default stack's flight
         self.truth, self.d, self.sensors = self.parts.truth, self.parts.d, self.parts.sensors
+        self.faults = self.parts.faults  # the scenario's faults on the truth and its sensors, as the default stack's
         self.m, self.bid = self.truth.model, self.truth.body_id
+        self.glitch = np.asarray(setup.cfg.faults.mocap_glitch, dtype=float)
+        self.stuck_pos, self.stuck_quat = np.full(3, np.nan), np.full(4, np.nan)  # the sample a stuck tracker repeats
         self.n, self.dt, self.nsub = setup.n, setup.cfg.run.control_dt, setup.nsub
         self.lo, self.hi = self.truth.ctrl_min, self.truth.ctrl_max
         self.diverge = setup.cfg.run.diverge_distance
@@ -253,18 +261,44 @@ class _Sil:
         self.tr_mc = np.full((self.n, 7), np.nan) if tracing else None
         self.tr_u = np.full((self.n, nu), np.nan) if tracing else None
 
-    def _forces(self, k: int) -> None:
-        """The truth's rotor drag and period ``k``'s process wrench on its body (before a MuJoCo pass)."""
-        self.truth.apply_drag(self.d)
+    def _forces(self, k: int, wind: np.ndarray | None) -> None:
+        """The truth's rotor drag (in ``wind``) and period ``k``'s process wrench on its body (before a MuJoCo pass)."""
+        self.truth.apply_drag(self.d, wind)
         self.d.xfrc_applied[self.bid] += self.parts.w_noise[k]
 
+    def _measure(self, k: int, t: float):
+        """The sensors at step ``k``, the motion capture's faults on the sample taken now (before its latency)."""
+        mode = self.faults.mocap(t)
+        meas = self.sensors.measure(k, self.d, mocap_ok=mode != MocapMode.DROPOUT)
+        if meas.has_mocap:
+            if mode == MocapMode.STUCK and np.isnan(self.stuck_pos[0]):
+                meas.has_mocap = False  # stuck before any sample: nothing to repeat
+            elif mode == MocapMode.STUCK:
+                meas.mocap_pos[:], meas.mocap_quat[:] = self.stuck_pos, self.stuck_quat
+            else:
+                if mode == MocapMode.GLITCH:
+                    meas.mocap_pos += self.glitch
+                    self.faults.glitch_used()
+                self.stuck_pos[:], self.stuck_quat[:] = meas.mocap_pos, meas.mocap_quat
+        return meas
+
     def step(self, k: int, rows: _Rows) -> None:
-        """Control period ``k``: the truth's sensors, the step under test, the truth advanced; row ``k`` logged."""
+        """Control period ``k``: the truth's sensors, the step under test, the truth advanced; row ``k`` logged.
+
+        The scenario's faults act as in the default stack's flight: a rotor's at its step, the wind and gust on
+        the truth's drag, the motion capture's dropout, stuck sample and glitch, the IMU's bias steps (in the
+        sensors). The C step has no rotor monitor: a rotor lost is flown as the step flies it.
+        """
         d, sensors, j = self.d, self.sensors, rows.done  # row j of the chunk is period k
+        t = k * self.dt
+        self.faults.at_step(k)
+        wind = self.faults.wind(t)
+        if wind is not None:
+            self.m.opt.wind[:] = wind
         # 1. the truth's forces at x_k, a forward pass, the sensors
-        self._forces(k)
+        self._forces(k, wind)
         mujoco.mj_forward(self.m, d)
-        meas = sensors.measure(k, d)
+        meas = self._measure(k, t)
         has = meas.has_mocap
         lat = sensors.latency
         if lat > 0:
@@ -276,7 +310,7 @@ class _Sil:
         # 3. the truth advances with the noisy command
         d.ctrl[:] = np.clip(u + self.parts.u_noise[k], self.lo, self.hi)
         for _ in range(self.nsub):
-            self._forces(k)
+            self._forces(k, wind)
             mujoco.mj_step(self.m, d)
         rows.done = j + 1
         if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(u))):

@@ -265,3 +265,31 @@ def test_a_sil_flight_ended_by_a_signal_keeps_its_log_and_says_so(tmp_path, sig,
     assert meta["status"] == status and meta["controller"].startswith("c:")
     run = load_run(out, need_metrics=True)
     assert run.metrics["status"] == status and run.n >= 250  # a chunk of the flight at least, kept
+
+
+def test_a_sil_flight_flies_the_scenarios_faults(tmp_path):
+    """``fly --controller`` with ``--fault``: the fault acts on the truth and its sensors as in the default stack's
+    flight (it was dropped: the C step flew a calm hover and the run said nothing of the fault). A gust at 1 s
+    moves the hovering vehicle by centimetres where the calm flight stays within millimetres; a glitch at 1 s is
+    one rejected motion-capture sample; the run's meta.json and summary name the fault."""
+    import json
+
+    from quadmj.cli import main
+
+    cfg = _cfg("hover", 3.0)
+    export_c(cfg, tmp_path / "c", mode="dare")
+    calm = fly_sil(cfg, controller_dir=tmp_path / "c", out=tmp_path / "calm")
+    gusty = fly_sil(dataclasses.replace(cfg, faults=dataclasses.replace(cfg.faults, gust_start=1.0)),
+                    controller_dir=tmp_path / "c", out=tmp_path / "gust")  # fmt: skip
+    assert calm["status"] == "ok" and calm["pos_max_err_m"] < 0.01
+    assert gusty["pos_max_err_m"] > 3 * calm["pos_max_err_m"] and gusty["pos_max_err_m"] > 0.02
+    glitch = fly_sil(dataclasses.replace(cfg, faults=dataclasses.replace(cfg.faults, mocap_glitch_time=1.0)),
+                     controller_dir=tmp_path / "c", out=tmp_path / "glitch")  # fmt: skip
+    assert glitch["nis_rejected"] >= 1 > calm["nis_rejected"] and glitch["pos_max_err_m"] < 0.01
+    out = tmp_path / "cli"
+    assert main(["fly", "hover", "--controller", f"c:{tmp_path / 'c'}", "--duration", "3", "--fault", "gust@1",
+                 "--no-rrd", "--out", str(out)]) == 0  # fmt: skip
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["fault"]["label"] == "gust@1" and meta["controller"].startswith("c:")
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["pos_max_err_m"] == pytest.approx(gusty["pos_max_err_m"], rel=1e-12)  # the same flight as the API's
