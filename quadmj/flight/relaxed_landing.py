@@ -36,9 +36,9 @@ Metrics (``metrics.json``): ``relaxed_peak_dev_m`` (largest true distance from t
 detection), ``relaxed_hold_offset_m`` (the held point's distance from the estimate's position at the detection),
 ``relaxed_settle_s`` (from the loss — the scheduled fault when known, else its detection — to within 0.2 m of
 the held point for the rest of the hold), ``spin_rate_rad_s`` (mean true spin rate about the relaxed hover's
-axis over the hold's last second), ``touchdown_speed_m_s`` (true speed at touchdown), ``relaxed_margin``,
-``relaxed_gains`` (the weighting kept), ``relaxed_rehearsal_m`` and ``relaxed_rehearsal_moving_m`` (its rehearsed
-peak deviation from a loss in hover, and the largest of those at speed).
+axis over the hold's last second), ``touchdown_speed_m_s`` (the centre of mass's true speed at touchdown),
+``relaxed_margin``, ``relaxed_gains`` (the weighting kept), ``relaxed_rehearsal_m`` and
+``relaxed_rehearsal_moving_m`` (its rehearsed peak deviation from a loss in hover, and the largest of those at speed).
 
 Cost: the equilibrium, its LQRs, the spin-up schedules and the rehearsals take 0.4-1.7 s to find (one rotor of the
 shipped airframes and the hexacopter, measured 2026-12-25); they are kept
@@ -74,7 +74,8 @@ __all__ = ["RelaxedPlan", "solve", "solve_ahead", "land", "held_point", "HOLD_S"
 
 HOLD_S = 4.0  # hold at the point where the loss was found [s] before the descent
 DESCENT_M_S = 0.5  # descent rate of the held point [m/s]
-LANDING_MAX_M_S = 1.0  # a touchdown faster than this [m/s, true speed] is no landing (status rotor_lost_crashed)
+# a touchdown faster than this [m/s, the CoM's true speed] is no landing (status rotor_lost_crashed)
+LANDING_MAX_M_S = 1.0
 SETTLE_BAND_M = 0.2  # relaxed_settle_s: within this of the held point [m]
 # The braking the held point allows for [m/s^2]: measured, the x250's relaxed-hover LQR held at the detection's
 # point from helix B's 1.26 m/s overshoots it by 0.2-0.33 m along the velocity (2.4-4 m/s^2)
@@ -212,6 +213,22 @@ def _solve(plant: Plant, lost: tuple[int, ...], dt: float) -> RelaxedPlan:
     )
 
 
+def _com_speed(plant: Plant, d: mujoco.MjData) -> float:
+    """The true speed of the vehicle's centre of mass [m/s].
+
+    The body origin's velocity (the free joint's, world) plus the spin's ``R (omega x c)`` (``c`` the CoM's offset
+    from the origin, body frame; ``omega`` the body rates).
+    """
+    da, qa = plant.dof_adr, plant.qpos_adr
+    v = np.array(d.qvel[da : da + 3], dtype=float)
+    c = np.asarray(plant.com_offset, dtype=float)
+    if np.any(c != 0.0):
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, d.qpos[qa + 3 : qa + 7])
+        v += R.reshape(3, 3) @ np.cross(d.qvel[da + 3 : da + 6], c)
+    return float(np.linalg.norm(v))
+
+
 def _rehearsal_velocities() -> list[np.ndarray]:
     """The velocities of the rehearsals at speed: :data:`REHEARSAL_SPEED_M_S` along +-x and +-y [m/s, world]."""
     return [REHEARSAL_SPEED_M_S * np.array([np.cos(a), np.sin(a), 0.0]) for a in np.arange(4) * np.pi / 2]
@@ -277,7 +294,7 @@ def land(flight, loss, onset: float | None, land_at: np.ndarray | None = None) -
 def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) -> dict:
     plant, parts, cfg = flight.plant, flight.parts, flight.cfg
     ekf, truth, d, sensors = parts.ekf, parts.truth, parts.d, parts.sensors
-    m, qa = truth.model, plant.qpos_adr
+    m, qa, da = truth.model, plant.qpos_adr, plant.dof_adr
     eq = plan.eq
     t0 = float(loss.t)
     # the point held: where the vehicle can stop, from the estimate when the loss was found
@@ -344,9 +361,9 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
             elif settle_t is None:
                 settle_t = t
             if tau > -1.0:
-                spins.append(ctl.sign * float(d.qvel[3:6] @ eq.axis_B))
+                spins.append(ctl.sign * float(d.qvel[da + 3 : da + 6] @ eq.axis_B))
         elif p[2] <= goal[2]:
-            touchdown = float(np.linalg.norm(d.qvel[:3]))
+            touchdown = _com_speed(plant, d)
             break
         if rows.full():
             rows.flush(flight)

@@ -486,3 +486,28 @@ def test_the_compiled_control_step_is_the_reduced_state_law(x250: Plant) -> None
         want = np.clip(u, x250.ctrl_min, x250.ctrl_max)
         np.testing.assert_allclose(ctl(est), want, rtol=1e-11, atol=1e-11 * float(np.abs(x250.ctrl_max).max()))
     assert np.any(want > x250.ctrl_min) and nq == 7
+
+
+def test_the_touchdown_speed_is_the_centre_of_mass_s() -> None:
+    """A spinning vehicle whose CoM sits off its body origin (the X2-style: 5 cm up) touches down at its CoM's
+    speed — MuJoCo's own subtree CoM velocity — not the origin's, which adds the spin's omega x c (at 13 rad/s:
+    0.65 m/s more; the X2-style's relaxed landings read 1.34 m/s and crashed where the CoM came down at 0.93)."""
+    import mujoco
+
+    from quadmj.flight.relaxed_landing import _com_speed
+
+    plant = Plant.from_path(str(DATA / "x2_style.xml"))
+    assert np.linalg.norm(plant.com_offset) > 0.04
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        s = plant.hover_state(np.array([0.0, 0.0, 1.0]))
+        q = rng.normal(size=4)
+        s[plant.qpos_adr + 3 : plant.qpos_adr + 7] = q / np.linalg.norm(q)
+        da = plant.model.nq + plant.dof_adr
+        s[da : da + 6] = np.r_[rng.normal(0, 0.5, 3), rng.normal(0, 10.0, 3)]
+        d = plant.make_data(s)
+        mujoco.mj_forward(plant.model, d)
+        mujoco.mj_subtreeVel(plant.model, d)
+        want = float(np.linalg.norm(d.subtree_linvel[plant.body_id]))
+        assert _com_speed(plant, d) == pytest.approx(want, rel=1e-9)
+        assert abs(float(np.linalg.norm(d.qvel[plant.dof_adr : plant.dof_adr + 3])) - want) > 1e-3  # the origin's
