@@ -71,6 +71,8 @@ def _table(rows: list[dict]):
         vals = [r.get(c) for r in rows]
         if any(isinstance(v, float) for v in vals) and all(v is None or isinstance(v, int | float) for v in vals):
             vals = [None if v is None else float(v) for v in vals]
+        elif any(isinstance(v, str) for v in vals) and not all(v is None or isinstance(v, str) for v in vals):
+            vals = [None if v is None else str(v) for v in vals]  # words and numbers in one column: words
         data[c] = pa.array(vals)
     return pa.table(data)
 

@@ -434,4 +434,6 @@ def rehearse(
             return Rehearsal(np.inf, np.inf, True)
         if k >= n_delay:
             peak = max(peak, dev)
+    if not np.all(np.isfinite(d.qvel)):  # a NaN born at the last step, not yet in the position
+        return Rehearsal(np.inf, np.inf, True)
     return Rehearsal(peak, dev, False)

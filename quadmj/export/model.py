@@ -355,8 +355,9 @@ def refusals(plant: Plant, cfg: ScenarioConfig) -> list[str]:
                           "gust_start", "gyro_bias_start", "accel_bias_start") if getattr(f, n) >= 0]  # fmt: skip
     if starts or any(abs(w) > 0 for w in f.wind):
         what = ", ".join(starts + (["wind"] if any(abs(w) > 0 for w in f.wind) else []))
-        out.append(f"faults are scheduled ({what}): the SIL flight and the C step model none (no rotor monitor, "
-                   "no bias or wrench states, still air)")  # fmt: skip
+        out.append(f"faults are scheduled ({what}): the C step models none (no rotor monitor, no bias or wrench "
+                   "states, still air); export the calm scenario and fly the faults against the step with "
+                   "quadmj fly --controller c:DIR --fault SPEC")  # fmt: skip
     if any(abs(w) > 0 for w in np.ravel(m.opt.wind)):
         out.append("<option wind> is set: the analytic model flies in still air")
     if m.nq != 7:

@@ -14,6 +14,7 @@ noise. Memory: one chunk of :data:`CHUNK` periods of log rows at a time.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import time
@@ -26,7 +27,6 @@ import numpy as np
 from quadmj import signals
 from quadmj.config import ReferenceKind, ScenarioConfig, to_dict
 from quadmj.errors import ConfigError, DivergenceError
-from quadmj.faults import MocapMode
 from quadmj.metrics import MetricsAccumulator
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, git_commit, versions
@@ -215,16 +215,24 @@ def fly_sil(
         metrics["nees_dof"] = plant.nx
         with signals.deferred():  # the write-up whole: a signal now is raised once the status is written
             if trace:
-                np.savez(trace, t=np.arange(sil.n) * sil.dt, imu=sil.tr_imu, mocap=sil.tr_mc, u=sil.tr_u)
+                _save_trace(trace, sil)
             run_dir.write_metrics(metrics)
             run_dir.set_status(status, error)
     except BaseException as exc:  # Ctrl-C ("interrupted"), SIGTERM ("terminated"), an error: the log kept, re-raised
         if run_dir is not None:
             with signals.deferred():
+                if trace and not Path(trace).exists():  # the steps flown (NaN after), as a finished flight's
+                    with contextlib.suppress(OSError):
+                        _save_trace(trace, sil)
                 run_dir.finish_error(exc, meta)
         raise
     metrics["run_dir"] = str(run_dir.path)
     return metrics
+
+
+def _save_trace(path, sil: _Sil) -> None:
+    """The sensor trace the step saw (``t``, ``imu``, ``mocap``, ``u``; NaN where none or not flown) to ``path``."""
+    np.savez(path, t=np.arange(sil.n) * sil.dt, imu=sil.tr_imu, mocap=sil.tr_mc, u=sil.tr_u)
 
 
 class _Rows:
@@ -244,15 +252,14 @@ class _Sil:
     """The truth, its sensors and noise (as the default stack's flight draws them) around a step under test."""
 
     def __init__(self, setup, stepper: Stepper, tracing: bool) -> None:
-        from quadmj.flight.parts import flight_parts
+        from quadmj.flight.parts import MocapFaults, flight_parts
 
         self.setup, self.stepper = setup, stepper
         self.parts = flight_parts(setup)  # the same draws as the default stack's flight
         self.truth, self.d, self.sensors = self.parts.truth, self.parts.d, self.parts.sensors
         self.faults = self.parts.faults  # the scenario's faults on the truth and its sensors, as the default stack's
+        self.mocap_faults = MocapFaults(self.faults, setup.cfg.faults.mocap_glitch)
         self.m, self.bid = self.truth.model, self.truth.body_id
-        self.glitch = np.asarray(setup.cfg.faults.mocap_glitch, dtype=float)
-        self.stuck_pos, self.stuck_quat = np.full(3, np.nan), np.full(4, np.nan)  # the sample a stuck tracker repeats
         self.n, self.dt, self.nsub = setup.n, setup.cfg.run.control_dt, setup.nsub
         self.lo, self.hi = self.truth.ctrl_min, self.truth.ctrl_max
         self.diverge = setup.cfg.run.diverge_distance
@@ -265,22 +272,6 @@ class _Sil:
         """The truth's rotor drag (in ``wind``) and period ``k``'s process wrench on its body (before a MuJoCo pass)."""
         self.truth.apply_drag(self.d, wind)
         self.d.xfrc_applied[self.bid] += self.parts.w_noise[k]
-
-    def _measure(self, k: int, t: float):
-        """The sensors at step ``k``, the motion capture's faults on the sample taken now (before its latency)."""
-        mode = self.faults.mocap(t)
-        meas = self.sensors.measure(k, self.d, mocap_ok=mode != MocapMode.DROPOUT)
-        if meas.has_mocap:
-            if mode == MocapMode.STUCK and np.isnan(self.stuck_pos[0]):
-                meas.has_mocap = False  # stuck before any sample: nothing to repeat
-            elif mode == MocapMode.STUCK:
-                meas.mocap_pos[:], meas.mocap_quat[:] = self.stuck_pos, self.stuck_quat
-            else:
-                if mode == MocapMode.GLITCH:
-                    meas.mocap_pos += self.glitch
-                    self.faults.glitch_used()
-                self.stuck_pos[:], self.stuck_quat[:] = meas.mocap_pos, meas.mocap_quat
-        return meas
 
     def step(self, k: int, rows: _Rows) -> None:
         """Control period ``k``: the truth's sensors, the step under test, the truth advanced; row ``k`` logged.
@@ -298,7 +289,7 @@ class _Sil:
         # 1. the truth's forces at x_k, a forward pass, the sensors
         self._forces(k, wind)
         mujoco.mj_forward(self.m, d)
-        meas = self._measure(k, t)
+        meas = self.mocap_faults.measure(sensors, k, d, t)
         has = meas.has_mocap
         lat = sensors.latency
         if lat > 0:

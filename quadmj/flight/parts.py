@@ -13,15 +13,16 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from quadmj.config import SensorSuite
 from quadmj.control.tracking import TrackingController
 from quadmj.estimation import EKF, process_sigmas
 from quadmj.estimation.align import Alignment, static_alignment
-from quadmj.faults import FaultSchedule
+from quadmj.faults import FaultSchedule, MocapMode
 from quadmj.flight.setup import FlightSetup
 from quadmj.plant import Plant
 from quadmj.sensors import NoiseStreams, SensorModel
 
-__all__ = ["FlightParts", "flight_parts", "process_age_s"]
+__all__ = ["FlightParts", "flight_parts", "process_age_s", "MocapFaults"]
 
 
 @dataclass
@@ -138,3 +139,35 @@ def process_age_s() -> float | None:
     except (OSError, ValueError, IndexError):
         return None
 
+
+
+class MocapFaults:
+    """The scenario's motion-capture faults on the sample taken at a step, for the loops written in Python.
+
+    The SIL flight's and the relaxed landing's (the compiled loop applies the same in its own code): a dropout
+    takes no sample, a stuck tracker repeats the last sample it gave (none before its first), a glitch offsets
+    one sample by ``faults.mocap_glitch``. The sample then travels the motion capture's latency as any other.
+    """
+
+    def __init__(self, faults: FaultSchedule, glitch) -> None:
+        self.faults = faults
+        self.glitch = np.asarray(glitch, dtype=float)
+        self.pos, self.quat = np.full(3, np.nan), np.full(4, np.nan)  # the sample a stuck tracker repeats
+
+    def measure(self, sensors: SensorModel, k: int, d: mujoco.MjData, t: float):
+        """``sensors.measure(k, d)`` with the motion capture's fault at flight time ``t`` [s] on its sample."""
+        if sensors.suite != SensorSuite.IMU_MOCAP:
+            return sensors.measure(k, d)
+        mode = self.faults.mocap(t)
+        meas = sensors.measure(k, d, mocap_ok=mode != MocapMode.DROPOUT)
+        if meas.has_mocap:
+            if mode == MocapMode.STUCK and np.isnan(self.pos[0]):
+                meas.has_mocap = False  # stuck before any sample: nothing to repeat
+            elif mode == MocapMode.STUCK:
+                meas.mocap_pos[:], meas.mocap_quat[:] = self.pos, self.quat
+            else:
+                if mode == MocapMode.GLITCH:
+                    meas.mocap_pos += self.glitch
+                    self.faults.glitch_used()
+                self.pos[:], self.quat[:] = meas.mocap_pos, meas.mocap_quat
+        return meas

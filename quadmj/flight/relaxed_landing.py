@@ -305,9 +305,11 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     ctl = RelaxedController(plant, plan.final, hold, plan.schedule)
     n_max = int(round(MAX_S / dt))
     parts.draw(n_max)
+    from quadmj.flight.parts import MocapFaults
     from quadmj.sensors import mocap_delay
 
     lat = sensors.latency
+    mocap_faults = MocapFaults(parts.faults, cfg.faults.mocap_glitch)
     diverge = cfg.run.diverge_distance
     rows = _Rows(_CHUNK, plant, sensors.n_columns, len(ekf.dist))
     k0 = int(round(t0 / dt)) + 1
@@ -326,11 +328,15 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
             if s < 1.0:
                 vel = DESCENT_M_S * np.r_[goal[:2] - hold[:2], dz] / np.linalg.norm(np.r_[goal[:2] - hold[:2], dz])
         ctl.move_to(center, vel)
-        # 1. truth forces at x_k, forward pass, sensors (the motion capture's sample delayed as in the loop)
-        truth.apply_drag(d)
+        # 1. truth forces at x_k (the scenario's wind and gust on the drag), forward pass, sensors (the motion
+        # capture's faults on the sample taken now, then its delay, as in the loop)
+        wind = parts.faults.wind(t)
+        if wind is not None:
+            m.opt.wind[:] = wind
+        truth.apply_drag(d, wind)
         d.xfrc_applied[truth.body_id] += parts.w_noise[j]
         mujoco.mj_forward(m, d)
-        meas = sensors.measure(j, d)
+        meas = mocap_faults.measure(sensors, j, d, t)
         if lat > 0 and meas.has_imu:
             meas.has_mocap = mocap_delay(sensors.late_ok, sensors.late_pos, sensors.late_quat, (k0 + j) % lat,
                                          meas.has_mocap, meas.mocap_pos, meas.mocap_quat)  # fmt: skip
@@ -342,7 +348,7 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
         d.ctrl[:] = np.clip(u + parts.u_noise[j], plant.ctrl_min, plant.ctrl_max)
         for i in range(nsub):
             if i > 0:
-                truth.apply_drag(d)
+                truth.apply_drag(d, wind)
                 d.xfrc_applied[truth.body_id] += parts.w_noise[j]
             mujoco.mj_step(m, d)
         rows.add(t, state, ekf, u, meas, st, eq, center)

@@ -493,7 +493,7 @@ class InFlightGuidance:
             self._zone_jobs += 1
             if self._blocked and not tick:  # the last fast re-plan met a keep-out: so would this one, most likely
                 status, solver = ReplanStatus.KEEP, ""
-                reason = "the last fast re-plan met a keep-out: the plan in force is kept until the next SCvx re-plan"
+                reason = "the last fast re-plan met a keep-out: the plan in force is kept until SCvx's next turn"
             else:  # the fast re-plan first: when it clears every zone it is the optimum SCvx would converge to
                 plan, status, solver, reason, iters, new_goal_t = self._convex_job(rp_n, t_a, r0, v0, a0, j0, tf_left)
                 plan, status, reason = self._clear_or_keep(plan, status, reason)

@@ -120,9 +120,8 @@ def in_force_clears(plan: Plan, t_plan: float, t_a: float, obstacles: tuple, t_s
     clear = min_clearance(plan, zones, refine_below=0.0)
     if not np.all(clear >= 0.0):
         return None
-    return (f"the plan in force clears every keep-out as seen now (by {1e3 * float(clear.min()):.1f} mm, widened by "
-            f"the margin) and the vehicle is {1e3 * deviation:.1f} mm from it (at most {1e3 * tol:.1f}): "
-            "kept, SCvx not re-run")  # fmt: skip
+    return (f"the plan in force clears every keep-out as seen now (widened by the margin) and the vehicle is "
+            f"{1e3 * deviation:.1f} mm from it (at most {1e3 * tol:.1f}): kept, SCvx not re-run")  # fmt: skip
 
 
 def blocked_by(plan: Plan, zones: tuple) -> str | None:
@@ -134,4 +133,4 @@ def blocked_by(plan: Plan, zones: tuple) -> str | None:
         return None
     j = int(np.argmin(clear))
     return (f"the fast re-plan enters the keep-out {zones[j]} (widened by the margin) by "
-            f"{-1e3 * float(clear[j]):.1f} mm: the plan in force is kept until the next SCvx re-plan")  # fmt: skip
+            f"{-1e3 * float(clear[j]):.1f} mm: the plan in force is kept until SCvx's next turn")  # fmt: skip

@@ -265,6 +265,8 @@ def test_a_sil_flight_ended_by_a_signal_keeps_its_log_and_says_so(tmp_path, sig,
     assert meta["status"] == status and meta["controller"].startswith("c:")
     run = load_run(out, need_metrics=True)
     assert run.metrics["status"] == status and run.n >= 250  # a chunk of the flight at least, kept
+    tr = np.load(out / "sensor_trace.npz")  # the steps flown, NaN after: the input of export m4 still
+    assert np.isfinite(tr["u"][:250]).all() and np.isnan(tr["u"][-1]).all()
 
 
 def test_a_sil_flight_flies_the_scenarios_faults(tmp_path):

@@ -232,3 +232,28 @@ def test_a_rotor_lost_on_a_replanned_path_around_a_keepout_is_landed_and_measure
     assert m["final_goal_err_m"] > 0.5  # landed below where it was, not at the goal
     events = [json.loads(line) for line in (out / "replans.jsonl").read_text().splitlines()]
     assert max(e["t"] for e in events) < 1.1  # no re-plan after the loss
+
+
+def test_a_gust_during_the_relaxed_hold_acts_on_the_vehicle(tmp_path) -> None:
+    """The scenario's faults act in the relaxed phase too (its loop is written in Python; it flew still air and a
+    clean motion capture): a 3 m/s gust 2 s after the loss moves the vehicle off the held point several times more
+    than the calm hold does at the same time."""
+    import json
+
+    from quadmj.cli import main
+    from quadmj.runlog import load_run
+
+    def hold_dev(fault: str) -> tuple[float, dict]:
+        out = tmp_path / fault.replace("&", "_").replace(":", "_").replace("@", "_")
+        assert main(["fly", "hover", "--model", "x250", "--fault", fault, "--duration", "7", "--no-rrd", "--quiet",
+                     "--out", str(out)]) == 0  # fmt: skip
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["status"] == "rotor_lost_landed"
+        r = load_run(out)
+        t, pos = np.asarray(r.log["t"]), np.asarray(r.log["state"])[:, :3]
+        w = (t > 4.0) & (t < 5.5)
+        return float(np.linalg.norm(pos[w] - np.array(m["relaxed_hold_m"]), axis=1).max()), r.metrics
+
+    calm, _ = hold_dev("rotor:1@2")
+    gusty, _ = hold_dev("rotor:1@2&gust@4")
+    assert gusty > 3 * calm and gusty > 0.05

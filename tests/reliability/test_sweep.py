@@ -291,3 +291,15 @@ def test_an_imu_fault_without_an_imu_is_refused(spec: str) -> None:
     with pytest.raises(ConfigError, match="an IMU bias needs the imu-mocap suite"):
         load_scenario("helix-b", overrides=["sensors.suite='full'", *parse_fault(spec).overrides])
     load_scenario("helix-b", overrides=list(parse_fault(spec).overrides))  # the imu-mocap suite takes it
+
+
+def test_a_results_column_of_words_and_numbers_is_written_as_words() -> None:
+    """The results table takes each column's type from its values: numbers (ints with floats as floats), words,
+    and a column a later metric fills with a word in one row and a number in another as words (pyarrow refused
+    the mixed column and the sweep's write-up failed); None stays missing."""
+    from quadmj.campaign.output import _table
+
+    t = _table([{"a": 1, "b": "margin", "c": 0.5}, {"a": 2.5, "b": None, "c": "fixed"}, {"a": None}])
+    assert t.column("a").to_pylist() == [1.0, 2.5, None]
+    assert t.column("b").to_pylist() == ["margin", None, None]
+    assert t.column("c").to_pylist() == ["0.5", "fixed", None]

@@ -455,7 +455,11 @@ def test_a_model_stepped_coarser_than_the_control_is_rehearsed_and_reported_as_i
     lqr = relaxed_lqr(x250, relaxed_hover(x250, [0]), 0.002)
     assert rehearse(coarse, lqr) == rehearse(x250, lqr)  # bit for bit: both stepped at 2 ms
     assert coarse.timestep == 0.010  # the caller's plant keeps its step (the rehearsal steps a copy)
+    from quadmj.flight import relaxed_landing
+
+    relaxed_landing._SOLVED.clear()  # each solved here, not read from the other's memo (both key at the 2 ms step)
     (entry,) = _rehearsed(coarse, [e for e in loss_report(coarse) if e["lost"] == [0]])
+    relaxed_landing._SOLVED.clear()
     (ref,) = _rehearsed(x250, [e for e in loss_report(x250) if e["lost"] == [0]])
     assert entry["reached"] is True and entry["rehearsal_m"] == ref["rehearsal_m"] and entry["gains"] == ref["gains"]
 
