@@ -94,6 +94,24 @@ class FaultSchedule:
         """Mark the one-shot position glitch as delivered."""
         self._glitch_done = True
 
+    def glitch_as_at(self, k: int, mocap_every: int) -> None:
+        """Set the one-shot glitch's state to what it was when control step ``k`` began.
+
+        Delivered when a motion-capture sample (a step that is a multiple of ``mocap_every``) neither dropped nor
+        stuck came at or after its time and before ``k``. A loop that takes over mid-segment (the relaxed landing)
+        calls it: the segment's table (:meth:`mocap_table` with ``carry``) has marked a glitch due later in the
+        segment as delivered.
+        """
+        c = self.cfg
+        if c.mocap_glitch_time < 0:
+            return
+        self._glitch_done = False
+        first = int(np.ceil(c.mocap_glitch_time / self.dt - 1e-9))
+        for kk in range(first, k):
+            if kk % mocap_every == 0 and self.mocap(kk * self.dt) == MocapMode.GLITCH:
+                self._glitch_done = True
+                return
+
     # ------------------------------------------------------------------ whole-flight tables (compiled loop)
     @property
     def rotor_step(self) -> int:

@@ -313,6 +313,7 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     diverge = cfg.run.diverge_distance
     rows = _Rows(_CHUNK, plant, sensors.n_columns, len(ekf.dist))
     k0 = int(round(t0 / dt)) + 1
+    parts.faults.glitch_as_at(k0, sensors.mocap_every)  # a glitch due after the detection is still to come
     peak, settle_t, spins, touchdown = 0.0, None, [], None
     excursion, start_p = 0.0, d.qpos[qa : qa + 3].copy()  # where the vehicle truly was at the detection
     center = hold.copy()

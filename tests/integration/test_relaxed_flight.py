@@ -237,7 +237,8 @@ def test_a_rotor_lost_on_a_replanned_path_around_a_keepout_is_landed_and_measure
 def test_a_gust_during_the_relaxed_hold_acts_on_the_vehicle(tmp_path) -> None:
     """The scenario's faults act in the relaxed phase too (its loop is written in Python; it flew still air and a
     clean motion capture): a 3 m/s gust 2 s after the loss moves the vehicle off the held point several times more
-    than the calm hold does at the same time."""
+    than the calm hold does at the same time, and a motion-capture glitch due then is rejected (it was taken as
+    delivered by the segment's fault table, computed before the loss)."""
     import json
 
     from quadmj.cli import main
@@ -257,3 +258,6 @@ def test_a_gust_during_the_relaxed_hold_acts_on_the_vehicle(tmp_path) -> None:
     calm, _ = hold_dev("rotor:1@2")
     gusty, _ = hold_dev("rotor:1@2&gust@4")
     assert gusty > 3 * calm and gusty > 0.05
+    _, glitch = hold_dev("rotor:1@2&glitch@4.5")  # due 2.5 s after the loss, inside the segment flying then
+    _, clean = hold_dev("rotor:1@2x0")
+    assert glitch["nis_rejected"] > clean["nis_rejected"]
