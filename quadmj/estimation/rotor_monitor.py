@@ -290,30 +290,14 @@ class RotorMonitor:
         single = float(np.max(np.where(asked, explained, 0.0)))
         triple = self._triple_hit(asked, single)
         if triple is not None:  # three lost together: read so only when no pair (nor single) explains it as well
-            k, s_set = triple
             self._low[:] = 0
             self._low_pair[:] = 0
-            self._low_triple[:] = np.where(np.arange(len(self.triples)) == k, self._low_triple + 1, 0)
-            if self._low_triple[k] < need:
-                return None
-            lost = self.triples[k]
-            margin = self._pair_margin(lost)
-            self.lost = RotorLoss(lost, tuple(p.rotors[i].name for i in lost), float(t[-1]),
-                                  tuple(float(x) for x in s_set), bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
-            return self.lost
+            return self._confirm_set(self.triples, self._low_triple, *triple, need, float(t[-1]))
         self._low_triple[:] = 0
         pair = self._pair_hit(asked, single)
         if pair is not None:
-            k, s_pair = pair
             self._low[:] = 0
-            self._low_pair[:] = np.where(np.arange(len(self.pairs)) == k, self._low_pair + 1, 0)
-            if self._low_pair[k] < need:
-                return None
-            lost = self.pairs[k]
-            margin = self._pair_margin(lost)
-            self.lost = RotorLoss(lost, tuple(p.rotors[i].name for i in lost), float(t[-1]),
-                                  tuple(float(x) for x in s_pair), bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
-            return self.lost
+            return self._confirm_set(self.pairs, self._low_pair, *pair, need, float(t[-1]))
         self._low_pair[:] = 0
         best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
         hit = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
@@ -323,6 +307,21 @@ class RotorMonitor:
         margin = float(self.margins[best])
         self.lost = RotorLoss((best,), (p.rotors[best].name,), float(t[-1]), (float(s[best]),),
                               bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
+        return self.lost
+
+    def _confirm_set(self, sets: list, low: np.ndarray, k: int, s_set: np.ndarray, need: int,
+                     t: float) -> RotorLoss | None:  # fmt: skip
+        """The loss of set ``k`` of ``sets`` once it reads low ``need`` windows in a row, else None.
+
+        Counts this window in ``low`` (the other sets' counts reset).
+        """
+        low[:] = np.where(np.arange(len(sets)) == k, low + 1, 0)
+        if low[k] < need:
+            return None
+        lost = sets[k]
+        margin = self._pair_margin(lost)
+        self.lost = RotorLoss(lost, tuple(self.plant.rotors[i].name for i in lost), t,
+                              tuple(float(x) for x in s_set), bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
         return self.lost
 
     def pair_fit(self) -> tuple[np.ndarray, np.ndarray]:

@@ -306,7 +306,6 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     n_max = int(round(MAX_S / dt))
     parts.draw(n_max)
     from quadmj.flight.parts import MocapFaults
-    from quadmj.sensors import mocap_delay
 
     lat = sensors.latency
     mocap_faults = MocapFaults(parts.faults, cfg.faults.mocap_glitch)
@@ -316,31 +315,13 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     parts.faults.glitch_as_at(k0, sensors.mocap_every)  # a glitch due after the detection is still to come
     peak, settle_t, spins, touchdown = 0.0, None, [], None
     excursion, start_p = 0.0, d.qpos[qa : qa + 3].copy()  # where the vehicle truly was at the detection
-    center = hold.copy()
     for j in range(n_max):
         t = t0 + (j + 1) * dt
-        # the held point: fixed for HOLD_S, then down at DESCENT_M_S to below the landing point
         tau = t - t0 - HOLD_S
-        vel = np.zeros(3)
-        if tau > 0:
-            dz = goal[2] - 0.2 - hold[2]
-            s = min(1.0, DESCENT_M_S * tau / max(np.linalg.norm([*(goal[:2] - hold[:2]), dz]), 1e-9))
-            center = hold + s * np.r_[goal[:2] - hold[:2], dz]
-            if s < 1.0:
-                vel = DESCENT_M_S * np.r_[goal[:2] - hold[:2], dz] / np.linalg.norm(np.r_[goal[:2] - hold[:2], dz])
+        center, vel = _held_at(hold, goal, tau)
         ctl.move_to(center, vel)
-        # 1. truth forces at x_k (the scenario's wind and gust on the drag), forward pass, sensors (the motion
-        # capture's faults on the sample taken now, then its delay, as in the loop)
-        wind = parts.faults.wind(t)
-        if wind is not None:
-            m.opt.wind[:] = wind
-        truth.apply_drag(d, wind)
-        d.xfrc_applied[truth.body_id] += parts.w_noise[j]
-        mujoco.mj_forward(m, d)
-        meas = mocap_faults.measure(sensors, j, d, t)
-        if lat > 0 and meas.has_imu:
-            meas.has_mocap = mocap_delay(sensors.late_ok, sensors.late_pos, sensors.late_quat, (k0 + j) % lat,
-                                         meas.has_mocap, meas.mocap_pos, meas.mocap_quat)  # fmt: skip
+        # 1. truth forces at x_k, forward pass, sensors
+        meas, wind = _sense(parts, mocap_faults, j, (k0 + j) % lat if lat > 0 else -1, t)
         # 2. the estimator; 3. the control from the estimate only
         st = ekf.update(meas)
         u = ctl(ekf.x)
@@ -393,6 +374,41 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
         "relaxed_hold_m": hold.tolist(),
         "relaxed_landing_m": goal.tolist(),
     }
+
+
+def _held_at(hold: np.ndarray, goal: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """The held point [m, world] and its velocity [m/s] ``tau`` [s] after the hold's end (``tau <= 0``: holding).
+
+    Fixed for :data:`HOLD_S`, then down at :data:`DESCENT_M_S` along the line to 0.2 m below the landing point.
+    """
+    if tau <= 0:
+        return hold, np.zeros(3)
+    line = np.r_[goal[:2] - hold[:2], goal[2] - 0.2 - hold[2]]
+    length = float(np.linalg.norm(line))
+    s = min(1.0, DESCENT_M_S * tau / max(length, 1e-9))
+    return hold + s * line, (DESCENT_M_S * line / length if s < 1.0 else np.zeros(3))
+
+
+def _sense(parts, mocap_faults, j: int, slot: int, t: float):
+    """The truth's forces at row ``j`` (the scenario's wind and gust on its drag), a forward pass, its sensors.
+
+    The motion capture's faults act on the sample taken now, which then travels the delay line at ``slot``
+    (-1: no latency), as in the loop. Returns ``(meas, wind)`` (wind None in still air).
+    """
+    from quadmj.sensors import mocap_delay
+
+    truth, d, sensors, m = parts.truth, parts.d, parts.sensors, parts.truth.model
+    wind = parts.faults.wind(t)
+    if wind is not None:
+        m.opt.wind[:] = wind
+    truth.apply_drag(d, wind)
+    d.xfrc_applied[truth.body_id] += parts.w_noise[j]
+    mujoco.mj_forward(m, d)
+    meas = mocap_faults.measure(sensors, j, d, t)
+    if slot >= 0 and meas.has_imu:
+        meas.has_mocap = mocap_delay(sensors.late_ok, sensors.late_pos, sensors.late_quat, slot, meas.has_mocap,
+                                     meas.mocap_pos, meas.mocap_quat)  # fmt: skip
+    return meas, wind
 
 
 def _finite_or_none(x: float) -> float | None:

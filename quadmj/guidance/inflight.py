@@ -142,28 +142,6 @@ def estimate_thrust_acc(plant: Plant, x_hat: np.ndarray, u_last: np.ndarray) -> 
     return R @ force / plant.mass + plant.gravity
 
 
-def _project_acc(lim: Limits, a0: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``a0`` moved into the plan's thrust cone (magnitude and tilt limits), and whether it had to move."""
-    T = lim.mass * (a0 - lim.g)
-    tn = float(np.linalg.norm(T))
-    lo, hi = lim.thrust_min * (1 + 1e-6), lim.thrust_max * (1 - 1e-6)
-    moved = False
-    if tn < 1e-9:
-        return lim.g * 0.0 + np.array([0.0, 0.0, lo / lim.mass]) + lim.g, True
-    cos_t = T[2] / tn
-    if cos_t < lim.cos_tilt + 1e-9:
-        horiz = np.hypot(T[0], T[1])
-        hdir = T[:2] / horiz if horiz > 0 else np.array([1.0, 0.0])
-        c = lim.cos_tilt + 1e-6
-        s = math.sqrt(max(0.0, 1 - c * c))
-        T = tn * np.array([s * hdir[0], s * hdir[1], c])
-        moved = True
-    if tn < lo or tn > hi:
-        T = T * (min(max(tn, lo), hi) / tn)
-        moved = True
-    return T / lim.mass + lim.g, moved
-
-
 class InFlightGuidance:
     """Re-plans a plan flight from the estimate at ``guidance.replan_hz`` (module docstring).
 
@@ -474,7 +452,7 @@ class InFlightGuidance:
         # commanded), or, with guidance.replan_thrust = "estimate", the estimate's now (feedback included)
         # carried over the latency by the plan's change.
         a_start = (a_est + (aa - a_now[0])) if self.thrust_from_estimate else aa
-        a0, projected = _project_acc(lim, a_start)
+        a0, projected = lim.into_cone(a_start)
         tf_left = self.t_goal - t_a
         event: dict = {"t": t, "k": k, "k_apply": k_apply, "t_apply": t_a, "start": r0.tolist(), "v0": v0.tolist(),
                        "a0": a0.tolist(), "a0_projected": projected, "a_est": a_est.tolist(),

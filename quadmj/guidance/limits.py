@@ -207,6 +207,29 @@ class Limits:
         """Cosine of the tilt limit."""
         return math.cos(math.radians(self.tilt_max_deg))
 
+    def into_cone(self, a0: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``a0`` moved into the thrust cone (magnitude and tilt limits), and whether it had to move.
+
+        ``a0`` [m/s², world] is ``T/m + g`` (a re-plan's start from the estimate's thrust).
+        """
+        T = self.mass * (a0 - self.g)
+        tn = float(np.linalg.norm(T))
+        lo, hi = self.thrust_min * (1 + 1e-6), self.thrust_max * (1 - 1e-6)
+        moved = False
+        if tn < 1e-9:
+            return np.array([0.0, 0.0, lo / self.mass]) + self.g, True
+        if T[2] / tn < self.cos_tilt + 1e-9:
+            horiz = np.hypot(T[0], T[1])
+            hdir = T[:2] / horiz if horiz > 0 else np.array([1.0, 0.0])
+            c = self.cos_tilt + 1e-6
+            s = math.sqrt(max(0.0, 1 - c * c))
+            T = tn * np.array([s * hdir[0], s * hdir[1], c])
+            moved = True
+        if tn < lo or tn > hi:
+            T = T * (min(max(tn, lo), hi) / tn)
+            moved = True
+        return T / self.mass + self.g, moved
+
     def describe(self) -> str:
         """One-line summary in words, used in error messages."""
         return (
