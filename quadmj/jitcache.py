@@ -8,7 +8,9 @@ Here every compiled module of quadmj shares one source stamp — a hash of all o
 invalidates the cache of every compiled function, and the cache stays valid across modules.
 
 Role modules decorate with :func:`njit` from here (numba's, with ``cache=True`` by default); importing this
-module registers the locator before any of them is compiled or loaded.
+module registers the locator before any of them is compiled or loaded, and sets numba's LLVM level to
+:data:`OPT_LEVEL` when ``NUMBA_OPT`` is not set (the same loop speed for three quarters of the compile time;
+``NUMBA_OPT`` set by the user is kept).
 """
 
 from __future__ import annotations
@@ -24,7 +26,17 @@ import numba
 import numpy as np
 from numba.core import caching
 
-__all__ = ["COMPILED", "njit", "group_stamp", "table"]
+__all__ = ["COMPILED", "njit", "group_stamp", "table", "OPT_LEVEL"]
+
+# LLVM's optimization level for quadmj's compiled code (NUMBA_OPT) unless the user has chosen one. Measured on the
+# 2-core AMD EPYC, 2026-12-25 (docs/results/performance.md): a cold compile of a first flight takes 143 s of CPU at
+# -O1 against 186 s at numba's default -O3, and `quadmj bench --only loop` reads the same at both (loop_ratio
+# 1.05-1.09 against 1.07-1.15 in alternated runs, the flights bit for bit the same: no fast-math at any level).
+# -O0 is not a choice: numba cannot cache the loop it compiles there (MuJoCo's functions stay dynamic globals).
+OPT_LEVEL = 1
+if "NUMBA_OPT" not in os.environ:
+    os.environ["NUMBA_OPT"] = str(OPT_LEVEL)  # in the environment, so numba's own re-reads of it keep it
+    numba.core.config.reload_config()
 
 _ROOT = Path(__file__).resolve().parent
 

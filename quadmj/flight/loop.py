@@ -230,7 +230,7 @@ def cache_ready() -> bool:
     """Whether the flight loop's machine code is in numba's on-disk cache for this source.
 
     When it is not (a fresh install, or after any compiled module changed), the first flight of a process
-    compiles the loop and the stages it inlines first — about a minute on a 2-core machine; later flights load
+    compiles the loop and the stages it inlines first — 2-3 minutes on a 2-core machine; later flights load
     it in milliseconds. Reads numba's cache index (a private API: any failure answers True, i.e. "say nothing").
     """
     try:

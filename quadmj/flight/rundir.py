@@ -68,7 +68,7 @@ def fly_config(
     check_disk(out or default_runs_dir(), n_steps, log_bytes_per_step(plant) * (2 if recording else 1),
                what="the log and recording of this flight" if recording else "the log of this flight")  # fmt: skip
     if notify is not None and not cache_ready():
-        notify("compiling the flight loop (first run after an install or an update: about a minute)")
+        notify("compiling the flight loop (first run after an install or an update: 2-3 minutes)")
     setup = prepare(plant, cfg, plan=plan, progress=progress)
     if notify is not None:  # what quadmj changed in the model (sensors added, physics step); also in meta.json
         for note in plant.notices:

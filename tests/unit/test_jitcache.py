@@ -81,3 +81,23 @@ def test_an_index_naming_a_type_the_code_no_longer_has_is_read_as_empty(tmp_path
         pickle.dump(index._version, f, protocol=-1)
         f.write(payload)
     assert index._load_index() == {}
+
+
+@pytest.mark.parametrize("given, expect", [(None, "1"), ("2", "2"), ("3", "3")])
+def test_llvm_level_is_o1_unless_the_user_set_numba_opt(given: str | None, expect: str) -> None:
+    """quadmj compiles at -O1 (the loop's speed at a quarter less compile time); a NUMBA_OPT the user set is kept.
+
+    In a fresh process: numba reads its level at import, so the level must hold after jitcache's import and after
+    numba's own re-read of the environment (``reload_config``, which its compiler calls before every compile).
+    """
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_OPT"}
+    if given is not None:
+        env["NUMBA_OPT"] = given
+    code = ("import os, numba, quadmj.jitcache; from numba.core import config; config.reload_config(); "
+            "print(int(numba.config.OPT), os.environ['NUMBA_OPT'])")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == [expect, expect], out
+    assert jitcache.OPT_LEVEL == 1
