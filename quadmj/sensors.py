@@ -193,14 +193,18 @@ class SensorModel:
         )
         self._state = np.zeros(ns)
 
-    def draw(self, n_steps: int) -> None:
+    def draw(self, n_steps: int, at: int | None = None) -> None:
         """Draw the noise of the next ``n_steps`` control steps (replacing the arrays of the last draw).
 
         Each source has its own stream, drawn in flight order: the draws of consecutive segments are the rows
-        of one whole-flight draw, whatever the segment lengths.
+        of one whole-flight draw, whatever the segment lengths. ``at``: the flight step of the draw's first row,
+        when it is not the step after the last draw's (a relaxed landing's rows start at the detection, inside
+        the segment drawn): an IMU bias step and the motion capture's sampling phase are placed by flight step.
         """
         cfg, streams = self.cfg, self._streams
-        k0 = self._k_next
+        if at is not None:
+            self._k_next = int(at)
+        k0 = self._k_first = self._k_next
         self._k_next += n_steps
         if self.suite == SensorSuite.IMU_MOCAP:
             self.n_gyro = streams["gyro"].standard_normal((n_steps, 3)) * cfg.gyro_sigma
@@ -227,7 +231,7 @@ class SensorModel:
         )
 
     def measure(self, k: int, d, mocap_ok: bool = True) -> Measurement:
-        """Measurements of step ``k`` from the truth's MjData ``d`` (after a forward pass).
+        """Measurements of row ``k`` of the last draw from the truth's MjData ``d`` (after a forward pass).
 
         ``mocap_ok`` False models a motion-capture dropout (no sample this step). The motion-capture sample is
         the one *taken* at step ``k``; the flight loop delivers it ``latency`` steps later (:func:`mocap_delay`).
@@ -235,7 +239,8 @@ class SensorModel:
         meas = self.meas
         if self.suite == SensorSuite.IMU_MOCAP:
             meas.has_imu = True
-            meas.has_mocap = mocap_ok and (k % self.mocap_every == 0)  # taken now (delivered after the latency)
+            # taken now (delivered after the latency), on the flight's sampling phase
+            meas.has_mocap = mocap_ok and ((self._k_first + k) % self.mocap_every == 0)
             imu_mocap_measure(
                 d.sensordata, self._sl_gyro.start, self._sl_acc.start, self._sl_mp.start, self._sl_mq.start,
                 self.gyro_bias, self.accel_bias, self.n_gyro[k], self.n_acc[k], self.n_mp[k], self.n_mq[k],

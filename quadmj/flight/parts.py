@@ -70,9 +70,13 @@ class FlightParts:
     sigmas: tuple
     alignment: Alignment | None = None
 
-    def draw(self, n: int) -> None:
-        """The noise of the next ``n`` control steps (sensors, process wrench, command noise)."""
-        self.sensors.draw(n)
+    def draw(self, n: int, at: int | None = None) -> None:
+        """The noise of the next ``n`` control steps (sensors, process wrench, command noise).
+
+        ``at``: the flight step of their first (default: the step after the last draw's; see
+        :meth:`quadmj.sensors.SensorModel.draw`).
+        """
+        self.sensors.draw(n, at)
         f_sig, t_sig, u_sig = self.sigmas
         w = np.empty((n, 6))
         w[:, :3] = self.streams["process_force"].standard_normal((n, 3)) * f_sig

@@ -304,14 +304,14 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     goal = np.array([hold[0], hold[1], 0.0]) if land_at is None else np.asarray(land_at, dtype=float)
     ctl = RelaxedController(plant, plan.final, hold, plan.schedule)
     n_max = int(round(MAX_S / dt))
-    parts.draw(n_max)
+    k0 = int(round(t0 / dt)) + 1  # the flight step of the relaxed phase's first row
+    parts.draw(n_max, at=k0)  # its IMU bias steps and motion-capture samples on the flight's steps
     from quadmj.flight.parts import MocapFaults
 
     lat = sensors.latency
     mocap_faults = MocapFaults(parts.faults, cfg.faults.mocap_glitch)
     diverge = cfg.run.diverge_distance
     rows = _Rows(_CHUNK, plant, sensors.n_columns, len(ekf.dist))
-    k0 = int(round(t0 / dt)) + 1
     parts.faults.glitch_as_at(k0, sensors.mocap_every)  # a glitch due after the detection is still to come
     peak, settle_t, spins, touchdown = 0.0, None, [], None
     excursion, start_p = 0.0, d.qpos[qa : qa + 3].copy()  # where the vehicle truly was at the detection

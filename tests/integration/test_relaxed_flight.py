@@ -261,3 +261,36 @@ def test_a_gust_during_the_relaxed_hold_acts_on_the_vehicle(tmp_path) -> None:
     _, glitch = hold_dev("rotor:1@2&glitch@4.5")  # due 2.5 s after the loss, inside the segment flying then
     _, clean = hold_dev("rotor:1@2x0")
     assert glitch["nis_rejected"] > clean["nis_rejected"]
+
+
+def test_the_relaxed_phase_keeps_the_flights_sensor_schedule(tmp_path, x250: Plant) -> None:
+    """An IMU bias step due after the detection appears at its own time, and the motion capture keeps its phase.
+
+    The relaxed phase draws its noise from the detection on. Before, the draw's first row was taken for the step
+    after the segment already drawn (3250 here, the detection at about 1025): a gyro bias due at 4 s acted from the
+    detection, 2 s early, and with a 50 Hz motion capture (every 10th step) the samples came on the wrong steps
+    (the detection's step is a whole number of 25-step windows, so a rate dividing 25 steps hid it).
+    """
+    import json
+
+    from quadmj.cli import main
+    from quadmj.runlog import load_run
+
+    out = tmp_path / "run"
+    assert main(["fly", "hover", "--model", "x250", "--fault", "rotor:1@2&gyro-bias@4:0.5,0,0", "--duration", "6",
+                 "--set", "sensors.mocap_rate=50", "--no-rrd", "--quiet", "--out", str(out)]) == 0  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "rotor_lost_landed"
+    r = load_run(out)
+    t, meas, state = np.asarray(r.log["t"]), np.asarray(r.log["meas"]), np.asarray(r.log["state"])
+    det = m["rotor_lost_detected_s"]
+    assert 2.0 < det < 2.2
+    k = np.round(t / 0.002).astype(int)
+    assert np.all(np.diff(k) == 1)  # one row a step across the detection
+    rate = state[:, x250.model.nq + x250.dof_adr + 3]  # the true body rate about x [rad/s]
+    offset = meas[:, 0] - rate  # the gyro's error: its noise, then the 0.5 rad/s bias from 4 s on
+    onset = t[np.flatnonzero(offset > 0.25)[0]]
+    assert onset == pytest.approx(4.0, abs=0.003), onset
+    has = np.isfinite(meas[:, 6])
+    before, after = {int(x) % 10 for x in k[has & (t < det)]}, {int(x) % 10 for x in k[has & (t > det)]}
+    assert len(before) == 1 and after == before, (before, after)
