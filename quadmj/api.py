@@ -511,21 +511,35 @@ def airframe(model: str | os.PathLike | None = None) -> dict:
     plant = Plant.from_path(None if model is None else os.fspath(model))
     desc = describe(plant)
     # per rotor (and opposite pair on a quadrotor): hover with yaw, a relaxed hover (spinning), or none; a relaxed
-    # hover's recovery from hover rehearsed on the model as a flight does before relying on it
-    desc["rotor_loss"] = _finite(_rehearsed(plant, loss_report(plant)))
+    # hover's recovery from hover rehearsed on the model as a flight does before relying on it. The report is read
+    # on the copy the rehearsal steps (its physics step only differs: the equilibria are MuJoCo's accelerations,
+    # the same), so each relaxed hover is searched once (relaxed_hover keeps it per Plant object).
+    flown = _flown(plant)
+    desc["rotor_loss"] = _finite(_rehearsed(plant, loss_report(flown), flown))
     return desc
 
 
-def _rehearsed(plant, report: list[dict]) -> list[dict]:
-    """``loss_report``'s relaxed entries with ``reached`` (a loss in hover recovers on the model) and its words."""
+def _flown(plant):
+    """A copy of ``plant`` at the physics step a flight at the default control step runs (its plan is the same)."""
+    from quadmj.config_sections import RunConfig
+    from quadmj.plant.stepping import substeps
+
+    flown = plant.copy()
+    substeps(flown, RunConfig().control_dt)
+    return flown
+
+
+def _rehearsed(plant, report: list[dict], flown=None) -> list[dict]:
+    """``loss_report``'s relaxed entries with ``reached`` (a loss in hover recovers on the model) and its words.
+
+    ``flown``: the copy of ``plant`` the rehearsal steps (:func:`_flown`; made here when not given).
+    """
     from quadmj.config_sections import RunConfig
     from quadmj.control.relaxed import level_headroom
     from quadmj.flight.relaxed_landing import NoRelaxedHover, solve
-    from quadmj.plant.stepping import substeps
 
     dt = RunConfig().control_dt
-    flown = plant.copy()
-    substeps(flown, dt)  # the physics step a flight at the default control step runs (its plan is the same one)
+    flown = _flown(plant) if flown is None else flown
     for e in report:
         if e["verdict"] != "relaxed":
             continue

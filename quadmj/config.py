@@ -115,6 +115,14 @@ class ScenarioConfig:
                     f"{', '.join(imu_faults)}: an IMU bias needs the imu-mocap suite "
                     "(sensors.suite = 'full' has no IMU)"
                 )
+            # ... nor a motion-capture fault on a suite without a motion capture (it measures the whole state)
+            mocap_faults = [k for k in ("mocap_dropout_start", "mocap_stuck_start", "mocap_glitch_time")
+                            if getattr(fc, k) >= 0]  # fmt: skip
+            if mocap_faults:
+                raise ConfigError(
+                    f"{', '.join('faults.' + k for k in mocap_faults)}: a motion-capture fault needs the imu-mocap "
+                    "suite (sensors.suite = 'full' measures the whole state, without a motion capture)"
+                )
         gd = self.guidance
         if gd.obstacles:
             from quadmj.errors import GuidanceError

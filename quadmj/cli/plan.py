@@ -1,12 +1,15 @@
 """``quadmj plan``: convex guidance from the command line, written to a plan JSON (and a figure).
 
-Limits come from the airframe (``--model``, default the shipped one) or, without MuJoCo, from
-``--mass`` and ``--thrust-max``. Negative coordinates need ``=``: ``--start=-1,0,1``.
+Limits come from the airframe (``--model``, default the shipped one: the limits a plan needs to be flown,
+:meth:`Limits.for_flight`, as ``fly convex`` plans, so ``quadmj fly PLAN.json`` flies the plan written; the seed's
+``seed-fuel`` keeps the airframe's whole thrust range) or, without MuJoCo, from ``--mass`` and ``--thrust-max``.
+Negative coordinates need ``=``: ``--start=-1,0,1``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 
@@ -15,7 +18,7 @@ from quadmj.errors import ConfigError, GuidanceError
 from quadmj.guidance.defaults import ALPHA_MIN, DEFAULT_ALPHA, DEFAULT_NODES
 from quadmj.guidance.free_tf import plan_free_tf
 from quadmj.guidance.limits import DEFAULT_SPEED_MAX, DEFAULT_TILT_MAX_DEG, Limits
-from quadmj.guidance.obstacles import parse_obstacle, planner_zone
+from quadmj.guidance.obstacles import MovingSphere, parse_obstacle, planner_zone
 from quadmj.guidance.plan import Plan
 from quadmj.guidance.planner import OBJECTIVES, make_planner
 from quadmj.runlog import check_out_dir, check_out_file
@@ -42,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default="energy",
                    help="energy (∫T^1.5, default), fuel (∫|T|) or seed-fuel (the seed's Problem 4)")  # fmt: skip
     p.add_argument("--obstacle", action="append", default=[], metavar="SPEC",
-                   help="keep-out zone sphere:X,Y,Z,R or cylinder:X,Y,R (repeatable; SCvx)")  # fmt: skip
+                   help="keep-out zone sphere:X,Y,Z,R, cylinder:X,Y,R or a sphere moving from t = 0 "
+                   "sphere:X,Y,Z,R@0:VX,VY,VZ (repeatable; SCvx)")  # fmt: skip
     p.add_argument("--nodes", type=int, default=DEFAULT_NODES, help=f"intervals N (default {DEFAULT_NODES})")
     p.add_argument("--hold", choices=("foh", "zoh"), default="foh", help="thrust hold between knots (default foh)")
     p.add_argument("--model", default=None, help="MJCF path or shipped airframe name; default the shipped airframe")
@@ -67,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _limits(args: argparse.Namespace) -> Limits:
-    """Limits from explicit numbers or from the airframe (the MJCF is the source of truth)."""
+    """Limits from explicit numbers or from the airframe (the MJCF is the source of truth; see the module docstring)."""
     extra = {"tilt_max_deg": args.tilt_max, "speed_max": args.speed_max, "z_min": args.z_min}
     if args.mass is not None or args.thrust_max is not None:
         if args.model is not None:
@@ -82,7 +86,10 @@ def _limits(args: argparse.Namespace) -> Limits:
     from quadmj.plant import Plant, default_model_path
 
     plant = Plant.from_path(args.model if args.model is not None else default_model_path())
-    return Limits.from_plant(plant, **extra)
+    if args.objective == "seed-fuel":  # the seed's Problem 4 with its own limits (fly convex plans it so too)
+        return Limits.from_plant(plant, **extra)
+    # The limits a plan needs to be flown, as fly convex plans: `quadmj fly PLAN.json` flies what is written here.
+    return Limits.for_flight(plant, **extra)
 
 
 def _check_figure_format(path: str) -> None:
@@ -207,7 +214,15 @@ def run(args: argparse.Namespace) -> int:
         _check_apart(args)
     if args.tf is not None and not (math.isfinite(args.tf) and args.tf > 0):
         raise ConfigError(f"--tf must be a finite time > 0 s, got {args.tf}")
-    obstacles = [planner_zone(parse_obstacle(s)) for s in args.obstacle]  # a moving sphere as at t = 0
+    zones = [parse_obstacle(s) for s in args.obstacle]
+    for spec, z in zip(args.obstacle, zones, strict=True):
+        if isinstance(z, MovingSphere) and z.t_move > 0:
+            raise ConfigError(
+                f"--obstacle {spec}: a plan predicts a sphere's motion from t = 0, and this one starts moving at "
+                f"{z.t_move:g} s; fly it with quadmj fly convex ... --replan HZ (re-planned around as it moves), or "
+                "give @0"
+            )
+    obstacles = [planner_zone(z) for z in zones]  # a sphere moving from t = 0 is planned around along its motion
     try:
         lim = _limits(args)
     except GuidanceError as exc:
@@ -221,6 +236,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         plan = planner.solve(start, goal, args.tf, v0, vf)
         how = f"{plan.solve_ms:.1f} ms"
+    if args.obstacle:  # the world's zones as given: `quadmj fly PLAN.json` measures its clearance from them
+        plan = dataclasses.replace(plan, keepouts=tuple(args.obstacle))
     gen = _write_outputs(args, plan, lim, (start, goal, v0, vf))
     if gen is not None:
         print(f"codegen: C sources of the {args.nodes}-interval {args.objective} re-planning problem "

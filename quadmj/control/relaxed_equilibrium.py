@@ -61,6 +61,7 @@ Frames and units: world ``z`` up; body frame of :mod:`quadmj.plant`; metres, sec
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -496,6 +497,26 @@ def relaxed_hover(plant: Plant, lost: Sequence[int], spin_max: float | None = No
         With the number that falls short: the thrust, the yaw damping, or the margin.
     """
     lost = tuple(sorted(int(i) for i in lost))
+    memo = _FOUND.setdefault(plant, {})  # `quadmj info` reports each loss, then rehearses its plan: one search
+    key = (lost, spin_max, int(starts))
+    if key not in memo:
+        try:
+            memo[key] = _search(plant, lost, spin_max, starts)
+        except NoRelaxedHover as exc:
+            memo[key] = exc
+    got = memo[key]
+    if isinstance(got, NoRelaxedHover):
+        raise NoRelaxedHover(*got.args)
+    return got
+
+
+# What relaxed_hover found, per Plant object (it is a function of the vehicle alone; a Plant is not edited after
+# its set-up) and per (lost, spin_max, starts): dropped with the Plant.
+_FOUND: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _search(plant: Plant, lost: tuple[int, ...], spin_max: float | None, starts: int) -> RelaxedHover:
+    """:func:`relaxed_hover`'s search, each time (``lost`` sorted)."""
     if not lost:
         raise NoRelaxedHover("no rotor lost: the vehicle hovers with its heading held")
     why = _limits(plant, lost)

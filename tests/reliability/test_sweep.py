@@ -293,6 +293,15 @@ def test_an_imu_fault_without_an_imu_is_refused(spec: str) -> None:
     load_scenario("helix-b", overrides=list(parse_fault(spec).overrides))  # the imu-mocap suite takes it
 
 
+@pytest.mark.parametrize("spec", ["dropout@1+0.5", "stuck@1.5+0.5", "glitch@1:1,0,0", "glitch@1:0.5,0,0&stuck@2"])
+def test_a_motion_capture_fault_without_a_motion_capture_is_refused(spec: str) -> None:
+    """The full-state suite measures the whole state, with no motion capture: its dropout, stuck sample and glitch
+    were accepted, named in the run, and flown as a fault-free flight (the metrics bit for bit the same)."""
+    with pytest.raises(ConfigError, match="a motion-capture fault needs the imu-mocap suite"):
+        load_scenario("helix-b", overrides=["sensors.suite='full'", *parse_fault(spec).overrides])
+    load_scenario("helix-b", overrides=list(parse_fault(spec).overrides))  # the imu-mocap suite takes it
+
+
 def test_a_results_column_of_words_and_numbers_is_written_as_words() -> None:
     """The results table takes each column's type from its values: numbers (ints with floats as floats), words,
     and a column a later metric fills with a word in one row and a number in another as words (pyarrow refused

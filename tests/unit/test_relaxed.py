@@ -515,3 +515,25 @@ def test_the_touchdown_speed_is_the_centre_of_mass_s() -> None:
         want = float(np.linalg.norm(d.subtree_linvel[plant.body_id]))
         assert _com_speed(plant, d) == pytest.approx(want, rel=1e-9)
         assert abs(float(np.linalg.norm(d.qvel[plant.dof_adr : plant.dof_adr + 3])) - want) > 1e-3  # the origin's
+
+
+def test_a_relaxed_hover_is_searched_once_per_vehicle_and_loss(monkeypatch) -> None:
+    """``relaxed_hover`` keeps what it found per Plant object and loss (``quadmj info`` reports each loss, then
+    rehearses its plan: the search ran twice); a refusal is raised again, as a new exception, without a search."""
+    from quadmj.control import relaxed_equilibrium as re_
+
+    plant = Plant.from_path("x250")
+    first = re_.relaxed_hover(plant, [0])
+    with pytest.raises(re_.NoRelaxedHover) as exc1:
+        re_.relaxed_hover(plant, [])
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("searched again")
+
+    monkeypatch.setattr(re_, "_search", no_search)
+    assert re_.relaxed_hover(plant, (0,)) is first  # the same loss, as a tuple: kept
+    with pytest.raises(re_.NoRelaxedHover) as exc2:
+        re_.relaxed_hover(plant, [])
+    assert exc2.value is not exc1.value and str(exc2.value) == str(exc1.value)
+    with pytest.raises(AssertionError, match="searched again"):  # another Plant object: its own search
+        re_.relaxed_hover(Plant.from_path("x250"), [0])
