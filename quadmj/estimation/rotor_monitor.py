@@ -41,6 +41,15 @@ hypotheses decide exactly as before. **Three** rotors lost together are fitted t
 unknowns, :meth:`RotorMonitor.triple_fit`), and win only where they leave at most :data:`PAIR_LEAVES` of what the
 best pair or single leaves: the x250 without rotors 0, 1 and 2 read as the pair 0, 3 (-0.93 and 0.08) before.
 
+**A force is not a rotor.** A deficit every rotor shares, with no torque missing, is an unmodelled force on the
+body: at 5 m/s the 27 g cf2's own drag (which the rotor drag model leaves out) made every rotor read 0.13-0.22
+alone, each explaining 0.89, and rotor 1 was found lost in a healthy fuel-optimal move. So a constant body force
+(three unknowns, :meth:`RotorMonitor.force_fit`) is fitted too, and a window whose force leaves at most
+:data:`PAIR_LEAVES` of what the best rotor hypothesis (single, pair or triple) leaves gives no verdict: that drag
+window's force explains 0.999. A lost rotor leaves its torque: its force explains 0.93 (cf2) and 0.28 (x250) of
+the deficit, the rotor's own hypothesis 1.00, so the detections are the ones before (200 x250 helix B losses, 60
+PNPNPN hexacopter and 40 cf2 hover losses re-flown: the same detections, peaks and landings).
+
 With the full-state suite (the seed's: no IMU) the measured wrench comes from the measured state instead: the
 body rates and the central difference of the world velocity.
 
@@ -114,6 +123,7 @@ class MonitorWork(NamedTuple):
     explained: np.ndarray  # (n_rotors,) ... and the fraction of the wrench deficit it explains
     asked: np.ndarray  # (n_rotors,) int64, 1 when the rotor is asked for thrust in the window
     deficit: np.ndarray  # (1,) |r|^2 of the weighted wrench deficit r against every rotor working
+    force_sum: np.ndarray  # (3,) the sum over the rows of r's (weighted) force rows, for the body-force hypothesis
 
 
 def _and(words: list[str]) -> str:
@@ -215,7 +225,8 @@ class RotorMonitor:
         self._low = np.zeros(len(plant.rotors), dtype=int)  # consecutive low windows per rotor
         nr = len(plant.rotors)
         self._work = MonitorWork(AtA=np.empty((nr, nr)), Atb=np.empty(nr), s=np.empty(nr), explained=np.empty(nr),
-                                 asked=np.empty(nr, dtype=np.int64), deficit=np.empty(1))  # fmt: skip
+                                 asked=np.empty(nr, dtype=np.int64), deficit=np.empty(1),
+                                 force_sum=np.zeros(3))  # fmt: skip
         # the two-rotor hypotheses (every pair) and their consecutive low windows
         self.pairs = [(i, j) for i in range(nr) for j in range(i + 1, nr)]
         self._pair_i = np.array([i for i, _ in self.pairs], dtype=np.int64)  # the pairs' members, as index arrays
@@ -246,6 +257,7 @@ class RotorMonitor:
         self.rotor_cols = self._model.rotor_cols
         self.lost: RotorLoss | None = None
         self.last: np.ndarray | None = None  # the last window's effectiveness per rotor
+        self._rows = 0  # the last window's rows in its normal equations
         # Can the vehicle fly without rotor i, or without a pair: the others hold hover with room to control
         # (hover_margin). Found when a loss is confirmed (or asked for): a flight that loses no rotor never needs
         # the linear programs, nor scipy.optimize's import (0.2 s of every flight's start).
@@ -292,15 +304,22 @@ class RotorMonitor:
         if triple is not None:  # three lost together: read so only when no pair (nor single) explains it as well
             self._low[:] = 0
             self._low_pair[:] = 0
-            return self._confirm_set(self.triples, self._low_triple, *triple, need, float(t[-1]))
+            if self._force_explains(triple[2]):
+                self._low_triple[:] = 0
+                return None
+            return self._confirm_set(self.triples, self._low_triple, triple[0], triple[1], need, float(t[-1]))
         self._low_triple[:] = 0
         pair = self._pair_hit(asked, single)
         if pair is not None:
             self._low[:] = 0
-            return self._confirm_set(self.pairs, self._low_pair, *pair, need, float(t[-1]))
+            if self._force_explains(pair[2]):
+                self._low_pair[:] = 0
+                return None
+            return self._confirm_set(self.pairs, self._low_pair, pair[0], pair[1], need, float(t[-1]))
         self._low_pair[:] = 0
         best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
         hit = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
+        hit = hit and not self._force_explains(float(explained[best]))
         self._low[:] = 0 if not hit else np.where(np.arange(len(s)) == best, self._low + 1, 0)
         if self._low[best] < need:
             return None
@@ -323,6 +342,25 @@ class RotorMonitor:
         self.lost = RotorLoss(lost, tuple(self.plant.rotors[i].name for i in lost), t,
                               tuple(float(x) for x in s_set), bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
         return self.lost
+
+    def force_fit(self) -> float:
+        """The last window's body-force hypothesis: the fraction of the wrench deficit a constant force explains.
+
+        Every rotor works and an unmodelled force, constant in the body frame over the window (three
+        least-squares unknowns), acts: the body's own drag at speed, which the rotor drag model leaves out, reads
+        so (a 27 g cf2 at 5 m/s: every rotor read 0.13-0.22 alone, explaining 0.89 each). A lost rotor leaves its
+        torque, which no force explains.
+        """
+        w = self._work
+        rr, n = float(w.deficit[0]), self._rows
+        return float(w.force_sum @ w.force_sum) / (n * rr) if rr > 0.0 and n > 0 else 0.0
+
+    def _force_explains(self, ex_set: float) -> bool:
+        """Whether the body-force hypothesis leaves at most :data:`PAIR_LEAVES` of what the rotor set's leaves.
+
+        Then the window is no verdict: the simpler physical explanation of a deficit without the set's torque.
+        """
+        return (1.0 - self.force_fit()) <= PAIR_LEAVES * (1.0 - ex_set)
 
     def pair_fit(self) -> tuple[np.ndarray, np.ndarray]:
         """The last window's two-rotor hypotheses: ``(s, explained)``, (n_pairs, 2) and (n_pairs,), over :attr:`pairs`.
@@ -355,7 +393,7 @@ class RotorMonitor:
         if not ok.any():
             return None
         k = int(np.argmax(np.where(ok, ex, -1.0)))
-        return k, s_pair[k].copy()
+        return k, s_pair[k].copy(), float(ex[k])
 
     def triple_fit(self) -> tuple[np.ndarray, np.ndarray]:
         """The last window's three-rotor hypotheses: ``(s, explained)``, (n_triples, 3) and (n_triples,).
@@ -396,7 +434,7 @@ class RotorMonitor:
         if not ok.any():
             return None
         k = int(np.argmax(np.where(ok, ex, -1.0)))
-        return k, s_set[k].copy()
+        return k, s_set[k].copy(), float(ex[k])
 
     def _pair_margin(self, pair: tuple[int, ...]) -> float:
         """Hover without the set: the others' least margin (:func:`hover_margin`), kept per set."""
@@ -420,6 +458,7 @@ class RotorMonitor:
         """:func:`monitor_window` on the rows into the work arrays; NaN: too few rows or a row not finite."""
         if len(est) < 2 * self.stride + 3:
             return np.nan
+        self._rows = len(est) - 2 * self.stride  # the rows the normal equations sum over
         return monitor_window(est, ctrl, meas, self._model, self._work)
 
 
@@ -475,7 +514,7 @@ def monitor_window(est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray, mdl: Mon
         for k in range(n):
             m += k_thr[i] * force[k, rotor_cols[i]] + c_thr[i]
         asked_out[i] = 1 if m / n > asked_min[i] else 0
-    btb = normal_equations(est, force, meas, mdl, AtA, Atb)
+    btb = normal_equations(est, force, meas, mdl, AtA, Atb, work.force_sum)
     if not np.isfinite(btb):
         return np.nan
     rr = btb
@@ -499,11 +538,14 @@ def monitor_window(est: np.ndarray, ctrl: np.ndarray, meas: np.ndarray, mdl: Mon
 
 @njit
 def normal_equations(
-    est: np.ndarray, force: np.ndarray, meas: np.ndarray, mdl: MonitorModel, AtA: np.ndarray, Atb: np.ndarray
+    est: np.ndarray, force: np.ndarray, meas: np.ndarray, mdl: MonitorModel, AtA: np.ndarray, Atb: np.ndarray,
+    force_sum: np.ndarray,
 ) -> float:
     """Normal equations ``AtA s = Atb`` of ``W diag(s) T = measured wrench - b - other actuators``.
 
-    Over rows ``h .. n-h-1``; returns ``b^T b`` (NaN when a row is not finite: a flight diverging).
+    Over rows ``h .. n-h-1``; returns ``b^T b`` (NaN when a row is not finite: a flight diverging). ``force_sum``
+    (3,) receives the sum over the rows of the deficit's force rows, ``b - W T`` (weighted): the body-force
+    hypothesis's fit (:meth:`RotorMonitor.force_fit`).
 
     Row k: the body force ``m f`` (IMU: the accelerometer's ``f``; else from the measured world velocity's central
     difference and gravity) and torque ``J alpha + w x J w`` (``alpha``: central difference over ``h`` rows of
@@ -517,6 +559,7 @@ def normal_equations(
     nr = rotor_cols.shape[0]
     AtA[:, :] = 0.0
     Atb[:] = 0.0
+    force_sum[:] = 0.0
     btb = 0.0
     need = np.zeros(6)
     x = np.zeros(6)
@@ -573,6 +616,11 @@ def normal_equations(
             for j in range(nr):
                 col[i, j] = W_rot[i, j] * force[k, rotor_cols[j]] * wts[i]
             need[i] *= wts[i]
+        for i in range(3):
+            r_ = need[i]
+            for j in range(nr):
+                r_ -= col[i, j]
+            force_sum[i] += r_
         for a in range(nr):
             for c in range(nr):
                 s_ = 0.0

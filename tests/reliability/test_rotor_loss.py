@@ -101,3 +101,48 @@ def test_a_replanned_flight_that_loses_a_rotor_maps_its_rows_and_reaches_the_goa
     col = Plant.from_path(DATA / "hex6_ppnnpn.xml").rotors[0].actuator_id
     after = run.t >= m["rotor_lost_detected_s"] + 0.01
     assert np.abs(run.log["ctrl"][after, col]).max() == 0.0  # the lost rotor is commanded nothing after it
+
+
+def test_the_bodys_own_drag_at_speed_is_not_taken_for_a_lost_rotor(tmp_path) -> None:
+    """The cf2's fuel-optimal 9.2 m in 3 s: at 5 m/s its body drag (which the rotor drag model leaves out) took from
+    every rotor alike, each read 0.13-0.22 alone (explaining 0.89) and rotor 1 was found lost at 0.9 s: the flight
+    then landed 3.7 m short. A constant body force explains that window's deficit (0.999) and no rotor's torque is
+    missing, so the monitor gives no verdict (:meth:`RotorMonitor.force_fit`); the flight reaches its goal as with
+    the monitor off (RMSE 2.7 mm, goal error 1.0 mm)."""
+    out = tmp_path / "run"
+    code = main(["fly", "convex", "--model", "cf2", "--start", "0,0,1", "--goal", "9.2,0,1", "--tf", "3",
+                 "--objective", "fuel", "--quiet", "--no-rrd", "--out", str(out)])  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert code == 0 and m["status"] == "ok" and "rotor_lost_index" not in m, m.get("rotor_lost_index")
+    assert m["goal_err_m"] < 0.01 and m["pos_rmse_m"] < 0.01
+
+
+def test_the_body_force_hypothesis_leaves_a_lost_rotors_torque() -> None:
+    """A rotor dead in the truth (open loop from hover, the full-state suite): the constant body force explains
+    only the force part of the deficit, the rotor's own hypothesis all of it, so the force vetoes nothing. An
+    unmodelled body force alone (every rotor's thrust short by the same fraction) is explained by the force."""
+    from quadmj.control.relaxed import lost_plant
+    from quadmj.estimation.rotor_monitor import RotorMonitor
+
+    def open_loop(plant: Plant, lost: list[int], n: int) -> tuple[np.ndarray, np.ndarray]:
+        truth = lost_plant(plant, lost) if lost else plant
+        d = truth.make_data(plant.hover_state(np.array([0.0, 0.0, 1.0])))
+        rows = []
+        for _ in range(n):
+            rows.append(plant.get_state(d))
+            truth.step(d, plant.hover_ctrl, max(1, int(round(0.002 / plant.timestep))))
+        return np.array(rows), np.tile(plant.hover_ctrl, (n, 1))
+
+    for model in ("cf2", "x250", str(DATA / "hex6_pnpnpn.xml")):
+        plant = Plant.from_path(model)
+        mon = RotorMonitor(plant, 0.002, imu=False)
+        S, u = open_loop(plant, [0], mon.window)
+        s, ex = mon.effectiveness(S, u, S)
+        assert s[0] < 0.1 and ex[0] > 0.95
+        assert mon.force_fit() < 0.95 and not mon._force_explains(float(ex[0])), (model, mon.force_fit())
+        S, u = open_loop(plant, [], mon.window)
+        est, asked = S.copy(), u.copy()  # every rotor asked 1.6x what it gives: a force short along the thrust
+        asked[:, [r.actuator_id for r in plant.rotors]] *= 1.6
+        est[:, plant.model.nq + plant.model.nv :] *= 1.6  # the rotor states the monitor reads as the forces asked
+        s, ex = mon.effectiveness(est, asked, S)
+        assert mon.force_fit() > 0.95 and mon._force_explains(float(np.max(ex))), (model, mon.force_fit(), ex)
