@@ -99,7 +99,9 @@ class RunConfig:
     """Timing and bookkeeping of a flight."""
 
     duration: float = num(10.0, gt=0, unit="s")  # flight length [s] (memory: see quadmj.budget)
-    control_dt: float = num(0.002, gt=0, le=1, unit="s")  # control step [s]
+    # control step [s]: 10 kHz at most (flight controllers run their rate loops at 1-8 kHz; 1e-6, a typo for 1e-3,
+    # flew 2 s in 187 s of wall time)
+    control_dt: float = num(0.002, ge=1e-4, le=1, unit="s")
     # physics step [s]; 0: the model's, shortened when it does not divide control_dt
     timestep: float = num(0.0, ge=0, le=1, unit="s")
     settle_time: float = num(5.0, ge=0, unit="s")  # metrics ignore the first settle_time seconds [s]

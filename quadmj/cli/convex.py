@@ -224,7 +224,9 @@ def _write_compare(out: Path, rows: list[dict], start: np.ndarray, goal: np.ndar
     """``compare.json`` and the printed table: each plan's energy against the minimum-snap baseline's."""
     snap = next(r for r in rows if r["objective"] == "minsnap")
     for r in rows:
-        r["energy_vs_minsnap"] = r["measured_energy_J"] / snap["measured_energy_J"] - 1.0
+        # A flight that did not end ok (a rotor lost, a landing) flew another path: its energy is not compared.
+        both = r["status"] == "ok" and snap["status"] == "ok"
+        r["energy_vs_minsnap"] = r["measured_energy_J"] / snap["measured_energy_J"] - 1.0 if both else None
         r["planned_vs_minsnap"] = r["planned_energy_J"] / snap["planned_energy_J"] - 1.0
     summary = {
         "start": start.tolist(), "goal": goal.tolist(), "tf": tf, "model": plant.source,
@@ -232,11 +234,15 @@ def _write_compare(out: Path, rows: list[dict], start: np.ndarray, goal: np.ndar
     }  # fmt: skip
     (out / "compare.json").write_text(dumps(summary))
     print(f"{summary['distance_m']:.2f} m rest-to-rest in {tf:g} s on {Path(plant.source).name}, same LQG for all:")
-    print(f"  {'plan':<8} {'planned J':>10} {'measured J':>11} {'vs min-snap':>12} {'RMSE mm':>8} {'max mm':>7}")
+    head = f"{'plan':<8} {'planned J':>10} {'measured J':>11} {'vs min-snap':>12} {'RMSE mm':>8} {'max mm':>7}"
+    print(f"  {head}  status")
     for r in rows:
+        vs = "—" if r["energy_vs_minsnap"] is None else f"{100 * r['energy_vs_minsnap']:+.2f}%"
         print(f"  {r['objective']:<8} {r['planned_energy_J']:>10.2f} {r['measured_energy_J']:>11.2f} "
-              f"{100 * r['energy_vs_minsnap']:>+11.2f}% {1000 * r['pos_rmse_m']:>8.2f} "
-              f"{1000 * r['pos_max_err_m']:>7.2f}")  # fmt: skip
+              f"{vs:>12} {1000 * r['pos_rmse_m']:>8.2f} {1000 * r['pos_max_err_m']:>7.2f}  {r['status']}")  # fmt: skip
+    failed = [r["objective"] for r in rows if r["status"] != "ok"]
+    if failed:
+        print(f"  not compared: {', '.join(failed)} did not end ok (see each flight's metrics.json)")
     print(f"compare.json: {out / 'compare.json'}")
 
 
@@ -249,7 +255,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="output directory (default runs/<time>_compare_<tf>s): meta.json (kind "
                    "compare, with its status), compare.json and a run directory per plan")
     p.add_argument("--no-rrd", action="store_true", help="skip the Rerun recordings")
-    add_flight_options(p)
+    add_flight_options(p, refused=("duration",))  # each flight lasts --tf + its hold
     from quadmj.viz.options import add_viewer_options  # the parser is built by the CLI, which ships viz
 
     add_viewer_options(p, live=True)

@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", default=None, help="convex: start position X,Y,Z [m]")
     p.add_argument("--goal", default=None, help="convex: goal position X,Y,Z [m]")
     p.add_argument("--tf", type=float, default=None, help="convex: final time [s]")
-    p.add_argument("--objective", default=None, help="convex: energy | fuel | seed-fuel")
+    p.add_argument("--objective", default=None, help="convex: energy | fuel | seed-fuel | minsnap (closed form)")
     p.add_argument("--hold", type=float, default=None, metavar="S",
                    help="convex: hover at the goal S seconds after t_f (default 1.5; longer to drag the goal in the "
                    "viewer with --replan)")  # fmt: skip

@@ -33,11 +33,18 @@ __all__ = [
 ]
 
 
-def add_flight_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by ``fly``, ``sweep`` and ``compare``."""
+def add_flight_options(p: argparse.ArgumentParser, refused: Sequence[str] = ()) -> None:
+    """Options shared by ``fly``, ``sweep`` and ``compare``.
+
+    ``refused``: options (``"seed"``, ``"duration"``) the command refuses in words (``sweep`` takes ``--seeds``; a
+    plan's flight lasts its ``--tf``): parsed, so that the refusal names them, but not listed in ``--help``.
+    """
+    def shown(text: str, name: str) -> str:
+        return argparse.SUPPRESS if name in refused else text
+
     p.add_argument("--model", default=None, help="MJCF path or shipped airframe (os4, x250, cf2); default: scenario's")
-    p.add_argument("--seed", type=int, default=None, help="root seed of every random stream")
-    p.add_argument("--duration", type=float, default=None, help="flight length [s]")
+    p.add_argument("--seed", type=int, default=None, help=shown("root seed of every random stream", "seed"))
+    p.add_argument("--duration", type=float, default=None, help=shown("flight length [s]", "duration"))
     p.add_argument("--sensors", choices=[s.value for s in SensorSuite], default=None, help="measurement suite")
     p.add_argument("--paper", action="store_true",
                    help="the seed's setting: no drag, full-state measurement, its 16-state EKF")  # fmt: skip

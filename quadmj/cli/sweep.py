@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="sweep directory (default runs/<time>_sweep_<scenario>)")
     p.add_argument("--points", type=int, default=1000, help="samples per flight of the NEES/NIS series (default 1000)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_flight_options(p)
+    add_flight_options(p, refused=("seed",))
     p.set_defaults(func=run)
 
 

@@ -132,3 +132,27 @@ def test_replanning_around_a_keep_out_is_scvx_at_its_rate_and_fast_between(tmp_p
     m = json.loads((out / "metrics.json").read_text())
     assert m["replan_scvx"] == len(scvx) and m["replan_kept"] == len(kept)
     assert m["keepout_entered"] is False and m["min_clearance_m"] > 0.0
+
+
+def test_compare_shows_each_flights_status_and_does_not_compare_one_that_did_not_end_ok(tmp_path, capsys) -> None:
+    """An arm that lost a rotor (or did not end ok) flew another path: its energy was printed as a saving against
+    minimum-snap (+14.6 %, a landing 3.7 m short) with no status shown. Each row now says its status; its energy is
+    not compared (None in compare.json, '—' in the table), and the table says which arms were not."""
+    from types import SimpleNamespace
+
+    from quadmj.cli.convex import _write_compare
+
+    def row(objective: str, status: str, energy: float) -> dict:
+        return {"objective": objective, "planned_energy_J": 4.0, "measured_energy_J": energy,
+                "measured_energy_total_J": energy, "pos_rmse_m": 0.002, "pos_max_err_m": 0.005,
+                "est_pos_rmse_m": 0.001, "status": status, "run_dir": str(tmp_path / objective)}  # fmt: skip
+
+    rows = [row("energy", "ok", 3.8), row("fuel", "rotor_lost_landed", 4.6), row("minsnap", "ok", 4.0)]
+    _write_compare(tmp_path, rows, np.zeros(3), np.ones(3), 3.0, SimpleNamespace(source="cf2.xml"))
+    got = {r["objective"]: r for r in json.loads((tmp_path / "compare.json").read_text())["plans"]}
+    assert got["energy"]["energy_vs_minsnap"] == pytest.approx(-0.05)
+    assert got["fuel"]["energy_vs_minsnap"] is None and got["minsnap"]["energy_vs_minsnap"] == 0.0
+    out = capsys.readouterr().out
+    fuel = next(line for line in out.splitlines() if line.strip().startswith("fuel"))
+    assert "—" in fuel and fuel.endswith("rotor_lost_landed")
+    assert "not compared: fuel did not end ok" in out

@@ -111,6 +111,26 @@ def test_the_parameter_states_refuse_negative_noise(capsys, tmp_path, entry: str
     assert not (tmp_path / "r").exists()
 
 
+def test_a_control_rate_above_10_khz_is_refused(capsys, tmp_path) -> None:
+    """``run.control_dt = 1e-6`` (a typo for 1e-3) flew a 2 s hover in 187 s of wall time; 10 kHz is the bound."""
+    one_line_exit_2(capsys, [*FLY, "--out", str(tmp_path / "r"), "--set", "run.control_dt=1e-6"],
+                    r"run\.control_dt must be in \[0\.0001, 1\] s, got 1e-06")  # fmt: skip
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(("command", "hidden", "words"), [
+    (["sweep", "hover", "--seeds", "0..1", "--seed", "3"], "--seed ", "takes --seeds A..B, not --seed"),
+    (["compare", "--duration", "3"], "--duration", "--duration does not apply to quadmj compare"),
+])  # fmt: skip
+def test_an_option_a_command_refuses_is_not_in_its_help(capsys, command, hidden: str, words: str) -> None:
+    """``sweep --help`` listed ``--seed`` and ``compare --help`` ``--duration``, which they refuse: parsed (so that
+    the refusal names them), but not listed."""
+    with pytest.raises(SystemExit):
+        main([command[0], "--help"])
+    assert hidden not in capsys.readouterr().out
+    one_line_exit_2(capsys, command, re.escape(words))
+
+
 def test_a_variance_that_overflows_is_refused(capsys) -> None:
     """1e200 is finite, but its square (the EKF's covariance entry) is not: refused, not an OverflowError."""
     one_line_exit_2(capsys, [*FLY, "--set", "noise.force_sigma=1e200"], r"noise\.force_sigma .* variance overflows")
