@@ -62,17 +62,28 @@ def exception_for(signum: int) -> KeyboardInterrupt:
 
 
 def _in_foreign_callback(frame) -> bool:
-    """Whether ``frame`` is a callback whose exceptions its caller prints as "Exception ignored" and drops.
+    """Whether ``frame`` is in a callback whose exceptions its caller prints as "Exception ignored" and drops.
 
     numba's LLVM object-cache hook (llvmlite's ``_raw_object_cache_notify``, run through ctypes while the compiled
     loop's functions are loaded or compiled), the import system's module-lock weakref callback (``cb`` in
-    ``importlib._bootstrap``) and finalizers (``__del__``).
+    ``importlib._bootstrap``) and finalizers (``__del__``): the frame itself, or any frame below one of them.
     """
     frame = _interrupted(frame)
     if frame is None:
         return False
-    mod, name = str(frame.f_globals.get("__name__", "")), frame.f_code.co_name
-    return mod.startswith("llvmlite") or (mod == "importlib._bootstrap" and name == "cb") or name == "__del__"
+    if str(frame.f_globals.get("__name__", "")).startswith("llvmlite"):
+        return True
+    # The frame itself or any frame it was called from: an exception raised deep inside a finalizer still ends at
+    # the finalizer's boundary (a SIGTERM in numba's event code, under llvmlite's ObjectRef.__del__, was printed
+    # as "Exception ignored" with its traceback and dropped).
+    f = frame
+    while f is not None:
+        mod, name = str(f.f_globals.get("__name__", "")), f.f_code.co_name
+        if name == "__del__" or (mod == "importlib._bootstrap" and name == "cb") or (
+                mod.startswith("llvmlite") and name.startswith("_raw_object_cache")):  # fmt: skip
+            return True
+        f = f.f_back
+    return False
 
 
 def _interrupted(frame):

@@ -176,6 +176,22 @@ def test_a_signal_in_a_callback_that_drops_exceptions_is_sent_again_after_it(mod
     assert steps == ["over", "returned"]
 
 
+def test_a_signal_deep_inside_a_finalizer_is_sent_again_after_it() -> None:
+    """The signal lands in a function a finalizer calls, not in the finalizer's own frame (measured: a SIGTERM in
+    numba's event code, under llvmlite's ``ObjectRef.__del__``, was printed as "Exception ignored" with its
+    traceback and dropped, in one of 50 campaign instants): the whole stack is judged, so it is sent again."""
+    steps = []
+    ns = {"__name__": "numba.core.event", "os": os, "time": time, "signal": signal, "steps": steps}
+    exec("def kind():\n    os.kill(os.getpid(), signal.SIGTERM)\n    time.sleep(0.005)\n    steps.append('inner')", ns)
+    outer = {"__name__": "llvmlite.binding.ffi", "kind": ns["kind"], "steps": steps}
+    exec("def __del__():\n    kind()\n    steps.append('over')", outer)
+    with signals.handled(), pytest.raises(Terminated):
+        outer["__del__"]()
+        steps.append("returned")
+        time.sleep(5)  # the signal again, 10 ms later
+    assert steps == ["inner", "over", "returned"]
+
+
 def test_a_signal_sent_again_that_lands_while_the_handler_still_runs_is_not_raised_in_the_callback(
     monkeypatch,
 ) -> None:
