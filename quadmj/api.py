@@ -161,7 +161,7 @@ def _request(what, *, model, seed, duration, set, fault, sensors, replan, config
     """The :class:`~quadmj.flight.setup.FlightRequest` of :func:`fly`'s arguments, and the plan flown if any."""
     from quadmj.flight.setup import FlightRequest
 
-    common = dict(model=None if model is None else os.fspath(model), seed=seed, duration=duration,
+    common = dict(model=model, seed=seed, duration=duration,
                   set=_as_tuple("set", set), fault=fault, sensors=sensors, replan=replan,
                   config=_as_tuple("config", config), paper=bool(paper))  # fmt: skip
     if isinstance(what, str | os.PathLike) and os.fspath(what).endswith(".json"):  # a saved plan
@@ -184,7 +184,10 @@ def _viewer_options(viewer: str, host, port, speed, linger: bool):
     # linger is the API's default-off switch; with no viewer it means nothing (the CLI refuses --no-linger then)
     ns = types.SimpleNamespace(viewer=viewer, host=host, port=port, speed=speed,
                                no_linger=not linger and viewer not in (None, "none"))  # fmt: skip
-    return viewer_options(ns)
+    try:
+        return viewer_options(ns)
+    except ValueError as exc:  # an unknown viewer kind (the CLI's choices refuse it before)
+        raise ConfigError(f"viewer must be none, viser or rerun: {exc}") from None
 
 
 def _notify(line: str) -> None:
@@ -252,7 +255,8 @@ def fly(
     paper : bool
         The seed's setting: no drag, full-state measurement, its 16-state EKF.
     hold : float, optional
-        A plan: hover at the goal this long after ``t_f`` [s] (default 1.5, at least 0.5).
+        A plan: hover at the goal this long after ``t_f`` [s] (default 1.5; more than 0.5: the goal is checked
+        0.5 s after ``t_f``, within the flight).
     recording, quiet : bool
         Write the Rerun recording ``flight.rrd`` (the CLI's unless ``--no-rrd``); no progress bar or notices.
     linger : bool
@@ -352,7 +356,10 @@ def plan(
         ``energy`` (default), ``fuel`` or ``seed-fuel``.
     obstacles : sequence of str
         Keep-out zones: ``sphere:X,Y,Z,R``, ``cylinder:X,Y,R``, or ``sphere:X,Y,Z,R@T:VX,VY,VZ`` (moving from
-        ``T`` s) [m, m/s, s]; each is widened by ``guidance.keepout_margin`` (0.05 m) for the tracking error.
+        ``T`` s) [m, m/s, s]; each is widened by ``guidance.keepout_margin`` (0.05 m) for the tracking error. A
+        sphere is planned around as it is at take-off (moving from ``T = 0``: along its motion); one that starts
+        moving later is for the re-plans in flight, ``quadmj.fly(plan, replan=HZ)``: flown as planned, the
+        path may cross it (the flight's ``keepout_entered`` says so).
     model : str or path, optional
         MJCF or shipped airframe whose limits the plan respects (default ``os4``).
 
@@ -473,16 +480,24 @@ def sweep(
     >>> len(df), sorted(set(df["status"]))
     (2, ['ok'])
     """
+    import numpy as np
     import pandas as pd
 
     from quadmj.campaign.sweep import run_campaign
     from quadmj.flight.setup import FlightRequest, resolve
 
-    seeds = list(seeds)
-    if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise ConfigError(f"seeds must be integers, got {seeds[:5]!r}")
+    if not isinstance(what, str | os.PathLike) or os.fspath(what).lower().endswith(".json"):
+        got = repr(what) if isinstance(what, str | os.PathLike) or what is None else f"a {type(what).__name__}"
+        raise ConfigError(f"quadmj.sweep flies a scenario name or a TOML path, got {got}")
+    try:
+        seeds = list(seeds)
+    except TypeError:
+        raise ConfigError(f"seeds must be a sequence of whole numbers (range(10), [0, 3]), got {seeds!r}") from None
+    if not all(isinstance(s, int | np.integer) and not isinstance(s, bool | np.bool_) for s in seeds):
+        raise ConfigError(f"seeds must be whole numbers, got {seeds[:5]!r}")
+    seeds = [int(s) for s in seeds]
     faults = list(_as_tuple("fault", fault)) or ["none"]
-    base = resolve(FlightRequest(scenario=os.fspath(what), model=None if model is None else os.fspath(model),
+    base = resolve(FlightRequest(scenario=os.fspath(what), model=model,
                                  duration=duration, set=_as_tuple("set", set)), "quadmj sweep").cfg  # fmt: skip
     result, rd = run_campaign(base, seeds, faults, points=points, scheduler=scheduler, workers=workers,
                               out=None if out is None else os.fspath(out), quiet=quiet)  # fmt: skip

@@ -14,7 +14,7 @@ from pathlib import Path
 from quadmj import signals
 from quadmj.budget import check_disk, log_bytes_per_step
 from quadmj.config import ScenarioConfig, to_dict
-from quadmj.errors import QuadmjError
+from quadmj.errors import ConfigError, QuadmjError
 from quadmj.flight.loop import cache_ready
 from quadmj.flight.setup import FlightSetup, check, load_plant, prepare
 from quadmj.flight.sim import FlightResult, Progress, fly
@@ -62,6 +62,10 @@ def fly_config(
     check_out_dir(out)
     plant = load_plant(cfg)
     check(plant, cfg)
+    mass = getattr(plan, "mass", None)  # a Plan knows the vehicle it was made for (a polynomial does not)
+    if mass is not None and abs(float(mass) - plant.mass) > 0.01 * plant.mass:
+        raise ConfigError(f"the plan was made for a {float(mass):.4g} kg vehicle and {Path(plant.source).name} is "
+                          f"{plant.mass:.4g} kg: fly it on the airframe it was planned for (model=... / --model)")
     # The disk the run will take, before its directory exists: the streamed log, and the recording (the log's
     # upper estimate again: a recording takes less than the log on disk, measured 0.8 of it for an hour's hover).
     n_steps = round(cfg.run.duration / cfg.run.control_dt)

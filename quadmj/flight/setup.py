@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from quadmj.budget import check_flight
 from quadmj.config import Horizon, ReferenceKind, ScenarioConfig, load_scenario
@@ -127,6 +130,29 @@ class FlightRequest:
     obstacles: tuple[str, ...] = ()
     name: str | None = None
 
+    def __post_init__(self) -> None:
+        # The API passes what a user's code holds: NumPy numbers, paths, a list of faults. Each is taken as what it
+        # is, or refused in words (a NumPy float's repr is no TOML number; int(1.5) flew seed 1).
+        for name in ("duration", "replan", "hold", "plan_tf"):
+            object.__setattr__(self, name, _real(name, getattr(self, name)))
+        if self.seed is not None:
+            seed = self.seed
+            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+                raise ConfigError(f"seed must be a whole number >= 0, got {seed!r}")
+            object.__setattr__(self, "seed", int(seed))
+        for name in ("model", "scenario"):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, (str, os.PathLike)):
+                raise ConfigError(f"{name} must be a name or a path, got {v!r}")
+            object.__setattr__(self, name, None if v is None else os.fspath(v))
+        if self.fault is not None and not isinstance(self.fault, str):
+            several = isinstance(self.fault, (list, tuple)) and len(self.fault) > 0
+            if not (several and all(isinstance(f, str) for f in self.fault)):
+                raise ConfigError(f"fault must be a fault spec (a string; '&' joins several), got {self.fault!r}")
+            object.__setattr__(self, "fault", "&".join(self.fault))  # several faults in one flight
+        if self.sensors is not None and not isinstance(self.sensors, str):
+            raise ConfigError(f"sensors must be a suite name, got {self.sensors!r}")
+
     @property
     def is_plan(self) -> bool:
         """Whether this is a plan flight (flown as ``quadmj fly convex`` flies a plan)."""
@@ -150,6 +176,15 @@ class Resolved:
     cfg: ScenarioConfig
     fault: FaultSpec | None = None
     meta: dict = field(default_factory=dict)
+
+
+def _real(name: str, value):
+    """``value`` as a float (a Python or NumPy number), None as None; anything else refused in words."""
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"{name} must be a number, got {value!r}")
+    return float(value)
 
 
 def toml_str(s: str) -> str:

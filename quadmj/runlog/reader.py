@@ -110,13 +110,13 @@ class Run:
         n = self.n
         log = {k: (v[idx] if v.ndim >= 1 and len(v) == n else v) for k, v in self.log.items()}
         m = len(log["t"])
-        return Run(path=self.path, meta=self.meta, metrics=self.metrics, plan=self.plan,
+        return type(self)(path=self.path, meta=self.meta, metrics=self.metrics, plan=self.plan,
                    log=MappingProxyType({k: _frozen_array(v) for k, v in log.items()}),
                    dims=MappingProxyType({**self.dims, "N": m}), logged_rows=self.n_logged)  # fmt: skip
 
     def with_metrics(self, metrics: Mapping[str, Any]) -> Run:
         """The same run with ``metrics`` in place of ``metrics.json``'s (recomputed ones: :func:`metrics_from_run`)."""
-        return Run(path=self.path, meta=self.meta, log=self.log, metrics=_frozen(metrics), plan=self.plan,
+        return type(self)(path=self.path, meta=self.meta, log=self.log, metrics=_frozen(metrics), plan=self.plan,
                    dims=self.dims, logged_rows=self.logged_rows)  # fmt: skip
 
     def frames(self) -> Iterator[Frame]:

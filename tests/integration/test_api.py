@@ -9,6 +9,7 @@ from __future__ import annotations
 import doctest
 import hashlib
 import json
+import re
 
 import numpy as np
 import pytest
@@ -141,3 +142,51 @@ def _raise_through(argv) -> None:
 
     args = build_parser().parse_args(argv)
     args.func(args)
+
+
+@pytest.mark.parametrize(("kw", "words"), [
+    ({"seed": 1.5}, "seed must be a whole number >= 0, got 1.5"),  # int(1.5) flew seed 1
+    ({"seed": True}, "seed must be a whole number >= 0, got True"),
+    ({"seed": "abc"}, "seed must be a whole number"),  # a ValueError
+    ({"duration": "x"}, "duration must be a number, got 'x'"),
+    ({"fault": 5}, "fault must be a fault spec"),  # an AttributeError ('int' has no strip)
+    ({"model": 5}, "model must be a name or a path, got 5"),  # a TypeError from os.fspath
+    ({"viewer": "vlc"}, "viewer must be none, viser or rerun"),  # a ValueError from the enum
+])  # fmt: skip
+def test_a_wrong_type_is_a_config_error_in_words(tmp_path, kw: dict, words: str) -> None:
+    """What a user's code holds is taken as what it is, or refused as a ConfigError naming the argument."""
+    from quadmj.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=re.escape(words)):
+        quadmj.fly("hover", **{"duration": 1.0, **kw}, out=tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+def test_numpy_numbers_a_list_of_faults_and_rows_of_a_run_are_taken(tmp_path) -> None:
+    """A NumPy float (its repr is no TOML number: refused as 'np.float64(1.0)'), NumPy seeds, a list of faults
+    (one flight, the faults joined) and ``Run.rows`` (it returned the log reader's Run, without ``to_pandas``)."""
+    run = quadmj.fly("hover", duration=np.float64(1.0), seed=np.int64(2), out=tmp_path / "a")
+    assert run.status == "ok" and run.meta["config"]["run"]["duration"] == 1.0
+    assert run.rows(slice(0, 10)).to_pandas().shape[0] == 10
+    run = quadmj.fly("hover", duration=3.0, fault=["rotor:0@1x0.8", "gust@1.5"], out=tmp_path / "b")
+    assert run.status == "ok" and run.meta["fault"]["spec"] == "rotor:0@1x0.8&gust@1.5"
+    df = quadmj.sweep("hover", np.arange(2), duration=np.float64(1.0), scheduler="inline", out=tmp_path / "s")
+    assert list(df["seed"]) == [0, 1]
+    from quadmj.errors import ConfigError
+
+    for what, seeds, words in ((None, [0], "got None"), ("hover", 3, "seeds must be a sequence"),
+                               ("hover", [0.5], "seeds must be whole numbers")):  # fmt: skip
+        with pytest.raises(ConfigError, match=words):
+            quadmj.sweep(what, seeds, duration=1.0, scheduler="inline")
+
+
+def test_a_plan_is_flown_on_the_vehicle_it_was_made_for(tmp_path) -> None:
+    """A cf2 plan flown on the default os4 was refused mid-set-up as an infeasible reference (a rotor asked 3.6 N
+    of 3.5 N) without naming the mismatch; now in words, and flown on the cf2 as asked."""
+    from quadmj.errors import ConfigError
+
+    p = quadmj.plan((0, 0, 1), (1, 0, 1), 2, model="cf2")
+    with pytest.raises(ConfigError, match=r"made for a 0\.027 kg vehicle and scene\.xml is 0\.65 kg"):
+        quadmj.fly(p, out=tmp_path / "os4")
+    assert not (tmp_path / "os4").exists()
+    assert quadmj.fly(p, model="cf2", out=tmp_path / "cf2").status == "ok"
