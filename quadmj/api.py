@@ -164,7 +164,7 @@ def _request(what, *, model, seed, duration, set, fault, sensors, replan, config
     common = dict(model=model, seed=seed, duration=duration,
                   set=_as_tuple("set", set), fault=fault, sensors=sensors, replan=replan,
                   config=_as_tuple("config", config), paper=bool(paper))  # fmt: skip
-    if isinstance(what, str | os.PathLike) and os.fspath(what).endswith(".json"):  # a saved plan
+    if isinstance(what, str | os.PathLike) and os.fspath(what).lower().endswith(".json"):  # a saved plan
         what = load_plan(what)
     if isinstance(what, str | os.PathLike):
         if hold is not None:

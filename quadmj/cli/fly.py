@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
         return fly_convex(args)
     check_viewer(args)  # before any work: a bad host or port is one line, never a hang
-    plan_file = args.scenario.endswith(".json")  # a saved plan, flown as fly convex flies it (--hold applies)
+    plan_file = args.scenario.lower().endswith(".json")  # a saved plan, flown as fly convex flies it (--hold applies)
     given = [f"--{n}" for n in CONVEX_OPTIONS if getattr(args, n) not in (None, []) and not (plan_file and n == "hold")]
     if given:
         what = "a saved plan's flight (its path and keep-outs are the plan's)" if plan_file else "a scenario flight"

@@ -70,7 +70,7 @@ def test_a_saved_plan_is_flown_as_planned(tmp_path, extra):
 
     from quadmj.cli import main
 
-    out = tmp_path / "p.json"
+    out = tmp_path / ("P.JSON" if extra == ["--free-tf"] else "p.json")  # the suffix in either case
     when = extra if extra == ["--free-tf"] else ["--tf", "3", *extra]
     assert main(["plan", "--start", "0,0,1", "--goal", "3,1,1.5", *when, "--out", str(out)]) == 0
     if extra and extra[0] == "--obstacle":
