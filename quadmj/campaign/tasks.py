@@ -251,6 +251,9 @@ def build_tasks(
     seeds = list(seeds)
     if not seeds:
         raise ConfigError("a sweep needs at least one seed")
+    if len(set(seeds)) != len(seeds):  # the same flight twice: its row would count twice in every statistic
+        twice = sorted({int(x) for x in seeds if seeds.count(x) > 1})
+        raise ConfigError(f"seed given twice: {twice[:10]}")
     if not faults:
         raise ConfigError("a sweep needs at least one fault (none is the baseline)")
     labels = [f.label for f in faults]

@@ -175,7 +175,8 @@ def test_numpy_numbers_a_list_of_faults_and_rows_of_a_run_are_taken(tmp_path) ->
     from quadmj.errors import ConfigError
 
     for what, seeds, words in ((None, [0], "got None"), ("hover", 3, "seeds must be a sequence"),
-                               ("hover", [0.5], "seeds must be whole numbers")):  # fmt: skip
+                               ("hover", [0.5], "seeds must be whole numbers"),
+                               ("hover", [1, 1], r"seed given twice: \[1\]")):  # fmt: skip
         with pytest.raises(ConfigError, match=words):
             quadmj.sweep(what, seeds, duration=1.0, scheduler="inline")
 
