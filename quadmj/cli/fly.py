@@ -34,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     add_viewer_options(p, live=True)
     p.add_argument("--no-rrd", action="store_true", help="skip the headless Rerun recording")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar nor notices (a first flight after an install compiles silently, 2-3 min)")
     p.add_argument("--show-config", action="store_true", help="print the resolved config as TOML-like lines and exit")
     p.add_argument("--controller", default=None, metavar="c:DIR",
                    help="fly the compiled C step of `quadmj export c --out DIR` (software in the loop)")  # fmt: skip
