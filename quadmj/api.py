@@ -480,11 +480,10 @@ def sweep(
     >>> len(df), sorted(set(df["status"]))
     (2, ['ok'])
     """
-    import numpy as np
     import pandas as pd
 
     from quadmj.campaign.sweep import run_campaign
-    from quadmj.flight.setup import FlightRequest, resolve
+    from quadmj.flight.setup import FlightRequest, is_whole, resolve
 
     if not isinstance(what, str | os.PathLike) or os.fspath(what).lower().endswith(".json"):
         got = repr(what) if isinstance(what, str | os.PathLike) or what is None else f"a {type(what).__name__}"
@@ -493,7 +492,7 @@ def sweep(
         seeds = list(seeds)
     except TypeError:
         raise ConfigError(f"seeds must be a sequence of whole numbers (range(10), [0, 3]), got {seeds!r}") from None
-    if not all(isinstance(s, int | np.integer) and not isinstance(s, bool | np.bool_) for s in seeds):
+    if not all(is_whole(s) for s in seeds):
         raise ConfigError(f"seeds must be whole numbers, got {seeds[:5]!r}")
     seeds = [int(s) for s in seeds]
     faults = list(_as_tuple("fault", fault)) or ["none"]

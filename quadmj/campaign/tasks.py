@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import re
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -75,7 +76,7 @@ def parse_seeds(text: str, max_count: int = MAX_SWEEP_FLIGHTS) -> list[int]:
             seeds.append(int(part))
         else:
             raise ConfigError(f"--seeds {text!r}: expected A..B or A,B,C (non-negative integers)")
-    if len(set(seeds)) != len(seeds):
+    if len(set(seeds)) != len(seeds):  # named in the option's own text (build_tasks refuses it from any caller)
         raise ConfigError(f"--seeds {text!r}: repeats a seed")
     return seeds
 
@@ -252,7 +253,7 @@ def build_tasks(
     if not seeds:
         raise ConfigError("a sweep needs at least one seed")
     if len(set(seeds)) != len(seeds):  # the same flight twice: its row would count twice in every statistic
-        twice = sorted({int(x) for x in seeds if seeds.count(x) > 1})
+        twice = sorted(int(x) for x, c in Counter(seeds).items() if c > 1)
         raise ConfigError(f"seed given twice: {twice[:10]}")
     if not faults:
         raise ConfigError("a sweep needs at least one fault (none is the baseline)")

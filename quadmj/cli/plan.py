@@ -20,7 +20,7 @@ from quadmj.guidance.free_tf import plan_free_tf
 from quadmj.guidance.limits import DEFAULT_SPEED_MAX, DEFAULT_TILT_MAX_DEG, Limits
 from quadmj.guidance.obstacles import MovingSphere, parse_obstacle, planner_zone
 from quadmj.guidance.plan import Plan
-from quadmj.guidance.planner import OBJECTIVES, make_planner
+from quadmj.guidance.planner import OBJECTIVES, make_planner, plan_limits
 from quadmj.runlog import check_out_dir, check_out_file
 
 __all__ = ["register", "run", "MAX_NODES"]
@@ -86,10 +86,7 @@ def _limits(args: argparse.Namespace) -> Limits:
     from quadmj.plant import Plant, default_model_path
 
     plant = Plant.from_path(args.model if args.model is not None else default_model_path())
-    if args.objective == "seed-fuel":  # the seed's Problem 4 with its own limits (fly convex plans it so too)
-        return Limits.from_plant(plant, **extra)
-    # The limits a plan needs to be flown, as fly convex plans: `quadmj fly PLAN.json` flies what is written here.
-    return Limits.for_flight(plant, **extra)
+    return plan_limits(plant, args.objective, **extra)  # as fly convex plans: fly PLAN.json flies what is written
 
 
 def _check_figure_format(path: str) -> None:

@@ -42,8 +42,9 @@ unknowns, :meth:`RotorMonitor.triple_fit`), and win only where they leave at mos
 best pair or single leaves: the x250 without rotors 0, 1 and 2 read as the pair 0, 3 (-0.93 and 0.08) before.
 
 **A force is not a rotor.** A deficit every rotor shares, with no torque missing, is an unmodelled force on the
-body: at 5 m/s the 27 g cf2's own drag (which the rotor drag model leaves out) made every rotor read 0.13-0.22
-alone, each explaining 0.89, and rotor 1 was found lost in a healthy fuel-optimal move. So a constant body force
+body: at 4.4 m/s the 27 g cf2's body drag (MuJoCo's fluid forces, which the rotor drag model leaves out; with
+``run.aero = false`` every rotor reads 0.99-1.01 there) made every rotor read 0.13-0.22 alone, each explaining
+0.89, and rotor 1 was found lost in a healthy fuel-optimal move. So a constant body force
 (three unknowns, :meth:`RotorMonitor.force_fit`) is fitted too, and a window whose force leaves at most
 :data:`PAIR_LEAVES` of what the best rotor hypothesis (single, pair or triple) leaves gives no verdict: that drag
 window's force explains 0.999. A lost rotor leaves its torque: its force explains 0.93 (cf2) and 0.28 (x250) of
@@ -304,18 +305,12 @@ class RotorMonitor:
         if triple is not None:  # three lost together: read so only when no pair (nor single) explains it as well
             self._low[:] = 0
             self._low_pair[:] = 0
-            if self._force_explains(triple[2]):
-                self._low_triple[:] = 0
-                return None
-            return self._confirm_set(self.triples, self._low_triple, triple[0], triple[1], need, float(t[-1]))
+            return self._confirm_set(self.triples, self._low_triple, *triple, need, float(t[-1]))
         self._low_triple[:] = 0
         pair = self._pair_hit(asked, single)
         if pair is not None:
             self._low[:] = 0
-            if self._force_explains(pair[2]):
-                self._low_pair[:] = 0
-                return None
-            return self._confirm_set(self.pairs, self._low_pair, pair[0], pair[1], need, float(t[-1]))
+            return self._confirm_set(self.pairs, self._low_pair, *pair, need, float(t[-1]))
         self._low_pair[:] = 0
         best = int(np.argmax(np.where(asked, explained, -1.0)))  # the hypothesis that explains most
         hit = bool(asked[best] and s[best] < LOST_BELOW and explained[best] >= EXPLAINED_MIN)
@@ -328,12 +323,16 @@ class RotorMonitor:
                               bool(margin >= FLYABLE_MARGIN), margin)  # fmt: skip
         return self.lost
 
-    def _confirm_set(self, sets: list, low: np.ndarray, k: int, s_set: np.ndarray, need: int,
+    def _confirm_set(self, sets: list, low: np.ndarray, k: int, s_set: np.ndarray, ex: float, need: int,
                      t: float) -> RotorLoss | None:  # fmt: skip
-        """The loss of set ``k`` of ``sets`` once it reads low ``need`` windows in a row, else None.
+        """The loss of set ``k`` of ``sets`` (explaining ``ex``) once it reads low ``need`` windows in a row, else None.
 
-        Counts this window in ``low`` (the other sets' counts reset).
+        Counts this window in ``low`` (the other sets' counts reset); a window a body force explains as well
+        (:meth:`_force_explains`) counts for none.
         """
+        if self._force_explains(ex):
+            low[:] = 0
+            return None
         low[:] = np.where(np.arange(len(sets)) == k, low + 1, 0)
         if low[k] < need:
             return None
@@ -348,7 +347,7 @@ class RotorMonitor:
 
         Every rotor works and an unmodelled force, constant in the body frame over the window (three
         least-squares unknowns), acts: the body's own drag at speed, which the rotor drag model leaves out, reads
-        so (a 27 g cf2 at 5 m/s: every rotor read 0.13-0.22 alone, explaining 0.89 each). A lost rotor leaves its
+        so (a 27 g cf2 at 4.4 m/s: every rotor read 0.13-0.22 alone, explaining 0.89 each). A lost rotor leaves its
         torque, which no force explains.
         """
         w = self._work
@@ -378,13 +377,13 @@ class RotorMonitor:
         pair_fits(w.AtA, w.Atb, float(w.deficit[0]), self._pair_i, self._pair_j, self._pair_s, self._pair_ex)
         return self._pair_s, self._pair_ex
 
-    def _pair_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray] | None:
-        """The pair hypothesis that reads both rotors lost and explains the deficit (the most so), or None.
+    def _pair_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray, float] | None:
+        """The pair hypothesis that reads both rotors lost and explains the deficit (the most so): ``(k, s, ex)``.
 
         ``single``: the fraction of the deficit the best single-rotor hypothesis explains; the pair must leave at
         most :data:`PAIR_LEAVES` of what that one leaves (the simpler explanation wins a tie: on a hexacopter,
         rotor 0 of PPNNPN lost reads as its two neighbours at 0.28 together, explaining 0.89 against the single
-        hypothesis' 1.00).
+        hypothesis' 1.00). None when no pair does.
         """
         s_pair, ex = self._pair_fits()
         both = asked[self._pair_i] & asked[self._pair_j]
@@ -417,8 +416,8 @@ class RotorMonitor:
             ex[ok] = np.einsum("ij,ij->i", b[ok], d) / rr if rr > 0.0 else 0.0
         return s_out, ex
 
-    def _triple_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray] | None:
-        """The three-rotor hypothesis that reads all three lost and explains the deficit, or None.
+    def _triple_hit(self, asked: np.ndarray, single: float) -> tuple[int, np.ndarray, float] | None:
+        """The three-rotor hypothesis that reads all three lost and explains the deficit: ``(k, s, ex)``, or None.
 
         ``single``: the most a single hypothesis explains; with the pairs' most, the three must leave at most
         :data:`PAIR_LEAVES` of what that leaves (the simpler explanation wins a tie, as for pairs). Measured on the

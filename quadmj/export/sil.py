@@ -30,7 +30,6 @@ from quadmj.errors import ConfigError, DivergenceError
 from quadmj.metrics import MetricsAccumulator
 from quadmj.plant import Plant
 from quadmj.runlog import RunDir, git_commit, versions
-from quadmj.sensors import mocap_delay
 
 __all__ = ["Stepper", "CStep", "fly_sil", "parse_controller", "CHUNK"]
 
@@ -252,9 +251,10 @@ class _Sil:
     """The truth, its sensors and noise (as the default stack's flight draws them) around a step under test."""
 
     def __init__(self, setup, stepper: Stepper, tracing: bool) -> None:
-        from quadmj.flight.parts import MocapFaults, flight_parts
+        from quadmj.flight.parts import MocapFaults, flight_parts, sense
 
         self.setup, self.stepper = setup, stepper
+        self._sense = sense  # one step's sensing, the relaxed landing's too
         self.parts = flight_parts(setup)  # the same draws as the default stack's flight
         self.truth, self.d, self.sensors = self.parts.truth, self.parts.d, self.parts.sensors
         self.faults = self.parts.faults  # the scenario's faults on the truth and its sensors, as the default stack's
@@ -280,21 +280,13 @@ class _Sil:
         the truth's drag, the motion capture's dropout, stuck sample and glitch, the IMU's bias steps (in the
         sensors). The C step has no rotor monitor: a rotor lost is flown as the step flies it.
         """
-        d, sensors, j = self.d, self.sensors, rows.done  # row j of the chunk is period k
+        d, j = self.d, rows.done  # row j of the chunk is period k
         t = k * self.dt
         self.faults.at_step(k)
-        wind = self.faults.wind(t)
-        if wind is not None:
-            self.m.opt.wind[:] = wind
-        # 1. the truth's forces at x_k, a forward pass, the sensors
-        self._forces(k, wind)
-        mujoco.mj_forward(self.m, d)
-        meas = self.mocap_faults.measure(sensors, k, d, t)
+        # 1. the truth's forces at x_k, a forward pass, the sensors (as the relaxed landing's loop senses)
+        lat = self.sensors.latency
+        meas, wind = self._sense(self.parts, self.mocap_faults, k, k % lat if lat > 0 else -1, t)
         has = meas.has_mocap
-        lat = sensors.latency
-        if lat > 0:
-            has = mocap_delay(sensors.late_ok, sensors.late_pos, sensors.late_quat, k % lat, has, meas.mocap_pos,
-                              meas.mocap_quat)  # fmt: skip
         # 2. the step under test: updates, control, prediction
         u = self.stepper.step(meas.imu, (meas.mocap_pos, meas.mocap_quat) if has else None, k * self.dt)
         self._log(k, j, rows, meas, has, u)

@@ -22,7 +22,7 @@ from quadmj.flight.setup import FlightSetup
 from quadmj.plant import Plant
 from quadmj.sensors import NoiseStreams, SensorModel
 
-__all__ = ["FlightParts", "flight_parts", "process_age_s", "MocapFaults"]
+__all__ = ["FlightParts", "flight_parts", "process_age_s", "MocapFaults", "sense"]
 
 
 @dataclass
@@ -175,3 +175,28 @@ class MocapFaults:
                     self.faults.glitch_used()
                 self.pos[:], self.quat[:] = meas.mocap_pos, meas.mocap_quat
         return meas
+
+
+def sense(parts: FlightParts, mocap_faults: MocapFaults, j: int, slot: int, t: float):
+    """The truth's forces at noise row ``j`` (the scenario's wind and gust on its drag), a forward pass, its sensors.
+
+    One step's sensing for the loops written in Python (the SIL flight's, the relaxed landing's): the rotor drag in
+    the wind at flight time ``t`` [s] and row ``j``'s process wrench on the truth's body, ``mj_forward``, the
+    measurement of row ``j`` with the motion capture's faults on the sample taken now, which then travels the delay
+    line at ``slot`` (-1: no latency). Returns ``(meas, wind)`` (``meas.has_mocap``: a sample delivered now; wind
+    None in still air).
+    """
+    from quadmj.sensors import mocap_delay
+
+    truth, d, sensors = parts.truth, parts.d, parts.sensors
+    wind = parts.faults.wind(t)
+    if wind is not None:
+        truth.model.opt.wind[:] = wind
+    truth.apply_drag(d, wind)
+    d.xfrc_applied[truth.body_id] += parts.w_noise[j]
+    mujoco.mj_forward(truth.model, d)
+    meas = mocap_faults.measure(sensors, j, d, t)
+    if slot >= 0 and meas.has_imu:
+        meas.has_mocap = mocap_delay(sensors.late_ok, sensors.late_pos, sensors.late_quat, slot, meas.has_mocap,
+                                     meas.mocap_pos, meas.mocap_quat)  # fmt: skip
+    return meas, wind

@@ -306,7 +306,7 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
     n_max = int(round(MAX_S / dt))
     k0 = int(round(t0 / dt)) + 1  # the flight step of the relaxed phase's first row
     parts.draw(n_max, at=k0)  # its IMU bias steps and motion-capture samples on the flight's steps
-    from quadmj.flight.parts import MocapFaults
+    from quadmj.flight.parts import MocapFaults, sense
 
     lat = sensors.latency
     mocap_faults = MocapFaults(parts.faults, cfg.faults.mocap_glitch)
@@ -321,7 +321,7 @@ def _fly(flight, plan: RelaxedPlan, loss, onset, land_at, dt: float, nsub: int) 
         center, vel = _held_at(hold, goal, tau)
         ctl.move_to(center, vel)
         # 1. truth forces at x_k, forward pass, sensors
-        meas, wind = _sense(parts, mocap_faults, j, (k0 + j) % lat if lat > 0 else -1, t)
+        meas, wind = sense(parts, mocap_faults, j, (k0 + j) % lat if lat > 0 else -1, t)
         # 2. the estimator; 3. the control from the estimate only
         st = ekf.update(meas)
         u = ctl(ekf.x)
@@ -387,28 +387,6 @@ def _held_at(hold: np.ndarray, goal: np.ndarray, tau: float) -> tuple[np.ndarray
     length = float(np.linalg.norm(line))
     s = min(1.0, DESCENT_M_S * tau / max(length, 1e-9))
     return hold + s * line, (DESCENT_M_S * line / length if s < 1.0 else np.zeros(3))
-
-
-def _sense(parts, mocap_faults, j: int, slot: int, t: float):
-    """The truth's forces at row ``j`` (the scenario's wind and gust on its drag), a forward pass, its sensors.
-
-    The motion capture's faults act on the sample taken now, which then travels the delay line at ``slot``
-    (-1: no latency), as in the loop. Returns ``(meas, wind)`` (wind None in still air).
-    """
-    from quadmj.sensors import mocap_delay
-
-    truth, d, sensors, m = parts.truth, parts.d, parts.sensors, parts.truth.model
-    wind = parts.faults.wind(t)
-    if wind is not None:
-        m.opt.wind[:] = wind
-    truth.apply_drag(d, wind)
-    d.xfrc_applied[truth.body_id] += parts.w_noise[j]
-    mujoco.mj_forward(m, d)
-    meas = mocap_faults.measure(sensors, j, d, t)
-    if slot >= 0 and meas.has_imu:
-        meas.has_mocap = mocap_delay(sensors.late_ok, sensors.late_pos, sensors.late_quat, slot, meas.has_mocap,
-                                     meas.mocap_pos, meas.mocap_quat)  # fmt: skip
-    return meas, wind
 
 
 def _finite_or_none(x: float) -> float | None:

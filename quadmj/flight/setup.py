@@ -136,10 +136,9 @@ class FlightRequest:
         for name in ("duration", "replan", "hold", "plan_tf"):
             object.__setattr__(self, name, _real(name, getattr(self, name)))
         if self.seed is not None:
-            seed = self.seed
-            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-                raise ConfigError(f"seed must be a whole number >= 0, got {seed!r}")
-            object.__setattr__(self, "seed", int(seed))
+            if not is_whole(self.seed):
+                raise ConfigError(f"seed must be a whole number >= 0, got {self.seed!r}")
+            object.__setattr__(self, "seed", int(self.seed))
         for name in ("model", "scenario"):
             v = getattr(self, name)
             if v is not None and not isinstance(v, (str, os.PathLike)):
@@ -176,6 +175,11 @@ class Resolved:
     cfg: ScenarioConfig
     fault: FaultSpec | None = None
     meta: dict = field(default_factory=dict)
+
+
+def is_whole(value) -> bool:
+    """Whether ``value`` is a whole number: a Python or NumPy integer, not a bool (a seed's type)."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 def _real(name: str, value):

@@ -30,8 +30,8 @@ if TYPE_CHECKING:  # the planners import cvxpy: loaded when a plan is made, not 
     from quadmj.guidance.seed_fuel import SeedFuelPlanner
     from quadmj.plant import Plant
 
-__all__ = ["OBJECTIVES", "FLIGHT_OBJECTIVES", "make_planner", "make_plan", "flight_plan", "KEEPOUT_MARGIN_M",
-           "SCVX_NODES", "scenario_plan"]  # fmt: skip
+__all__ = ["OBJECTIVES", "FLIGHT_OBJECTIVES", "make_planner", "make_plan", "flight_plan", "plan_limits",
+           "KEEPOUT_MARGIN_M", "SCVX_NODES", "scenario_plan"]  # fmt: skip
 
 OBJECTIVES = ("energy", "fuel", "seed-fuel")  # solved by a cone program (quadmj plan --objective)
 FLIGHT_OBJECTIVES = (*OBJECTIVES, "minsnap")  # what quadmj fly convex --objective flies
@@ -113,6 +113,19 @@ def make_plan(
     return make_planner(objective, limits, obstacles, nodes, hold, alpha).solve(start, goal, tf, v0, vf)
 
 
+def plan_limits(plant: Plant, objective: str, **extra):
+    """The limits an ``objective`` is planned with on ``plant``.
+
+    Those a flown plan needs (:meth:`Limits.for_flight`), except for ``seed-fuel``, the seed's Problem 4 with the
+    airframe's own (:meth:`Limits.from_plant`). ``extra``: the limits that are not the airframe's
+    (``tilt_max_deg``, ``speed_max``, ``z_min``). ``quadmj plan`` and :func:`flight_plan` (``fly convex``) plan
+    with these, so that ``quadmj fly PLAN.json`` flies what was planned.
+    """
+    from quadmj.guidance.limits import Limits
+
+    return Limits.from_plant(plant, **extra) if objective == "seed-fuel" else Limits.for_flight(plant, **extra)
+
+
 def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy", obstacles=(),
                 margin: float = KEEPOUT_MARGIN_M):  # fmt: skip
     """The plan the LQG will fly on ``plant``: :func:`quadmj.guidance.planner.make_plan` with flyable limits.
@@ -136,7 +149,7 @@ def flight_plan(plant: Plant, start, goal, tf: float, objective: str = "energy",
             )
         return make_plan(objective, flyable, start, goal, tf)
     obs = [planner_zone(parse_obstacle(o), margin=margin) for o in obstacles]  # a moving sphere as at take-off
-    lim = Limits.from_plant(plant) if objective == "seed-fuel" else flyable
+    lim = plan_limits(plant, objective)
     plan = make_plan(objective, lim, start, goal, tf, obs, nodes=SCVX_NODES if obs else DEFAULT_NODES)
     # the world's zones as given (before the margin): what a flight of the plan re-plans around
     return dataclasses.replace(plan, keepouts=tuple(str(o) for o in obstacles)) if obstacles else plan

@@ -104,7 +104,8 @@ def test_a_replanned_flight_that_loses_a_rotor_maps_its_rows_and_reaches_the_goa
 
 
 def test_the_bodys_own_drag_at_speed_is_not_taken_for_a_lost_rotor(tmp_path) -> None:
-    """The cf2's fuel-optimal 9.2 m in 3 s: at 5 m/s its body drag (which the rotor drag model leaves out) took from
+    """The cf2's fuel-optimal 9.2 m in 3 s: at 4.4 m/s its body drag (MuJoCo's fluid forces, which the rotor drag
+    model leaves out; with run.aero = false every rotor reads 0.99-1.01 there) took from
     every rotor alike, each read 0.13-0.22 alone (explaining 0.89) and rotor 1 was found lost at 0.9 s: the flight
     then landed 3.7 m short. A constant body force explains that window's deficit (0.999) and no rotor's torque is
     missing, so the monitor gives no verdict (:meth:`RotorMonitor.force_fit`); the flight reaches its goal as with
